@@ -1,0 +1,117 @@
+"""Headless ALMA simulation for the app: MuJoCo physics of the full robot on a scene.
+
+This first version holds the nominal stance with the leg PD and the arm with
+``ArmHold`` (bias compensation + PD); the locomotion policy and the MPC plug in here as
+they land. All mutation goes through ``AlmaSim`` methods called from the sim loop thread
+(GUI callbacks only enqueue commands), so the state is never touched concurrently.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from lab.control.hold import ArmHold
+from lab.robot import ARM_CONFIG_NAMES, build_alma
+from lab.robot.conventions import JointLayout
+from lab.robot.description import RobotDescription
+from lab.robot.mujoco_model import build_mujoco
+from lab.terrain import available_scenes, load_scene
+from lab.wrench import wrench_to_com
+
+
+@dataclass
+class Push:
+    force_world: np.ndarray  # (3,) N, applied at the base origin
+    remaining_s: float
+
+
+class AlmaSim:
+    """ALMA with arm configuration ``arm`` standing on scene ``scene``."""
+
+    def __init__(self, arm: str = "heavy", scene: str = "flat"):
+        self.push: Push | None = None
+        self.time = 0.0
+        self.diverged = False
+        self._build(arm, scene, keep_pose=False)
+
+    # -- model --------------------------------------------------------------------------
+    def _build(self, arm: str, scene: str, keep_pose: bool) -> None:
+        if arm == "none" or arm not in ARM_CONFIG_NAMES:
+            valid = [a for a in ARM_CONFIG_NAMES if a != "none"]
+            raise ValueError(f"unknown arm configuration {arm!r}; valid: {valid}")
+        if scene not in available_scenes():
+            raise ValueError(f"unknown scene {scene!r}; valid: {available_scenes()}")
+        sc = load_scene(scene)
+        terrain = sc.build_grid().heightfield if sc.kind == "curriculum" else sc.build()
+        desc = build_alma(arm)
+        model = build_mujoco(desc, terrain)
+        data = mujoco.MjData(model)
+        old = (
+            (self.data.qpos[:7].copy(), self.layout)
+            if keep_pose and hasattr(self, "data")
+            else None
+        )
+        mujoco.mj_resetDataKeyframe(model, data, model.key("stand").id)
+        self.terrain = terrain
+        ground = 0.0 if terrain is None else float(terrain.height_at(np.zeros(2)))
+        data.qpos[2] += ground
+        if old is not None:
+            data.qpos[:2] = old[0][:2]
+            data.qpos[3:7] = old[0][3:7]
+        mujoco.mj_forward(model, data)
+        self.desc: RobotDescription = desc
+        self.model, self.data = model, data
+        self.layout = JointLayout.of(desc)
+        self.hold = ArmHold.of(desc)
+        self.arm, self.scene = arm, scene
+        self.base_body = model.body("base").id
+        self.diverged = False
+
+    def set_arm(self, arm: str) -> None:
+        """Rebuild with another arm configuration, keeping the base's place and heading."""
+        self._build(arm, self.scene, keep_pose=True)
+
+    def set_scene(self, scene: str) -> None:
+        self._build(self.arm, scene, keep_pose=False)
+
+    def reset(self) -> None:
+        self._build(self.arm, self.scene, keep_pose=False)
+        self.push = None
+
+    def start_push(self, force_world: np.ndarray, duration_s: float) -> None:
+        f = np.asarray(force_world, dtype=float)
+        if f.shape != (3,) or not np.all(np.isfinite(f)) or not duration_s > 0.0:
+            raise ValueError("a push needs a finite 3-D force and a positive duration")
+        self.push = Push(f, float(duration_s))
+
+    # -- stepping -----------------------------------------------------------------------
+    def step(self, n: int = 1) -> None:
+        m, d = self.model, self.data
+        for _ in range(n):
+            self.hold.apply(d)
+            d.xfrc_applied[self.base_body] = 0.0
+            if self.push is not None:
+                w = np.concatenate([self.push.force_world, np.zeros(3)])[None]
+                d.xfrc_applied[self.base_body] = wrench_to_com(
+                    w, d.xpos[self.base_body][None], d.xipos[self.base_body][None]
+                )[0]
+                self.push.remaining_s -= m.opt.timestep
+                if self.push.remaining_s <= 0.0:
+                    self.push = None
+            mujoco.mj_step(m, d)
+            self.time += m.opt.timestep
+            if not np.all(np.isfinite(d.qpos)):
+                self.diverged = True
+                break
+
+    def body_poses(self) -> tuple[np.ndarray, np.ndarray]:
+        """World positions (nbody, 3) and quaternions (nbody, 4) (w, x, y, z)."""
+        return self.data.xpos.copy(), self.data.xquat.copy()
+
+    @property
+    def fallen(self) -> bool:
+        up = self.data.xmat[self.base_body].reshape(3, 3)[:, 2]
+        return bool(up[2] < 0.5)

@@ -1,0 +1,1 @@
+"""Learning environments (vectorised MuJoCo) for the locomotion policy."""

@@ -1,0 +1,174 @@
+"""Configuration of the locomotion environment (dataclasses, copied per run).
+
+Reward weights are named like the reward terms in ``rewards.py``; observation groups list
+term names from ``observations.py``. ``make_env_config(play=False)`` is the training
+configuration; ``play=True`` turns off randomisation for evaluation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+from lab.envs.locomotion.gait import GaitConfig
+
+
+@dataclass
+class TerrainConfig:
+    kinds: tuple[str, ...] = ("flat", "rough", "steps", "stairs")
+    num_rows: int = 10  # difficulty levels
+    seed: int = 0
+    tile_size: float = 8.0
+    resolution: float = 0.1  # m; 0.05 triples contacts per foot (24 vs 8) and halves speed
+    border: float = 2.0
+    curriculum: bool = True
+    max_init_level: int = 3  # new robots start on rows 0..max_init_level
+    # "plane" trains on a flat plane instead of the heightfield grid (fast smoke runs)
+    mode: str = "grid"
+
+
+@dataclass
+class CommandConfig:
+    """Base velocity commands, as the MPC sends them: |v_xy| <= 0.5 m/s, |w_z| <= 0.5."""
+
+    max_lin: float = 0.5  # m/s, norm of (v_x, v_y)
+    max_yaw: float = 0.5  # rad/s
+    standing_prob: float = 0.15
+    resample_time: tuple[float, float] = (4.0, 8.0)  # s
+
+
+@dataclass
+class RandomizationConfig:
+    friction: tuple[float, float] = (0.4, 1.2)
+    payload_kg: tuple[float, float] = (-3.0, 5.0)
+    com_offset: float = 0.05  # m, uniform in a cube on the base COM
+    motor_strength: tuple[float, float] = (0.9, 1.1)  # scales leg kp and kd
+    push_interval: float = 0.0  # s, 0 disables random velocity kicks (the wrench covers it)
+    # observation noise (uniform, +-) for the proprioceptive group
+    noise_lin_vel: float = 0.05
+    noise_ang_vel: float = 0.1
+    noise_gravity: float = 0.02
+    noise_joint_pos: float = 0.01
+    noise_joint_vel: float = 0.5
+    # student groups (noisy scan / noisy wrench prediction), paper Sec. III-D
+    scan_noise: float = 0.03  # m
+    wrench_noise_rel: float = 0.1  # fraction of the generator's half range
+    enabled: bool = True
+
+
+@dataclass
+class WrenchConfig:
+    """Wrench sequence generator on the base (paper Sec. III-C)."""
+
+    observed: bool = True  # apply the smooth, predicted part
+    unobserved: bool = True  # apply the acceleration-proportional + noise part
+    scale: float = 1.0  # multiplies w_min / w_max
+    # Per-episode factor on the generated wrench (observed and predicted alike), so that
+    # episodes range from a bare robot to the heaviest arm; 1.0 everywhere = the paper.
+    episode_scale: tuple[float, float] = (0.0, 1.0)
+
+
+@dataclass
+class RewardWeights:
+    """Miki et al. 2022 (supplement S7) terms; the paper raises base orientation, v_z and
+    roll/pitch-rate weights, which we double here."""
+
+    lin_vel_tracking: float = 1.0
+    ang_vel_tracking: float = 0.5
+    lin_vel_z: float = -4.0
+    ang_vel_xy: float = -0.1
+    orientation: float = -4.0
+    base_height: float = -10.0
+    foot_clearance: float = -2.0
+    collision: float = -1.0
+    joint_velocity: float = -1e-4
+    joint_acceleration: float = -1e-7
+    action_rate: float = -0.01
+    action_smoothness: float = -0.005
+    torque: float = -2e-5
+    slip: float = -0.2
+    termination: float = -50.0
+    # legged_gym's habit: clip the per-step sum of the other terms at 0, so an early
+    # policy whose penalties outweigh tracking does not learn to fall on purpose; the
+    # termination penalty is added after the clip.
+    only_positive: bool = True
+
+
+@dataclass
+class ObservationConfig:
+    """Observation groups -> term names (see ``observations.TERMS``)."""
+
+    groups: dict[str, tuple[str, ...]] = field(
+        default_factory=lambda: {
+            "proprio": (
+                "command",
+                "gravity_base",
+                "base_lin_vel",
+                "base_ang_vel",
+                "joint_pos",
+                "joint_vel",
+                "prev_action",
+                "leg_phase",
+                "leg_frequency",
+            ),
+            "height_scan": ("foot_scan",),
+            "wrench": ("wrench_prediction", "command", "base_lin_vel", "base_ang_vel"),
+            "privileged": (
+                "friction",
+                "foot_contact",
+                "foot_force",
+                "external_wrench",
+                "unobserved_coeffs",
+                "terrain_normal",
+                "payload",
+                "motor_strength",
+            ),
+            # student inputs (paper Fig. 7b), produced by the same env
+            "height_scan_noisy": ("foot_scan_noisy",),
+            "wrench_noisy": ("wrench_prediction_noisy", "command", "base_lin_vel", "base_ang_vel"),
+            "decoder_targets": ("external_wrench", "unobserved_coeffs_norm"),
+        }
+    )
+    scan_radii: tuple[float, ...] = (0.1, 0.2)
+    scan_points: tuple[int, ...] = (8, 10)
+
+
+@dataclass
+class LocomotionEnvConfig:
+    num_envs: int = 256
+    seed: int = 0
+    arm: str = "none"  # robot the env simulates (training: bare ANYmal)
+    physics_dt: float = 0.005
+    decimation: int = 4  # policy at 50 Hz (the paper's generator dt 0.02 s)
+    episode_length_s: float = 20.0
+    num_threads: int = 1
+    gait: GaitConfig = field(default_factory=GaitConfig)
+    terrain: TerrainConfig = field(default_factory=TerrainConfig)
+    commands: CommandConfig = field(default_factory=CommandConfig)
+    randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
+    wrench: WrenchConfig = field(default_factory=WrenchConfig)
+    rewards: RewardWeights = field(default_factory=RewardWeights)
+    observations: ObservationConfig = field(default_factory=ObservationConfig)
+    termination_tilt_deg: float = 60.0
+    termination_height: float = 0.25  # m, base above the terrain under it
+
+    @property
+    def policy_dt(self) -> float:
+        return self.physics_dt * self.decimation
+
+    @property
+    def max_episode_length(self) -> int:
+        return round(self.episode_length_s / self.policy_dt)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def make_env_config(play: bool = False, **overrides) -> LocomotionEnvConfig:
+    """The training configuration, or its evaluation variant (``play``: no randomisation
+    or observation noise, no curriculum)."""
+    cfg = LocomotionEnvConfig(**overrides)
+    if play:
+        cfg.randomization = dataclasses.replace(cfg.randomization, enabled=False)
+        cfg.terrain = dataclasses.replace(cfg.terrain, curriculum=False)
+    return cfg

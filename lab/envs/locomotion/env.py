@@ -1,0 +1,432 @@
+"""Vectorised locomotion environment: bare ANYmal C under the wrench sequence generator.
+
+``LocomotionEnv`` implements ``rsl_rl.env.VecEnv`` (rsl-rl-lib 5.5.1). N simulations of one
+MuJoCo model run in a ``mujoco.batch.Batch`` (C threads, bit-identical to N MjData).
+Per policy step (50 Hz, 4 physics steps of 5 ms):
+
+1. the action (4 frequency offsets + 12 residuals, Lee 2020) goes through the foot
+   trajectory generator and analytic IK into the leg PD targets;
+2. the generator's observed wrench w(t) plus the unobserved disturbance (from the base
+   accelerations of the last step) is applied at the base's geometric centre, converted
+   to MuJoCo's COM-based ``xfrc_applied``;
+3. physics; state, rewards, terminations (base contact, tilt, height) and time-outs;
+4. the generator advances; finished envs are reset (terrain curriculum, commands,
+   randomisation, generator); observations are computed, so the wrench prediction at
+   t+0 in them is exactly the observed wrench applied during the next step.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import mujoco
+import mujoco.batch
+import numpy as np
+import torch
+from rsl_rl.env import VecEnv
+from tensordict import TensorDict
+
+from lab.envs.locomotion import rewards as R
+from lab.envs.locomotion.config import LocomotionEnvConfig
+from lab.envs.locomotion.gait import NOMINAL_Q, TrajectoryGenerator, swing_height
+from lab.envs.locomotion.observations import (
+    FlatGround,
+    HeightLookup,
+    TermInputs,
+    compute_group,
+    group_layout,
+    scan_offsets,
+)
+from lab.envs.locomotion.state import ModelIndex, quat_to_matrix_batch, state_from_arrays
+from lab.robot import build_alma
+from lab.robot.conventions import JointLayout
+from lab.robot.mujoco_model import SimOptions, build_mujoco, stand_qpos
+from lab.wrench import (
+    WrenchGeneratorConfig,
+    WrenchSequenceGenerator,
+    wrench_to_com,
+    wrench_world_to_base,
+)
+
+
+class LocomotionEnv(VecEnv):
+    """See the module docstring. ``cfg`` is a ``LocomotionEnvConfig``."""
+
+    cfg: LocomotionEnvConfig
+    terrain: HeightLookup
+
+    def __init__(self, cfg: LocomotionEnvConfig, device: str = "cpu"):
+        self.cfg = cfg
+        self.device = device
+        self.num_envs = cfg.num_envs
+        self.num_actions = 16
+        self.max_episode_length = cfg.max_episode_length
+        self.dt = cfg.policy_dt
+        n = cfg.num_envs
+        self.rng = np.random.default_rng(cfg.seed)
+
+        # -- terrain and model ---------------------------------------------------------
+        self.desc = build_alma(cfg.arm)
+        if cfg.terrain.mode == "plane":
+            self.grid = None
+            self.terrain = FlatGround()
+            terrain_mjcf = None
+        elif cfg.terrain.mode == "grid":
+            from lab.terrain import TerrainGrid
+
+            t = cfg.terrain
+            self.grid = TerrainGrid(
+                kinds=t.kinds,
+                num_rows=t.num_rows,
+                seed=t.seed,
+                tile_size_xy=(t.tile_size, t.tile_size),
+                resolution=t.resolution,
+                border=t.border,
+            )
+            self.terrain = self.grid.heightfield  # type: ignore[assignment]  # same protocol
+            terrain_mjcf = self.grid.heightfield
+        else:
+            raise ValueError(f"terrain.mode must be 'grid' or 'plane', got {cfg.terrain.mode!r}")
+        opts = SimOptions(timestep=cfg.physics_dt, floor_friction=0.1)
+        self.model = build_mujoco(self.desc, terrain_mjcf, opts)
+        self.layout = JointLayout.of(self.desc)
+        self.idx = ModelIndex.of(self.model, self.layout)
+        self.batch = mujoco.batch.Batch(self.model, n, nthread=cfg.num_threads)
+        self._qpos = self.batch.bind("qpos")
+        self._qvel = self.batch.bind("qvel")
+        self._ctrl = self.batch.bind("ctrl")
+        self._xfrc = self.batch.bind("xfrc_applied")
+        self._act_force = self.batch.bind("actuator_force")
+        self._cfrc_ext = self.batch.bind("cfrc_ext")
+        self._xipos = self.batch.bind("xipos")
+        self._q_stand = stand_qpos(self.desc)
+
+        # -- randomisation (per-simulation model fields) -----------------------------
+        rz = cfg.randomization
+        self._friction = self.batch.expand("geom_friction")
+        self._mass = self.batch.expand("body_mass")
+        self._ipos = self.batch.expand("body_ipos")
+        self._gain = self.batch.expand("actuator_gainprm")
+        self._bias = self.batch.expand("actuator_biasprm")
+        self._mass0 = float(self.model.body_mass[self.idx.base_body])
+        self._ipos0 = self.model.body_ipos[self.idx.base_body].copy()
+        self.friction = np.ones(n)
+        self.payload = np.zeros((n, 4))
+        self.motor_strength = np.ones(n)
+        self._rz = rz
+
+        # -- gait, generator, commands -----------------------------------------------
+        self.tg = TrajectoryGenerator(cfg.gait, self.idx.geometry, n)
+        wcfg = WrenchGeneratorConfig()
+        scale = cfg.wrench.scale
+        wcfg = dataclasses.replace(
+            wcfg,
+            w_min=tuple(scale * v for v in wcfg.w_min),
+            w_max=tuple(scale * v for v in wcfg.w_max),
+            dt=self.dt,
+            observed_enabled=cfg.wrench.observed,
+            unobserved_enabled=cfg.wrench.unobserved,
+        )
+        self.wrench_cfg = wcfg
+        self.gen = WrenchSequenceGenerator(wcfg, n, np.random.default_rng(self.rng.integers(2**63)))
+        self._wrench_half_range = 0.5 * (np.array(wcfg.w_max) - np.array(wcfg.w_min))
+        self.wrench_scale = np.ones(n)  # per-episode factor (WrenchConfig.episode_scale)
+        self.command = np.zeros((n, 3))
+        self._command_timer = np.zeros(n)
+
+        # -- buffers ---------------------------------------------------------------------
+        self.action = np.zeros((n, 16))
+        self.prev_action = np.zeros((n, 16))
+        self.prev_prev_action = np.zeros((n, 16))
+        self.prev_qd = np.zeros((n, 12))
+        self.prev_foot_pos = np.zeros((n, 4, 3))
+        self.prev_lin_vel_w = np.zeros((n, 3))
+        self.prev_ang_vel_w = np.zeros((n, 3))
+        self.lin_acc_w = np.zeros((n, 3))
+        self.ang_acc_w = np.zeros((n, 3))
+        self.external_wrench_w = np.zeros((n, 6))
+        self.episode_length_buf = torch.zeros(n, dtype=torch.long)
+        self._episode_len = np.zeros(n, dtype=np.int64)
+        self.level = np.zeros(n, dtype=np.int64)
+        self.column = np.arange(n) % (self.grid.num_cols if self.grid else 1)
+        self.spawn_xy = np.zeros((n, 2))
+        self._episode_sums = {k: np.zeros(n) for k in R.TERMS}
+        self._tracking_sum = np.zeros(n)
+        self._scan_offsets = scan_offsets(cfg.observations.scan_radii, cfg.observations.scan_points)
+        self._noise = {}
+        if rz.enabled:
+            self._noise = {
+                "lin_vel": rz.noise_lin_vel,
+                "ang_vel": rz.noise_ang_vel,
+                "gravity": rz.noise_gravity,
+                "joint_pos": rz.noise_joint_pos,
+                "joint_vel": rz.noise_joint_vel,
+            }
+        self._scan_noise = rz.scan_noise
+        if cfg.terrain.curriculum and self.grid is not None:
+            top = min(cfg.terrain.max_init_level, self.grid.num_rows - 1)
+            self.level = self.rng.integers(0, top + 1, size=n)
+        elif self.grid is not None:
+            self.level = self.rng.integers(0, self.grid.num_rows, size=n)
+        self._reset_envs(np.arange(n))
+        self._obs = self._compute_observations()
+
+    # ------------------------------------------------------------------------------------
+    # VecEnv API
+    # ------------------------------------------------------------------------------------
+    def get_observations(self) -> TensorDict:
+        return self._obs
+
+    def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
+        a = actions.detach().cpu().numpy().astype(np.float64)
+        if not np.all(np.isfinite(a)):
+            raise ValueError("non-finite actions")
+        self.prev_prev_action[:] = self.prev_action
+        self.prev_action[:] = self.action
+        self.action[:] = np.clip(a, -self.cfg.gait.action_clip, self.cfg.gait.action_clip)
+        self._ctrl[:, self.idx.leg_actuators] = self.tg.step(self.action, self.dt)
+        self._apply_wrench()
+        self.prev_qd[:] = self._qvel[:, self.layout.leg_v]
+        self.batch.step(nstep=self.cfg.decimation)
+
+        state = self._state()
+        lin_vel_w = state.lin_vel_w
+        ang_vel_w = np.einsum("nij,nj->ni", state.R_wb, state.ang_vel_b)
+        self.lin_acc_w = np.clip((lin_vel_w - self.prev_lin_vel_w) / self.dt, -50.0, 50.0)
+        self.ang_acc_w = np.clip((ang_vel_w - self.prev_ang_vel_w) / self.dt, -200.0, 200.0)
+        self.prev_lin_vel_w, self.prev_ang_vel_w = lin_vel_w, ang_vel_w
+        foot_vel = (state.foot_pos_w - self.prev_foot_pos) / self.dt
+        self.prev_foot_pos = state.foot_pos_w.copy()
+
+        self._episode_len += 1
+        terminated = self._terminated(state)
+        time_out = self._episode_len >= self.max_episode_length
+        if self.grid is not None:
+            (x0, x1), (y0, y1) = self.grid.heightfield.bounds_xy
+            x, y = state.base_pos_w[:, 0], state.base_pos_w[:, 1]
+            outside = (x < x0 + 1.0) | (x > x1 - 1.0) | (y < y0 + 1.0) | (y > y1 - 1.0)
+            time_out |= outside & ~terminated
+        inp = self._term_inputs(state)
+        rew_in = R.RewardInputs(inp, self.prev_qd, foot_vel, terminated, self.dt)
+        w = dataclasses.asdict(self.cfg.rewards)
+        reward = np.zeros(self.num_envs)
+        for name, fn in R.TERMS.items():
+            if w[name] != 0.0 and name != "termination":
+                value = w[name] * fn(rew_in) * self.dt
+                reward += value
+                self._episode_sums[name] += value
+        if self.cfg.rewards.only_positive:
+            reward = np.maximum(reward, 0.0)
+        value = w["termination"] * R.termination(rew_in) * self.dt
+        reward += value
+        self._episode_sums["termination"] += value
+        self._tracking_sum += R.lin_vel_tracking(rew_in)
+
+        dones = terminated | time_out
+        extras: dict[str, Any] = {"time_outs": torch.from_numpy(time_out.copy())}
+        done_ids = np.flatnonzero(dones)
+        self.gen.step()
+        self._update_commands()
+        if done_ids.size:
+            extras["log"] = self._episode_log(done_ids, terminated)
+            self._update_curriculum(done_ids, terminated)
+            self._reset_envs(done_ids)
+        self.episode_length_buf = torch.from_numpy(self._episode_len.copy())
+        self._obs = self._compute_observations()
+        rew = torch.from_numpy(reward.astype(np.float32))
+        return self._obs, rew, torch.from_numpy(dones.copy()), extras
+
+    # ------------------------------------------------------------------------------------
+    # internals
+    # ------------------------------------------------------------------------------------
+    def _state(self):
+        return state_from_arrays(
+            self.idx, self._qpos, self._qvel, self._act_force, self._cfrc_ext, self._xfrc
+        )
+
+    def _apply_wrench(self) -> None:
+        state_R = self._state_R()
+        unobs = self.gen.unobserved_world(state_R, self.lin_acc_w, self.ang_acc_w)
+        total = self.wrench_scale[:, None] * self.gen.observed_world + unobs
+        self.external_wrench_w = total
+        base = self.idx.base_body
+        point = self._qpos[:, 0:3]
+        # xipos is one substep behind; the COM from the current pose is exact
+        com = point + np.einsum("nij,nj->ni", state_R, self._ipos[:, base])
+        self._xfrc[:, base, :] = wrench_to_com(total, point, com)
+
+    def _state_R(self) -> np.ndarray:
+        return quat_to_matrix_batch(self._qpos[:, 3:7])
+
+    def _terminated(self, s) -> np.ndarray:
+        tilt = s.gravity_b[:, 2] > -np.cos(np.radians(self.cfg.termination_tilt_deg))
+        ground = self.terrain.height_at(s.base_pos_w[:, 0:2])
+        low = s.base_pos_w[:, 2] - ground < self.cfg.termination_height
+        bad = ~np.all(np.isfinite(self._qpos), axis=-1)
+        return tilt | low | s.base_contact | bad
+
+    def _term_inputs(self, state) -> TermInputs:
+        pred_w = self.wrench_scale[:, None, None] * self.gen.predictions_world()
+        pred_b = wrench_world_to_base(state.R_wb, pred_w)
+        noisy = pred_b
+        if self._rz.enabled and self._rz.wrench_noise_rel > 0.0:
+            amp = self._rz.wrench_noise_rel * self._wrench_half_range
+            noisy = pred_b + self.rng.normal(size=pred_b.shape) * amp
+        noise = dict(self._noise)
+        if self._rz.enabled:
+            noise["scan"] = self._scan_noise
+        ext_b = wrench_world_to_base(state.R_wb, self.external_wrench_w)
+        coeffs = np.concatenate([self.gen.force_coeff, self.gen.torque_coeff], axis=-1)
+        return TermInputs(
+            state=state,
+            command=self.command,
+            action=self.action,
+            prev_action=self.prev_action,
+            prev_prev_action=self.prev_prev_action,
+            phase=self.tg.phase,
+            frequency=self.tg.frequency,
+            swing_height=swing_height(self.tg.phase, self.cfg.gait.apex_height),
+            wrench_pred_b=pred_b,
+            wrench_pred_noisy_b=noisy,
+            external_wrench_b=ext_b,
+            unobserved_coeffs=coeffs,
+            friction=self.friction,
+            payload=self.payload,
+            motor_strength=self.motor_strength,
+            terrain=self.terrain,
+            scan_offsets=self._scan_offsets,
+            rng=self.rng,
+            noise=noise,
+        )
+
+    def _compute_observations(self) -> TensorDict:
+        inp = self._term_inputs(self._state())
+        self._last_inputs = inp
+        groups = {
+            name: torch.from_numpy(compute_group(inp, terms))
+            for name, terms in self.cfg.observations.groups.items()
+        }
+        return TensorDict(groups, batch_size=[self.num_envs])
+
+    def observation_layout(self) -> dict[str, list[tuple[str, int]]]:
+        """Group -> [(term, width)], recorded with every checkpoint."""
+        inp = self._term_inputs(self._state())
+        return {g: group_layout(inp, t) for g, t in self.cfg.observations.groups.items()}
+
+    def _sample_commands(self, ids: np.ndarray) -> None:
+        c = self.cfg.commands
+        k = ids.size
+        ang = self.rng.uniform(-np.pi, np.pi, k)
+        speed = c.max_lin * np.sqrt(self.rng.uniform(0.0, 1.0, k))
+        cmd = np.stack(
+            [speed * np.cos(ang), speed * np.sin(ang), self.rng.uniform(-c.max_yaw, c.max_yaw, k)],
+            axis=-1,
+        )
+        cmd[self.rng.uniform(size=k) < c.standing_prob] = 0.0
+        self.command[ids] = cmd
+        self._command_timer[ids] = self.rng.uniform(*c.resample_time, size=k)
+
+    def _update_commands(self) -> None:
+        self._command_timer -= self.dt
+        due = np.flatnonzero(self._command_timer <= 0.0)
+        if due.size:
+            self._sample_commands(due)
+
+    def _update_curriculum(self, ids: np.ndarray, terminated: np.ndarray) -> None:
+        if self.grid is None or not self.cfg.terrain.curriculum:
+            return
+        steps = np.maximum(self._episode_len[ids], 1)
+        tracking = self._tracking_sum[ids] / steps
+        survived = ~terminated[ids] & (self._episode_len[ids] >= self.max_episode_length)
+        up = survived & (tracking > 0.7)
+        down = terminated[ids]
+        lvl = self.level[ids] + up.astype(int) - down.astype(int)
+        top = self.grid.num_rows
+        # robots that solved the hardest level go to a random one (legged_gym's habit)
+        lvl = np.where(lvl >= top, self.rng.integers(0, top, size=ids.size), lvl)
+        self.level[ids] = np.clip(lvl, 0, top - 1)
+
+    def _episode_log(self, ids: np.ndarray, terminated: np.ndarray) -> dict[str, float]:
+        steps = np.maximum(self._episode_len[ids], 1)
+        log = {
+            f"/episode_reward/{k}": float(np.mean(v[ids] / (steps * self.dt)))
+            for k, v in self._episode_sums.items()
+        }
+        log["/episode/terminated_frac"] = float(np.mean(terminated[ids]))
+        log["/episode/length_s"] = float(np.mean(steps * self.dt))
+        log["/curriculum/mean_level"] = float(np.mean(self.level))
+        return log
+
+    def _reset_envs(self, ids: np.ndarray) -> None:
+        n = ids.size
+        rz = self._rz
+        # physics state
+        self.batch.reset(ids, stage=mujoco.mjtStage.mjSTAGE_NONE)
+        q = np.tile(self._q_stand, (n, 1))
+        yaw = self.rng.uniform(-np.pi, np.pi, n)
+        q[:, 3] = np.cos(0.5 * yaw)
+        q[:, 6] = np.sin(0.5 * yaw)
+        q[:, self.layout.leg_q] = NOMINAL_Q + self.rng.uniform(-0.05, 0.05, (n, 12))
+        if self.grid is not None:
+            origins = self.grid.tile_origins()
+            o = origins[self.level[ids], self.column[ids]]
+            xy = o[:, 0:2] + self.rng.uniform(-0.3, 0.3, (n, 2))
+            ground = self.terrain.height_at(xy)
+            q[:, 0:2] = xy
+            q[:, 2] += ground
+        else:
+            q[:, 0:2] = self.rng.uniform(-1.0, 1.0, (n, 2))
+        self.spawn_xy[ids] = q[:, 0:2]
+        self._qpos[ids] = q
+        self._qvel[ids] = 0.0
+        self._ctrl[ids] = 0.0
+        self._ctrl[np.ix_(ids, self.idx.leg_actuators)] = NOMINAL_Q
+        self._xfrc[ids] = 0.0
+        # randomisation
+        if rz.enabled:
+            fr = self.rng.uniform(*rz.friction, n)
+            pm = self.rng.uniform(*rz.payload_kg, n)
+            com = self.rng.uniform(-rz.com_offset, rz.com_offset, (n, 3))
+            ms = self.rng.uniform(*rz.motor_strength, n)
+        else:
+            fr, pm, com, ms = np.ones(n), np.zeros(n), np.zeros((n, 3)), np.ones(n)
+        self.friction[ids], self.motor_strength[ids] = fr, ms
+        self.payload[ids] = np.concatenate([pm[:, None], com], axis=-1)
+        for g in self.idx.foot_geoms:
+            self._friction[ids, g, 0] = fr
+        b = self.idx.base_body
+        self._mass[ids, b] = self._mass0 + pm
+        self._ipos[ids, b] = self._ipos0 + com
+        a0 = self.idx.leg_actuators[0]
+        kp, kd = self.model.actuator_gainprm[a0, 0], -self.model.actuator_biasprm[a0, 2]
+        for a in self.idx.leg_actuators:
+            self._gain[ids, a, 0] = kp * ms
+            self._bias[ids, a, 1] = -kp * ms
+            self._bias[ids, a, 2] = -kd * ms
+        self.batch.forward(ids)
+        # controllers and generator
+        self.tg.reset(ids, self.rng.uniform(-np.pi, np.pi, n))
+        self.gen.reset(ids)
+        self.wrench_scale[ids] = self.rng.uniform(*self.cfg.wrench.episode_scale, n)
+        self._sample_commands(ids)
+        self.action[ids] = 0.0
+        self.prev_action[ids] = 0.0
+        self.prev_prev_action[ids] = 0.0
+        self._episode_len[ids] = 0
+        self._tracking_sum[ids] = 0.0
+        for v in self._episode_sums.values():
+            v[ids] = 0.0
+        self.prev_lin_vel_w[ids] = 0.0
+        self.prev_ang_vel_w[ids] = 0.0
+        self.lin_acc_w[ids] = 0.0
+        self.ang_acc_w[ids] = 0.0
+        s = state_from_arrays(
+            self.idx,
+            self._qpos[ids],
+            self._qvel[ids],
+            self._act_force[ids],
+            self._cfrc_ext[ids],
+            self._xfrc[ids],
+        )
+        self.prev_foot_pos[ids] = s.foot_pos_w

@@ -1,0 +1,143 @@
+"""The only place that knows how MuJoCo and Pinocchio coordinates of ALMA differ.
+
+Both models come from one ``RobotDescription`` and number the revolute joints identically
+(depth-first body order: LF, RF, LH, RH legs x HAA, HFE, KFE, then SH_ROT, SH_FLE, EL_FLE,
+FA_ROT). They differ only at the floating base:
+
+=================  =====================================  =====================================
+                   MuJoCo                                 Pinocchio
+=================  =====================================  =====================================
+base orientation   qpos[3:7] = (w, x, y, z)               q[3:7] = (x, y, z, w)
+base linear vel.   qvel[0:3], world frame                 v[0:3], base frame
+base angular vel.  qvel[3:6], base frame                  v[3:6], base frame
+=================  =====================================  =====================================
+
+So ``v_pin = T(q) v_mj`` with ``T = blockdiag(R_wb^T, I_3, I_n)`` and, because kinetic
+energy and power are frame-independent, ``M_mj = T^T M_pin T`` and ``tau_mj = T^T tau_pin``
+for any generalized force (gravity, bias, actuation).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from lab.robot.spatial import quat_to_matrix
+
+BASE_NQ = 7  # position (3) + unit quaternion (4)
+BASE_NV = 6  # linear (3) + angular (3) velocity
+
+
+def quat_wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
+    q = np.asarray(q)
+    return np.concatenate([q[..., 1:4], q[..., 0:1]], axis=-1)
+
+
+def quat_xyzw_to_wxyz(q: np.ndarray) -> np.ndarray:
+    q = np.asarray(q)
+    return np.concatenate([q[..., 3:4], q[..., 0:3]], axis=-1)
+
+
+def base_rotation(qpos_mj: np.ndarray) -> np.ndarray:
+    """R_world_base (3, 3) from a MuJoCo qpos."""
+    return quat_to_matrix(np.asarray(qpos_mj)[3:7])
+
+
+def qpos_mj_to_pin(qpos_mj: np.ndarray) -> np.ndarray:
+    q = np.array(qpos_mj, dtype=float, copy=True)
+    q[3:7] = quat_wxyz_to_xyzw(q[3:7])
+    return q
+
+
+def qpos_pin_to_mj(q_pin: np.ndarray) -> np.ndarray:
+    q = np.array(q_pin, dtype=float, copy=True)
+    q[3:7] = quat_xyzw_to_wxyz(q[3:7])
+    return q
+
+
+def velocity_map(qpos_mj: np.ndarray, nv: int) -> np.ndarray:
+    """T (nv, nv) such that ``v_pin = T @ qvel_mj``."""
+    T = np.eye(nv)
+    T[0:3, 0:3] = base_rotation(qpos_mj).T
+    return T
+
+
+def qvel_mj_to_pin(qpos_mj: np.ndarray, qvel_mj: np.ndarray) -> np.ndarray:
+    v = np.array(qvel_mj, dtype=float, copy=True)
+    v[0:3] = base_rotation(qpos_mj).T @ v[0:3]
+    return v
+
+
+def qvel_pin_to_mj(qpos_mj: np.ndarray, v_pin: np.ndarray) -> np.ndarray:
+    v = np.array(v_pin, dtype=float, copy=True)
+    v[0:3] = base_rotation(qpos_mj) @ v[0:3]
+    return v
+
+
+def qacc_mj_to_pin(qpos_mj: np.ndarray, qvel_mj: np.ndarray, qacc_mj: np.ndarray) -> np.ndarray:
+    """Pinocchio acceleration of a MuJoCo motion: ``a_pin = T a_mj + dT/dt v_mj``.
+
+    Only the base linear part differs: d/dt (R^T v_world) = R^T a_world - w_b x v_base,
+    with w_b the base angular velocity in the base frame (MuJoCo qvel[3:6]).
+    """
+    R = base_rotation(qpos_mj)
+    a = np.array(qacc_mj, dtype=float, copy=True)
+    v_lin_base = R.T @ np.asarray(qvel_mj)[0:3]
+    a[0:3] = R.T @ a[0:3] - np.cross(np.asarray(qvel_mj)[3:6], v_lin_base)
+    return a
+
+
+def mass_matrix_pin_to_mj(qpos_mj: np.ndarray, M_pin: np.ndarray) -> np.ndarray:
+    T = velocity_map(qpos_mj, M_pin.shape[0])
+    return T.T @ M_pin @ T
+
+
+def generalized_force_pin_to_mj(qpos_mj: np.ndarray, tau_pin: np.ndarray) -> np.ndarray:
+    T = velocity_map(qpos_mj, tau_pin.shape[0])
+    return T.T @ tau_pin
+
+
+@dataclass(frozen=True)
+class JointLayout:
+    """Index ranges of ALMA's generalized coordinates (identical in MuJoCo and Pinocchio
+    apart from the base block). ``leg_*`` / ``arm_*`` slices index qpos/q and qvel/v."""
+
+    n_leg: int
+    n_arm: int
+
+    @property
+    def nq(self) -> int:
+        return BASE_NQ + self.n_leg + self.n_arm
+
+    @property
+    def nv(self) -> int:
+        return BASE_NV + self.n_leg + self.n_arm
+
+    @property
+    def leg_q(self) -> slice:
+        return slice(BASE_NQ, BASE_NQ + self.n_leg)
+
+    @property
+    def leg_v(self) -> slice:
+        return slice(BASE_NV, BASE_NV + self.n_leg)
+
+    @property
+    def arm_q(self) -> slice:
+        return slice(BASE_NQ + self.n_leg, self.nq)
+
+    @property
+    def arm_v(self) -> slice:
+        return slice(BASE_NV + self.n_leg, self.nv)
+
+    @property
+    def leg_ctrl(self) -> slice:
+        return slice(0, self.n_leg)
+
+    @property
+    def arm_ctrl(self) -> slice:
+        return slice(self.n_leg, self.n_leg + self.n_arm)
+
+    @staticmethod
+    def of(desc) -> JointLayout:
+        return JointLayout(len(desc.leg_joint_names), len(desc.arm_joint_names))

@@ -1,0 +1,195 @@
+"""Training CLI: ``python -m lab.train teacher --run-name NAME [--no-wrench-obs] ...``.
+
+Runs rsl-rl-lib PPO on ``LocomotionEnv`` with a progress bar (stderr), TensorBoard logs
+and rsl-rl's verbose iteration report in ``runs/<run>/`` (git-ignored), and a resumable
+checkpoint ``policies/runs/<run>/latest.pt`` (committed) every ``--save-interval``
+iterations, next to ``config.json`` (the resolved env + runner config, observation layout,
+command line, commit) and ``progress.csv`` (one row per iteration). Rerunning the same
+command resumes from ``latest.pt``; the env's curriculum levels travel in the checkpoint.
+A resumed run continues the optimisation exactly, but not the env's random streams, which
+restart from ``seed + iteration``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import dataclasses
+import json
+import os
+import shlex
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import tyro
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+@dataclass
+class TeacherArgs:
+    """Train a PPO teacher (paper Sec. III-D, Fig. 7a)."""
+
+    run_name: str = "teacher_wrench_s0"
+    wrench_obs: bool = True  # feed the wrench observation o_w (False: paper Fig. 8 baseline)
+    seed: int = 0
+    num_envs: int = 256
+    iterations: int = 3000  # total PPO iterations of the run (resumes count towards it)
+    steps_per_env: int = 24
+    save_interval: int = 25
+    threads: int = 1  # MuJoCo batch threads (torch always uses 1)
+    terrain: Literal["grid", "plane"] = "grid"
+    resume: bool = True
+    max_minutes: float = 0.0  # stop cleanly after this wall time (0: no limit)
+    policies_dir: Path = REPO / "policies" / "runs"
+    log_dir: Path = REPO / "runs"
+
+
+def _git_commit() -> str:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True, check=True
+        )
+        return out.stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def train_teacher(args: TeacherArgs) -> Path:
+    import torch
+    from rsl_rl.runners import OnPolicyRunner
+    from tqdm import tqdm
+
+    from lab.envs.locomotion.config import make_env_config
+    from lab.envs.locomotion.env import LocomotionEnv
+    from lab.learning.teacher import teacher_train_cfg
+
+    if args.num_envs < 1 or args.iterations < 1 or args.save_interval < 1:
+        raise SystemExit("--num-envs, --iterations and --save-interval must be >= 1")
+    torch.set_num_threads(1)
+    ckpt_dir = args.policies_dir / args.run_name
+    ckpt_dir.mkdir(parents=True, exist_ok=True)
+    latest = ckpt_dir / "latest.pt"
+    log_dir = args.log_dir / args.run_name
+    log_dir.mkdir(parents=True, exist_ok=True)
+
+    start_it = 0
+    saved = None
+    if args.resume and latest.exists():
+        saved = torch.load(latest, weights_only=False, map_location="cpu")
+        start_it = int(saved["iter"]) + 1
+    if start_it >= args.iterations:
+        print(f"{args.run_name}: already at iteration {start_it} >= {args.iterations}")
+        return latest
+
+    env_cfg = make_env_config(num_envs=args.num_envs, seed=args.seed + start_it)
+    env_cfg.num_threads = args.threads
+    env_cfg.terrain.mode = args.terrain
+    torch.manual_seed(args.seed + start_it)
+    env = LocomotionEnv(env_cfg)
+    train_cfg = teacher_train_cfg(args.wrench_obs, args.steps_per_env, args.save_interval)
+    runner = OnPolicyRunner(env, train_cfg, log_dir=str(log_dir), device="cpu")
+    if saved is not None:
+        runner.alg.load(saved, None, strict=True)
+        runner.current_learning_iteration = start_it
+        levels = (saved.get("infos") or {}).get("env_levels")
+        if levels is not None and len(levels) == env.num_envs:
+            env.level[:] = levels
+
+    config = {
+        "kind": "teacher",
+        "args": {k: str(v) for k, v in dataclasses.asdict(args).items()},
+        "env": env_cfg.to_dict(),
+        "runner": train_cfg,
+        "observation_layout": env.observation_layout(),
+        "command": "python -m lab.train teacher " + shlex.join(sys.argv[2:]),
+        "commit": _git_commit(),
+    }
+    (ckpt_dir / "config.json").write_text(json.dumps(config, indent=1, default=str))
+
+    # One TensorBoard writer for the whole run; rsl-rl's per-call init/stop become no-ops.
+    logfile = open(log_dir / "train.log", "a")
+    with contextlib.redirect_stdout(logfile):
+        runner.logger.init_logging_writer()
+    runner.logger.init_logging_writer = lambda: None  # type: ignore[method-assign]
+    stop_writer = runner.logger.stop_logging_writer
+    runner.logger.stop_logging_writer = lambda: None  # type: ignore[method-assign]
+    runner.save = lambda path, infos=None: None  # type: ignore[method-assign]  # we save below
+
+    progress = ckpt_dir / "progress.csv"
+    new_file = not progress.exists() or start_it == 0
+    csv_file = open(progress, "w" if start_it == 0 else "a", newline="")
+    writer = csv.writer(csv_file)
+    if new_file:
+        writer.writerow(
+            [
+                "iteration",
+                "env_steps",
+                "wall_s",
+                "mean_reward",
+                "mean_episode_len_s",
+                "level",
+                "fps",
+            ]
+        )
+    t0 = time.time()
+    env_steps = start_it * args.num_envs * args.steps_per_env
+    bar = tqdm(total=args.iterations, initial=start_it, desc=args.run_name, file=sys.stderr)
+
+    def save(it: int) -> None:
+        d = runner.alg.save()
+        d["iter"] = it
+        d["infos"] = {"env_levels": env.level.copy(), "env_steps": env_steps}
+        tmp = latest.with_suffix(".tmp")
+        torch.save(d, tmp)
+        os.replace(tmp, latest)
+
+    it = start_it
+    try:
+        while it < args.iterations:
+            t_it = time.time()
+            with contextlib.redirect_stdout(logfile):
+                runner.learn(num_learning_iterations=1)
+            it = runner.current_learning_iteration + 1
+            runner.current_learning_iteration = it
+            env_steps += args.num_envs * args.steps_per_env
+            lb = runner.logger
+            rew = float(sum(lb.rewbuffer) / len(lb.rewbuffer)) if lb.rewbuffer else float("nan")
+            ep_len = float(sum(lb.lenbuffer) / len(lb.lenbuffer)) * env.dt if lb.lenbuffer else 0.0
+            fps = args.num_envs * args.steps_per_env / max(time.time() - t_it, 1e-9)
+            writer.writerow(
+                [it, env_steps, round(time.time() - t0, 2), round(rew, 4), round(ep_len, 3),
+                 round(float(env.level.mean()), 3), round(fps)]
+            )  # fmt: skip
+            bar.set_postfix(rew=f"{rew:.2f}", ep_s=f"{ep_len:.1f}", lvl=f"{env.level.mean():.2f}",
+                            fps=f"{fps:.0f}")  # fmt: skip
+            bar.update(1)
+            if it % args.save_interval == 0 or it >= args.iterations:
+                save(it - 1)
+                csv_file.flush()
+                logfile.flush()
+            if args.max_minutes > 0 and time.time() - t0 > 60.0 * args.max_minutes:
+                break
+    except KeyboardInterrupt:
+        print("\ninterrupted: saving", file=sys.stderr)
+    finally:
+        save(it - 1)
+        csv_file.close()
+        bar.close()
+        stop_writer()
+        logfile.close()
+    return latest
+
+
+def main() -> None:
+    cmd = tyro.extras.subcommand_cli_from_dict({"teacher": TeacherArgs})
+    if isinstance(cmd, TeacherArgs):
+        train_teacher(cmd)
+
+
+if __name__ == "__main__":
+    main()

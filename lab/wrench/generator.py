@@ -1,0 +1,649 @@
+"""Wrench sequence generator: paper Ma et al. 2022, Sec. III-C, eq. 4-6.
+
+The generator stands in for the arm during locomotion training. Per environment it
+produces two wrenches on the base (``[Fx, Fy, Fz, Tx, Ty, Tz]``, N and Nm):
+
+Observed wrench (eq. 4-5), world frame
+--------------------------------------
+Per env and per dimension a quadratic ``q(s)`` over the 2 s window after the current time
+is held in Lagrange form through three knots ``k = (k0, k1, k2)`` at relative times
+``s = 0, 1, 2`` s::
+
+    q(s) = l0(s) k0 + l1(s) k1 + l2(s) k2,
+    l0 = (s - 1)(s - 2) / 2,   l1 = -s (s - 2),   l2 = s (s - 1) / 2.
+
+* Reset (eq. 4): ``k0, k1, k2 ~ U(w_min, w_max)`` and ``beta ~ U(beta_lo, beta_hi)``.
+* Step (``dt`` = 0.02 s): the window slides by ``dt``. The new knots at ``s = 0`` and
+  ``s = 1`` are the old quadratic at ``s = dt`` and ``s = 1 + dt``; the new knot at
+  ``s = 2`` is ``clip(k2 + u, w_min, w_max)`` with ``u ~ U(-beta h, +beta h)`` and
+  ``h = (w_max - w_min) / 2``.
+* Applied now: ``q(0) = k0``. Observed by the policy (eq. 6): ``q`` at the horizons
+  ``(0, 0.2, 0.4, 0.6, 0.8)`` s, rotated into the base frame at the current time.
+
+Our reading of eq. 5. The paper writes ``w_{t+2+dt} ~ U(w_{t+2} - beta w_min,
+w_{t+2} + beta w_max)``. Taken literally this is not a sensible increment: with
+``w_min < 0`` (every force/torque range here straddles 0) the lower end
+``w - beta w_min`` lies ABOVE ``w``. With beta = 0.15, ``Fx in [-60, 60]`` gives the
+single point ``[w + 9, w + 9]`` and ``Fz in [-150, 30]`` the reversed interval
+``[w + 22.5, w + 4.5]`` (numpy's ``uniform`` samples it silently): every increment is
+positive and the knot runs into ``w_max``. A reading with ``|w_min|`` as the lower scale,
+``U(w - beta |w_min|, w + beta w_max)``, still has the mean increment
+``beta (w_max + w_min) / 2``, non-zero for any asymmetric range, and random-walks the last
+knot into a bound, where the clip holds it: an independent
+re-implementation saw Fz stuck at -60 N in 95 % of envs after 19 s (DESIGN.md, "Wrench
+generator ambiguity"). We keep what the paper evidently intends, an increment whose size
+scales with beta and with the range, but make it zero-mean and symmetric:
+``u ~ U(-beta h, +beta h)``. The clipped last knot then performs a symmetric bounded
+random walk whose long-run distribution spans ``[w_min, w_max]`` (tested).
+
+State-space view (used by the tests' analytic bounds). Per dimension the knots evolve as
+``k_{n+1} = A k_n + e2 delta_n`` with ``A = [l(dt); l(1 + dt); e2]`` and ``delta_n`` the
+clipped increment, ``|delta_n| <= beta h``. With no increments (beta = 0) the
+quadratic does not just slide: the held ``k2`` differs from ``q(2 + dt)`` by
+``~ q'(2) dt`` every step, so the re-fit pulls the curve towards ``k2``. ``A`` has the
+eigenvalue 1 (constants are preserved) and a stable complex pair with
+``|lambda| ~ 1 - 0.75 dt`` (continuous time: ``-0.75 +- 0.66i`` 1/s), so ``q(0)`` is a
+smoothed, slightly oscillatory image of the ``k2`` random walk and the reset transient
+decays with ~1.3 s. Because of that re-fit a prediction ``q(h)`` for ``h > 0`` can never
+equal the wrench actually applied ``h`` later, even for beta = 0 (and for beta > 0 the new
+``k2`` samples add to the error); only ``h = 0`` is exact. The applied ``q(0)`` is NOT
+clipped (the paper clips only the sampled knot): a quadratic through knots in range can
+leave it between them (by up to 1/8 of the range on [0, 2]) and the smoother's step
+response overshoots by ~3 %, so ``q(0)`` leaves ``[w_min, w_max]`` by up to ~16 % of the
+range in the seconds after a reset and ~10 % later (measured, 1024 envs x 60 s; the tests
+prove a bound of 27 %).
+
+Unobserved disturbance, base frame
+----------------------------------
+At reset ``v_force`` (N, 3) and ``v_torque`` (N, 3) are drawn uniformly in volume in balls
+of radius ``force_coeff_radius`` (kg) and ``torque_coeff_radius`` (kg m^2). Each call to
+:meth:`WrenchSequenceGenerator.unobserved_base` returns, in the base frame,
+``f = -v_force * a_base + n_f`` and ``t = -v_torque * alpha_base + n_t`` (elementwise
+products; ``n ~ N(0, std^2)`` fresh on every call). The minus sign makes a positive
+coefficient the inertial reaction ``-m a`` of a payload carried by the base (inverse
+dynamics with base acceleration ignored misses exactly this term, paper Sec. III-C); the
+coefficients are drawn from a ball centred at 0, so the sign is random anyway.
+
+Randomness: the generator spawns two child streams from the ``np.random.Generator`` it is
+given, one for the observed part (knots, beta, increments) and one for the unobserved part
+(coefficients, noise), so the observed sequence does not depend on how often the
+unobserved disturbance is queried. ``observed_enabled`` / ``unobserved_enabled`` gate the
+outputs only (disabled parts return zeros), sampling is unchanged.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from lab.wrench.frames import wrench_base_to_world, wrench_world_to_base
+from lab.wrench.ranges import (
+    DEFAULT_BETA_RANGE,
+    DEFAULT_FORCE_COEFF_RADIUS,
+    DEFAULT_FORCE_NOISE_STD,
+    DEFAULT_TORQUE_COEFF_RADIUS,
+    DEFAULT_TORQUE_NOISE_STD,
+    DEFAULT_W_MAX,
+    DEFAULT_W_MIN,
+)
+
+__all__ = [
+    "KNOT_TIMES",
+    "WINDOW_S",
+    "WRENCH_DIM_NAMES",
+    "WrenchGeneratorConfig",
+    "WrenchSequenceGenerator",
+    "lagrange_basis",
+    "sample_in_ball",
+]
+
+#: Relative times (s) of the three knots of the quadratic (eq. 4).
+KNOT_TIMES: tuple[float, float, float] = (0.0, 1.0, 2.0)
+#: Length (s) of the window the quadratic describes; horizons must lie in [0, WINDOW_S].
+WINDOW_S: float = 2.0
+#: Names of the six wrench dimensions, in order.
+WRENCH_DIM_NAMES: tuple[str, ...] = ("Fx", "Fy", "Fz", "Tx", "Ty", "Tz")
+
+_STATE_VERSION = 1
+
+
+def lagrange_basis(s: ArrayLike) -> NDArray[np.float64]:
+    """Lagrange basis of the knots at ``s = 0, 1, 2``: ``q(s) = l(s) @ k``.
+
+    ``l0 = (s-1)(s-2)/2``, ``l1 = -s(s-2)``, ``l2 = s(s-1)/2``; ``l_i(j) = [i == j]`` and
+    ``l0 + l1 + l2 = 1`` for every ``s``.
+
+    Args:
+        s: relative times (s), any shape (*S).
+
+    Returns:
+        basis: (*S, 3).
+    """
+    s_arr = np.asarray(s, dtype=np.float64)
+    return np.stack(
+        [0.5 * (s_arr - 1.0) * (s_arr - 2.0), -s_arr * (s_arr - 2.0), 0.5 * s_arr * (s_arr - 1.0)],
+        axis=-1,
+    )
+
+
+def sample_in_ball(rng: np.random.Generator, radius: float, num: int) -> NDArray[np.float64]:
+    """``num`` points uniform in VOLUME in the 3-D ball of ``radius`` about 0: (num, 3).
+
+    Direction: a normalised standard normal; radius ``r U^(1/3)`` so that
+    ``P(|v| < rho) = (rho / r)^3`` (uniform on the surface would be ``U^0``, uniform in
+    radius ``U^1``; both are wrong for "uniformly in spheres").
+    """
+    direction = rng.standard_normal((num, 3))
+    norm = np.linalg.norm(direction, axis=1, keepdims=True)
+    # A zero normal vector has probability 0; guard the division anyway.
+    direction = np.where(norm > 0.0, direction / np.where(norm > 0.0, norm, 1.0), [1.0, 0, 0])
+    r = radius * np.cbrt(rng.random(num))
+    return direction * r[:, None]
+
+
+def _vec6(value: Any, name: str) -> tuple[float, ...]:
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(
+            f"{name} must be 6 numbers [Fx, Fy, Fz, Tx, Ty, Tz]; got {value!r}"
+        ) from exc
+    if arr.shape != (6,):
+        raise ValueError(
+            f"{name} must be a 6-vector [Fx, Fy, Fz, Tx, Ty, Tz] (N, Nm, world frame); "
+            f"got shape {arr.shape}"
+        )
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite; got {arr.tolist()}")
+    return tuple(float(x) for x in arr)
+
+
+def _nonneg(value: Any, name: str, unit: str) -> float:
+    try:
+        x = float(value)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a finite number >= 0 ({unit}); got {value!r}") from exc
+    if not math.isfinite(x) or x < 0.0:
+        raise ValueError(f"{name} must be a finite number >= 0 ({unit}); got {value!r}")
+    return x
+
+
+@dataclasses.dataclass(frozen=True)
+class WrenchGeneratorConfig:
+    """Configuration of :class:`WrenchSequenceGenerator` (paper Sec. III-C).
+
+    Vectors are normalised to tuples of floats and validated on construction; use
+    ``dataclasses.replace(cfg, field=...)`` for variants (it validates again).
+
+    Attributes:
+        w_min: (6,) lower bounds ``[Fx, Fy, Fz, Tx, Ty, Tz]``, world frame, N / Nm (eq. 4).
+        w_max: (6,) upper bounds, same layout; ``w_min < w_max`` in every dimension.
+        beta_range: ``(beta_lo, beta_hi)`` with ``0 <= beta_lo <= beta_hi <= 1``; per
+            episode ``beta ~ U(beta_lo, beta_hi)``; the last knot moves by at most
+            ``beta (w_max - w_min) / 2`` per step (eq. 5, zero-mean reading).
+        dt: step of the sliding window (s), in (0, 1); the paper's 0.02 s (50 Hz policy).
+        horizons: relative times (s) of the predictions fed to the policy (eq. 6), each in
+            [0, 2] (the window of the quadratic), at least one.
+        force_coeff_radius: radius (kg) of the ball of ``v_force``.
+        torque_coeff_radius: radius (kg m^2) of the ball of ``v_torque``.
+        force_noise_std: std (N) of the Gaussian noise on the unobserved force.
+        torque_noise_std: std (Nm) of the Gaussian noise on the unobserved torque.
+        observed_enabled: if False the observed wrench and its predictions are zero.
+        unobserved_enabled: if False the unobserved disturbance is zero.
+    """
+
+    w_min: tuple[float, ...] = DEFAULT_W_MIN
+    w_max: tuple[float, ...] = DEFAULT_W_MAX
+    beta_range: tuple[float, float] = DEFAULT_BETA_RANGE
+    dt: float = 0.02
+    horizons: tuple[float, ...] = (0.0, 0.2, 0.4, 0.6, 0.8)
+    force_coeff_radius: float = DEFAULT_FORCE_COEFF_RADIUS
+    torque_coeff_radius: float = DEFAULT_TORQUE_COEFF_RADIUS
+    force_noise_std: float = DEFAULT_FORCE_NOISE_STD
+    torque_noise_std: float = DEFAULT_TORQUE_NOISE_STD
+    observed_enabled: bool = True
+    unobserved_enabled: bool = True
+
+    def __post_init__(self) -> None:
+        def put(name: str, value: Any) -> None:
+            object.__setattr__(self, name, value)
+
+        w_min = _vec6(self.w_min, "w_min")
+        w_max = _vec6(self.w_max, "w_max")
+        bad = [
+            f"{WRENCH_DIM_NAMES[i]} (w_min={w_min[i]:g}, w_max={w_max[i]:g})"
+            for i in range(6)
+            if not w_min[i] < w_max[i]
+        ]
+        if bad:
+            raise ValueError(
+                "w_min must be strictly below w_max in every dimension; violated in "
+                + ", ".join(bad)
+            )
+        put("w_min", w_min)
+        put("w_max", w_max)
+
+        try:
+            beta = tuple(float(b) for b in self.beta_range)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(
+                f"beta_range must be a pair (beta_lo, beta_hi); got {self.beta_range!r}"
+            ) from exc
+        if len(beta) != 2 or not (0.0 <= beta[0] <= beta[1] <= 1.0):
+            raise ValueError(
+                "beta_range must be a pair (beta_lo, beta_hi) with "
+                f"0 <= beta_lo <= beta_hi <= 1; got {self.beta_range!r}"
+            )
+        put("beta_range", beta)
+
+        try:
+            dt = float(self.dt)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"dt must be a number in (0, 1) s; got {self.dt!r}") from exc
+        if not (0.0 < dt < 1.0):
+            raise ValueError(
+                f"dt must be in (0, 1) s (the window slides by dt, knots sit 1 s apart); "
+                f"got {self.dt!r}"
+            )
+        put("dt", dt)
+
+        try:
+            horizons = tuple(float(h) for h in np.asarray(self.horizons, dtype=np.float64).ravel())
+        except (TypeError, ValueError) as exc:
+            raise ValueError(
+                f"horizons must be a sequence of times in [0, {WINDOW_S:g}] s; "
+                f"got {self.horizons!r}"
+            ) from exc
+        if not horizons or not all(0.0 <= h <= WINDOW_S for h in horizons):
+            raise ValueError(
+                f"horizons must be a non-empty sequence of times in [0, {WINDOW_S:g}] s "
+                f"(the quadratic's window); got {self.horizons!r}"
+            )
+        put("horizons", horizons)
+
+        put("force_coeff_radius", _nonneg(self.force_coeff_radius, "force_coeff_radius", "kg"))
+        put(
+            "torque_coeff_radius",
+            _nonneg(self.torque_coeff_radius, "torque_coeff_radius", "kg m^2"),
+        )
+        put("force_noise_std", _nonneg(self.force_noise_std, "force_noise_std", "N"))
+        put("torque_noise_std", _nonneg(self.torque_noise_std, "torque_noise_std", "Nm"))
+
+        for name in ("observed_enabled", "unobserved_enabled"):
+            value = getattr(self, name)
+            if not isinstance(value, bool | np.bool_):
+                raise ValueError(f"{name} must be True or False; got {value!r}")
+            put(name, bool(value))
+
+    @property
+    def half_range(self) -> NDArray[np.float64]:
+        """(6,) ``h = (w_max - w_min) / 2``, the scale of the eq. 5 increment."""
+        return 0.5 * (np.asarray(self.w_max) - np.asarray(self.w_min))
+
+
+class WrenchSequenceGenerator:
+    """Vectorised wrench sequence generator for ``num_envs`` environments (eq. 4-6).
+
+    Typical loop (policy at ``cfg.dt``)::
+
+        gen = WrenchSequenceGenerator(cfg, num_envs, np.random.default_rng(seed))
+        wrench_world = gen.observed_world                       # (N, 6), apply now
+        obs_seq_base = gen.predictions_base(R_world_base)       # (N, H, 6), to the policy
+        dist_base = gen.unobserved_base(lin_acc_base, ang_acc_base)  # (N, 6)
+        gen.step()                                              # advance by dt
+        gen.reset(done_env_ids)                                 # new episode for some envs
+
+    Args:
+        cfg: validated configuration.
+        num_envs: N >= 1.
+        rng: explicit seeded generator; two child streams are spawned from it (see module
+            docstring). All envs are reset on construction.
+    """
+
+    def __init__(self, cfg: WrenchGeneratorConfig, num_envs: int, rng: np.random.Generator) -> None:
+        if not isinstance(cfg, WrenchGeneratorConfig):
+            raise ValueError(f"cfg must be a WrenchGeneratorConfig; got {type(cfg).__name__}")
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer):
+            raise ValueError(f"num_envs must be an integer >= 1; got {num_envs!r}")
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be an integer >= 1; got {num_envs!r}")
+        if not isinstance(rng, np.random.Generator):
+            raise ValueError(
+                "rng must be a seeded np.random.Generator (e.g. np.random.default_rng(seed)); "
+                f"got {type(rng).__name__}"
+            )
+        self._cfg = cfg
+        self._num_envs = int(num_envs)
+        self._rng_observed, self._rng_unobserved = rng.spawn(2)
+
+        self._w_min = np.asarray(cfg.w_min, dtype=np.float64)  # (6,)
+        self._w_max = np.asarray(cfg.w_max, dtype=np.float64)  # (6,)
+        self._half_range = cfg.half_range  # (6,)
+        self._horizons = np.asarray(cfg.horizons, dtype=np.float64)  # (H,)
+        # Rows: the old quadratic at s = dt and s = 1 + dt -> the new knots k0, k1.
+        self._basis_step = lagrange_basis([cfg.dt, 1.0 + cfg.dt])  # (2, 3)
+        self._basis_horizons = lagrange_basis(self._horizons)  # (H, 3)
+
+        n = self._num_envs
+        # Knot-major layout (3, N, 6) so that sliding and evaluating the quadratic are one
+        # (K, 3) @ (3, N * 6) matrix product each (7x faster than a batched (N, 3, 6) one).
+        self._knots_world = np.zeros((3, n, 6))  # (knot, N, dim)
+        self._beta = np.zeros(n)  # (N,)
+        self._force_coeff = np.zeros((n, 3))  # (N, 3) kg
+        self._torque_coeff = np.zeros((n, 3))  # (N, 3) kg m^2
+        self._steps_since_reset = np.zeros(n, dtype=np.int64)  # (N,)
+        self.reset()
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def cfg(self) -> WrenchGeneratorConfig:
+        return self._cfg
+
+    @property
+    def num_envs(self) -> int:
+        return self._num_envs
+
+    @property
+    def horizons(self) -> NDArray[np.float64]:
+        """(H,) prediction horizons (s) of :meth:`predictions_world` by default."""
+        return self._horizons.copy()
+
+    @property
+    def beta(self) -> NDArray[np.float64]:
+        """(N,) per-episode beta of eq. 5 (privileged observation)."""
+        return self._beta.copy()
+
+    @property
+    def force_coeff(self) -> NDArray[np.float64]:
+        """(N, 3) ``v_force`` (kg), base frame (privileged observation)."""
+        return self._force_coeff.copy()
+
+    @property
+    def torque_coeff(self) -> NDArray[np.float64]:
+        """(N, 3) ``v_torque`` (kg m^2), base frame (privileged observation)."""
+        return self._torque_coeff.copy()
+
+    @property
+    def knots_world(self) -> NDArray[np.float64]:
+        """(N, 3, 6) knots of the quadratic at s = 0, 1, 2 s, world frame."""
+        return np.ascontiguousarray(self._knots_world.transpose(1, 0, 2))
+
+    @property
+    def steps_since_reset(self) -> NDArray[np.int64]:
+        """(N,) number of :meth:`step` calls since each env's last reset."""
+        return self._steps_since_reset.copy()
+
+    @property
+    def observed_world(self) -> NDArray[np.float64]:
+        """(N, 6) observed wrench applied now, ``q(0) = k0``, world frame, N / Nm."""
+        if not self._cfg.observed_enabled:
+            return np.zeros((self._num_envs, 6))
+        return self._knots_world[0].copy()
+
+    # ------------------------------------------------------------------ dynamics
+    def _env_ids(self, env_ids: ArrayLike | None) -> NDArray[np.intp] | None:
+        if env_ids is None:
+            return None
+        ids = np.asarray(env_ids)
+        if ids.dtype == np.bool_:
+            if ids.shape != (self._num_envs,):
+                raise ValueError(
+                    f"a boolean env_ids mask must have shape ({self._num_envs},); got {ids.shape}"
+                )
+            return np.flatnonzero(ids)
+        if ids.ndim != 1 or not (ids.size == 0 or np.issubdtype(ids.dtype, np.integer)):
+            raise ValueError(
+                "env_ids must be None, a 1-D integer array of env indices or a boolean mask "
+                f"of shape ({self._num_envs},); got dtype {ids.dtype}, shape {ids.shape}"
+            )
+        ids = ids.astype(np.intp)
+        if ids.size and (ids.min() < 0 or ids.max() >= self._num_envs):
+            raise ValueError(
+                f"env_ids must lie in [0, {self._num_envs - 1}]; got min {ids.min()}, "
+                f"max {ids.max()}"
+            )
+        if np.unique(ids).size != ids.size:
+            raise ValueError("env_ids must not contain duplicates")
+        return ids
+
+    def reset(self, env_ids: ArrayLike | None = None) -> None:
+        """Start a new episode for ``env_ids`` (all envs if None), eq. 4.
+
+        Re-samples the knots ``~ U(w_min, w_max)``, beta ``~ U(beta_range)`` and the
+        unobserved coefficient vectors; other envs are untouched.
+
+        Args:
+            env_ids: (K,) integer indices or an (N,) boolean mask; None for all envs.
+        """
+        ids = self._env_ids(env_ids)
+        sel: slice | NDArray[np.intp] = slice(None) if ids is None else ids
+        k = self._num_envs if ids is None else int(ids.size)
+        if k == 0:
+            return
+        cfg = self._cfg
+        self._knots_world[:, sel] = self._rng_observed.uniform(self._w_min, self._w_max, (3, k, 6))
+        self._beta[sel] = self._rng_observed.uniform(cfg.beta_range[0], cfg.beta_range[1], k)
+        self._force_coeff[sel] = sample_in_ball(self._rng_unobserved, cfg.force_coeff_radius, k)
+        self._torque_coeff[sel] = sample_in_ball(self._rng_unobserved, cfg.torque_coeff_radius, k)
+        self._steps_since_reset[sel] = 0
+
+    def step(self) -> None:
+        """Slide every env's window by ``dt`` (eq. 5, zero-mean reading).
+
+        ``k0, k1 <- q(dt), q(1 + dt)``; ``k2 <- clip(k2 + U(-beta h, beta h), w_min, w_max)``.
+        """
+        knots = self._knots_world  # (3, N, 6)
+        n = self._num_envs
+        k01 = self._basis_step @ knots.reshape(3, n * 6)  # (2, 3) @ (3, N * 6)
+        u = self._rng_observed.uniform(-1.0, 1.0, (n, 6))
+        k2 = knots[2] + (self._beta[:, None] * self._half_range) * u
+        np.clip(k2, self._w_min, self._w_max, out=k2)
+        knots[0:2] = k01.reshape(2, n, 6)
+        knots[2] = k2
+        self._steps_since_reset += 1
+
+    # ------------------------------------------------------------------ observations
+    def _basis_for(self, horizons: ArrayLike | None) -> NDArray[np.float64]:
+        if horizons is None:
+            return self._basis_horizons
+        h = np.asarray(horizons, dtype=np.float64)
+        if h.ndim != 1 or h.size == 0 or not np.all((h >= 0.0) & (h <= WINDOW_S)):
+            raise ValueError(
+                f"horizons must be a non-empty 1-D array of times in [0, {WINDOW_S:g}] s; "
+                f"got {np.asarray(horizons).tolist()!r}"
+            )
+        return lagrange_basis(h)
+
+    def predictions_world(self, horizons: ArrayLike | None = None) -> NDArray[np.float64]:
+        """Predicted observed wrench ``q(h)`` at the horizons, world frame (eq. 6).
+
+        Args:
+            horizons: (H,) relative times (s) in [0, 2]; None for ``cfg.horizons``.
+
+        Returns:
+            wrench_world_seq: (N, H, 6). Horizon 0 equals :attr:`observed_world`.
+        """
+        basis = self._basis_for(horizons)  # (H, 3)
+        if not self._cfg.observed_enabled:
+            return np.zeros((self._num_envs, basis.shape[0], 6))
+        n = self._num_envs
+        seq = basis @ self._knots_world.reshape(3, n * 6)  # (H, 3) @ (3, N * 6)
+        return np.ascontiguousarray(seq.reshape(-1, n, 6).transpose(1, 0, 2))  # (N, H, 6)
+
+    def predictions_base(
+        self, R_world_base: ArrayLike, horizons: ArrayLike | None = None
+    ) -> NDArray[np.float64]:
+        """Predicted observed wrench in the base frame at the CURRENT time (eq. 6).
+
+        Every horizon is rotated with today's orientation (the paper: "expressed in the
+        body frame at time 0"): ``f_base = R^T f_world``, ``t_base = R^T t_world``.
+
+        Args:
+            R_world_base: (N, 3, 3) base orientation, columns are base axes in world.
+            horizons: (H,) relative times (s) in [0, 2]; None for ``cfg.horizons``.
+
+        Returns:
+            wrench_base_seq: (N, H, 6).
+        """
+        R = self._check(R_world_base, (self._num_envs, 3, 3), "R_world_base")
+        return wrench_world_to_base(R, self.predictions_world(horizons))
+
+    def unobserved_base(
+        self, lin_acc_base: ArrayLike, ang_acc_base: ArrayLike
+    ) -> NDArray[np.float64]:
+        """Unobserved disturbance in the base frame (Sec. III-C, "Unobserved disturbances").
+
+        ``f = -v_force * a_base + N(0, force_noise_std^2)``,
+        ``t = -v_torque * alpha_base + N(0, torque_noise_std^2)`` (elementwise). Draws
+        fresh noise on every call (call once per simulation step).
+
+        Args:
+            lin_acc_base: (N, 3) base linear acceleration in the base frame (m/s^2).
+            ang_acc_base: (N, 3) base angular acceleration in the base frame (rad/s^2).
+
+        Returns:
+            wrench_base: (N, 6), N / Nm, acting at the same point as the observed wrench.
+        """
+        a = self._check(lin_acc_base, (self._num_envs, 3), "lin_acc_base")
+        alpha = self._check(ang_acc_base, (self._num_envs, 3), "ang_acc_base")
+        out = np.zeros((self._num_envs, 6))
+        if not self._cfg.unobserved_enabled:
+            return out
+        noise = self._rng_unobserved.standard_normal((self._num_envs, 6))
+        out[:, 0:3] = -self._force_coeff * a + self._cfg.force_noise_std * noise[:, 0:3]
+        out[:, 3:6] = -self._torque_coeff * alpha + self._cfg.torque_noise_std * noise[:, 3:6]
+        return out
+
+    def unobserved_world(
+        self, R_world_base: ArrayLike, lin_acc_world: ArrayLike, ang_acc_world: ArrayLike
+    ) -> NDArray[np.float64]:
+        """:meth:`unobserved_base` with world-frame accelerations in and wrench out.
+
+        ``a_base = R^T a_world``, ``alpha_base = R^T alpha_world``; the base-frame wrench is
+        rotated back with ``R``.
+
+        Args:
+            R_world_base: (N, 3, 3) base orientation.
+            lin_acc_world: (N, 3) base linear acceleration, world frame (m/s^2).
+            ang_acc_world: (N, 3) base angular acceleration, world frame (rad/s^2).
+
+        Returns:
+            wrench_world: (N, 6).
+        """
+        R = self._check(R_world_base, (self._num_envs, 3, 3), "R_world_base")
+        a = self._check(lin_acc_world, (self._num_envs, 3), "lin_acc_world")
+        alpha = self._check(ang_acc_world, (self._num_envs, 3), "ang_acc_world")
+        a_base = np.einsum("nji,nj->ni", R, a)
+        alpha_base = np.einsum("nji,nj->ni", R, alpha)
+        return wrench_base_to_world(R, self.unobserved_base(a_base, alpha_base))
+
+    @staticmethod
+    def _check(value: ArrayLike, shape: tuple[int, ...], name: str) -> NDArray[np.float64]:
+        arr = np.asarray(value, dtype=np.float64)
+        if arr.shape != shape:
+            raise ValueError(f"{name} must have shape {shape}; got {arr.shape}")
+        return arr
+
+    # ------------------------------------------------------------------ checkpointing
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to resume bit-identically (copies; safe to pickle/np.savez).
+
+        Keys: ``version``, ``num_envs``, ``cfg`` (dict of the config fields),
+        ``knots_world`` (N, 3, 6), ``beta`` (N,), ``force_coeff`` (N, 3),
+        ``torque_coeff`` (N, 3), ``steps_since_reset`` (N,), ``rng_observed`` and
+        ``rng_unobserved`` (bit-generator states).
+        """
+        return {
+            "version": _STATE_VERSION,
+            "num_envs": self._num_envs,
+            "cfg": dataclasses.asdict(self._cfg),
+            "knots_world": self.knots_world,
+            "beta": self._beta.copy(),
+            "force_coeff": self._force_coeff.copy(),
+            "torque_coeff": self._torque_coeff.copy(),
+            "steps_since_reset": self._steps_since_reset.copy(),
+            "rng_observed": copy.deepcopy(self._rng_observed.bit_generator.state),
+            "rng_unobserved": copy.deepcopy(self._rng_unobserved.bit_generator.state),
+        }
+
+    def load_state_dict(self, state: dict[str, Any], strict: bool = True) -> None:
+        """Restore a :meth:`state_dict`; the next outputs match the saved run exactly.
+
+        Args:
+            state: a dict from :meth:`state_dict` of a generator with the same num_envs.
+            strict: if True (default) the saved config must equal this generator's config;
+                False allows e.g. a changed beta range or noise (curriculum), which is then
+                no longer an exact resume.
+        """
+        missing = [
+            key
+            for key in (
+                "version",
+                "num_envs",
+                "cfg",
+                "knots_world",
+                "beta",
+                "force_coeff",
+                "torque_coeff",
+                "steps_since_reset",
+                "rng_observed",
+                "rng_unobserved",
+            )
+            if key not in state
+        ]
+        if missing:
+            raise ValueError(f"state dict lacks keys {missing}; pass a dict from state_dict()")
+        if state["version"] != _STATE_VERSION:
+            raise ValueError(
+                f"state dict version {state['version']!r} is not supported "
+                f"(this code reads version {_STATE_VERSION})"
+            )
+        if int(state["num_envs"]) != self._num_envs:
+            raise ValueError(
+                f"state dict is for {state['num_envs']} envs, this generator has {self._num_envs}"
+            )
+        if strict:
+            try:  # normalise (e.g. lists from a JSON round trip) before comparing
+                saved_cfg = dataclasses.asdict(WrenchGeneratorConfig(**state["cfg"]))
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"state dict holds an unusable config: {exc}") from exc
+            mine = dataclasses.asdict(self._cfg)
+            diff = sorted(k for k in mine if saved_cfg[k] != mine[k])
+            if diff:
+                raise ValueError(
+                    f"state dict was saved with a different config (fields {diff}); build the "
+                    "generator with the saved config or pass strict=False"
+                )
+        n = self._num_envs
+        arrays = {
+            "knots_world": (n, 3, 6),
+            "beta": (n,),
+            "force_coeff": (n, 3),
+            "torque_coeff": (n, 3),
+            "steps_since_reset": (n,),
+        }
+        loaded: dict[str, NDArray[Any]] = {}
+        for key, shape in arrays.items():
+            arr = np.asarray(state[key])
+            if arr.shape != shape:
+                raise ValueError(f"state dict {key!r} must have shape {shape}; got {arr.shape}")
+            loaded[key] = arr
+        rng_obs = self._rng_observed.bit_generator
+        rng_unobs = self._rng_unobserved.bit_generator
+        saved_obs, saved_unobs = rng_obs.state, rng_unobs.state
+        try:
+            rng_obs.state = copy.deepcopy(state["rng_observed"])
+            rng_unobs.state = copy.deepcopy(state["rng_unobserved"])
+        except (TypeError, ValueError, KeyError) as exc:
+            rng_obs.state, rng_unobs.state = saved_obs, saved_unobs
+            raise ValueError(f"state dict holds an unusable random-generator state: {exc}") from exc
+        self._knots_world[...] = loaded["knots_world"].transpose(1, 0, 2)
+        self._beta[...] = loaded["beta"]
+        self._force_coeff[...] = loaded["force_coeff"]
+        self._torque_coeff[...] = loaded["torque_coeff"]
+        self._steps_since_reset[...] = loaded["steps_since_reset"]

@@ -1,0 +1,163 @@
+"""Locomotion env (rsl-rl VecEnv), trajectory generator and leg IK."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+import torch
+
+from lab.envs.locomotion.config import make_env_config
+from lab.envs.locomotion.env import LocomotionEnv
+from lab.envs.locomotion.gait import LegGeometry, leg_fk, leg_ik, swing_height
+from lab.robot import build_alma
+from lab.robot import constants as C
+from lab.robot.mujoco_model import build_mujoco
+
+EXPECTED_DIMS = {
+    "proprio": 64,
+    "height_scan": 76,
+    "wrench": 39,
+    "privileged": 46,
+    "height_scan_noisy": 76,
+    "wrench_noisy": 39,
+    "decoder_targets": 8,
+}
+
+
+def _env(n: int = 3, mode: str = "grid", **kw) -> LocomotionEnv:
+    cfg = make_env_config(num_envs=n, seed=kw.pop("seed", 0), **kw)
+    cfg.terrain.mode = mode
+    cfg.terrain.kinds = ("flat", "rough")
+    cfg.terrain.num_rows = 2
+    cfg.terrain.tile_size = 4.0
+    return LocomotionEnv(cfg)
+
+
+@pytest.mark.parametrize("arm", ["none", "heavy"])
+def test_leg_ik_inverts_mujoco_kinematics(arm):
+    model = build_mujoco(build_alma(arm))
+    geo = LegGeometry.from_model(model)
+    rng = np.random.default_rng(0)
+    nominal = np.concatenate([C.NOMINAL_LEG_Q[leg] for leg in C.LEGS])
+    q = nominal + rng.uniform(-0.4, 0.4, (50, 12))
+    feet = leg_fk(geo, q)
+    data = mujoco.MjData(model)
+    for k in range(10):
+        data.qpos[:] = 0.0
+        data.qpos[3] = 1.0
+        data.qpos[7:19] = q[k]
+        mujoco.mj_kinematics(model, data)
+        mj = np.array([data.geom_xpos[model.geom(f"{leg}_foot").id] for leg in C.LEGS])
+        np.testing.assert_allclose(feet[k], mj, atol=1e-9)
+    np.testing.assert_allclose(leg_ik(geo, feet), q, atol=1e-9)
+    # unreachable targets are projected, never NaN
+    far = feet.copy()
+    far[:, :, 2] -= 1.0
+    assert np.all(np.isfinite(leg_ik(geo, far)))
+
+
+def test_swing_profile_is_continuous_and_bounded():
+    phase = np.linspace(-np.pi, np.pi, 20001)
+    z = swing_height(phase, 0.12)
+    assert z.min() == 0.0 and z.max() == pytest.approx(0.12, abs=1e-6)
+    assert np.max(np.abs(np.diff(z))) < 1e-4  # no jumps
+    assert np.all(z[phase <= 0.0] == 0.0)
+    assert swing_height(np.array([np.pi / 2]), 0.12)[0] == pytest.approx(0.12)
+
+
+def test_env_builds_resets_steps_with_declared_shapes():
+    env = _env(4)
+    obs = env.get_observations()
+    assert {k: v.shape[-1] for k, v in obs.items()} == EXPECTED_DIMS
+    for _ in range(30):
+        obs, rew, dones, extras = env.step(torch.randn(4, 16) * 0.5)
+        assert rew.shape == (4,) and dones.shape == (4,)
+        assert torch.isfinite(rew).all()
+        assert extras["time_outs"].shape == (4,)
+        for k in EXPECTED_DIMS:
+            v = obs[k]
+            assert isinstance(v, torch.Tensor)
+            assert v.shape == (4, EXPECTED_DIMS[k]) and torch.isfinite(v).all(), k
+    layout = env.observation_layout()
+    assert sum(w for _, w in layout["wrench"]) == 39
+    assert layout["wrench"][0][0] == "wrench_prediction"
+
+
+def test_resets_only_finished_envs():
+    env = _env(3, mode="plane")
+    for _ in range(5):
+        env.step(torch.zeros(3, 16))
+    env._qpos[0, 2] = 0.1  # env 0 below the termination height
+    _, _, dones, extras = env.step(torch.zeros(3, 16))
+    assert dones.tolist() == [True, False, False]
+    assert not bool(extras["time_outs"][0])
+    assert env.episode_length_buf.tolist() == [0, 6, 6]
+    assert env._qpos[0, 2] == pytest.approx(C.SPAWN_BASE_HEIGHT)  # respawned
+
+
+def test_time_outs_are_reported():
+    env = _env(2, mode="plane", episode_length_s=0.1)  # 5 policy steps
+    outs = []
+    for _ in range(5):
+        _, _, dones, extras = env.step(torch.zeros(2, 16))
+        outs.append(bool(extras["time_outs"][0]))
+    assert outs == [False, False, False, False, True] and bool(dones[0])
+
+
+def test_predicted_wrench_is_the_wrench_applied_next_step():
+    env = _env(3, mode="plane")
+    env.cfg.wrench.unobserved = False
+    env.gen = type(env.gen)(
+        type(env.wrench_cfg)(**{**env.wrench_cfg.__dict__, "unobserved_enabled": False}),
+        3,
+        np.random.default_rng(1),
+    )
+    env.gen.reset()
+    for _ in range(10):
+        env.step(torch.zeros(3, 16))
+        inp = env._last_inputs
+        pred0_w = np.einsum("nij,nj->ni", inp.state.R_wb, inp.wrench_pred_b[:, 0, 0:3])
+        env.step(torch.zeros(3, 16))
+        applied = env.external_wrench_w[:, 0:3]
+        np.testing.assert_allclose(applied, pred0_w, atol=1e-9)
+        # xfrc_applied holds the same force (at the COM)
+        np.testing.assert_allclose(env._xfrc[:, env.idx.base_body, 0:3], pred0_w, atol=1e-9)
+    # later horizons differ from w_0 in general (the sequence is not constant)
+    assert np.abs(inp.wrench_pred_b[:, 4] - inp.wrench_pred_b[:, 0]).max() > 1e-3
+
+
+def test_determinism_by_seed():
+    def roll(seed):
+        env = _env(2, mode="plane", seed=seed)
+        torch.manual_seed(0)
+        out = []
+        for _ in range(15):
+            obs, _, _, _ = env.step(torch.randn(2, 16) * 0.3)
+            out.append(obs["privileged"].clone())
+        return torch.stack(out)
+
+    a, b, c = roll(3), roll(3), roll(4)
+    assert torch.equal(a, b)
+    assert not torch.equal(a, c)
+
+
+def test_ppo_smoke_two_iterations(tmp_path):
+    from rsl_rl.runners import OnPolicyRunner
+
+    from lab.learning.teacher import teacher_train_cfg
+
+    torch.manual_seed(0)
+    env = _env(4, mode="plane")
+    cfg = teacher_train_cfg(wrench_obs=True, num_steps_per_env=8, hidden=(32, 32))
+    runner = OnPolicyRunner(env, cfg, log_dir=None, device="cpu")
+    before = [p.clone() for p in runner.alg.get_policy().parameters()]
+    runner.learn(num_learning_iterations=2)
+    after = list(runner.alg.get_policy().parameters())
+    assert any(not torch.equal(x, y) for x, y in zip(before, after, strict=True))
+    policy = runner.get_inference_policy()
+    act = policy(env.get_observations())
+    assert act.shape == (4, 16) and torch.isfinite(act).all()
+    # the no-wrench teacher's actor does not read the wrench group
+    cfg2 = teacher_train_cfg(wrench_obs=False, num_steps_per_env=8, hidden=(32, 32))
+    assert "wrench" not in cfg2["obs_groups"]["actor"] and "wrench" in cfg2["obs_groups"]["critic"]
