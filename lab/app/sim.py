@@ -15,7 +15,8 @@ import numpy as np
 
 from lab.control.hold import ArmHold
 from lab.robot import ARM_CONFIG_NAMES, build_alma
-from lab.robot.conventions import JointLayout
+from lab.robot import constants as C
+from lab.robot.conventions import JointLayout, base_pose_mj, set_base_pose_mj
 from lab.robot.description import RobotDescription
 from lab.robot.mujoco_model import build_mujoco
 from lab.terrain import available_scenes, load_scene
@@ -49,18 +50,15 @@ class AlmaSim:
         desc = build_alma(arm)
         model = build_mujoco(desc, terrain)
         data = mujoco.MjData(model)
-        old = (
-            (self.data.qpos[:7].copy(), self.layout)
-            if keep_pose and hasattr(self, "data")
-            else None
-        )
+        xy, yaw = np.zeros(2), 0.0
+        if keep_pose and hasattr(self, "data"):  # keep the place and heading, stand level
+            pos, R = base_pose_mj(self.data.qpos[None])
+            xy, yaw = pos[0, 0:2], float(np.arctan2(R[0, 1, 0], R[0, 0, 0]))
         mujoco.mj_resetDataKeyframe(model, data, model.key("stand").id)
         self.terrain = terrain
-        ground = 0.0 if terrain is None else float(terrain.height_at(np.zeros(2)))
-        data.qpos[2] += ground
-        if old is not None:
-            data.qpos[:2] = old[0][:2]
-            data.qpos[3:7] = old[0][3:7]
+        ground = 0.0 if terrain is None else float(terrain.height_at(xy))
+        base = np.array([[xy[0], xy[1], C.SPAWN_BASE_HEIGHT + ground]])
+        set_base_pose_mj(data.qpos[None], base, np.array([yaw]))
         mujoco.mj_forward(model, data)
         self.desc: RobotDescription = desc
         self.model, self.data = model, data

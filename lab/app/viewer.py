@@ -61,6 +61,13 @@ class LabViewer:
         self.server.scene.set_up_direction("+z")
         self.server.scene.configure_environment_map(hdri=None)
         self.running = True
+
+        @self.server.on_client_connect
+        def _(client: viser.ClientHandle) -> None:
+            client.camera.position = (1.6, -2.2, 1.3)
+            client.camera.look_at = (0.2, 0.0, 0.45)
+            client.camera.up_direction = (0.0, 0.0, 1.0)
+
         self._build_gui()
         self._build_scene()
 

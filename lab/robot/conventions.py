@@ -98,6 +98,42 @@ def generalized_force_pin_to_mj(qpos_mj: np.ndarray, tau_pin: np.ndarray) -> np.
     return T.T @ tau_pin
 
 
+def quat_wxyz_to_matrix_batch(q_wxyz: np.ndarray) -> np.ndarray:
+    """(N, 4) quaternions (w, x, y, z), normalised here -> (N, 3, 3) rotation matrices."""
+    q = q_wxyz / np.linalg.norm(q_wxyz, axis=-1, keepdims=True)
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    R = np.empty((q.shape[0], 3, 3))
+    R[:, 0, 0] = 1 - 2 * (y * y + z * z)
+    R[:, 0, 1] = 2 * (x * y - w * z)
+    R[:, 0, 2] = 2 * (x * z + w * y)
+    R[:, 1, 0] = 2 * (x * y + w * z)
+    R[:, 1, 1] = 1 - 2 * (x * x + z * z)
+    R[:, 1, 2] = 2 * (y * z - w * x)
+    R[:, 2, 0] = 2 * (x * z - w * y)
+    R[:, 2, 1] = 2 * (y * z + w * x)
+    R[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    return R
+
+
+def base_pose_mj(qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Batch (N, nq) MuJoCo qpos -> base position (N, 3) and R_world_base (N, 3, 3)."""
+    return qpos[:, 0:3].copy(), quat_wxyz_to_matrix_batch(qpos[:, 3:7])
+
+
+def base_twist_mj(qvel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Batch (N, nv) MuJoCo qvel -> base linear velocity (world frame) and angular
+    velocity (base frame), (N, 3) each."""
+    return qvel[:, 0:3].copy(), qvel[:, 3:6].copy()
+
+
+def set_base_pose_mj(qpos: np.ndarray, pos: np.ndarray, yaw: np.ndarray) -> None:
+    """Write base positions (N, 3) and headings (N,) (level base) into MuJoCo qpos (N, nq)."""
+    qpos[:, 0:3] = pos
+    qpos[:, 3] = np.cos(0.5 * yaw)
+    qpos[:, 4:6] = 0.0
+    qpos[:, 6] = np.sin(0.5 * yaw)
+
+
 @dataclass(frozen=True)
 class JointLayout:
     """Index ranges of ALMA's generalized coordinates (identical in MuJoCo and Pinocchio

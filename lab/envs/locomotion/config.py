@@ -23,6 +23,7 @@ class TerrainConfig:
     border: float = 2.0
     curriculum: bool = True
     max_init_level: int = 3  # new robots start on rows 0..max_init_level
+    difficulty_range: tuple[float, float] = (0.0, 1.0)  # of the rows, linearly
     # "plane" trains on a flat plane instead of the heightfield grid (fast smoke runs)
     mode: str = "grid"
 
@@ -149,6 +150,9 @@ class LocomotionEnvConfig:
     wrench: WrenchConfig = field(default_factory=WrenchConfig)
     rewards: RewardWeights = field(default_factory=RewardWeights)
     observations: ObservationConfig = field(default_factory=ObservationConfig)
+    # experiments: spawn every robot identically (heading 0, nominal joints, same gait
+    # phase, at its tile centre), so runs differ only by what the experiment varies
+    deterministic_spawn: bool = False
     termination_tilt_deg: float = 60.0
     termination_height: float = 0.25  # m, base above the terrain under it
 

@@ -18,6 +18,7 @@ Per policy step (50 Hz, 4 physics steps of 5 ms):
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from typing import Any
 
 import mujoco
@@ -38,9 +39,10 @@ from lab.envs.locomotion.observations import (
     group_layout,
     scan_offsets,
 )
-from lab.envs.locomotion.state import ModelIndex, quat_to_matrix_batch, state_from_arrays
+from lab.envs.locomotion.state import ModelIndex, state_from_arrays
 from lab.robot import build_alma
-from lab.robot.conventions import JointLayout
+from lab.robot import constants as C
+from lab.robot.conventions import JointLayout, base_pose_mj, set_base_pose_mj
 from lab.robot.mujoco_model import SimOptions, build_mujoco, stand_qpos
 from lab.wrench import (
     WrenchGeneratorConfig,
@@ -83,6 +85,7 @@ class LocomotionEnv(VecEnv):
                 tile_size_xy=(t.tile_size, t.tile_size),
                 resolution=t.resolution,
                 border=t.border,
+                difficulty_range=t.difficulty_range,
             )
             self.terrain = self.grid.heightfield  # type: ignore[assignment]  # same protocol
             terrain_mjcf = self.grid.heightfield
@@ -132,6 +135,10 @@ class LocomotionEnv(VecEnv):
         self.gen = WrenchSequenceGenerator(wcfg, n, np.random.default_rng(self.rng.integers(2**63)))
         self._wrench_half_range = 0.5 * (np.array(wcfg.w_max) - np.array(wcfg.w_min))
         self.wrench_scale = np.ones(n)  # per-episode factor (WrenchConfig.episode_scale)
+        # Experiments replace the generator's observed part by a scripted wrench; see
+        # ``set_scripted_wrench``.
+        self._script: Callable[[np.ndarray], np.ndarray] | None = None
+        self._script_mode = "announced"
         self.command = np.zeros((n, 3))
         self._command_timer = np.zeros(n)
 
@@ -237,6 +244,23 @@ class LocomotionEnv(VecEnv):
         rew = torch.from_numpy(reward.astype(np.float32))
         return self._obs, rew, torch.from_numpy(dones.copy()), extras
 
+    @property
+    def time(self) -> np.ndarray:
+        """(N,) time since each env's episode start (s)."""
+        return self._episode_len * self.dt
+
+    def set_scripted_wrench(
+        self, fn: Callable[[np.ndarray], np.ndarray] | None, mode: str = "announced"
+    ) -> None:
+        """Replace the generator's observed wrench by ``fn(t) -> (N, 6)`` (world frame, at the
+        base origin) of the episode time t (N,). ``mode``: "announced" (the predictions show
+        fn(t + h)), "reactive" (every horizon shows the current fn(t)), "hidden" (the
+        wrench observation reads zero). None restores the generator."""
+        if mode not in ("announced", "reactive", "hidden"):
+            raise ValueError(f"mode must be announced, reactive or hidden; got {mode!r}")
+        self._script, self._script_mode = fn, mode
+        self._obs = self._compute_observations()
+
     # ------------------------------------------------------------------------------------
     # internals
     # ------------------------------------------------------------------------------------
@@ -248,16 +272,20 @@ class LocomotionEnv(VecEnv):
     def _apply_wrench(self) -> None:
         state_R = self._state_R()
         unobs = self.gen.unobserved_world(state_R, self.lin_acc_w, self.ang_acc_w)
-        total = self.wrench_scale[:, None] * self.gen.observed_world + unobs
+        if self._script is not None:
+            observed = self._script(self.time)
+        else:
+            observed = self.wrench_scale[:, None] * self.gen.observed_world
+        total = observed + unobs
         self.external_wrench_w = total
         base = self.idx.base_body
-        point = self._qpos[:, 0:3]
+        point = base_pose_mj(self._qpos)[0]
         # xipos is one substep behind; the COM from the current pose is exact
         com = point + np.einsum("nij,nj->ni", state_R, self._ipos[:, base])
         self._xfrc[:, base, :] = wrench_to_com(total, point, com)
 
     def _state_R(self) -> np.ndarray:
-        return quat_to_matrix_batch(self._qpos[:, 3:7])
+        return base_pose_mj(self._qpos)[1]
 
     def _terminated(self, s) -> np.ndarray:
         tilt = s.gravity_b[:, 2] > -np.cos(np.radians(self.cfg.termination_tilt_deg))
@@ -267,7 +295,15 @@ class LocomotionEnv(VecEnv):
         return tilt | low | s.base_contact | bad
 
     def _term_inputs(self, state) -> TermInputs:
-        pred_w = self.wrench_scale[:, None, None] * self.gen.predictions_world()
+        if self._script is not None:
+            h = np.asarray(self.wrench_cfg.horizons)
+            pred_w = np.stack([self._script(self.time + hk) for hk in h], axis=1)
+            if self._script_mode == "reactive":  # only the current wrench is known
+                pred_w[:, 1:] = pred_w[:, :1]
+            elif self._script_mode == "hidden":
+                pred_w[:] = 0.0
+        else:
+            pred_w = self.wrench_scale[:, None, None] * self.gen.predictions_world()
         pred_b = wrench_world_to_base(state.R_wb, pred_w)
         noisy = pred_b
         if self._rz.enabled and self._rz.wrench_noise_rel > 0.0:
@@ -364,20 +400,20 @@ class LocomotionEnv(VecEnv):
         # physics state
         self.batch.reset(ids, stage=mujoco.mjtStage.mjSTAGE_NONE)
         q = np.tile(self._q_stand, (n, 1))
-        yaw = self.rng.uniform(-np.pi, np.pi, n)
-        q[:, 3] = np.cos(0.5 * yaw)
-        q[:, 6] = np.sin(0.5 * yaw)
-        q[:, self.layout.leg_q] = NOMINAL_Q + self.rng.uniform(-0.05, 0.05, (n, 12))
+        det = self.cfg.deterministic_spawn
+        yaw = np.zeros(n) if det else self.rng.uniform(-np.pi, np.pi, n)
+        q[:, self.layout.leg_q] = NOMINAL_Q + (
+            0.0 if det else self.rng.uniform(-0.05, 0.05, (n, 12))
+        )
+        jitter = np.zeros((n, 2)) if det else self.rng.uniform(-0.3, 0.3, (n, 2))
         if self.grid is not None:
             origins = self.grid.tile_origins()
-            o = origins[self.level[ids], self.column[ids]]
-            xy = o[:, 0:2] + self.rng.uniform(-0.3, 0.3, (n, 2))
-            ground = self.terrain.height_at(xy)
-            q[:, 0:2] = xy
-            q[:, 2] += ground
+            xy = origins[self.level[ids], self.column[ids], 0:2] + jitter
         else:
-            q[:, 0:2] = self.rng.uniform(-1.0, 1.0, (n, 2))
-        self.spawn_xy[ids] = q[:, 0:2]
+            xy = jitter if det else self.rng.uniform(-1.0, 1.0, (n, 2))
+        z = C.SPAWN_BASE_HEIGHT + self.terrain.height_at(xy)
+        set_base_pose_mj(q, np.concatenate([xy, z[:, None]], axis=-1), yaw)
+        self.spawn_xy[ids] = xy
         self._qpos[ids] = q
         self._qvel[ids] = 0.0
         self._ctrl[ids] = 0.0
@@ -406,7 +442,7 @@ class LocomotionEnv(VecEnv):
             self._bias[ids, a, 2] = -kd * ms
         self.batch.forward(ids)
         # controllers and generator
-        self.tg.reset(ids, self.rng.uniform(-np.pi, np.pi, n))
+        self.tg.reset(ids, np.zeros(n) if det else self.rng.uniform(-np.pi, np.pi, n))
         self.gen.reset(ids)
         self.wrench_scale[ids] = self.rng.uniform(*self.cfg.wrench.episode_scale, n)
         self._sample_commands(ids)

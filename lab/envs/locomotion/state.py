@@ -15,24 +15,7 @@ import numpy as np
 
 from lab.envs.locomotion.gait import LegGeometry, leg_fk
 from lab.robot import constants as C
-from lab.robot.conventions import JointLayout
-
-
-def quat_to_matrix_batch(q_wxyz: np.ndarray) -> np.ndarray:
-    """(N, 4) unit quaternions (w, x, y, z) -> (N, 3, 3) rotation matrices."""
-    q = q_wxyz / np.linalg.norm(q_wxyz, axis=-1, keepdims=True)
-    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    R = np.empty((q.shape[0], 3, 3))
-    R[:, 0, 0] = 1 - 2 * (y * y + z * z)
-    R[:, 0, 1] = 2 * (x * y - w * z)
-    R[:, 0, 2] = 2 * (x * z + w * y)
-    R[:, 1, 0] = 2 * (x * y + w * z)
-    R[:, 1, 1] = 1 - 2 * (x * x + z * z)
-    R[:, 1, 2] = 2 * (y * z - w * x)
-    R[:, 2, 0] = 2 * (x * z - w * y)
-    R[:, 2, 1] = 2 * (y * z + w * x)
-    R[:, 2, 2] = 1 - 2 * (x * x + y * y)
-    return R
+from lab.robot.conventions import JointLayout, base_pose_mj, base_twist_mj
 
 
 @dataclass(frozen=True)
@@ -112,20 +95,20 @@ def state_from_arrays(
     MuJoCo's ``cfrc_ext`` (rotation first, then force, world axes) holds contact forces
     *plus* ``xfrc_applied``; subtracting the latter's force leaves the contact force."""
     L = idx.layout
-    R = quat_to_matrix_batch(qpos[:, 3:7])
-    lin_vel_w = qvel[:, 0:3]
+    base_pos, R = base_pose_mj(qpos)
+    lin_vel_w, ang_vel_b = base_twist_mj(qvel)
     lin_vel_b = np.einsum("nji,nj->ni", R, lin_vel_w)
     q = qpos[:, L.leg_q]
     feet_b = leg_fk(idx.geometry, q)
-    foot_pos_w = qpos[:, None, 0:3] + np.einsum("nij,nkj->nki", R, feet_b)
+    foot_pos_w = base_pos[:, None, :] + np.einsum("nij,nkj->nki", R, feet_b)
     force_w = cfrc_ext[:, :, 3:6] - xfrc_applied[:, :, 0:3]
     body_force = np.linalg.norm(force_w[:, idx.collision_bodies], axis=-1)
     return LocoState(
-        base_pos_w=qpos[:, 0:3].copy(),
+        base_pos_w=base_pos,
         R_wb=R,
         lin_vel_b=lin_vel_b,
-        ang_vel_b=qvel[:, 3:6].copy(),
-        lin_vel_w=lin_vel_w.copy(),
+        ang_vel_b=ang_vel_b,
+        lin_vel_w=lin_vel_w,
         q=q.copy(),
         qd=qvel[:, L.leg_v].copy(),
         tau=actuator_force[:, idx.leg_actuators].copy(),

@@ -1,0 +1,1 @@
+"""Evaluation scripts that measure trained policies and print figures."""

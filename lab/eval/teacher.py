@@ -1,0 +1,174 @@
+"""Success criteria of a locomotion teacher (issue 3), measured and printed.
+
+    python -m lab.eval.teacher --policy policies/runs/teacher_wrench_s0 [--out report.json]
+
+1. **Rough terrain**: 100 robots, one 20 s episode each, on rough tiles of difficulty
+   0.5-1.0 under the training wrench distribution (observed + unobserved): the share that
+   finishes without a fall.
+2. **Flat tracking**: commands of 0.1-0.5 m/s in 10 directions (no yaw, no wrench): mean
+   |v_cmd - v_xy| over the last 5 of 10 s, per speed.
+3. **Gait**: on the same run, how often diagonal feet share their contact state
+   (LF~RH, RF~LH) vs lateral pairs (LF~RF): a trot has the first near 1, the second low.
+4. **Announced push** (paper Sec. IV-F): standing still, a lateral force (world y, the
+   robot faces +x) of 0-300 N in 10 N steps for 1 s from t = 3 s, seen in the wrench
+   observation 1 s ahead ("announced"), only when it acts ("reactive") or never
+   ("hidden"). A force is withstood if the robot does not fall and its base stays within
+   0.15 m of its pre-push lateral position during the push and the second after it. We
+   report the largest force below which every force is withstood.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from lab.envs.locomotion.config import make_env_config
+from lab.envs.locomotion.env import LocomotionEnv
+from lab.learning.policy import LoadedPolicy, load_policy
+
+
+def _make_env(terrain: dict | None = None, no_unobserved: bool = False, **kw) -> LocomotionEnv:
+    cfg = make_env_config(**kw)
+    for k, v in (terrain or {}).items():
+        setattr(cfg.terrain, k, v)
+    if no_unobserved:
+        cfg.wrench.unobserved = False
+    cfg.commands.resample_time = (1e9, 1e9) if kw.get("play") else cfg.commands.resample_time
+    with contextlib.redirect_stdout(io.StringIO()):
+        return LocomotionEnv(cfg)
+
+
+def rough_survival(policy: LoadedPolicy, n: int = 100, seed: int = 0) -> dict:
+    env = _make_env(
+        num_envs=n,
+        seed=seed,
+        terrain={
+            "kinds": ("rough",),
+            "num_rows": 5,
+            "difficulty_range": (0.5, 1.0),
+            "curriculum": False,
+        },
+    )
+    done_once = np.zeros(n, dtype=bool)
+    fell = np.zeros(n, dtype=bool)
+    obs = env.get_observations()
+    for _ in range(env.max_episode_length):
+        obs, _, dones, extras = env.step(policy(obs))
+        d = dones.numpy() & ~done_once
+        fell |= d & ~extras["time_outs"].numpy()
+        done_once |= dones.numpy()
+    return {
+        "episodes": n,
+        "difficulty": [0.5, 1.0],
+        "no_fall_fraction": float(1.0 - fell.mean()),
+        "mean_difficulty": float(np.mean(0.5 + 0.5 * env.level / 4)),
+    }
+
+
+def flat_tracking(policy: LoadedPolicy, seed: int = 0) -> dict:
+    speeds = np.array([0.1, 0.2, 0.3, 0.4, 0.5])
+    dirs = np.linspace(0.0, 2.0 * np.pi, 10, endpoint=False)
+    sp, dr = np.meshgrid(speeds, dirs, indexing="ij")
+    n = sp.size
+    env = _make_env(num_envs=n, seed=seed, play=True, deterministic_spawn=True,
+                    terrain={"mode": "plane"}, no_unobserved=True)  # fmt: skip
+    env.set_scripted_wrench(lambda t: np.zeros((t.shape[0], 6)), "hidden")
+    cmd = np.zeros((n, 3))
+    cmd[:, 0], cmd[:, 1] = (sp * np.cos(dr)).ravel(), (sp * np.sin(dr)).ravel()
+    env.command[:] = cmd
+    obs = env.get_observations()
+    steps = round(10.0 / env.dt)
+    errs, contacts, fell = [], [], np.zeros(n, dtype=bool)
+    for k in range(steps):
+        obs, _, dones, extras = env.step(policy(obs))
+        fell |= dones.numpy() & ~extras["time_outs"].numpy()
+        if k >= steps // 2:
+            s = env._last_inputs.state
+            errs.append(np.linalg.norm(env.command[:, 0:2] - s.lin_vel_b[:, 0:2], axis=-1))
+            contacts.append(s.foot_contact.copy())
+    err = np.mean(errs, axis=0).reshape(sp.shape)
+    c = np.array(contacts)  # (T, N, 4) LF RF LH RH
+    diag = 0.5 * (np.mean(c[..., 0] == c[..., 3]) + np.mean(c[..., 1] == c[..., 2]))
+    lateral = np.mean(c[..., 0] == c[..., 1])
+    return {
+        "speeds": speeds.tolist(),
+        "mean_error_per_speed": err.mean(axis=1).round(4).tolist(),
+        "max_error_per_speed": err.max(axis=1).round(4).tolist(),
+        "falls": int(fell.sum()),
+        "diagonal_contact_agreement": float(diag),
+        "lateral_contact_agreement": float(lateral),
+    }
+
+
+def announced_push(policy: LoadedPolicy, mode: str, forces: np.ndarray, seed: int = 0) -> dict:
+    n = forces.size
+    env = _make_env(num_envs=n, seed=seed, play=True, deterministic_spawn=True,
+                    terrain={"mode": "plane"}, no_unobserved=True)  # fmt: skip
+    env.command[:] = 0.0
+    t0, t1 = 3.0, 4.0
+
+    def script(t: np.ndarray) -> np.ndarray:
+        w = np.zeros((t.shape[0], 6))
+        w[:, 1] = np.where((t >= t0) & (t < t1), forces, 0.0)
+        return w
+
+    env.set_scripted_wrench(script, mode)
+    obs = env.get_observations()
+    y0 = np.zeros(n)
+    dev = np.zeros(n)
+    fell = np.zeros(n, dtype=bool)
+    for _ in range(round((t1 + 1.5) / env.dt)):
+        t = env.time.copy()
+        obs, _, dones, extras = env.step(policy(obs))
+        fell |= dones.numpy() & ~extras["time_outs"].numpy()
+        y = env._last_inputs.state.base_pos_w[:, 1]
+        if np.all(np.abs(t - (t0 - env.dt)) < 1e-9):
+            y0 = y.copy()
+        if t[0] >= t0 and t[0] <= t1 + 1.0:
+            dev = np.maximum(dev, np.abs(y - y0))
+    ok = ~fell & (dev < 0.15)
+    first_bad = np.flatnonzero(~ok)
+    if not first_bad.size:
+        limit = float(forces[-1])
+    else:
+        limit = float(forces[first_bad[0] - 1]) if first_bad[0] > 0 else 0.0
+    return {
+        "mode": mode,
+        "max_force_withstood_N": limit,
+        "forces": forces.tolist(),
+        "fell": fell.tolist(),
+        "max_lateral_deviation_m": dev.round(3).tolist(),
+    }
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description="teacher success criteria")
+    p.add_argument("--policy", required=True)
+    p.add_argument("--out", default="")
+    p.add_argument("--episodes", type=int, default=100)
+    args = p.parse_args()
+    torch.set_num_threads(1)
+    policy = load_policy(args.policy)
+    report = {"policy": str(policy.path)}
+    report["rough"] = rough_survival(policy, args.episodes)
+    print("rough terrain:", report["rough"])
+    report["flat"] = flat_tracking(policy)
+    print("flat tracking:", {k: v for k, v in report["flat"].items()})
+    forces = np.arange(0.0, 310.0, 10.0)
+    report["push"] = {
+        m: announced_push(policy, m, forces) for m in ("announced", "reactive", "hidden")
+    }
+    for m, r in report["push"].items():
+        print(f"push {m}: withstands {r['max_force_withstood_N']:.0f} N")
+    if args.out:
+        Path(args.out).write_text(json.dumps(report, indent=1))
+
+
+if __name__ == "__main__":
+    main()
