@@ -155,17 +155,15 @@ def main() -> None:
     args = p.parse_args()
     torch.set_num_threads(1)
     policy = load_policy(args.policy)
-    report = {"policy": str(policy.path)}
-    report["rough"] = rough_survival(policy, args.episodes)
-    print("rough terrain:", report["rough"])
-    report["flat"] = flat_tracking(policy)
-    print("flat tracking:", {k: v for k, v in report["flat"].items()})
+    rough = rough_survival(policy, args.episodes)
+    print("rough terrain:", rough)
+    flat = flat_tracking(policy)
+    print("flat tracking:", flat)
     forces = np.arange(0.0, 310.0, 10.0)
-    report["push"] = {
-        m: announced_push(policy, m, forces) for m in ("announced", "reactive", "hidden")
-    }
-    for m, r in report["push"].items():
+    push = {m: announced_push(policy, m, forces) for m in ("announced", "reactive", "hidden")}
+    for m, r in push.items():
         print(f"push {m}: withstands {r['max_force_withstood_N']:.0f} N")
+    report = {"policy": str(policy.path), "rough": rough, "flat": flat, "push": push}
     if args.out:
         Path(args.out).write_text(json.dumps(report, indent=1))
 
