@@ -16,6 +16,7 @@ class AppConfig:
     arm: str = "heavy"  # light | heavy | long | wrist | brick
     scene: str = "flat"  # a scene file in scenes/ (flat, rough, steps, stairs, curriculum)
     primitives: bool = False  # draw primitive shapes instead of ANYmal's meshes
+    policy: str | None = None  # a policy name from the Policy panel (default: stand)
 
 
 def main(cfg: AppConfig) -> None:
@@ -24,7 +25,16 @@ def main(cfg: AppConfig) -> None:
     if not 1 <= cfg.port <= 65535:
         raise SystemExit(f"--port must be in 1..65535, got {cfg.port}")
     try:
-        run(ViewerConfig(cfg.host, cfg.port, cfg.arm, cfg.scene, use_meshes=not cfg.primitives))
+        run(
+            ViewerConfig(
+                cfg.host,
+                cfg.port,
+                cfg.arm,
+                cfg.scene,
+                use_meshes=not cfg.primitives,
+                policy=cfg.policy,
+            )
+        )
     except ValueError as e:  # bad --arm / --scene: say what is allowed
         raise SystemExit(f"error: {e}") from None
 

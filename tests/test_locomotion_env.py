@@ -161,3 +161,53 @@ def test_ppo_smoke_two_iterations(tmp_path):
     # the no-wrench teacher's actor does not read the wrench group
     cfg2 = teacher_train_cfg(wrench_obs=False, num_steps_per_env=8, hidden=(32, 32))
     assert "wrench" not in cfg2["obs_groups"]["actor"] and "wrench" in cfg2["obs_groups"]["critic"]
+
+
+def test_single_robot_controller_computes_the_env_observations():
+    """The app/experiments path (one MjData) yields the training env's observations."""
+    from lab.control.locomotion import LocomotionController, LocomotionInputs
+
+    env = _env(1, mode="plane", play=True)
+    for _ in range(7):
+        env.step(torch.randn(1, 16) * 0.3)
+    model = env.batch.get_model(0)
+    data = env.batch.get_data(0)
+    mujoco.mj_forward(model, data)
+    ctrl = LocomotionController(model, env.desc, policy=None, env_cfg=env.cfg)
+    ctrl.tg.phase[:] = env.tg.phase
+    ctrl.tg.frequency[:] = env.tg.frequency
+    ctrl.action[:], ctrl.prev_action[:] = env.action, env.prev_action
+    inp = LocomotionInputs(env.command[0].copy(), env._last_inputs.wrench_pred_b[0].copy())
+    mine = ctrl.observations(data, inp)
+    ref = env.get_observations()
+    for group in ("proprio", "height_scan", "wrench"):
+        torch.testing.assert_close(mine[group], ref[group], atol=1e-5, rtol=0)
+
+
+@pytest.mark.parametrize("arm", ["heavy", "long"])
+def test_controller_runs_on_the_full_alma_model(arm):
+    from lab.control.locomotion import LocomotionController, LocomotionInputs
+
+    desc = build_alma(arm)
+    model = build_mujoco(desc)
+    data = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, data, model.key("stand").id)
+    mujoco.mj_forward(model, data)
+    gen = torch.Generator().manual_seed(0)
+    actor = torch.nn.Linear(EXPECTED_DIMS["proprio"], 16)
+
+    def policy(obs):
+        return 0.1 * actor(obs["proprio"]) + 0.0 * torch.randn(1, 16, generator=gen)
+
+    ctrl = LocomotionController(model, desc, policy)
+    inp = LocomotionInputs(np.array([0.2, 0.0, 0.0]), np.zeros((5, 6)))
+    obs = ctrl.observations(data, inp)
+    assert {k: v.shape[-1] for k, v in obs.items()} == EXPECTED_DIMS
+    for _ in range(10):
+        a = ctrl.step(data, inp)
+        for _ in range(4):
+            mujoco.mj_step(model, data)
+    assert a.shape == (16,) and np.all(np.isfinite(data.qpos))
+    # a broken policy output is replaced by zeros instead of reaching the motors
+    ctrl.set_policy(lambda obs: torch.full((1, 16), float("nan")))
+    assert np.all(ctrl.step(data, inp) == 0.0)

@@ -1,9 +1,11 @@
 """Headless ALMA simulation for the app: MuJoCo physics of the full robot on a scene.
 
-This first version holds the nominal stance with the leg PD and the arm with
-``ArmHold`` (bias compensation + PD); the locomotion policy and the MPC plug in here as
-they land. All mutation goes through ``AlmaSim`` methods called from the sim loop thread
-(GUI callbacks only enqueue commands), so the state is never touched concurrently.
+The legs follow the selected locomotion policy at 50 Hz (``LocomotionController``: the
+training env's observation terms on this one simulation) or, with no policy, hold the
+nominal stance under the joint PD; the arm holds its posture with ``ArmHold`` (bias
+compensation + PD) until the MPC lands. All mutation goes through ``AlmaSim`` methods
+called from the sim loop thread (GUI callbacks only enqueue commands), so the state is
+never touched concurrently.
 """
 
 from __future__ import annotations
@@ -14,6 +16,9 @@ import mujoco
 import numpy as np
 
 from lab.control.hold import ArmHold
+from lab.control.locomotion import LocomotionController, LocomotionInputs
+from lab.learning.manifest import available_policies
+from lab.learning.policy import LoadedPolicy, load_policy
 from lab.robot import ARM_CONFIG_NAMES, build_alma
 from lab.robot import constants as C
 from lab.robot.conventions import JointLayout, base_pose_mj, set_base_pose_mj
@@ -32,11 +37,42 @@ class Push:
 class AlmaSim:
     """ALMA with arm configuration ``arm`` standing on scene ``scene``."""
 
-    def __init__(self, arm: str = "heavy", scene: str = "flat"):
+    STAND = "stand (joint PD, no policy)"
+
+    def __init__(self, arm: str = "heavy", scene: str = "flat", policy: str | None = None):
         self.push: Push | None = None
         self.time = 0.0
         self.diverged = False
+        self.policy: LoadedPolicy | None = None
+        self.policy_name = self.STAND
+        self.command = np.zeros(3)
+        self._substep = 0
         self._build(arm, scene, keep_pose=False)
+        if policy is not None:
+            self.set_policy(policy)
+
+    # -- policy and commands -------------------------------------------------------------
+    def policy_names(self) -> list[str]:
+        return [self.STAND, *available_policies()]
+
+    def set_policy(self, name: str) -> None:
+        """Switch the locomotion policy; on failure the previous one keeps running."""
+        if name == self.STAND:
+            self.policy, self.policy_name = None, name
+            self.loco.set_policy(None)
+            return
+        entries = available_policies()
+        if name not in entries:
+            raise ValueError(f"unknown policy {name!r}; available: {self.policy_names()}")
+        policy = load_policy(entries[name].path)  # raises PolicyLoadError (a ValueError)
+        self.policy, self.policy_name = policy, name
+        self.loco.set_policy(policy)
+
+    def set_command(self, v_x: float, v_y: float, w_z: float) -> None:
+        cmd = np.array([v_x, v_y, w_z], dtype=float)
+        if not np.all(np.isfinite(cmd)) or np.hypot(v_x, v_y) > 1.0 or abs(w_z) > 1.0:
+            raise ValueError("command must be finite with |v_xy| <= 1 m/s and |w_z| <= 1 rad/s")
+        self.command = cmd
 
     # -- model --------------------------------------------------------------------------
     def _build(self, arm: str, scene: str, keep_pose: bool) -> None:
@@ -67,6 +103,9 @@ class AlmaSim:
         self.arm, self.scene = arm, scene
         self.base_body = model.body("base").id
         self.diverged = False
+        self.loco = LocomotionController(model, desc, self.policy, terrain)
+        self.decimation = self.loco.cfg.decimation
+        self._substep = 0
 
     def set_arm(self, arm: str) -> None:
         """Rebuild with another arm configuration, keeping the base's place and heading."""
@@ -89,6 +128,12 @@ class AlmaSim:
     def step(self, n: int = 1) -> None:
         m, d = self.model, self.data
         for _ in range(n):
+            if self._substep % self.decimation == 0:
+                if self.policy is None:
+                    self.loco.stand(d)
+                else:
+                    self.loco.step(d, LocomotionInputs(self.command, np.zeros((5, 6))))
+            self._substep += 1
             self.hold.apply(d)
             d.xfrc_applied[self.base_body] = 0.0
             if self.push is not None:

@@ -32,6 +32,7 @@ class ViewerConfig:
     scene: str = "flat"
     fps: float = 30.0
     use_meshes: bool = True
+    policy: str | None = None
 
 
 def terrain_mesh(hf) -> trimesh.Trimesh:
@@ -55,7 +56,7 @@ def terrain_mesh(hf) -> trimesh.Trimesh:
 class LabViewer:
     def __init__(self, cfg: ViewerConfig):
         self.cfg = cfg
-        self.sim = AlmaSim(cfg.arm, cfg.scene)
+        self.sim = AlmaSim(cfg.arm, cfg.scene, cfg.policy)
         self.commands: queue.Queue[Callable[[], None]] = queue.Queue()
         self.server = viser.ViserServer(host=cfg.host, port=cfg.port, label="ALMA Lab")
         self.server.scene.set_up_direction("+z")
@@ -76,6 +77,17 @@ class LabViewer:
         gui = self.server.gui
         gui.add_markdown("**ALMA Lab**: ANYmal C + DynaArm-like arm in MuJoCo (Ma et al. 2022)")
         self.status = gui.add_markdown("starting ...")
+        with gui.add_folder("Policy"):
+            self.policy_dd = gui.add_dropdown(
+                "variant", self.sim.policy_names(), initial_value=self.sim.policy_name
+            )
+            self.policy_text = gui.add_markdown("")
+
+            @self.policy_dd.on_update
+            def _(_) -> None:
+                name = self.policy_dd.value
+                self.commands.put(lambda: self._set_policy(name))
+
         with gui.add_folder("Arm"):
             arms = [a for a in ARM_CONFIGS if a != "none"]
             self.arm_dd = gui.add_dropdown("configuration", arms, initial_value=self.cfg.arm)
@@ -103,6 +115,16 @@ class LabViewer:
                 self.commands.put(lambda: self.sim.start_push(force, t))
 
         with gui.add_folder("Base"):
+            self.v_x = gui.add_slider("v_x (m/s)", -0.5, 0.5, 0.05, 0.0)
+            self.v_y = gui.add_slider("v_y (m/s)", -0.5, 0.5, 0.05, 0.0)
+            self.w_z = gui.add_slider("w_z (rad/s)", -0.5, 0.5, 0.05, 0.0)
+            for h in (self.v_x, self.v_y, self.w_z):
+
+                @h.on_update
+                def _(_) -> None:
+                    v = (self.v_x.value, self.v_y.value, self.w_z.value)
+                    self.commands.put(lambda: self.sim.set_command(*v))
+
             self.scene_dd = gui.add_dropdown(
                 "terrain", available_scenes(), initial_value=self.cfg.scene
             )
@@ -126,6 +148,15 @@ class LabViewer:
     def _arm_text(name: str) -> str:
         cfg = ARM_CONFIGS.get(name)
         return cfg.description if cfg is not None else ""
+
+    def _set_policy(self, name: str) -> None:
+        try:
+            self.sim.set_policy(name)
+        except ValueError as e:
+            self.policy_dd.value = self.sim.policy_name  # the previous one keeps running
+            raise ValueError(f"policy not switched, {self.sim.policy_name!r} kept: {e}") from e
+        desc = "" if self.sim.policy is None else str(self.sim.policy.path)
+        self.policy_text.content = desc
 
     def _set_arm(self, name: str) -> None:
         self.sim.set_arm(name)
@@ -195,7 +226,10 @@ class LabViewer:
             self.rtf.content = f"real-time factor: {rtf:.2f}  (t = {self.sim.time:.1f} s)"
             if not self.sim.diverged:
                 fallen = " (fallen: press Reset)" if self.sim.fallen else ""
-                self.status.content = f"arm **{self.sim.arm}** on **{self.sim.scene}**{fallen}"
+                self.status.content = (
+                    f"arm **{self.sim.arm}** on **{self.sim.scene}**, "
+                    f"policy *{self.sim.policy_name}*{fallen}"
+                )
             time.sleep(max(0.0, dt_frame - busy))
 
 
