@@ -100,7 +100,7 @@ def measure(policy: LoadedPolicy, seed: int = 0, magnitude: float = 1.0) -> dict
         rates = []
         for r in robots:
             dev = _smooth(y[:, r : r + 1, k] - rest[r, k], cycle)[:, 0]
-            ripple = np.std(dev[before])
+            ripple = float(np.std(dev[before]))
             ta = t[after] - t[after][0]
             rates.append(fit_decay(ta, dev[after], floor=max(3.0 * ripple, 1e-4)))
         out[name] = float(np.nanmean(rates)) if np.any(np.isfinite(rates)) else float("nan")

@@ -87,7 +87,7 @@ class LocomotionEnv(VecEnv):
                 border=t.border,
                 difficulty_range=t.difficulty_range,
             )
-            self.terrain = self.grid.heightfield  # type: ignore[assignment]  # same protocol
+            self.terrain = self.grid.heightfield
             terrain_mjcf = self.grid.heightfield
         else:
             raise ValueError(f"terrain.mode must be 'grid' or 'plane', got {cfg.terrain.mode!r}")

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
@@ -24,17 +25,15 @@ TORQUE_SCALE = 50.0  # Nm
 WRENCH_SCALE = np.array([FORCE_SCALE] * 3 + [TORQUE_SCALE] * 3)
 
 
-class HeightLookup:
-    """Terrain height interface: ``lab.terrain.HeightField`` or a flat plane."""
+class HeightLookup(Protocol):
+    """Terrain height interface: ``lab.terrain.HeightField`` or ``FlatGround``."""
 
-    def height_at(self, xy: np.ndarray) -> np.ndarray:  # pragma: no cover - interface
-        raise NotImplementedError
+    def height_at(self, xy: np.ndarray) -> np.ndarray: ...
 
-    def normal_at(self, xy: np.ndarray) -> np.ndarray:  # pragma: no cover - interface
-        raise NotImplementedError
+    def normal_at(self, xy: np.ndarray) -> np.ndarray: ...
 
 
-class FlatGround(HeightLookup):
+class FlatGround:
     def __init__(self, z: float = 0.0):
         self.z = z
 
