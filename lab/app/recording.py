@@ -1,0 +1,139 @@
+"""Session recording: a signal log (MCAP) and a browser scene recording (``.viser``).
+
+A recording ``PATH`` (a directory) holds:
+
+``signals.mcap``
+    Every signal of the session as JSON messages in an MCAP file (the open robotics log
+    format read by Foxglove, ``mcap`` CLIs and the ``mcap`` Python/C++/Go/Rust readers;
+    no part of this project is needed to read it). Channels (topic -> JSON fields):
+    ``/state`` (t, base_pos, base_quat_wxyz, base_lin_vel_world, base_ang_vel_base, q, qd),
+    ``/command`` (t, v_x, v_y, w_z, source), ``/target`` (t, ee_target_world),
+    ``/wrench/predicted`` (t, horizons, wrench_base 5x6), ``/wrench/measured`` (t,
+    wrench_base 6), ``/mpc`` (t, solve_ms, status), ``/event`` (t, kind, detail: policy and
+    arm changes, pushes, resets). Why MCAP: it is self-describing (each channel carries a
+    JSON schema), indexed for seeking, and written in chunks, so a crash loses only the
+    chunk in progress: we close a chunk every second, and ``read_signals`` reads a
+    truncated file up to its last complete chunk.
+``scene.viser``
+    The 3-D scene as viser's scene serialization, played back by ``python app.py --replay
+    PATH`` with a timeline (GUI panels are not part of it). It is rewritten from memory
+    every few seconds while recording, so a crash keeps all but the last seconds.
+``meta.json``
+    Versions, arm configuration, policy, start time.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+TOPICS = (
+    "/state",
+    "/command",
+    "/target",
+    "/wrench/predicted",
+    "/wrench/measured",
+    "/mpc",
+    "/event",
+)
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, np.floating | np.integer):
+        return v.item()
+    if isinstance(v, dict):
+        return {k: _jsonable(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_jsonable(x) for x in v]
+    return v
+
+
+class SignalLog:
+    """Append-only MCAP log of JSON messages; ``flush_every_s`` bounds what a crash loses."""
+
+    def __init__(self, path: Path, flush_every_s: float = 1.0):
+        from mcap.writer import Writer
+
+        self.path = Path(path)
+        self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        self._writer = Writer(self._file, chunk_size=1 << 20)
+        self._writer.start(profile="", library="alma-lab")
+        schema = self._writer.register_schema(
+            name="alma_lab.Json", encoding="jsonschema", data=b'{"type": "object"}'
+        )
+        self._channels = {
+            t: self._writer.register_channel(topic=t, message_encoding="json", schema_id=schema)
+            for t in TOPICS
+        }
+        self._flush_every = flush_every_s
+        self._last_flush = time.monotonic()
+        self._seq = 0
+        self.closed = False
+
+    def write(self, topic: str, t: float, **fields: Any) -> None:
+        if self.closed:
+            return
+        if topic not in self._channels:
+            raise ValueError(f"unknown topic {topic!r}; topics: {list(TOPICS)}")
+        payload = json.dumps(_jsonable({"t": t, **fields}), allow_nan=False).encode()
+        stamp = int(t * 1e9)
+        self._writer.add_message(
+            self._channels[topic], log_time=stamp, data=payload, publish_time=stamp,
+            sequence=self._seq,
+        )  # fmt: skip
+        self._seq += 1
+        now = time.monotonic()
+        if now - self._last_flush >= self._flush_every:
+            self._writer.flush()
+            self._last_flush = now
+
+    def close(self) -> None:
+        if not self.closed:
+            self._writer.finish()
+            self._file.close()
+            self.closed = True
+
+
+def read_signals(path: Path) -> Iterator[tuple[str, dict]]:
+    """(topic, message) pairs in log order; reads crash-truncated files up to the last
+    complete chunk."""
+    import io
+
+    import zstandard
+    from mcap.records import Channel, Chunk, Message
+    from mcap.stream_reader import StreamReader
+
+    data = Path(path).read_bytes()
+    channels: dict[int, str] = {}
+
+    def records(buf: bytes, skip_magic: bool):
+        try:
+            yield from StreamReader(io.BytesIO(buf), skip_magic=skip_magic).records
+        except Exception:  # noqa: BLE001 - a truncated tail ends the stream
+            return
+
+    for rec in records(data, False):
+        inner = [rec]
+        if isinstance(rec, Chunk):
+            raw = rec.data
+            if rec.compression == "zstd":
+                raw = zstandard.ZstdDecompressor().decompress(
+                    raw, max_output_size=rec.uncompressed_size
+                )
+            elif rec.compression == "lz4":  # pragma: no cover - we write zstd
+                import lz4.frame
+
+                raw = lz4.frame.decompress(raw)
+            inner = list(records(raw, True))
+        for r in inner:
+            if isinstance(r, Channel):
+                channels[r.id] = r.topic
+            elif isinstance(r, Message):
+                yield channels.get(r.channel_id, "?"), json.loads(r.data)
