@@ -62,7 +62,7 @@ class SignalLog:
         from mcap.writer import Writer
 
         self.path = Path(path)
-        self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        self._file = open(self.path, "wb")  # closed in close()
         self._writer = Writer(self._file, chunk_size=1 << 20)
         self._writer.start(profile="", library="alma-lab")
         schema = self._writer.register_schema(
@@ -116,7 +116,7 @@ def read_signals(path: Path) -> Iterator[tuple[str, dict]]:
     def records(buf: bytes, skip_magic: bool):
         try:
             yield from StreamReader(io.BytesIO(buf), skip_magic=skip_magic).records
-        except Exception:  # noqa: BLE001 - a truncated tail ends the stream
+        except Exception:  # a truncated tail ends the stream
             return
 
     for rec in records(data, False):
