@@ -50,7 +50,8 @@ built once per arm configuration; a tick changes only numbers (bounds, guess, pa
 
 Robustness (``step`` never raises and never returns NaN): non-finite target rows are
 replaced by the previous target (or the current end-effector position); targets are
-clamped to the reachable shell around the shoulder and out of the trunk; a measured joint
+lifted ``ground_clearance`` above the ground (estimated at ``p_z - h_des``) and clamped to
+the reachable shell around the shoulder and out of the trunk; a measured joint
 state outside the constraint set is clamped into it (positions into the limits, velocities
 to those from which the limits can still be kept), so the QP stays feasible; a solve that
 fails (exception, non-finite or bound-violating result) returns the previous plan shifted
@@ -72,6 +73,7 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
+from numpy.typing import ArrayLike
 
 from lab.robot import constants as C
 from lab.robot.casadi_kinematics import arm_fk_function, ee_world_function
@@ -83,6 +85,7 @@ BASE_MODEL_PATH = Path(__file__).resolve().parents[2] / "policies" / "base_model
 NB = 6  # base pose block [p_x, p_y, p_z, r_x, r_y, r_z]
 NB_U = 3  # base command block [v_x, v_y, w_z]
 SOLVERS = ("rti", "ipopt")
+_DOC_KEYS = ("source", "date", "notes")  # documentation entries of base_model.json
 
 
 # ---------------------------------------------------------------------------------------
@@ -121,18 +124,32 @@ class BaseModelParams:
 
     @staticmethod
     def from_dict(d: dict[str, Any]) -> BaseModelParams:
-        """Read ``kappa_1..3`` and ``h_des``; keys starting with ``_`` are documentation.
-        Raises ValueError for any other key, listing the allowed ones."""
-        allowed = sorted(f.name for f in fields(BaseModelParams))
+        """Read ``{"kappa": [k1, k2, k3], "h_des": h}`` (what ``lab.eval.fit_base_model``
+        writes) or ``kappa_1``, ``kappa_2``, ``kappa_3`` separately. ``source``, ``date``,
+        ``notes`` and keys starting with ``_`` are documentation. Raises ValueError for
+        anything else, listing the allowed keys."""
+        allowed = ["h_des", "kappa", "kappa_1", "kappa_2", "kappa_3"]
         values: dict[str, float] = {}
-        for k, v in d.items():
-            if k.startswith("_"):
-                continue
-            if k not in allowed:
-                raise ValueError(f"unknown base-model key {k!r}; allowed: {allowed}")
+
+        def number(key: str, v: Any) -> float:
             if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise ValueError(f"base-model key {k!r} must be a number, got {v!r}")
-            values[k] = float(v)
+                raise ValueError(f"base-model key {key!r} must be a number, got {v!r}")
+            return float(v)
+
+        for k, v in d.items():
+            if k.startswith("_") or k in _DOC_KEYS:
+                continue
+            if k == "kappa":
+                if not isinstance(v, list) or len(v) != 3:
+                    raise ValueError(
+                        f"'kappa' must be a list [kappa_1, kappa_2, kappa_3], got {v!r}"
+                    )
+                for i, vi in enumerate(v):
+                    values[f"kappa_{i + 1}"] = number(f"kappa[{i}]", vi)
+            elif k in allowed:
+                values[k] = number(k, v)
+            else:
+                raise ValueError(f"unknown base-model key {k!r}; allowed: {allowed}")
         return BaseModelParams(**values)
 
     @staticmethod
@@ -185,6 +202,7 @@ class MpcConfig:
     omega_max: float = C.ARM_VELOCITY_RAD_S
     alpha_max: float = C.ARM_ACCELERATION_RAD_S2
     limit_margin: float = 0.05  # rad inside the joint ranges
+    ground_clearance: float = 0.05  # m above the ground estimate p_z - h_des (flat ground)
     mobile_base: bool = True
     solver: str = "rti"
     qp_iter_max: int = 30  # HPIPM interior-point iterations per QP
@@ -236,7 +254,9 @@ class MpcResult:
     (world); ``target_w`` (K+1, 3) the (clamped) target the plan tracks (world);
     ``target_error_m`` the distance between the asked and the used target at ``t0``;
     ``base_cmd`` (3,) = ``(v_x, v_y, w_z)`` for the locomotion policy (heading frame, m/s
-    and rad/s); ``solve_time_s`` the whole tick (solver and bookkeeping).
+    and rad/s); ``solve_time_s`` the whole tick (solver and bookkeeping, wall clock) and
+    ``cpu_time_s`` the CPU time the tick's thread used (excludes preemption by other
+    processes).
     """
 
     t0: float
@@ -249,6 +269,7 @@ class MpcResult:
     target_w: np.ndarray
     target_error_m: float
     solve_time_s: float
+    cpu_time_s: float
     status: MpcStatus
     message: str = ""
     ee_fn: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = field(
@@ -289,16 +310,16 @@ class MpcResult:
 # ---------------------------------------------------------------------------------------
 # Helpers
 # ---------------------------------------------------------------------------------------
-def rpy_from_matrix(R: np.ndarray) -> np.ndarray:
+def rpy_from_matrix(R: ArrayLike) -> np.ndarray:
     """(roll, pitch, yaw) with ``R = Rz(yaw) Ry(pitch) Rx(roll)``, pitch in [-pi/2, pi/2]."""
-    R = np.asarray(R, dtype=float)
-    pitch = math.asin(max(-1.0, min(1.0, -float(R[2, 0]))))
-    roll = math.atan2(float(R[2, 1]), float(R[2, 2]))
-    yaw = math.atan2(float(R[1, 0]), float(R[0, 0]))
+    M = np.asarray(R, dtype=float)
+    pitch = math.asin(max(-1.0, min(1.0, -float(M[2, 0]))))
+    roll = math.atan2(float(M[2, 1]), float(M[2, 2]))
+    yaw = math.atan2(float(M[1, 0]), float(M[0, 0]))
     return np.array([roll, pitch, yaw])
 
 
-def base_pose_from(p_world: np.ndarray, R_world_base: np.ndarray) -> np.ndarray:
+def base_pose_from(p_world: ArrayLike, R_world_base: ArrayLike) -> np.ndarray:
     """MPC base pose (6,) = [p_x, p_y, p_z, roll, pitch, yaw] from position and rotation."""
     p = np.asarray(p_world, dtype=float).reshape(3)
     return np.concatenate([p, rpy_from_matrix(R_world_base)])
@@ -338,8 +359,11 @@ class Workspace:
     box_hi: np.ndarray  # (3,)
 
     @staticmethod
-    def of(desc: RobotDescription, fk: ca.Function, margin: float = 0.03) -> Workspace:
-        """From the description (joint origins) and the arm FK ``fk(q) -> (p_b, R_b)``."""
+    def of(
+        desc: RobotDescription, fk: ca.Function, margin: float = 0.03, box_margin: float = 0.03
+    ) -> Workspace:
+        """From the description (joint origins) and the arm FK ``fk(q) -> (p_b, R_b)``;
+        ``margin`` shrinks the shell (m), ``box_margin`` grows the trunk box (m)."""
         if desc.arm is None:
             raise ValueError("arm configuration 'none' has no workspace")
         rot = _body_of_joint(desc, desc.arm.joints[0]).pose  # SH_ROT body in the base
@@ -355,8 +379,8 @@ class Workspace:
             shoulder_b=shoulder_b,
             r_min=float(min(dist)) + margin,
             r_max=float(max(dist)) - margin,
-            box_lo=lo - margin,
-            box_hi=hi + margin,
+            box_lo=lo - box_margin,
+            box_hi=hi + box_margin,
         )
 
     def clamp_base(self, p_b: np.ndarray, extra_reach: float = 0.0) -> np.ndarray:
@@ -410,7 +434,8 @@ class ArmMpc:
         self.ee_world = ee_world_function(desc, pin_model)
         self.arm_fk = arm_fk_function(desc, pin_model)
         self.workspace = Workspace.of(desc, self.arm_fk)
-        limits = np.array([C.ARM_JOINT_LIMITS[j] for j in desc.arm.joints])
+        joints = {j.name: j for j in desc.joints()}
+        limits = np.array([(joints[j].lower, joints[j].upper) for j in desc.arm.joints])
         self.q_lower, self.q_upper = limits[:, 0].copy(), limits[:, 1].copy()
         self.q_lower_mpc = self.q_lower + cfg.limit_margin
         self.q_upper_mpc = self.q_upper - cfg.limit_margin
@@ -569,7 +594,7 @@ class ArmMpc:
         Xn[:, NB : NB + n] = X[j, NB : NB + n] + s * X[j, NB + n :] + 0.5 * s * s * a
         Xn[:, NB + n :] = X[j, NB + n :] + s * a
         Un = U[j[:K]].copy()
-        past = ts >= K * dt
+        past = ts > K * dt + 1e-9  # (at exactly K dt the last node is still the plan)
         if np.any(past):
             Xn[past] = X[K]
             Xn[past, NB + n :] = 0.0
@@ -599,7 +624,7 @@ class ArmMpc:
         th, om = range(NB, NB + n), range(NB + n, nx)
         for k, t in enumerate(self.t_grid + key):
             rk = k * stride
-            if t >= K * dt:  # past the horizon: final state at rest, no input
+            if t > K * dt + 1e-9:  # past the horizon: final state at rest, no input
                 for i in range(NB + n):
                     put(rk + i, K * stride + i, 1.0)
                 continue
@@ -679,7 +704,7 @@ class ArmMpc:
     ) -> MpcResult:
         """One MPC tick (see the class doc). ``t`` is the absolute time (s); when None the
         tick is one node after the previous one."""
-        t_start = time.perf_counter()
+        t_start = (time.perf_counter(), time.thread_time())
         try:
             return self._step(base_pose, q, qd, target_w, t, t_start)
         except Exception as e:  # never raise into the control loop
@@ -711,7 +736,7 @@ class ArmMpc:
         qd: Any,
         target_w: Any,
         t: float | None,
-        t_start: float,
+        t_start: tuple[float, float],
     ) -> MpcResult:
         n = self.n
         t_now = self._time(t)
@@ -771,9 +796,10 @@ class ArmMpc:
     def _prepare_target(
         self, b: np.ndarray, q: np.ndarray, target_w: Any
     ) -> tuple[np.ndarray, float, bool]:
-        """(K+1, 3) world target: non-finite rows replaced, then clamped into the workspace
-        around the *current* base. Returns it, the distance asked -> used at ``t0``
-        (0 when the asked point was not finite) and whether anything changed."""
+        """(K+1, 3) world target: non-finite rows replaced, lifted above the ground, then
+        clamped into the workspace around the *current* base. Returns it, the distance
+        asked -> used at ``t0`` (0 when the asked point was not finite) and whether
+        anything changed."""
         K = self.K
         try:
             tg = np.array(target_w, dtype=float)
@@ -792,8 +818,13 @@ class ArmMpc:
             else:
                 fill = np.tile(np.asarray(self.ee_world(b, q)).ravel(), (K + 1, 1))
             tg[~finite] = fill[~finite]
+        # Above the ground (flat-ground estimate from the base height), then the shell and
+        # the trunk: both move points towards the shoulder or up, never below the floor.
+        lifted = tg.copy()
+        floor_z = b[2] - self.base_params.h_des + self.config.ground_clearance
+        lifted[:, 2] = np.maximum(lifted[:, 2], floor_z)
         R = rpy_to_matrix(b[3:6])
-        p_b = (tg - b[0:3]) @ R
+        p_b = (lifted - b[0:3]) @ R
         extra = self.config.v_max * self.config.horizon_s if self.mobile_base else 0.0
         out = b[0:3] + self.workspace.clamp_base(p_b, extra) @ R.T
         moved = float(np.abs(out - tg).max())
@@ -810,7 +841,7 @@ class ArmMpc:
         t_now: float,
         target: np.ndarray,
         target_err: float,
-        t_start: float,
+        t_start: tuple[float, float],
         status: MpcStatus,
         message: str,
     ) -> MpcResult:
@@ -831,13 +862,16 @@ class ArmMpc:
             base_cmd=cmd,
             target_w=target.copy(),
             target_error_m=target_err,
-            solve_time_s=time.perf_counter() - t_start,
+            solve_time_s=time.perf_counter() - t_start[0],
+            cpu_time_s=time.thread_time() - t_start[1],
             status=status,
             message=message,
             ee_fn=self._ee_of_plan,
         )
 
-    def _fallback(self, t: float | None, t_start: float, status: MpcStatus, msg: str) -> MpcResult:
+    def _fallback(
+        self, t: float | None, t_start: tuple[float, float], status: MpcStatus, msg: str
+    ) -> MpcResult:
         """The previous plan shifted to ``t`` with the base at rest (or, before any plan, a
         hold at the nominal posture)."""
         t_now = self._time(t)

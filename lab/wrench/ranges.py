@@ -46,12 +46,15 @@ DEFAULT_W_MAX: tuple[float, float, float, float, float, float] = (
 DEFAULT_BETA_RANGE: tuple[float, float] = (0.0, 0.15)
 
 #: Radius (kg) of the ball from which ``v_force`` is drawn: force = -v_force * a_base.
-#: Order of the arm's mass (DynaArm 4-DOF ~7.4 kg + 3 kg end-effector).
-DEFAULT_FORCE_COEFF_RADIUS: float = 10.0
+#: Half the heavy arm's mass. The ball is centred at 0, so half the draws act like a
+#: negative mass; beyond ~10 % of the robot's 52 kg, together with the one-step delay of
+#: the measured acceleration, they shook the base in our tests.
+DEFAULT_FORCE_COEFF_RADIUS: float = 5.0
 
 #: Radius (kg m^2) of the ball from which ``v_torque`` is drawn: torque = -v_torque * alpha.
-#: Order of the arm's inertia about the base (~10 kg at ~0.4 m).
-DEFAULT_TORQUE_COEFF_RADIUS: float = 2.0
+#: Kept well below the base's own roll inertia (~0.6 kg m^2 with the legs): 2 kg m^2 made
+#: the negative-inertia draws unstable (roll/pitch rates of 4 rad/s rms at zero action).
+DEFAULT_TORQUE_COEFF_RADIUS: float = 0.3
 
 #: Std (N) of the Gaussian noise added to the unobserved force ("cogging" etc.).
 DEFAULT_FORCE_NOISE_STD: float = 2.0

@@ -72,21 +72,24 @@ class WrenchConfig:
 @dataclass
 class RewardWeights:
     """Miki et al. 2022 (supplement S7) terms; the paper raises base orientation, v_z and
-    roll/pitch-rate weights, which we double here."""
+    roll/pitch-rate weights. Calibrated so that the bare trajectory generator (zero
+    action) trotting under the wrench scores clearly positive per step (tracking ~0.9/s,
+    penalties ~-0.7/s): with ``only_positive`` a negative sum would give PPO no signal
+    but survival."""
 
-    lin_vel_tracking: float = 1.0
-    ang_vel_tracking: float = 0.5
-    lin_vel_z: float = -4.0
+    lin_vel_tracking: float = 1.5
+    ang_vel_tracking: float = 0.75
+    lin_vel_z: float = -2.0
     ang_vel_xy: float = -0.1
     orientation: float = -4.0
     base_height: float = -10.0
-    foot_clearance: float = -2.0
+    foot_clearance: float = -0.25
     collision: float = -1.0
     joint_velocity: float = -1e-4
     joint_acceleration: float = -1e-7
     action_rate: float = -0.01
     action_smoothness: float = -0.005
-    torque: float = -2e-5
+    torque: float = -1e-5
     slip: float = -0.2
     termination: float = -50.0
     # legged_gym's habit: clip the per-step sum of the other terms at 0, so an early

@@ -51,6 +51,8 @@ from lab.wrench import (
     wrench_world_to_base,
 )
 
+ACC_FILTER_ALPHA = 0.02 / (0.04 + 0.02)  # EMA weight for a 40 ms time constant at 50 Hz
+
 
 class LocomotionEnv(VecEnv):
     """See the module docstring. ``cfg`` is a ``LocomotionEnvConfig``."""
@@ -200,8 +202,13 @@ class LocomotionEnv(VecEnv):
         state = self._state()
         lin_vel_w = state.lin_vel_w
         ang_vel_w = np.einsum("nij,nj->ni", state.R_wb, state.ang_vel_b)
-        self.lin_acc_w = np.clip((lin_vel_w - self.prev_lin_vel_w) / self.dt, -50.0, 50.0)
-        self.ang_acc_w = np.clip((ang_vel_w - self.prev_ang_vel_w) / self.dt, -200.0, 200.0)
+        # Base accelerations for the unobserved disturbance: finite differences over the
+        # policy step, low-passed (tau 40 ms) and clipped, since foot impacts make them spiky.
+        a = ACC_FILTER_ALPHA
+        lin_acc = np.clip((lin_vel_w - self.prev_lin_vel_w) / self.dt, -20.0, 20.0)
+        ang_acc = np.clip((ang_vel_w - self.prev_ang_vel_w) / self.dt, -50.0, 50.0)
+        self.lin_acc_w = a * lin_acc + (1.0 - a) * self.lin_acc_w
+        self.ang_acc_w = a * ang_acc + (1.0 - a) * self.ang_acc_w
         self.prev_lin_vel_w, self.prev_ang_vel_w = lin_vel_w, ang_vel_w
         foot_vel = (state.foot_pos_w - self.prev_foot_pos) / self.dt
         self.prev_foot_pos = state.foot_pos_w.copy()

@@ -1,0 +1,445 @@
+"""Arm MPC (paper eq. 2-3, RTI with SQP + HPIPM), computed-torque controller and mink IK."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import mujoco
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from lab.bench.mpc import BASE_POSE, exp2_reference, run_closed_loop, run_plan
+from lab.control.arm_controller import ArmComputedTorque, ComputedTorqueGains
+from lab.control.ik import ArmIk, build_welded_mujoco
+from lab.control.mpc import (
+    BASE_MODEL_PATH,
+    ArmMpc,
+    BaseModelParams,
+    MpcConfig,
+    MpcResult,
+    MpcStatus,
+    base_pose_from,
+)
+from lab.robot import build_alma
+from lab.robot import constants as C
+from lab.robot.conventions import JointLayout
+from lab.robot.pinocchio_model import build_pinocchio
+from lab.robot.spatial import rpy_to_matrix
+
+ARMED = ("light", "heavy", "long", "wrist", "brick")
+PARAMS = BaseModelParams(h_des=0.5)
+LEVEL = np.array([0.0, 0.0, 0.5, 0.0, 0.0, 0.0])
+
+
+@pytest.fixture(scope="module")
+def heavy():
+    desc = build_alma("heavy")
+    return desc, ArmMpc(desc, MpcConfig(mobile_base=False), PARAMS)
+
+
+def _finite(res: MpcResult) -> bool:
+    arrays = (res.q, res.qd, res.qdd, res.base_pose, res.base_cmd, res.target_w, res.ee_w)
+    return all(np.all(np.isfinite(a)) for a in arrays) and math.isfinite(res.target_error_m)
+
+
+def _settle(mpc: ArmMpc, target, seconds=2.0, base=LEVEL, dt=0.01):
+    """Plan-only loop (the next state is the plan at t + dt); returns the last result."""
+    assert mpc.desc.arm is not None
+    q = np.array(mpc.desc.arm.rest_q)
+    qd = np.zeros_like(q)
+    b = base.copy()
+    res = None
+    for k in range(round(seconds / dt)):
+        res = mpc.step(b, q, qd, target, t=k * dt)
+        q, qd, _ = res.joint_reference(k * dt + dt)
+        b = res.base_pose[0] + (dt / mpc.dt) * (res.base_pose[1] - res.base_pose[0])
+    assert res is not None
+    return res, q, b
+
+
+# -- parameters and validation ----------------------------------------------------------
+def test_base_model_file_loads():
+    """policies/base_model.json (the documented defaults, or the fit) is valid."""
+    data = json.loads(BASE_MODEL_PATH.read_text())
+    assert {"kappa", "h_des"} <= set(data)
+    p = BaseModelParams.load(strict=True)
+    np.testing.assert_allclose(p.as_array(), [*data["kappa"], data["h_des"]])
+
+
+def test_base_model_loading_validates(tmp_path):
+    assert BaseModelParams.load(tmp_path / "missing.json") == BaseModelParams()
+    f = tmp_path / "bm.json"
+    f.write_text(json.dumps({"kappa_1": 3.0, "h_des": 0.45, "_note": "fit"}))
+    assert BaseModelParams.load(f, strict=True) == BaseModelParams(kappa_1=3.0, h_des=0.45)
+    # The record lab.eval.fit_base_model writes.
+    fit = {"kappa": [4.0, 6.0, 7.5], "h_des": 0.48, "source": "fitted", "date": "2026-12-13"}
+    f.write_text(json.dumps(fit))
+    assert BaseModelParams.load(f, strict=True) == BaseModelParams(4.0, 6.0, 7.5, 0.48)
+    f.write_text(json.dumps({"kappa_4": 1.0}))
+    with pytest.raises(ValueError, match=r"kappa_4.*allowed.*'h_des', 'kappa'"):
+        BaseModelParams.load(f, strict=True)
+    f.write_text(json.dumps({"kappa": [1.0, 2.0]}))
+    with pytest.raises(ValueError, match=r"'kappa' must be a list \[kappa_1, kappa_2, kappa_3\]"):
+        BaseModelParams.load(f, strict=True)
+    f.write_text("{not json")
+    with pytest.warns(UserWarning, match="using the defaults"):
+        assert BaseModelParams.load(f) == BaseModelParams()
+    with pytest.raises(ValueError, match=r"kappa_2 must be in \(0, 1000\]"):
+        BaseModelParams(kappa_2=-1.0)
+    with pytest.raises(ValueError, match="h_des must be a finite number"):
+        BaseModelParams(h_des=float("nan"))
+
+
+def test_config_validation_lists_what_is_allowed():
+    with pytest.raises(ValueError, match=r"horizon_s must be >= 1.0 s"):
+        MpcConfig(horizon_s=0.5)
+    with pytest.raises(ValueError, match=r"unknown solver 'osqp'.*'rti', 'ipopt'"):
+        MpcConfig(solver="osqp")
+    with pytest.raises(ValueError, match=r"no arm to plan for.*heavy"):
+        ArmMpc(build_alma("none"))
+
+
+# -- dynamics, kinematics, consistency --------------------------------------------------
+def test_plan_is_consistent_with_the_model_and_pinocchio(heavy):
+    """Discrete dynamics of eq. 3 hold along the plan; the CasADi end-effector of the plan
+    equals Pinocchio's forward kinematics at the planned base pose and joints."""
+    desc, mpc = heavy
+    mpc.reset()
+    mpc.mobile_base = True
+    base = np.array([0.2, -0.1, 0.56, 0.04, -0.03, 0.3])
+    res = mpc.step(base, np.array(desc.arm.rest_q), np.zeros(4), [1.8, 0.9, 0.8], t=0.0)
+    mpc.mobile_base = False
+    dt, p = mpc.dt, PARAMS
+    np.testing.assert_allclose(res.q[1:], res.q[:-1] + dt * res.qd[:-1] + 0.5 * dt**2 * res.qdd)
+    np.testing.assert_allclose(res.qd[1:], res.qd[:-1] + dt * res.qdd)
+    bp = res.base_pose
+    decay = np.exp(-p.kappa_1 * dt)
+    np.testing.assert_allclose(bp[1:, 2] - p.h_des, (bp[:-1, 2] - p.h_des) * decay, atol=1e-9)
+    np.testing.assert_allclose(bp[1:, 3], bp[:-1, 3] * np.exp(-p.kappa_2 * dt), atol=1e-9)
+    assert np.abs(bp[:, 0:2] - base[0:2]).max() > 0.05  # the base was asked to move
+    model = build_pinocchio(desc)
+    data = model.createData()
+    L = JointLayout.of(desc)
+    ee = model.getFrameId(desc.arm.ee_site)
+    for k in range(0, mpc.K + 1, 4):
+        q = pin.neutral(model)
+        q[0:3] = bp[k, 0:3]
+        q[3:7] = pin.Quaternion(rpy_to_matrix(bp[k, 3:6])).coeffs()
+        q[L.arm_q] = res.q[k]
+        pin.framesForwardKinematics(model, data, q)
+        np.testing.assert_allclose(res.ee_w[k], data.oMf[ee].translation, atol=1e-12)
+
+
+def test_joint_reference_interpolates_exactly(heavy):
+    desc, mpc = heavy
+    mpc.reset()
+    res = mpc.step(LEVEL, np.array(desc.arm.rest_q), np.zeros(4), [0.6, 0.4, 1.0], t=3.0)
+    q, qd, _ = res.joint_reference(3.0 + res.t)
+    np.testing.assert_allclose(q, res.q, atol=1e-12)
+    np.testing.assert_allclose(qd, res.qd, atol=1e-12)
+    qa, _, _ = res.joint_reference(3.0 + 0.05 - 1e-9)  # continuous across a node
+    np.testing.assert_allclose(qa, res.q[1], atol=1e-7)
+    q_late, _, _ = res.joint_reference(100.0)  # clamped to the horizon
+    np.testing.assert_allclose(q_late, res.q[-1])
+
+
+def test_shift_matrix_equals_the_numpy_shift(heavy):
+    _, mpc = heavy
+    import casadi as ca
+
+    rng = np.random.default_rng(0)
+    w = 0.2 * rng.normal(size=mpc._nw)  # small: the numpy version's limit clip stays idle
+    for shift in (0.0, 0.01, 0.033, 0.5, 1.2):
+        S = mpc._shift_matrix(shift)
+        np.testing.assert_allclose(
+            np.asarray(ca.mtimes(S, ca.DM(w))).ravel(), mpc._shifted(w, shift), atol=1e-14
+        )
+
+
+# -- tracking ---------------------------------------------------------------------------
+@pytest.mark.parametrize("arm", ARMED)
+def test_converges_to_reachable_static_target(arm):
+    """A reachable target (forward kinematics of a posture inside the limits) is reached
+    within 1 cm (measured: < 0.1 mm) on the MPC's own model, base fixed."""
+    desc = build_alma(arm)
+    mpc = ArmMpc(desc, MpcConfig(mobile_base=False), PARAMS)
+    q_goal = np.array([0.7, 0.6, 1.2, 0.3])
+    target = LEVEL[0:3] + np.asarray(mpc.arm_fk(q_goal)[0]).ravel()
+    res, _, _ = _settle(mpc, target, 2.0)
+    assert res.ok and res.status == MpcStatus.OK
+    err = np.linalg.norm(res.ee_w[0] - target)
+    assert err < 0.01, f"{arm}: {err * 1e3:.2f} mm"
+    assert err < 1e-3
+    np.testing.assert_allclose(res.base_cmd, 0.0)
+    assert np.abs(res.qd[0]).max() < 0.05  # at rest
+
+
+def test_rti_matches_converged_ipopt_on_a_static_target(heavy):
+    desc, rti = heavy
+    target = np.array([0.75, -0.25, 0.95])
+    rti.reset()
+    res_rti, q_rti, _ = _settle(rti, target, 1.5)
+    ipopt = ArmMpc(desc, MpcConfig(mobile_base=False, solver="ipopt"), PARAMS)
+    res_ip, q_ip, _ = _settle(ipopt, target, 1.5)
+    assert np.linalg.norm(res_rti.ee_w[0] - res_ip.ee_w[0]) < 1e-3
+    np.testing.assert_allclose(q_rti, q_ip, atol=0.02)
+
+
+def test_moving_target_tracking_on_plan_and_in_mujoco(heavy):
+    """Paper Exp. 2 reference (base welded): on the plan and in MuJoCo closed loop with the
+    computed-torque controller, RMS error over t >= 1.5 s (measured ~5 / ~7 mm)."""
+    desc, mpc = heavy
+    plan = run_plan(mpc, exp2_reference, 3.0)
+    closed = run_closed_loop(desc, mpc, exp2_reference, 3.0)
+    assert plan.rms(1.5) < 0.012
+    assert closed.rms(1.5) < 0.015
+    assert set(plan.status) == set(closed.status) == {"ok"}
+
+
+def test_mobile_base_commands_stay_in_the_policy_range(heavy):
+    """A target 2.5 m ahead of a base turned to +y: the MPC drives the base forward (heading
+    frame: v_x > 0, v_y ~ 0), |v| <= 0.5 m/s, |w_z| <= 0.5 rad/s, and gets there."""
+    desc, _ = heavy
+    mpc = ArmMpc(desc, MpcConfig(mobile_base=True), PARAMS)
+    base = np.array([0.0, 0.0, 0.5, 0.0, 0.0, math.pi / 2])
+    target = np.array([0.0, 2.5, 1.0])
+    res = mpc.step(base, np.array(desc.arm.rest_q), np.zeros(4), target, t=0.0)
+    cmds = [res.base_cmd]
+    res, _, b = _settle(mpc, target, 8.0, base=base)
+    for k in range(5):
+        cmds.append(mpc.step(b, res.q[0], res.qd[0], target, t=8.0 + 0.01 * k).base_cmd)
+    c = np.array(cmds)
+    assert np.all(np.hypot(c[:, 0], c[:, 1]) <= 0.5 + 1e-9)
+    assert np.all(np.abs(c[:, 2]) <= 0.5 + 1e-9)
+    first = cmds[0]
+    assert first[0] > 0.2 and abs(first[1]) < 0.05 * first[0]
+    assert np.linalg.norm(res.ee_w[0] - target) < 0.01
+    assert b[1] > 1.0  # the base walked towards the target
+
+
+# -- limits and bad input ---------------------------------------------------------------
+def test_joint_limits_hold(heavy):
+    """A target behind and below the shoulder drives joints to their limits: every planned
+    position stays inside the limits; a measured state beyond them is clamped."""
+    desc, mpc = heavy
+    mpc.reset()
+    lo = np.array([C.ARM_JOINT_LIMITS[j][0] for j in desc.arm.joints])
+    hi = np.array([C.ARM_JOINT_LIMITS[j][1] for j in desc.arm.joints])
+    q, qd = np.array(desc.arm.rest_q), np.zeros(4)
+    for k in range(150):
+        res = mpc.step(LEVEL, q, qd, [-0.6, 0.0, 0.45], t=0.01 * k)
+        assert np.all(res.q >= lo) and np.all(res.q <= hi)
+        assert np.all(np.abs(res.qd) <= C.ARM_VELOCITY_RAD_S + 1e-9)
+        assert np.all(np.abs(res.qdd) <= C.ARM_ACCELERATION_RAD_S2 + 1e-9)
+        q, qd, _ = res.joint_reference(0.01 * (k + 1))
+    assert np.isclose(res.q[0], hi - mpc.config.limit_margin, atol=0.02).any()
+    # Measured beyond the limit and moving further out: clamped, still feasible.
+    q_out = np.array([0.0, hi[1] + 0.1, hi[2] - 0.01, 0.0])
+    res = mpc.step(LEVEL, q_out, np.array([0.0, 4.0, 4.0, 0.0]), [0.6, 0.2, 1.0], t=2.0)
+    assert res.status == MpcStatus.STATE_CLAMPED and res.ok
+    assert np.all(res.q <= hi - mpc.config.limit_margin + 1e-9)
+
+
+BAD_TARGETS = {
+    "nan": [np.nan, 0.0, 1.0],
+    "inf": [np.inf, -np.inf, 1.0],
+    "far": [100.0, -50.0, 30.0],
+    "inside_trunk": [0.0, 0.0, 0.5],
+    "below_ground": [0.3, 0.1, -2.0],
+    "wrong_shape": [1.0, 2.0],
+    "not_numbers": "up",
+    "none": None,
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_TARGETS))
+def test_bad_targets_stay_finite_and_feasible(heavy, case):
+    desc, mpc = heavy
+    mpc.reset()
+    mpc.mobile_base = case == "far"  # a mobile base must not run off either
+    try:
+        q, qd = np.array(desc.arm.rest_q), np.zeros(4)
+        for k in range(30):
+            res = mpc.step(LEVEL, q, qd, BAD_TARGETS[case], t=0.01 * k)
+            assert _finite(res), case
+            assert res.ok, (case, res.status, res.message)
+            assert res.status == MpcStatus.TARGET_ADJUSTED, case
+            assert np.hypot(*res.base_cmd[:2]) <= 0.5 + 1e-9
+            q, qd, _ = res.joint_reference(0.01 * (k + 1))
+        ws = mpc.workspace
+        p_b = res.target_w[0] - LEVEL[0:3]
+        assert not np.all((p_b > ws.box_lo) & (p_b < ws.box_hi))  # never inside the trunk
+        assert np.all(res.target_w[:, 2] >= 0.05 - 1e-9)  # above the (flat) ground
+        if case == "far":
+            assert res.target_error_m > 100.0  # reported distance asked -> used
+    finally:
+        mpc.mobile_base = False
+
+
+def test_sudden_jumps_and_bad_states(heavy):
+    desc, mpc = heavy
+    mpc.reset()
+    rng = np.random.default_rng(3)
+    q, qd = np.array(desc.arm.rest_q), np.zeros(4)
+    for k in range(60):  # a new random target 0.3-1 m away every tick
+        target = np.array([0.5, 0.0, 0.9]) + rng.uniform(-0.5, 0.5, 3)
+        res = mpc.step(LEVEL, q, qd, target, t=0.01 * k)
+        assert _finite(res) and res.ok
+        q, qd, _ = res.joint_reference(0.01 * (k + 1))
+    prev = res
+    for bad in (
+        (LEVEL, np.full(4, np.nan), qd),
+        (np.array([0, 0, np.inf, 0, 0, 0]), q, qd),
+        (LEVEL, q, [1.0, 2.0]),
+    ):
+        res = mpc.step(bad[0], bad[1], bad[2], [0.6, 0.0, 1.0], t=0.61)
+        assert res.status == MpcStatus.INVALID_STATE and not res.ok
+        assert _finite(res)
+        np.testing.assert_allclose(res.base_cmd, 0.0)
+    np.testing.assert_allclose(res.q[0], prev.joint_reference(0.61)[0], atol=1e-9)
+    res = mpc.step(LEVEL, q, qd, [0.6, 0.0, 1.0], t=float("nan"))  # bad clock: next node
+    assert _finite(res) and res.t0 == pytest.approx(0.61 + mpc.dt)
+
+
+def test_failed_solve_falls_back_to_the_shifted_plan(heavy):
+    desc, mpc = heavy
+    mpc.reset()
+    q = np.array(desc.arm.rest_q)
+    good = mpc.step(LEVEL, q, np.zeros(4), [0.7, 0.3, 1.0], t=1.0)
+    solver = mpc.solver
+
+    class Broken:
+        def call(self, *_args, **_kwargs):
+            raise RuntimeError("hpipm: QP solver failed")
+
+    mpc.solver = Broken()
+    try:
+        res = mpc.step(LEVEL, q, np.zeros(4), [0.7, 0.3, 1.0], t=1.05)
+    finally:
+        mpc.solver = solver
+    assert res.status == MpcStatus.FALLBACK and "hpipm" in res.message and _finite(res)
+    # One node later: the old plan's states from node 1 on.
+    np.testing.assert_allclose(res.q[:-1], good.q[1:], atol=1e-12)
+    np.testing.assert_allclose(res.qd[:-1], good.qd[1:], atol=1e-12)
+    np.testing.assert_allclose(res.base_cmd, 0.0)
+    again = mpc.step(LEVEL, q, np.zeros(4), [0.7, 0.3, 1.0], t=1.06)
+    assert again.status == MpcStatus.OK
+
+
+def test_base_pose_from_rotation_round_trip():
+    rpy = np.array([0.1, -0.4, 2.9])
+    np.testing.assert_allclose(base_pose_from([1, 2, 3], rpy_to_matrix(rpy))[3:], rpy)
+
+
+# -- computed torque --------------------------------------------------------------------
+def test_computed_torque_realises_the_planned_acceleration():
+    """With zero PD gains the MuJoCo arm acceleration equals the reference (welded, tilted
+    base, moving arm): the RNEA feed-forward matches MuJoCo's dynamics."""
+    desc = build_alma("heavy")
+    model = build_welded_mujoco(desc, (0.0, 0.0, 0.5), (0.1, 0.2, 0.3))
+    data = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, data, model.key("stand").id)
+    ctrl = ArmComputedTorque(desc, model, ComputedTorqueGains(0.0, 0.0))
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        data.qpos[ctrl.arm_qpos] = rng.uniform(-1.2, 1.2, 4)
+        data.qvel[ctrl.arm_dof] = rng.uniform(-2, 2, 4)
+        mujoco.mj_forward(model, data)
+        qdd = rng.uniform(-5, 5, 4)
+        data.ctrl[ctrl.arm_ctrl] = ctrl.torque(data, np.zeros(4), np.zeros(4), qdd)
+        assert np.all(np.abs(data.ctrl[ctrl.arm_ctrl]) < C.ARM_EFFORT_NM)
+        mujoco.mj_forward(model, data)
+        np.testing.assert_allclose(data.qacc[ctrl.arm_dof], qdd, atol=1e-9)
+
+
+def test_computed_torque_on_the_floating_model_is_clipped_and_finite():
+    desc = build_alma("heavy")
+    model = mujoco.MjModel.from_xml_string(
+        __import__("lab.robot.mujoco_model", fromlist=["to_mjcf"]).to_mjcf(desc)
+    )
+    data = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, data, model.key("stand").id)
+    mujoco.mj_forward(model, data)
+    ctrl = ArmComputedTorque(desc, model)
+    q = data.qpos[ctrl.arm_qpos].copy()
+    hold = ctrl.torque(data, q, np.zeros(4), np.zeros(4))
+    # At rest the torque is gravity compensation: MuJoCo's bias on the arm joints.
+    np.testing.assert_allclose(hold, data.qfrc_bias[ctrl.arm_dof], atol=1e-6)
+    big = ctrl.torque(data, q + 3.0, np.zeros(4), np.full(4, 1e3))
+    assert np.all(np.abs(big) <= C.ARM_EFFORT_NM)
+    nan = ctrl.torque(data, np.full(4, np.nan), np.zeros(4), np.zeros(4))
+    np.testing.assert_allclose(nan, hold, atol=1e-9)
+
+
+# -- IK ---------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def ik():
+    return ArmIk(build_alma("heavy"))
+
+
+def test_ik_reaches_reachable_targets_moving_only_the_arm(ik):
+    base = np.array([0.3, -0.2, 0.48, 0.05, -0.04, 0.6])
+    R = rpy_to_matrix(base[3:6])
+    rng = np.random.default_rng(6)
+    legs_before = ik.model.key("stand").qpos[: len(ik.desc.leg_joint_names)].copy()
+    for _ in range(5):
+        q_true = rng.uniform([-2, -0.8, 0.3, -1], [2, 0.9, 2.0, 1])
+        target = base[0:3] + R @ ik.ee_base(q_true)
+        res = ik.solve(target, base)
+        assert res.status == "ok" and res.distance_m < 1e-3
+        np.testing.assert_allclose(res.reachable_w, target, atol=1e-3)
+        assert res.iterations <= 30
+    legs_after = ik.configuration.q[: len(ik.desc.leg_joint_names)]
+    np.testing.assert_allclose(legs_after, legs_before, atol=1e-12)
+
+
+def test_ik_reports_unreachable_and_invalid_targets(ik):
+    ws = ik.workspace
+    far = LEVEL[0:3] + ws.shoulder_b + np.array([3.0, 0.0, 0.0])
+    res = ik.solve(far, LEVEL)
+    assert res.status == "clamped"
+    assert res.distance_m == pytest.approx(3.0 - ws.r_max, abs=0.005)  # r_max: full reach
+    inside = LEVEL[0:3] + np.array([0.0, 0.0, 0.0])  # the base origin, inside the trunk
+    res = ik.solve(inside, LEVEL)
+    assert res.status == "clamped" and res.reachable_w[2] - LEVEL[2] >= ws.box_hi[2] - 0.01
+    res = ik.solve([np.nan, 0.0, 1.0], LEVEL)
+    assert res.status == "invalid_target" and np.all(np.isfinite(res.q))
+    np.testing.assert_allclose(res.q, ik.nominal_posture())
+    with pytest.raises(ValueError, match="base_pose must be 6 finite"):
+        ik.solve([0.5, 0.0, 1.0], [0.0, 0.0])
+
+
+def test_ik_warm_start_puts_the_first_plan_on_target(heavy, ik):
+    desc, mpc = heavy
+    target = np.array([0.7, 0.35, 1.0])
+    sol = ik.solve(target, LEVEL)
+    mpc.reset()
+    q = np.array(desc.arm.rest_q)
+    mpc.warm_start(LEVEL, q, sol.q)
+    res = mpc.step(LEVEL, q, np.zeros(4), target, t=0.0)
+    cold = ArmMpc(desc, MpcConfig(mobile_base=False), PARAMS).step(
+        LEVEL, q, np.zeros(4), target, t=0.0
+    )
+    err_warm = np.linalg.norm(res.ee_w[-1] - target)
+    err_cold = np.linalg.norm(cold.ee_w[-1] - target)
+    assert err_warm < 0.01 and err_warm < err_cold
+
+
+def test_importing_lab_control_stays_light():
+    code = (
+        "import sys, lab, lab.control, lab.dynamics;"
+        "heavy = {'casadi', 'pinocchio', 'mink', 'mujoco'};"
+        "print(sorted(heavy & set(sys.modules)))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
+
+
+def test_bench_reference_is_the_paper_experiment_2():
+    t = np.array([0.0, 0.6 * math.pi / 2])
+    np.testing.assert_allclose(exp2_reference(t), [[0.5, 0.0, 1.1], [0.5, 0.5, 1.1]])
+    assert BASE_POSE[2] == 0.5
