@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import tyro
 
@@ -17,14 +18,19 @@ class AppConfig:
     scene: str = "flat"  # a scene file in scenes/ (flat, rough, steps, stairs, curriculum)
     primitives: bool = False  # draw primitive shapes instead of ANYmal's meshes
     policy: str | None = None  # a policy name from the Policy panel (default: stand)
+    record: Path | None = None  # record the session into this directory from the start
+    replay: Path | None = None  # serve a recording directory for playback instead
 
 
 def main(cfg: AppConfig) -> None:
-    from lab.app.viewer import ViewerConfig, run
+    from lab.app.viewer import ViewerConfig, replay, run
 
     if not 1 <= cfg.port <= 65535:
         raise SystemExit(f"--port must be in 1..65535, got {cfg.port}")
     try:
+        if cfg.replay is not None:
+            replay(cfg.replay, cfg.host, cfg.port)
+            return
         run(
             ViewerConfig(
                 cfg.host,
@@ -33,6 +39,7 @@ def main(cfg: AppConfig) -> None:
                 cfg.scene,
                 use_meshes=not cfg.primitives,
                 policy=cfg.policy,
+                record=cfg.record,
             )
         )
     except ValueError as e:  # bad --arm / --scene: say what is allowed

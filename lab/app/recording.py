@@ -6,8 +6,10 @@ A recording ``PATH`` (a directory) holds:
     Every signal of the session as JSON messages in an MCAP file (the open robotics log
     format read by Foxglove, ``mcap`` CLIs and the ``mcap`` Python/C++/Go/Rust readers;
     no part of this project is needed to read it). Channels (topic -> JSON fields):
-    ``/state`` (t, base_pos, base_quat_wxyz, base_lin_vel_world, base_ang_vel_base, q, qd),
-    ``/command`` (t, v_x, v_y, w_z, source), ``/target`` (t, ee_target_world),
+    ``/state`` (t, base_pos, base_quat_wxyz, base_lin_vel_world, base_ang_vel_base,
+    q_legs, q_arm, qd_legs, qd_arm; legs LF RF LH RH x HAA HFE KFE, arm SH_ROT SH_FLE EL_FLE
+    FA_ROT),
+    ``/command`` (t, v_x, v_y, w_z, source), ``/target`` (t, ee_target_world, asked, ee_world),
     ``/wrench/predicted`` (t, horizons, wrench_base 5x6), ``/wrench/measured`` (t,
     wrench_base 6), ``/mpc`` (t, solve_ms, status), ``/event`` (t, kind, detail: policy and
     arm changes, pushes, resets). Why MCAP: it is self-describing (each channel carries a

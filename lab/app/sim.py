@@ -1,22 +1,35 @@
-"""Headless ALMA simulation for the app: MuJoCo physics of the full robot on a scene.
+"""Headless ALMA simulation for the app and the experiments: the paper's whole loop.
 
-The legs follow the selected locomotion policy at 50 Hz (``LocomotionController``: the
-training env's observation terms on this one simulation) or, with no policy, hold the
-nominal stance under the joint PD; the arm holds its posture with ``ArmHold`` (bias
-compensation + PD) until the MPC lands. All mutation goes through ``AlmaSim`` methods
-called from the sim loop thread (GUI callbacks only enqueue commands), so the state is
-never touched concurrently.
+Per physics step (200 Hz) of the full ALMA in MuJoCo:
+
+* every ``mpc_every`` steps (100 Hz) the arm MPC (``ArmMpc``) plans the arm and the base
+  velocity command towards the end-effector target (made reachable by ``ArmIk``);
+* every 4 steps (50 Hz) the predicted arm wrench at t+[0, 0.2, ..., 0.8] s
+  (``WrenchPredictor`` on the plan, plus an announced push if any) and the base command
+  (the MPC's, or the manual override) feed the locomotion policy
+  (``LocomotionController``: the training env's observation terms on this simulation);
+  with no policy the legs hold the stance under the joint PD;
+* the arm's computed-torque controller tracks the plan; the arm's reaction reaches the
+  base through the physics; the wrench it exerts is measured at the mount.
+
+All mutation goes through ``AlmaSim`` methods called from one thread (the viewer's GUI
+callbacks only enqueue them), so the state is never touched concurrently.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
 
+from lab.control.arm_controller import ArmComputedTorque
 from lab.control.hold import ArmHold
+from lab.control.ik import ArmIk
 from lab.control.locomotion import LocomotionController, LocomotionInputs
+from lab.control.mpc import ArmMpc, MpcResult, base_pose_from
+from lab.dynamics.wrench_prediction import HORIZON_OFFSETS_S, WrenchPredictor, mount_wrench_mujoco
 from lab.learning.manifest import available_policies
 from lab.learning.policy import LoadedPolicy, load_policy
 from lab.robot import ARM_CONFIG_NAMES, build_alma
@@ -25,56 +38,86 @@ from lab.robot.conventions import JointLayout, base_pose_mj, set_base_pose_mj
 from lab.robot.description import RobotDescription
 from lab.robot.mujoco_model import build_mujoco
 from lab.terrain import available_scenes, load_scene
-from lab.wrench import wrench_to_com
+from lab.wrench import wrench_to_com, wrench_world_to_base
 
 
 @dataclass
 class Push:
-    force_world: np.ndarray  # (3,) N, applied at the base origin
-    remaining_s: float
+    """A force on the base origin (world frame) from ``start`` for ``duration`` s (sim
+    time); the policy sees it ``announce`` s ahead in its wrench observation."""
+
+    force_world: np.ndarray
+    start: float
+    duration: float
+    announce: float = 0.0
+
+    def force_at(self, t: float) -> np.ndarray:
+        on = self.start <= t < self.start + self.duration
+        return self.force_world if on else np.zeros(3)
+
+    def announced_at(self, t_now: float, t: float) -> np.ndarray:
+        """What the prediction for time ``t`` shows at time ``t_now``."""
+        return self.force_at(t) if t - t_now <= self.announce + 1e-9 else np.zeros(3)
+
+
+@dataclass
+class _ArmStack:
+    mpc: ArmMpc
+    ik: ArmIk
+    predictor: WrenchPredictor
+
+
+@dataclass
+class SimStats:
+    mpc_ms: float = 0.0
+    mpc_status: str = ""
+    physics_ms: float = 0.0
+    policy_ms: float = 0.0
+    wrench_ms: float = 0.0
+    target_distance_m: float = 0.0
+    events: list[tuple[float, str, dict]] = field(default_factory=list)
 
 
 class AlmaSim:
-    """ALMA with arm configuration ``arm`` standing on scene ``scene``."""
+    """ALMA with arm configuration ``arm`` on scene ``scene``, driven by ``policy``."""
 
     STAND = "stand (joint PD, no policy)"
 
-    def __init__(self, arm: str = "heavy", scene: str = "flat", policy: str | None = None):
+    def __init__(
+        self,
+        arm: str = "heavy",
+        scene: str = "flat",
+        policy: str | None = None,
+        mpc_every: int = 2,
+    ):
         self.push: Push | None = None
         self.time = 0.0
         self.diverged = False
         self.policy: LoadedPolicy | None = None
         self.policy_name = self.STAND
+        self.manual_command: np.ndarray | None = None
+        self.mpc_drives_base = True
+        self.mpc_every = mpc_every
+        self.occlusion = np.zeros(5, dtype=bool)
+        self.stats = SimStats()
+        self._stacks: dict[str, _ArmStack] = {}
+        self.plan: MpcResult | None = None
+        self.wrench_pred_b = np.zeros((5, 6))
+        self.wrench_meas_b = np.zeros(6)
         self.command = np.zeros(3)
         self._substep = 0
         self._build(arm, scene, keep_pose=False)
         if policy is not None:
             self.set_policy(policy)
 
-    # -- policy and commands -------------------------------------------------------------
-    def policy_names(self) -> list[str]:
-        return [self.STAND, *available_policies()]
+    # -- building --------------------------------------------------------------------------
+    def _stack(self, desc: RobotDescription) -> _ArmStack:
+        if desc.arm_config not in self._stacks:  # ~1.5 s to build: keep one per config
+            self._stacks[desc.arm_config] = _ArmStack(
+                ArmMpc(desc), ArmIk(desc), WrenchPredictor(desc)
+            )
+        return self._stacks[desc.arm_config]
 
-    def set_policy(self, name: str) -> None:
-        """Switch the locomotion policy; on failure the previous one keeps running."""
-        if name == self.STAND:
-            self.policy, self.policy_name = None, name
-            self.loco.set_policy(None)
-            return
-        entries = available_policies()
-        if name not in entries:
-            raise ValueError(f"unknown policy {name!r}; available: {self.policy_names()}")
-        policy = load_policy(entries[name].path)  # raises PolicyLoadError (a ValueError)
-        self.policy, self.policy_name = policy, name
-        self.loco.set_policy(policy)
-
-    def set_command(self, v_x: float, v_y: float, w_z: float) -> None:
-        cmd = np.array([v_x, v_y, w_z], dtype=float)
-        if not np.all(np.isfinite(cmd)) or np.hypot(v_x, v_y) > 1.0 or abs(w_z) > 1.0:
-            raise ValueError("command must be finite with |v_xy| <= 1 m/s and |w_z| <= 1 rad/s")
-        self.command = cmd
-
-    # -- model --------------------------------------------------------------------------
     def _build(self, arm: str, scene: str, keep_pose: bool) -> None:
         if arm == "none" or arm not in ARM_CONFIG_NAMES:
             valid = [a for a in ARM_CONFIG_NAMES if a != "none"]
@@ -91,65 +134,193 @@ class AlmaSim:
             pos, R = base_pose_mj(self.data.qpos[None])
             xy, yaw = pos[0, 0:2], float(np.arctan2(R[0, 1, 0], R[0, 0, 0]))
         mujoco.mj_resetDataKeyframe(model, data, model.key("stand").id)
-        self.terrain = terrain
         ground = 0.0 if terrain is None else float(terrain.height_at(xy))
         base = np.array([[xy[0], xy[1], C.SPAWN_BASE_HEIGHT + ground]])
         set_base_pose_mj(data.qpos[None], base, np.array([yaw]))
         mujoco.mj_forward(model, data)
+        self.terrain = terrain
         self.desc: RobotDescription = desc
         self.model, self.data = model, data
         self.layout = JointLayout.of(desc)
         self.hold = ArmHold.of(desc)
+        self.arm_ctrl = ArmComputedTorque(desc, model)
+        self.stack = self._stack(desc)
+        self.stack.mpc.reset()
+        self.plan = None
         self.arm, self.scene = arm, scene
         self.base_body = model.body("base").id
+        self.ee_site = model.site("ee").id
         self.diverged = False
         self.loco = LocomotionController(model, desc, self.policy, terrain)
         self.decimation = self.loco.cfg.decimation
         self._substep = 0
+        # the target starts where the end-effector is
+        self.target_asked_w = data.site_xpos[self.ee_site].copy()
+        self.target_w = self.target_asked_w.copy()
 
     def set_arm(self, arm: str) -> None:
-        """Rebuild with another arm configuration, keeping the base's place and heading."""
+        """Rebuild model, controllers and MPC for another arm configuration, keeping the
+        base's place and heading."""
+        old = self.arm
         self._build(arm, self.scene, keep_pose=True)
+        self._event("arm", {"from": old, "to": arm})
 
     def set_scene(self, scene: str) -> None:
         self._build(self.arm, scene, keep_pose=False)
+        self._event("scene", {"to": scene})
 
     def reset(self) -> None:
         self._build(self.arm, self.scene, keep_pose=False)
         self.push = None
+        self.loco.reset()
+        self._event("reset", {})
 
-    def start_push(self, force_world: np.ndarray, duration_s: float) -> None:
-        f = np.asarray(force_world, dtype=float)
-        if f.shape != (3,) or not np.all(np.isfinite(f)) or not duration_s > 0.0:
-            raise ValueError("a push needs a finite 3-D force and a positive duration")
-        self.push = Push(f, float(duration_s))
+    def _event(self, kind: str, detail: dict) -> None:
+        self.stats.events.append((self.time, kind, detail))
 
-    # -- stepping -----------------------------------------------------------------------
+    # -- inputs ----------------------------------------------------------------------------
+    def policy_names(self) -> list[str]:
+        return [self.STAND, *available_policies()]
+
+    def set_policy(self, name: str) -> None:
+        """Switch the locomotion policy (its recurrent state and action history restart);
+        on failure the previous policy keeps running and the error says why."""
+        if name == self.STAND:
+            policy = None
+        else:
+            entries = available_policies()
+            if name not in entries:
+                raise ValueError(f"unknown policy {name!r}; available: {self.policy_names()}")
+            policy = load_policy(entries[name].path)  # raises PolicyLoadError (ValueError)
+        old = self.policy_name
+        self.policy, self.policy_name = policy, name
+        self.loco.set_policy(policy)
+        self._event("policy", {"from": old, "to": name})
+
+    def set_manual_command(self, command: np.ndarray | None) -> None:
+        """Override the MPC's base command with (v_x, v_y, w_z), or None to give it back."""
+        if command is None:
+            self.manual_command = None
+            return
+        c = np.asarray(command, dtype=float).reshape(-1)
+        if c.shape != (3,) or not np.all(np.isfinite(c)):
+            raise ValueError(f"a command is 3 finite numbers (v_x, v_y, w_z), got {command!r}")
+        if np.hypot(c[0], c[1]) > 0.5 + 1e-9 or abs(c[2]) > 0.5 + 1e-9:
+            raise ValueError("command out of range: |v_xy| <= 0.5 m/s and |w_z| <= 0.5 rad/s")
+        self.manual_command = c
+
+    def set_target(self, target_w: np.ndarray) -> float:
+        """Set the end-effector target (world); IK moves it to the closest reachable point.
+        Returns the distance between the asked and the reachable target (m)."""
+        p = np.asarray(target_w, dtype=float).reshape(-1)
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            raise ValueError(f"a target is 3 finite numbers (world x, y, z), got {target_w!r}")
+        base6 = self._base_pose6()
+        res = self.stack.ik.solve(p, base6, q_init=self.data.qpos[self.layout.arm_q])
+        self.target_asked_w = p
+        self.target_w = np.asarray(res.reachable_w, dtype=float)
+        self.stats.target_distance_m = float(res.distance_m)
+        return float(res.distance_m)
+
+    def set_occlusion(self, mask: np.ndarray) -> None:
+        m = np.asarray(mask, dtype=bool).reshape(-1)
+        if m.shape != (5,):
+            raise ValueError("occlusion takes 5 flags, one per horizon 0.0, 0.2, ..., 0.8 s")
+        self.occlusion = m
+
+    def start_push(
+        self,
+        force_world: np.ndarray,
+        duration_s: float,
+        announce_s: float = 0.0,
+        delay_s: float = 0.0,
+    ) -> None:
+        """Push the base with ``force_world`` (N, world) for ``duration_s`` starting
+        ``delay_s`` from now; the policy sees it ``announce_s`` ahead (0 = unannounced)."""
+        f = np.asarray(force_world, dtype=float).reshape(-1)
+        if f.shape != (3,) or not np.all(np.isfinite(f)) or np.linalg.norm(f) > 1000.0:
+            raise ValueError("a push needs a finite 3-D force of at most 1000 N")
+        if not (0.0 < duration_s <= 10.0 and 0.0 <= announce_s <= 2.0 and 0.0 <= delay_s <= 10.0):
+            raise ValueError("push duration in (0, 10] s, announce in [0, 2] s, delay in [0, 10] s")
+        self.push = Push(f, self.time + delay_s, float(duration_s), float(announce_s))
+        self._event("push", {"force": f.tolist(), "duration": duration_s, "announce": announce_s})
+
+    # -- stepping --------------------------------------------------------------------------
+    def _base_pose6(self) -> np.ndarray:
+        pos, R = base_pose_mj(self.data.qpos[None])
+        return base_pose_from(pos[0], R[0])
+
+    def _mpc_tick(self) -> None:
+        d, L = self.data, self.layout
+        t0 = time.perf_counter()
+        res = self.stack.mpc.step(
+            self._base_pose6(), d.qpos[L.arm_q], d.qvel[L.arm_v], self.target_w, self.time
+        )
+        self.stats.mpc_ms = 1e3 * (time.perf_counter() - t0)
+        self.stats.mpc_status = str(res.status)
+        if np.all(np.isfinite(res.q)):
+            self.plan = res
+
+    def _policy_tick(self) -> None:
+        d = self.data
+        t0 = time.perf_counter()
+        R_wb = d.xmat[self.base_body].reshape(3, 3)
+        if self.plan is not None:
+            pred = self.stack.predictor.predict(self.plan, R_wb, self.time)
+        else:
+            pred = np.zeros((5, 6))
+        if self.push is not None:
+            for k, h in enumerate(HORIZON_OFFSETS_S):
+                f_w = self.push.announced_at(self.time, self.time + h)
+                pred[k, 0:3] += R_wb.T @ f_w
+        self.wrench_pred_b = pred
+        self.stats.wrench_ms = 1e3 * (time.perf_counter() - t0)
+        if self.manual_command is not None:
+            cmd = self.manual_command
+        elif self.mpc_drives_base and self.plan is not None:
+            cmd = np.asarray(self.plan.base_cmd, dtype=float)
+        else:
+            cmd = np.zeros(3)
+        self.command = cmd
+        t0 = time.perf_counter()
+        if self.policy is None:
+            self.loco.stand(d)
+        else:
+            shown = np.where(self.occlusion[:, None], np.nan, pred)  # NaN rows: occluded
+            self.loco.step(d, LocomotionInputs(cmd, shown, occlusion=self.occlusion.copy()))
+        self.stats.policy_ms = 1e3 * (time.perf_counter() - t0)
+
     def step(self, n: int = 1) -> None:
         m, d = self.model, self.data
         for _ in range(n):
+            if self._substep % self.mpc_every == 0:
+                self._mpc_tick()
             if self._substep % self.decimation == 0:
-                if self.policy is None:
-                    self.loco.stand(d)
-                else:
-                    self.loco.step(d, LocomotionInputs(self.command, np.zeros((5, 6))))
+                self._policy_tick()
             self._substep += 1
-            self.hold.apply(d)
+            if self.plan is not None:
+                self.arm_ctrl.apply(d, self.plan, self.time)
+            else:
+                self.hold.apply(d)
             d.xfrc_applied[self.base_body] = 0.0
             if self.push is not None:
-                w = np.concatenate([self.push.force_world, np.zeros(3)])[None]
+                w = np.concatenate([self.push.force_at(self.time), np.zeros(3)])[None]
                 d.xfrc_applied[self.base_body] = wrench_to_com(
                     w, d.xpos[self.base_body][None], d.xipos[self.base_body][None]
                 )[0]
-                self.push.remaining_s -= m.opt.timestep
-                if self.push.remaining_s <= 0.0:
+                if self.time > self.push.start + self.push.duration:
                     self.push = None
+            t0 = time.perf_counter()
             mujoco.mj_step(m, d)
+            self.stats.physics_ms = 1e3 * (time.perf_counter() - t0)
             self.time += m.opt.timestep
             if not np.all(np.isfinite(d.qpos)):
                 self.diverged = True
                 break
+        if not self.diverged:
+            self.wrench_meas_b = mount_wrench_mujoco(self.desc, m, d)
 
+    # -- read-outs -------------------------------------------------------------------------
     def body_poses(self) -> tuple[np.ndarray, np.ndarray]:
         """World positions (nbody, 3) and quaternions (nbody, 4) (w, x, y, z)."""
         return self.data.xpos.copy(), self.data.xquat.copy()
@@ -158,3 +329,22 @@ class AlmaSim:
     def fallen(self) -> bool:
         up = self.data.xmat[self.base_body].reshape(3, 3)[:, 2]
         return bool(up[2] < 0.5)
+
+    @property
+    def ee_w(self) -> np.ndarray:
+        return self.data.site_xpos[self.ee_site].copy()
+
+    def base_frame(self) -> tuple[np.ndarray, np.ndarray]:
+        """Base origin (3,) and R_world_base (3, 3)."""
+        return self.data.xpos[self.base_body].copy(), self.data.xmat[self.base_body].reshape(
+            3, 3
+        ).copy()
+
+    def push_force_world(self) -> np.ndarray:
+        return np.zeros(3) if self.push is None else self.push.force_at(self.time)
+
+    def external_wrench_b(self) -> np.ndarray:
+        _, R = self.base_frame()
+        return wrench_world_to_base(
+            R[None], np.concatenate([self.push_force_world(), np.zeros(3)])[None]
+        )[0]

@@ -37,6 +37,8 @@ class LocomotionInputs:
 
     command: np.ndarray  # (3,) v_x, v_y (base heading frame), w_z
     wrench_pred_b: np.ndarray  # (5, 6) predicted wrench on the base, base frame, N / Nm
+    # horizons whose prediction the policy does not see (paper Sec. IV-H): their inputs
+    # are replaced by samples of the policy normaliser's running mean and variance
     occlusion: np.ndarray = field(default_factory=lambda: np.zeros(5, dtype=bool))
 
 
@@ -91,6 +93,7 @@ class LocomotionController:
     def term_inputs(self, data: mujoco.MjData, inp: LocomotionInputs) -> TermInputs:
         s = self.state(data)
         pred = np.asarray(inp.wrench_pred_b, dtype=float).reshape(1, 5, 6).copy()
+        pred = np.where(np.isfinite(pred), pred, 0.0)
         ext_w = data.xfrc_applied[self.idx.base_body][None]
         return TermInputs(
             state=s,
@@ -119,6 +122,17 @@ class LocomotionController:
             g: torch.from_numpy(compute_group(ti, terms))
             for g, terms in self.cfg.observations.groups.items()
         }
+        occluded = np.flatnonzero(np.asarray(inp.occlusion, dtype=bool).reshape(-1)[:5])
+        stats_of = getattr(self.policy, "group_stats", None)
+        if occluded.size and callable(stats_of):
+            for g in ("wrench", "wrench_noisy"):
+                stats = stats_of(g)
+                if not isinstance(stats, tuple):
+                    continue
+                mean, std = stats
+                cols = np.concatenate([np.arange(6 * k, 6 * k + 6) for k in occluded])
+                noise = torch.from_numpy(self.rng.standard_normal(cols.size).astype(np.float32))
+                groups[g][0, cols] = mean[cols] + std[cols] * noise
         return TensorDict(groups, batch_size=[1])
 
     def step(self, data: mujoco.MjData, inp: LocomotionInputs) -> np.ndarray:

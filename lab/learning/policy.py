@@ -40,6 +40,22 @@ class LoadedPolicy:
                 )
         return self.actor(obs)
 
+    def group_stats(self, group: str) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """Running (mean, std) of the actor's normaliser for ``group``'s columns, or None
+        when the actor does not read the group or has no normaliser (paper Sec. IV-H:
+        occluded inputs are replaced by samples of these statistics)."""
+        norm = getattr(self.actor, "obs_normalizer", None)
+        if group not in self.groups or norm is None or not hasattr(norm, "_mean"):
+            return None
+        start = 0
+        for g in self.groups:
+            width = sum(w for _, w in self.layout[g])
+            if g == group:
+                sl = slice(start, start + width)
+                return norm._mean[0, sl].clone(), norm._std[0, sl].clone()
+            start += width
+        return None
+
     def reset(self, dones: torch.Tensor | None = None) -> None:
         reset = getattr(self.actor, "reset", None)
         if callable(reset):
