@@ -23,14 +23,16 @@ class AppConfig:
 
 
 def main(cfg: AppConfig) -> None:
-    from lab.app.viewer import ViewerConfig, replay, run
-
     if not 1 <= cfg.port <= 65535:
         raise SystemExit(f"--port must be in 1..65535, got {cfg.port}")
     try:
         if cfg.replay is not None:
+            from lab.app.replay import replay
+
             replay(cfg.replay, cfg.host, cfg.port)
             return
+        from lab.app.viewer import ViewerConfig, run
+
         run(
             ViewerConfig(
                 cfg.host,
@@ -44,6 +46,8 @@ def main(cfg: AppConfig) -> None:
         )
     except ValueError as e:  # bad --arm / --scene: say what is allowed
         raise SystemExit(f"error: {e}") from None
+    except KeyboardInterrupt:  # Ctrl-C while still starting up
+        raise SystemExit(130) from None
 
 
 if __name__ == "__main__":

@@ -18,8 +18,9 @@ A recording ``PATH`` (a directory) holds:
     truncated file up to its last complete chunk.
 ``scene.viser``
     The 3-D scene as viser's scene serialization, played back by ``python app.py --replay
-    PATH`` with a timeline (GUI panels are not part of it). It is rewritten from memory
-    every few seconds while recording, so a crash keeps all but the last seconds.
+    PATH`` with a timeline (GUI panels are not part of it). viser serialises a scene once,
+    so it is written when the recording stops (button, Ctrl-C, normal exit); after a hard
+    kill only the signal log remains, which holds the states to re-draw the session.
 ``meta.json``
     Versions, arm configuration, policy, start time.
 """

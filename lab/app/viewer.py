@@ -495,7 +495,6 @@ class LabViewer:
                     f"policy *{self.sim.policy_name}*{fallen}"
                 )
             time.sleep(max(0.0, dt_frame - busy))
-        self._stop_recording()
 
 
 class Recorder:
@@ -510,8 +509,6 @@ class Recorder:
         self.signals = SignalLog(self.path / "signals.mcap")
         self.scene = server.get_scene_serializer()
         self._events_seen = len(sim.stats.events)
-        self._last_rewrite = time.monotonic()
-        self.rewrite_every_s = rewrite_every_s
         meta = {"arm": sim.arm, "scene": sim.scene, "policy": sim.policy_name,
                 "started": time.strftime("%Y-%m-%dT%H:%M:%S"), "sim_time": sim.time}  # fmt: skip
         (self.path / "meta.json").write_text(json.dumps(meta, indent=1))
@@ -542,45 +539,13 @@ class Recorder:
             self.signals.write("/event", te, kind=kind, detail=detail)
         self._events_seen = len(sim.stats.events)
         self.scene.insert_sleep(dt_frame)
-        if time.monotonic() - self._last_rewrite > self.rewrite_every_s:
-            self._write_scene()
 
-    def _write_scene(self) -> None:
+    def close(self) -> None:
+        """Finish the signal log and write the scene (viser serialises a scene once)."""
+        self.signals.close()
         tmp = self.path / "scene.viser.tmp"
         tmp.write_bytes(self.scene.serialize())
         tmp.replace(self.path / "scene.viser")
-        self._last_rewrite = time.monotonic()
-
-    def close(self) -> None:
-        self.signals.close()
-        self._write_scene()
-
-
-def replay(path: Path, host: str, port: int) -> None:
-    """Serve a recording's ``scene.viser`` with viser's own client page and timeline."""
-    import functools
-    import http.server
-    import shutil
-    import tempfile
-
-    scene = Path(path) / "scene.viser"
-    if not scene.is_file():
-        raise ValueError(f"{path}: no scene.viser here (is it a recording directory?)")
-    client = Path(viser.__file__).parent / "client" / "build"
-    root = Path(tempfile.mkdtemp(prefix="alma_replay_"))
-    shutil.copytree(client, root, dirs_exist_ok=True)
-    shutil.copy(scene, root / "recording.viser")
-    handler = functools.partial(http.server.SimpleHTTPRequestHandler, directory=str(root))
-    httpd = http.server.ThreadingHTTPServer((host, port), handler)
-    print(
-        f"replaying {path}: open http://localhost:{port}/?playbackPath=/recording.viser", flush=True
-    )
-    try:
-        httpd.serve_forever()
-    except KeyboardInterrupt:
-        pass
-    finally:
-        httpd.server_close()
 
 
 def run(cfg: ViewerConfig) -> None:
@@ -595,5 +560,6 @@ def run(cfg: ViewerConfig) -> None:
         pass
     finally:
         viewer.running = False
-        thread.join(5.0)
+        thread.join(10.0)  # the loop finishes its frame
+        viewer._stop_recording()  # the sim thread is done: safe to finish the files here
         viewer.server.stop()
