@@ -40,6 +40,12 @@ from lab.robot.mujoco_model import build_mujoco
 from lab.terrain import available_scenes, load_scene
 from lab.wrench import wrench_to_com, wrench_world_to_base
 
+_UNSTABLE = (
+    mujoco.mjtWarning.mjWARN_BADQPOS,
+    mujoco.mjtWarning.mjWARN_BADQVEL,
+    mujoco.mjtWarning.mjWARN_BADQACC,
+)
+
 
 @dataclass
 class Push:
@@ -129,14 +135,21 @@ class AlmaSim:
         desc = build_alma(arm)
         model = build_mujoco(desc, terrain)
         data = mujoco.MjData(model)
-        xy, yaw = np.zeros(2), 0.0
-        if keep_pose and hasattr(self, "data"):  # keep the place and heading, stand level
-            pos, R = base_pose_mj(self.data.qpos[None])
-            xy, yaw = pos[0, 0:2], float(np.arctan2(R[0, 1, 0], R[0, 0, 0]))
         mujoco.mj_resetDataKeyframe(model, data, model.key("stand").id)
-        ground = 0.0 if terrain is None else float(terrain.height_at(xy))
-        base = np.array([[xy[0], xy[1], C.SPAWN_BASE_HEIGHT + ground]])
-        set_base_pose_mj(data.qpos[None], base, np.array([yaw]))
+        L = JointLayout.of(desc)
+        if keep_pose and hasattr(self, "data"):
+            # mid-walk switch: the base and legs carry on exactly (pose and velocity);
+            # only the new arm starts at its rest posture
+            old, L_old = self.data, self.layout
+            for new_s, old_s in ((L.base_q, L_old.base_q), (L.leg_q, L_old.leg_q)):
+                data.qpos[new_s] = old.qpos[old_s]
+            for new_s, old_s in ((L.base_v, L_old.base_v), (L.leg_v, L_old.leg_v)):
+                data.qvel[new_s] = old.qvel[old_s]
+            data.ctrl[L.leg_ctrl] = old.ctrl[L_old.leg_ctrl]
+        else:
+            ground = 0.0 if terrain is None else float(terrain.height_at(np.zeros(2)))
+            base = np.array([[0.0, 0.0, C.SPAWN_BASE_HEIGHT + ground]])
+            set_base_pose_mj(data.qpos[None], base, np.zeros(1))
         mujoco.mj_forward(model, data)
         self.terrain = terrain
         self.desc: RobotDescription = desc
@@ -314,7 +327,9 @@ class AlmaSim:
             mujoco.mj_step(m, d)
             self.stats.physics_ms = 1e3 * (time.perf_counter() - t0)
             self.time += m.opt.timestep
-            if not np.all(np.isfinite(d.qpos)):
+            # MuJoCo resets the data itself when qpos/qvel/qacc blow up (a BADQ* warning):
+            # the state stays finite, so the warning counters are what shows it
+            if not np.all(np.isfinite(d.qpos)) or any(d.warning[w].number for w in _UNSTABLE):
                 self.diverged = True
                 break
         if not self.diverged:

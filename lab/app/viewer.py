@@ -458,18 +458,21 @@ class LabViewer:
     def loop(self) -> None:
         dt_frame = 1.0 / self.cfg.fps
         frame = 0
+        debt = 0.0  # physics steps owed to real time (carries the fraction between frames)
         while self.running:
             t0 = time.perf_counter()
             self._drain()
-            steps = max(1, round(self.speed * dt_frame / self.sim.model.opt.timestep))
-            if not self.pause.value or self.step_once:
+            debt += self.speed * dt_frame / self.sim.model.opt.timestep
+            steps = int(debt)
+            debt -= steps
+            if (not self.pause.value and steps > 0) or self.step_once:
                 self.step_once = False
-                self.sim.step(steps)
+                self.sim.step(max(steps, 1))
                 if self.sim.diverged:
                     self.status.content = "**simulation diverged**: press Reset"
                     self.pause.value = True
                 if self.recorder is not None:
-                    self.recorder.log(dt_frame)
+                    self.recorder.log(max(steps, 1) * self.sim.model.opt.timestep)
             self._stream()
             if frame % 3 == 0:
                 self._update_plots()

@@ -151,6 +151,14 @@ class JointLayout:
         return BASE_NV + self.n_leg + self.n_arm
 
     @property
+    def base_q(self) -> slice:
+        return slice(0, BASE_NQ)
+
+    @property
+    def base_v(self) -> slice:
+        return slice(0, BASE_NV)
+
+    @property
     def leg_q(self) -> slice:
         return slice(BASE_NQ, BASE_NQ + self.n_leg)
 

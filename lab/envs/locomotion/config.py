@@ -77,8 +77,8 @@ class RewardWeights:
     penalties ~-0.7/s): with ``only_positive`` a negative sum would give PPO no signal
     but survival."""
 
-    lin_vel_tracking: float = 1.5
-    ang_vel_tracking: float = 0.75
+    lin_vel_tracking: float = 3.0
+    ang_vel_tracking: float = 1.5
     lin_vel_z: float = -2.0
     ang_vel_xy: float = -0.1
     orientation: float = -4.0

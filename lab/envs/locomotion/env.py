@@ -382,7 +382,7 @@ class LocomotionEnv(VecEnv):
         steps = np.maximum(self._episode_len[ids], 1)
         tracking = self._tracking_sum[ids] / steps
         survived = ~terminated[ids] & (self._episode_len[ids] >= self.max_episode_length)
-        up = survived & (tracking > 0.7)
+        up = survived & (tracking > 0.5)  # narrow kernel: standing still scores ~0.2
         down = terminated[ids]
         lvl = self.level[ids] + up.astype(int) - down.astype(int)
         top = self.grid.num_rows

@@ -25,14 +25,21 @@ class RewardInputs:
     base_height_target: float = 0.50
 
 
+# Kernel widths (squared) of the tracking terms. With commands of at most 0.5 m/s, the
+# common 0.25 m^2/s^2 paid a robot standing still 70 % of the reward for a 0.3 m/s command
+# (and promoted it in the curriculum); 0.05 pays it 16 %.
+LIN_SIGMA2 = 0.05
+ANG_SIGMA2 = 0.1
+
+
 def lin_vel_tracking(r: RewardInputs) -> np.ndarray:
     err = r.terms.command[:, 0:2] - r.terms.state.lin_vel_b[:, 0:2]
-    return np.exp(-np.sum(err * err, axis=-1) / 0.25)
+    return np.exp(-np.sum(err * err, axis=-1) / LIN_SIGMA2)
 
 
 def ang_vel_tracking(r: RewardInputs) -> np.ndarray:
     err = r.terms.command[:, 2] - r.terms.state.ang_vel_b[:, 2]
-    return np.exp(-(err * err) / 0.25)
+    return np.exp(-(err * err) / ANG_SIGMA2)
 
 
 def lin_vel_z(r: RewardInputs) -> np.ndarray:

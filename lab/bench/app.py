@@ -1,0 +1,306 @@
+"""Benchmark: the app's live loop, headless and in the browser (prints figures, asserts none).
+
+    python -m lab.bench.app [--arm heavy] [--policy NAME] [--seconds 10] [--window 6]
+                            [--no-browser]
+
+1. Headless real-time factor of the whole loop of ``AlmaSim`` (physics 200 Hz, arm MPC
+   100 Hz, wrench prediction + locomotion policy 50 Hz, computed-torque arm), unthrottled,
+   with the loop time broken down into physics / policy / MPC / wrench / the rest (arm
+   controller, measured mount wrench, bookkeeping) and the IK of target changes. The
+   end-effector target alternates between two reachable points every second, as if a
+   gizmo were dragged. The issue asks >= 3x real time here, so experiments can reuse it.
+2. The same with the viewer's per-frame streaming to viser (30 frames/s of simulated
+   time: batched body poses, wrench arrows, planned path inside ``server.atomic()``, plots
+   every third frame), no client connected: the factor the app could reach unthrottled.
+3. Server CPU per connected client: the viewer's real, paced ``loop()`` in a thread; the
+   process's CPU time (all its threads: sim loop and viser's websocket) per wall second
+   with 0, 1 and 2 headless chromium pages connected (Debian's ``/usr/bin/chromium``),
+   and the real-time factor the loop kept meanwhile.
+4. Time to the first rendered frame in headless chromium (software WebGL): ``page.goto``
+   to the GUI being up, and to ``client.get_render()`` returning (which blocks until the
+   browser drew a frame).
+
+The locomotion policy is the newest ``policies/runs/*/latest.pt`` if any, else "stand".
+Timings depend on what else runs on the machine (the header prints the load average):
+compare runs on the same machine and load.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import socket
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--disable-dev-shm-usage",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+]
+FPS = 30.0  # the viewer's default frame rate
+TARGET_OFFSETS_W = np.array([[0.10, 0.15, -0.15], [0.05, -0.15, 0.05]])  # m, from the EE
+
+
+def newest_policy() -> str | None:
+    """The app's name of the newest training snapshot, or None (then: stand)."""
+    from lab.learning.manifest import POLICIES_DIR, available_policies
+
+    ckpts = sorted(POLICIES_DIR.glob("runs/*/latest.pt"), key=lambda p: p.stat().st_mtime)
+    if not ckpts:
+        return None
+    name = f"{ckpts[-1].parent.name} (training snapshot)"
+    return name if name in available_policies() else None
+
+
+@dataclass
+class Breakdown:
+    """Accumulated wall time (s) per part of the loop."""
+
+    parts: dict[str, float] = field(default_factory=dict)
+    calls: dict[str, int] = field(default_factory=dict)
+
+    def add(self, part: str, seconds: float) -> None:
+        self.parts[part] = self.parts.get(part, 0.0) + seconds
+        self.calls[part] = self.calls.get(part, 0) + 1
+
+
+def instrument(sim, bd: Breakdown) -> None:
+    """Wrap the sim's MPC and policy ticks so their own timers accumulate into ``bd``."""
+    mpc_tick, policy_tick = sim._mpc_tick, sim._policy_tick
+
+    def timed_mpc() -> None:
+        mpc_tick()
+        bd.add("MPC", 1e-3 * sim.stats.mpc_ms)
+
+    def timed_policy() -> None:
+        policy_tick()
+        bd.add("wrench", 1e-3 * sim.stats.wrench_ms)
+        bd.add("policy", 1e-3 * sim.stats.policy_ms)
+
+    sim._mpc_tick = timed_mpc  # type: ignore[method-assign]
+    sim._policy_tick = timed_policy  # type: ignore[method-assign]
+
+
+def run_loop(
+    sim, seconds: float, bd: Breakdown, per_frame: Callable[[int], None] | None = None
+) -> tuple[float, float]:
+    """Step ``seconds`` of simulated time in frames of 1/FPS, one physics step per call
+    (so ``stats.physics_ms`` is that step's); ``per_frame(frame)`` runs after each frame.
+    Returns (wall time, simulated time) in s: a frame is a whole number of physics steps
+    (7 x 5 ms at 30 frames/s, as in the viewer), so the simulated time is not ``seconds``."""
+    dt = sim.model.opt.timestep
+    steps_per_frame = max(1, round(1.0 / FPS / dt))
+    frames = round(seconds * FPS)
+    ee0, sim_t0 = sim.ee_w, sim.time
+    t0 = time.perf_counter()
+    for f in range(frames):
+        k = int(f / FPS)  # a new target every second
+        if f % round(FPS) == 0:
+            t = time.perf_counter()
+            sim.set_target(ee0 + TARGET_OFFSETS_W[k % 2])
+            bd.add("target (IK)", time.perf_counter() - t)
+        for _ in range(steps_per_frame):
+            sim.step(1)
+            bd.add("physics", 1e-3 * sim.stats.physics_ms)
+        if per_frame is not None:
+            per_frame(f)
+        if sim.diverged:
+            break
+    return time.perf_counter() - t0, sim.time - sim_t0
+
+
+def print_breakdown(bd: Breakdown, wall: float, sim_s: float) -> None:
+    accounted = sum(bd.parts.values())
+    rows = [*bd.parts.items(), ("other (arm control, mount wrench, loop)", wall - accounted)]
+    print(f"    {'part':<40} {'ms / sim s':>10} {'share':>6} {'calls / sim s':>13} {'ms/call':>8}")
+    for part, s in rows:
+        n = bd.calls.get(part, 0)
+        per_call = f"{1e3 * s / n:8.3f}" if n else f"{'':>8}"
+        rate = f"{n / sim_s:13.0f}" if n else f"{'':>13}"
+        print(f"    {part:<40} {1e3 * s / sim_s:10.1f} {s / wall:6.1%} {rate} {per_call}")
+
+
+def thread_cpu_s(native_id: int) -> float:
+    """CPU time (user + system, s) of one thread of this process (Linux ``/proc``)."""
+    try:
+        fields = Path(f"/proc/self/task/{native_id}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return float("nan")
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def headless(arm: str, policy: str | None, seconds: float) -> None:
+    from lab.app.sim import AlmaSim
+
+    sim = AlmaSim(arm, "flat", policy)
+    sim.step(200)  # settle the spawn drop, warm the solvers
+    bd = Breakdown()
+    instrument(sim, bd)
+    wall, sim_s = run_loop(sim, seconds, bd)
+    state = "diverged" if sim.diverged else ("fallen" if sim.fallen else "standing")
+    print(
+        f"1. headless, no streaming: {sim_s:.1f} s simulated in {wall:.2f} s wall = "
+        f"real-time factor {sim_s / wall:.2f} (issue: >= 3); robot {state} at the end"
+    )
+    print_breakdown(bd, wall, sim_s)
+
+
+def streamed(arm: str, policy: str | None, seconds: float) -> None:
+    from lab.app.viewer import LabViewer, ViewerConfig
+
+    viewer = LabViewer(ViewerConfig(host="127.0.0.1", port=free_port(), arm=arm, policy=policy))
+    try:
+        sim = viewer.sim
+        sim.step(200)
+        bd = Breakdown()
+        instrument(sim, bd)
+
+        def per_frame(f: int) -> None:
+            t = time.perf_counter()
+            viewer._stream()
+            if f % 3 == 0:
+                viewer._update_plots()
+            bd.add("streaming to viser (poses, arrows, plots)", time.perf_counter() - t)
+
+        wall, sim_s = run_loop(sim, seconds, bd, per_frame)
+        print(
+            f"2. with the viewer's streaming (a frame every {round(1 / FPS / 0.005)} physics "
+            f"steps, no client): real-time factor {sim_s / wall:.2f}"
+        )
+        print_breakdown(bd, wall, sim_s)
+    finally:
+        viewer.server.stop()
+
+
+def with_browsers(arm: str, policy: str | None, window: float) -> None:
+    if not CHROMIUM.is_file():
+        print(f"3./4. skipped: {CHROMIUM} not found (apt-get install chromium)")
+        return
+    from playwright.sync_api import sync_playwright
+
+    from lab.app.viewer import LabViewer, ViewerConfig
+
+    port = free_port()
+    viewer = LabViewer(ViewerConfig(host="127.0.0.1", port=port, arm=arm, policy=policy))
+    thread = threading.Thread(target=viewer.loop, daemon=True)
+    thread.start()
+    pw = sync_playwright().start()
+    try:
+        t = time.perf_counter()
+        browser = pw.chromium.launch(
+            executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS
+        )
+        launch_s = time.perf_counter() - t
+
+        def measure(label: str) -> tuple[float, float]:
+            time.sleep(1.0)  # let a new page settle
+            loop_tid = thread.native_id or 0
+            sim_t0, t0 = viewer.sim.time, time.perf_counter()
+            cpu0, loop0 = time.process_time(), thread_cpu_s(loop_tid)
+            time.sleep(window)
+            wall = time.perf_counter() - t0
+            cpu, loop = time.process_time() - cpu0, thread_cpu_s(loop_tid) - loop0
+            sim_s = viewer.sim.time - sim_t0
+            print(
+                f"    {label:<8} {cpu / wall:9.2f} {loop / wall:10.2f} {(cpu - loop) / wall:11.2f} "
+                f"{sim_s / wall:9.2f}"
+            )
+            return cpu / wall, (cpu - loop) / wall
+
+        print(
+            f"3. server CPU with clients connected (the paced app loop, {window:.0f} s windows; "
+            "one chromium, one page per client)"
+        )
+        print(
+            f"    {'clients':<8} {'process':>9} {'sim loop':>10} {'viser I/O':>11} {'loop RTF':>9}"
+            "   (CPU s per wall s)"
+        )
+        cpu = [measure("0")]
+        loads: list[tuple[float, float]] = []
+        for n in (1, 2):
+            page = browser.new_page(viewport={"width": 1024, "height": 640})
+            known = set(viewer.server.get_clients())
+            t0 = time.perf_counter()
+            page.goto(f"http://127.0.0.1:{port}")
+            page.get_by_role("button", name="Reset").wait_for(timeout=60_000)
+            gui_s = time.perf_counter() - t0
+            while not set(viewer.server.get_clients()) - known:
+                time.sleep(0.02)
+            (cid,) = set(viewer.server.get_clients()) - known
+            viewer.server.get_clients()[cid].get_render(240, 320, timeout=120)
+            loads.append((gui_s, time.perf_counter() - t0))
+            cpu.append(measure(str(n)))
+        print(
+            f"    per client: process {cpu[1][0] - cpu[0][0]:+.2f} / {cpu[2][0] - cpu[1][0]:+.2f}, "
+            f"viser I/O threads {cpu[1][1] - cpu[0][1]:+.2f} / {cpu[2][1] - cpu[1][1]:+.2f} "
+            "CPU s / wall s (first / second client)\n"
+            "    (the browsers share the cores with the server: a starved paced loop simulates\n"
+            "    less and so spends less)"
+        )
+        print(
+            f"4. headless chromium (software WebGL): launch {launch_s:.1f} s; page.goto -> GUI "
+            f"up {loads[0][0]:.1f} s, -> first rendered frame {loads[0][1]:.1f} s (second "
+            f"page, one already drawing: {loads[1][0]:.1f} s / {loads[1][1]:.1f} s)"
+        )
+        browser.close()
+    finally:
+        viewer.running = False
+        thread.join(10.0)
+        pw.stop()
+        viewer.server.stop()
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    p.add_argument("--arm", default="heavy", help="arm configuration")
+    p.add_argument("--policy", default="", help="policy name (default: newest snapshot)")
+    p.add_argument("--seconds", type=float, default=10.0, help="simulated seconds, parts 1-2")
+    p.add_argument("--window", type=float, default=6.0, help="CPU window per client count (s)")
+    p.add_argument("--no-browser", action="store_true", help="skip parts 3 and 4")
+    args = p.parse_args()
+    import torch
+
+    torch.set_num_threads(1)  # as in training: the other core is busy
+    from lab.app.sim import AlmaSim
+
+    policy = args.policy or newest_policy()
+    if policy == AlmaSim.STAND:
+        policy = None
+    load = os.getloadavg()
+    print(
+        f"app loop: arm {args.arm}, flat, policy {policy or AlmaSim.STAND}; "
+        f"load average {load[0]:.2f} on {os.cpu_count()} CPUs"
+    )
+    t0 = time.perf_counter()
+    try:
+        headless(args.arm, policy, args.seconds)
+        streamed(args.arm, policy, args.seconds)
+        if not args.no_browser:
+            with_browsers(args.arm, policy, args.window)
+    except ValueError as e:  # an unknown --arm / --policy: say what is allowed
+        raise SystemExit(f"error: {e}") from None
+    print(f"total {time.perf_counter() - t0:.1f} s")
+
+
+if __name__ == "__main__":
+    main()

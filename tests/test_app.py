@@ -1,0 +1,328 @@
+"""Headless app: ``AlmaSim``'s live loop, live switches, input validation, recording, CLI.
+
+No browser here (``test_browser.py`` drives the page). ``make_tiny_policy`` writes a real,
+untrained teacher checkpoint the way ``lab.train`` does, so policy switching is tested
+without depending on what ``policies/`` holds.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import lab.app.sim as sim_module
+from lab.app.recording import TOPICS, read_signals
+from lab.app.sim import AlmaSim
+from lab.learning.manifest import available_policies
+from lab.robot import ARM_CONFIG_NAMES
+
+REPO = Path(__file__).resolve().parent.parent
+ARMS = tuple(a for a in ARM_CONFIG_NAMES if a != "none")
+TINY = "tiny (training snapshot)"
+
+
+def make_tiny_policy(root: Path, run: str = "tiny") -> Path:
+    """An untrained PPO teacher (one 16-unit hidden layer) whose actions are 0, saved as
+    ``lab.train`` saves it: ``root/runs/<run>/latest.pt`` (``runner.alg.save()``) +
+    ``config.json`` (runner config and the env's observation layout). Returns the run
+    directory."""
+    import torch
+    from rsl_rl.runners import OnPolicyRunner
+
+    from lab.envs.locomotion.config import make_env_config
+    from lab.envs.locomotion.env import LocomotionEnv
+    from lab.learning.teacher import teacher_train_cfg
+
+    torch.manual_seed(0)
+    env_cfg = make_env_config(num_envs=2, seed=0)
+    env_cfg.terrain.mode = "plane"
+    env = LocomotionEnv(env_cfg)
+    train_cfg = teacher_train_cfg(hidden=(16,))
+    runner = OnPolicyRunner(env, train_cfg, log_dir=None, device="cpu")
+    # zero action (the output layer's weights and bias): the robot trots in place on the
+    # trajectory generator alone instead of flailing under random weights
+    last = [m for m in runner.alg.actor.mlp if isinstance(m, torch.nn.Linear)][-1]
+    torch.nn.init.zeros_(last.weight)
+    torch.nn.init.zeros_(last.bias)
+    out = root / "runs" / run
+    out.mkdir(parents=True, exist_ok=True)
+    torch.save(runner.alg.save(), out / "latest.pt")
+    config = {
+        "kind": "teacher",
+        "env": env_cfg.to_dict(),
+        "runner": train_cfg,
+        "observation_layout": env.observation_layout(),
+        "command": "tests/test_app.py make_tiny_policy",
+        "commit": "test",
+    }
+    (out / "config.json").write_text(json.dumps(config, indent=1, default=str))
+    return out
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def policy_root(tmp_path_factory) -> Path:
+    """``policies/``-like directory: a good checkpoint and three broken ones."""
+    root = tmp_path_factory.mktemp("policies")
+    good = make_tiny_policy(root)
+    for name in ("garbage", "mismatch", "noconfig"):
+        (root / "runs" / name).mkdir(parents=True)
+    (root / "runs" / "garbage" / "latest.pt").write_bytes(b"this is not a torch file")
+    (root / "runs" / "garbage" / "config.json").write_text((good / "config.json").read_text())
+    # a config that promises a wider network than the weights hold
+    cfg = json.loads((good / "config.json").read_text())
+    cfg["runner"]["actor"]["hidden_dims"] = [32]
+    (root / "runs" / "mismatch" / "latest.pt").write_bytes((good / "latest.pt").read_bytes())
+    (root / "runs" / "mismatch" / "config.json").write_text(json.dumps(cfg))
+    (root / "runs" / "noconfig" / "latest.pt").write_bytes((good / "latest.pt").read_bytes())
+    return root
+
+
+@pytest.fixture
+def tiny_policies(policy_root, monkeypatch) -> Path:
+    """Point the app's policy list at ``policy_root`` instead of the repository's."""
+    monkeypatch.setattr(sim_module, "available_policies", lambda: available_policies(policy_root))
+    return policy_root
+
+
+def _assert_finite(sim: AlmaSim) -> None:
+    d = sim.data
+    assert not sim.diverged
+    for name, a in [("qpos", d.qpos), ("qvel", d.qvel), ("ctrl", d.ctrl),
+                    ("wrench_pred_b", sim.wrench_pred_b), ("wrench_meas_b", sim.wrench_meas_b),
+                    ("command", sim.command)]:  # fmt: skip
+        assert np.all(np.isfinite(a)), f"{name} is not finite"
+
+
+def _base_xy(sim: AlmaSim) -> np.ndarray:
+    return sim.base_frame()[0][0:2]
+
+
+def test_heavy_arm_stands_and_predicts_the_wrench_it_exerts():
+    sim = AlmaSim("heavy", "flat")
+    t0 = time.perf_counter()
+    sim.step(400)  # 2 s at 200 Hz: MPC at 100 Hz, wrench prediction at 50 Hz
+    print(f"headless real-time factor (heavy, stand): {2.0 / (time.perf_counter() - t0):.1f}")
+    _assert_finite(sim)
+    assert sim.time == pytest.approx(2.0)
+    assert not sim.fallen and 0.45 < sim.base_frame()[0][2] < 0.56
+    assert sim.stats.mpc_status == "ok" and sim.plan is not None
+    # holding still, the MPC's predicted wrench at t+0 is the one MuJoCo measures at the
+    # mount: the 10.4 kg arm (7.4 + 3 kg end-effector) hangs ~102 N on the base
+    assert sim.wrench_meas_b[2] == pytest.approx(-101.0, abs=5.0)
+    np.testing.assert_allclose(sim.wrench_pred_b[0, 0:3], sim.wrench_meas_b[0:3], atol=3.0)
+    np.testing.assert_allclose(sim.wrench_pred_b[0, 3:6], sim.wrench_meas_b[3:6], atol=1.5)
+
+
+def test_arm_switch_rebuilds_live_and_keeps_the_base_in_place():
+    sim = AlmaSim("heavy", "flat")
+    sim.step(600)  # settle the spawn drop
+    masses = {}
+    for arm in ("light", "long", "wrist", "brick", "heavy"):
+        xy = _base_xy(sim)
+        old = sim.arm
+        sim.set_arm(arm)
+        assert sim.arm == arm and sim.stats.events[-1][1:] == ("arm", {"from": old, "to": arm})
+        np.testing.assert_allclose(_base_xy(sim), xy, atol=0.01, err_msg=arm)
+        sim.step(40)
+        _assert_finite(sim)
+        np.testing.assert_allclose(_base_xy(sim), xy, atol=0.01, err_msg=arm)
+        # the rebuilt robot is set down level at spawn height with its feet under the
+        # base (not where they stood), sways back ~4 cm while the stance PD settles under
+        # the arm's weight and ends 1-3 cm behind, as after a fresh spawn
+        sim.step(560)
+        _assert_finite(sim)
+        assert not sim.fallen, arm
+        np.testing.assert_allclose(_base_xy(sim), xy, atol=0.03, err_msg=arm)
+        masses[arm] = float(sim.model.body_mass.sum())
+    # the models really differ: the heavy arm's 3 kg end-effector, the light arm has none
+    assert masses["heavy"] - masses["light"] == pytest.approx(3.0, abs=0.01)
+    assert len(set(np.round(list(masses.values()), 3))) >= 4
+
+
+def test_policy_switch_runs_a_checkpoint_and_back_to_stand(tiny_policies):
+    sim = AlmaSim("heavy", "flat")
+    assert TINY in sim.policy_names() and sim.policy_names()[0] == AlmaSim.STAND
+    sim.step(100)
+    sim.set_policy(TINY)
+    assert sim.policy is not None and sim.loco.policy is sim.policy
+    assert sim.policy.path == tiny_policies / "runs" / "tiny" / "latest.pt"
+    assert sim.stats.events[-1][1:] == ("policy", {"from": AlmaSim.STAND, "to": TINY})
+    sim.step(100)
+    _assert_finite(sim)
+    # the policy runs the gait (zero residuals): the leg targets leave the PD stance
+    from lab.envs.locomotion.gait import NOMINAL_Q
+
+    legs = sim.loco.idx.leg_actuators
+    assert np.abs(sim.data.ctrl[legs] - NOMINAL_Q).max() > 0.01
+    sim.set_policy(AlmaSim.STAND)
+    assert sim.policy is None and sim.loco.policy is None
+    sim.step(20)
+    _assert_finite(sim)
+    np.testing.assert_allclose(sim.data.ctrl[legs], NOMINAL_Q)
+
+
+@pytest.mark.parametrize(
+    ("run", "reason"),
+    [
+        ("garbage", "not a readable checkpoint"),
+        ("mismatch", "weights do not match the recorded config"),
+        ("noconfig", "config.json"),
+    ],
+)
+def test_a_broken_checkpoint_keeps_the_previous_policy(tiny_policies, run, reason):
+    sim = AlmaSim("heavy", "flat")
+    sim.set_policy(TINY)
+    running = sim.policy
+    with pytest.raises(ValueError, match=reason):
+        sim.set_policy(f"{run} (training snapshot)")
+    assert sim.policy is running and sim.loco.policy is running and sim.policy_name == TINY
+    sim.step(40)
+    _assert_finite(sim)
+
+
+def _bad_inputs() -> list[tuple[str, Callable[[AlmaSim], object], str]]:
+    nan, inf = float("nan"), float("inf")
+    z = np.zeros(3)
+    return [
+        ("target NaN", lambda s: s.set_target(np.array([nan, 0, 1])), "3 finite numbers"),
+        ("target inf", lambda s: s.set_target(np.array([0, inf, 1])), "3 finite numbers"),
+        ("target 2-D", lambda s: s.set_target(np.array([0.5, 0.0])), "3 finite numbers"),
+        ("command fast", lambda s: s.set_manual_command(np.array([0.6, 0, 0])), "out of range"),
+        ("command yaw", lambda s: s.set_manual_command(np.array([0, 0, -0.7])), "out of range"),
+        ("command NaN", lambda s: s.set_manual_command(np.array([0, nan, 0])), "3 finite"),
+        ("command 4-D", lambda s: s.set_manual_command(np.zeros(4)), "3 finite"),
+        ("push NaN", lambda s: s.start_push(np.array([nan, 0, 0]), 1.0), "finite 3-D force"),
+        ("push huge", lambda s: s.start_push(np.array([0, 2000.0, 0]), 1.0), "at most 1000 N"),
+        ("push 0 s", lambda s: s.start_push(z + 50, 0.0), r"duration in \(0, 10\]"),
+        ("push NaN s", lambda s: s.start_push(z + 50, nan), "duration"),
+        ("push early", lambda s: s.start_push(z + 50, 1.0, announce_s=3.0), "announce"),
+        ("push in the past", lambda s: s.start_push(z + 50, 1.0, delay_s=-1.0), "delay"),
+        ("occlusion", lambda s: s.set_occlusion(np.zeros(4)), "5 flags"),
+        ("arm", lambda s: s.set_arm("foo"), "unknown arm configuration 'foo'; valid: .*heavy"),
+        ("arm none", lambda s: s.set_arm("none"), "unknown arm configuration"),
+        ("scene", lambda s: s.set_scene("moon"), "unknown scene 'moon'; valid: .*flat"),
+        ("policy", lambda s: s.set_policy("nope"), "unknown policy 'nope'; available"),
+    ]
+
+
+def test_bad_inputs_are_rejected_and_the_sim_keeps_running():
+    sim = AlmaSim("heavy", "flat")
+    sim.step(20)
+    target, asked = sim.target_w.copy(), sim.target_asked_w.copy()
+    for label, call, message in _bad_inputs():
+        with pytest.raises(ValueError, match=message):
+            call(sim)
+        # nothing half-applied
+        assert sim.arm == "heavy" and sim.scene == "flat", label
+        assert sim.manual_command is None and sim.push is None, label
+        assert sim.policy is None and not sim.occlusion.any(), label
+        np.testing.assert_array_equal(sim.target_w, target, err_msg=label)
+        np.testing.assert_array_equal(sim.target_asked_w, asked, err_msg=label)
+        sim.step(4)
+        _assert_finite(sim)
+    # the messages name what is allowed
+    with pytest.raises(ValueError) as e:
+        sim.set_arm("foo")
+    assert all(a in str(e.value) for a in ARMS)
+    # an out-of-reach (finite) target is accepted and tracked at its closest point
+    gap = sim.set_target(np.array([5.0, 0.0, 1.0]))
+    assert gap > 3.0 and np.linalg.norm(sim.target_w - sim.ee_w) < 1.2
+    sim.step(20)
+    _assert_finite(sim)
+
+
+def test_a_diverged_sim_is_detected_and_reset_recovers(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo appends its warning to ./MUJOCO_LOG.TXT
+    sim = AlmaSim("heavy", "flat")
+    sim.step(10)
+    sim.data.qvel[0] = float("nan")  # what a blown-up solver step leaves behind
+    sim.step(10)
+    assert sim.diverged
+    sim.reset()
+    assert not sim.diverged and sim.stats.events[-1][1] == "reset"
+    sim.step(40)
+    _assert_finite(sim)
+
+
+def test_mpc_moves_the_end_effector_to_a_reachable_target():
+    sim = AlmaSim("heavy", "flat")  # no policy: the legs hold the PD stance
+    sim.step(100)
+    gap = sim.set_target(sim.ee_w + np.array([0.1, 0.15, -0.15]))
+    assert gap < 0.01  # reachable: IK keeps the target where it was asked
+    d0 = float(np.linalg.norm(sim.ee_w - sim.target_w))
+    distances = []
+    for _ in range(4):  # 4 x 0.5 s
+        sim.step(100)
+        distances.append(float(np.linalg.norm(sim.ee_w - sim.target_w)))
+    _assert_finite(sim)
+    assert d0 > 0.2
+    assert distances[0] < 0.6 * d0 and distances[-1] < 0.3 * d0, (d0, distances)
+
+
+def test_recorder_writes_a_readable_session(tmp_path):
+    import viser
+
+    from lab.app.viewer import Recorder
+
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    try:
+        sim = AlmaSim("heavy", "flat")
+        marker = server.scene.add_icosphere("/ee", radius=0.03)
+        rec = Recorder(tmp_path / "rec", server, sim)
+        for k in range(12):
+            sim.step(7)
+            marker.position = tuple(sim.ee_w)
+            if k == 6:
+                sim.set_arm("light")
+            rec.log(1 / 30)
+        rec.close()
+    finally:
+        server.stop()
+    files = {p.name: p.stat().st_size for p in (tmp_path / "rec").iterdir()}
+    assert files.keys() >= {"signals.mcap", "scene.viser", "meta.json"}
+    assert files["scene.viser"] > 0
+    meta = json.loads((tmp_path / "rec" / "meta.json").read_text())
+    assert meta["arm"] == "heavy" and meta["policy"] == AlmaSim.STAND
+    msgs = list(read_signals(tmp_path / "rec" / "signals.mcap"))
+    by_topic: dict[str, list[dict]] = {}
+    for topic, m in msgs:
+        by_topic.setdefault(topic, []).append(m)
+    assert set(by_topic) == set(TOPICS)
+    for topic in TOPICS[:-1]:  # one message per frame, in time order
+        times = [m["t"] for m in by_topic[topic]]
+        assert len(times) == 12 and np.all(np.diff(times) > 0), topic
+    assert by_topic["/event"] == [
+        {"t": pytest.approx(7 * 7 * 0.005), "kind": "arm",
+         "detail": {"from": "heavy", "to": "light"}}
+    ]  # fmt: skip
+    state = by_topic["/state"][-1]
+    assert len(state["q_legs"]) == 12 and len(state["q_arm"]) == 4
+    assert np.array(by_topic["/wrench/predicted"][-1]["wrench_base"]).shape == (5, 6)
+
+
+def test_cli_rejects_an_unknown_arm_listing_the_valid_ones():
+    out = subprocess.run(
+        [sys.executable, "app.py", "--arm", "foo"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert out.returncode != 0
+    assert "unknown arm configuration 'foo'" in out.stderr
+    assert all(a in out.stderr for a in ARMS), out.stderr
+    assert "Traceback" not in out.stderr

@@ -1,0 +1,278 @@
+"""The lab end to end in a real browser: Debian's chromium driven by Playwright.
+
+One ``LabViewer`` (its ``loop()`` in a daemon thread) serves a free localhost port; one
+headless chromium page loads it, and the tests below run in file order on that page:
+first rendered frame, camera set from the server, a drag of the end-effector gizmo that
+must move the MPC target server-side, policy and arm switches through the dropdowns, and a
+~3 s recording through the Record tab that is read back. A screenshot for humans lands in
+``tests/artifacts/`` (git-ignored).
+
+Recipe (DESIGN.md "Browser tests"): never ``playwright install``; chromium comes from apt
+(``.ci/run`` installs it). Without it the tests skip, except under CI (``CI`` set), where
+a missing browser is a failure. With software WebGL on a busy 2-core machine the page draws
+2-4 frames/s, so every real click takes 1-3 s: timeouts here are generous on purpose.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.slow
+
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--disable-dev-shm-usage",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+]
+VIEWPORT = {"width": 1024, "height": 640}
+ARTIFACTS = Path(__file__).resolve().parent / "artifacts"
+TINY = "tiny (training snapshot)"
+
+
+def require_browser() -> None:
+    """Skip (outside CI) or fail (CI set) with the reason when the browser is missing."""
+    problem = None
+    if not CHROMIUM.is_file():
+        problem = f"{CHROMIUM} not found: `apt-get install chromium` (Debian's; .ci/run does it)"
+    else:
+        try:
+            import playwright.sync_api  # noqa: F401
+        except ImportError as e:
+            problem = f"playwright is not installed ({e}): pip install -e '.[test]'"
+    if problem is None:
+        return
+    if os.environ.get("CI"):
+        pytest.fail(f"CI needs the browser tests: {problem}", pytrace=False)
+    pytest.skip(problem)
+
+
+def wait_for(cond: Callable[[], object], timeout: float = 30.0, what: str = "") -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+
+
+def project_to_css(
+    p_w: np.ndarray,
+    cam_w: np.ndarray,
+    look_at_w: np.ndarray,
+    up_w: np.ndarray,
+    fov_y: float,
+    box: dict[str, float],
+) -> tuple[float, float]:
+    """CSS pixel of world point ``p_w`` on a canvas with bounding ``box`` (x, y, width,
+    height) seen by a pinhole camera at ``cam_w`` looking at ``look_at_w``: with the camera
+    axes (right r, up u, forward f) and d = p - cam, x_ndc = (d.r) / ((d.f) tan(fov/2)
+    aspect), y_ndc = (d.u) / ((d.f) tan(fov/2)), aspect = width / height."""
+    f = look_at_w - cam_w
+    f = f / np.linalg.norm(f)
+    r = np.cross(f, up_w)
+    r = r / np.linalg.norm(r)
+    u = np.cross(r, f)
+    d = p_w - cam_w
+    t = np.tan(fov_y / 2.0)
+    x_ndc = (d @ r) / ((d @ f) * t * box["width"] / box["height"])
+    y_ndc = (d @ u) / ((d @ f) * t)
+    return (
+        box["x"] + (x_ndc + 1.0) / 2.0 * box["width"],
+        box["y"] + (1.0 - y_ndc) / 2.0 * box["height"],
+    )
+
+
+@dataclass
+class Lab:
+    viewer: Any  # lab.app.viewer.LabViewer
+    thread: threading.Thread
+    page: Any  # playwright Page
+    client: Any  # viser ClientHandle of the page
+    policy_root: Path
+    first_frame_s: float
+
+
+@pytest.fixture(scope="module")
+def lab(tmp_path_factory) -> Iterator[Lab]:
+    require_browser()
+    from playwright.sync_api import sync_playwright
+    from test_app import free_port, make_tiny_policy
+
+    import lab.app.sim as sim_module
+    from lab.app.viewer import LabViewer, ViewerConfig
+    from lab.learning.manifest import available_policies
+
+    root = tmp_path_factory.mktemp("policies")
+    make_tiny_policy(root)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(sim_module, "available_policies", lambda: available_policies(root))
+        port = free_port()
+        viewer = LabViewer(ViewerConfig(host="127.0.0.1", port=port))
+        thread = threading.Thread(target=viewer.loop, daemon=True, name="lab-loop")
+        thread.start()
+        pw = sync_playwright().start()
+        browser = pw.chromium.launch(
+            executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS
+        )
+        try:
+            page = browser.new_page(viewport=VIEWPORT)  # type: ignore[arg-type]
+            page.set_default_timeout(60_000)
+            t0 = time.monotonic()
+            page.goto(f"http://127.0.0.1:{port}")
+            page.wait_for_selector("canvas")
+            page.get_by_role("button", name="Reset").wait_for()
+            wait_for(lambda: len(viewer.server.get_clients()) == 1, 30, "the page's websocket")
+            client = next(iter(viewer.server.get_clients().values()))
+            client.get_render(240, 320, timeout=90)  # blocks until the browser drew a frame
+            yield Lab(viewer, thread, page, client, root, time.monotonic() - t0)
+        finally:
+            viewer.running = False
+            thread.join(10.0)
+            viewer._stop_recording()
+            browser.close()
+            pw.stop()
+            viewer.server.stop()
+
+
+@pytest.fixture(autouse=True)
+def loop_survives(request) -> Iterator[None]:
+    yield
+    if "lab" in request.fixturenames:
+        lab: Lab = request.getfixturevalue("lab")
+        assert lab.thread.is_alive(), "the sim loop thread died"
+        assert "rejected" not in lab.viewer.message.content, lab.viewer.message.content
+
+
+def test_page_loads_and_renders_the_robot(lab: Lab):
+    print(f"first rendered frame {lab.first_frame_s:.1f} s after page.goto")
+    img = lab.client.get_render(240, 320, timeout=60)
+    assert img.shape == (240, 320, 3)
+    # not a blank canvas: the robot, the grid and the sky differ
+    assert img.std() > 10.0 and len(np.unique(img.reshape(-1, 3), axis=0)) > 50
+    assert lab.page.locator("canvas").last.bounding_box() is not None
+    for tab in ("Control", "Wrench", "Sim", "Plots", "Record"):
+        assert lab.page.get_by_role("tab", name=tab).count() == 1, tab
+
+
+def test_dragging_the_gizmo_moves_the_mpc_target(lab: Lab):
+    viewer, page, client = lab.viewer, lab.page, lab.client
+    gizmo_w = np.array(viewer.gizmo.position, dtype=float)
+    # look at the gizmo from the robot's right side: the x handle points screen-right
+    cam_w, up_w = gizmo_w + np.array([0.0, -1.6, 0.25]), np.array([0.0, 0.0, 1.0])
+    client.camera.position = tuple(cam_w)
+    client.camera.look_at = tuple(gizmo_w)
+    client.camera.up_direction = tuple(up_w)
+    wait_for(lambda: np.allclose(client.camera.position, cam_w, atol=1e-3), 30, "the camera move")
+    time.sleep(1.0)  # let the page draw the new view before hit-testing the handle
+    box = page.locator("canvas").last.bounding_box()
+    assert box is not None
+    fov = float(client.camera.fov)
+    # grab the x arrow at 0.75 x scale (clear of the rotation ring and plane handles)
+    x_axis = np.array([1.0, 0.0, 0.0])
+    start = project_to_css(gizmo_w + 0.75 * 0.25 * x_axis, cam_w, gizmo_w, up_w, fov, box)
+    end = project_to_css(gizmo_w + (0.75 * 0.25 + 0.3) * x_axis, cam_w, gizmo_w, up_w, fov, box)
+    asked0 = viewer.sim.target_asked_w.copy()
+    page.mouse.move(*start)
+    time.sleep(0.2)
+    page.mouse.down()
+    for k in range(1, 19):
+        s = k / 18
+        page.mouse.move(start[0] + s * (end[0] - start[0]), start[1] + s * (end[1] - start[1]))
+    page.mouse.up()
+    wait_for(lambda: np.linalg.norm(viewer.sim.target_asked_w - asked0) > 0.1, 30, "the MPC target")
+    time.sleep(0.5)  # the last drag updates
+    moved = viewer.sim.target_asked_w - asked0
+    print(f"gizmo drag moved the MPC target by {np.round(moved, 3)} m")
+    assert moved[0] > 0.1 and abs(moved[1]) < 0.03 and abs(moved[2]) < 0.03, moved
+    np.testing.assert_allclose(viewer.gizmo.position, viewer.sim.target_asked_w, atol=1e-6)
+
+
+def test_policy_and_arm_switch_from_the_dropdowns(lab: Lab):
+    from playwright.sync_api import expect
+
+    from lab.robot import ARM_CONFIGS
+
+    viewer, page = lab.viewer, lab.page
+    sim = viewer.sim
+    assert sim.policy is None and sim.arm == "heavy"
+    page.get_by_text("variant", exact=True).click()
+    page.get_by_role("option", name=TINY, exact=True).click()
+    wait_for(lambda: viewer.sim.policy_name == TINY, 30, "the policy switch")
+    assert sim.policy is not None
+    assert sim.policy.path == lab.policy_root / "runs" / "tiny" / "latest.pt"
+    expect(page.locator("em", has_text=TINY)).to_be_visible()  # the status line says so
+    heavy_mass = float(sim.model.body_mass.sum())
+    page.get_by_text("configuration", exact=True).click()
+    page.get_by_role("option", name="light", exact=True).click()
+    wait_for(lambda: viewer.sim.arm == "light", 30, "the arm switch")
+    assert sim.policy_name == TINY  # the policy survives the rebuild
+    assert heavy_mass - float(sim.model.body_mass.sum()) == pytest.approx(3.0, abs=0.01)
+    light = ARM_CONFIGS["light"]
+    assert light is not None
+    expect(page.get_by_text(light.description)).to_be_visible()
+    # a picture for humans: the whole robot from the front right, left of the GUI panel
+    # (the camera looks 0.45 m to the robot's screen-right), without the WebGL notice
+    base_w = sim.base_frame()[0]
+    look_w = base_w + 0.45 * np.array([0.81, 0.59, 0.0]) + np.array([0.0, 0.0, 0.1])
+    lab.client.camera.look_at = tuple(look_w)
+    lab.client.camera.position = tuple(look_w + np.array([1.6, -2.2, 1.1]))
+    notice = page.locator(".mantine-Notification-closeButton")
+    if notice.count():
+        notice.first.click()
+    time.sleep(1.5)
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / "browser_lab.png"))
+
+
+def test_record_tab_records_a_session_that_reads_back(lab: Lab, tmp_path):
+    from playwright.sync_api import expect
+
+    from lab.app.recording import TOPICS, read_signals
+
+    viewer, page = lab.viewer, lab.page
+    rec = tmp_path / "session"
+    page.get_by_role("tab", name="Record").click()
+    # viser's <label for> does not point at its input: find the input beside the label
+    path_box = page.locator(
+        "xpath=//label[text()='path']/ancestor::div[contains(@class,'mantine-Flex-root')][1]//input"
+    )
+    path_box.fill(str(rec))
+    wait_for(lambda: viewer.rec_path.value == str(rec), 30, "the path to reach the server")
+    page.get_by_role("button", name="Start recording").click()
+    wait_for(lambda: viewer.recorder is not None, 30, "the recording to start")
+    t_start = viewer.sim.time
+    wait_for(lambda: viewer.sim.time - t_start >= 3.0, 60, "3 s of simulation")
+    page.get_by_role("button", name="Stop recording").click()
+    wait_for(lambda: viewer.recorder is None, 30, "the recording to stop")
+    expect(page.get_by_text("saved", exact=False)).to_be_visible()
+
+    assert (rec / "scene.viser").stat().st_size > 1000
+    meta = (rec / "meta.json").read_text()
+    assert '"light"' in meta and TINY in meta
+    by_topic: dict[str, list[dict]] = {}
+    for topic, m in read_signals(rec / "signals.mcap"):
+        by_topic.setdefault(topic, []).append(m)
+    assert set(TOPICS) - {"/event"} <= set(by_topic)
+    t = np.array([m["t"] for m in by_topic["/state"]])
+    assert np.all(np.diff(t) > 0) and t[-1] - t[0] >= 2.5, (len(t), t[0], t[-1])
+    assert len(by_topic["/wrench/measured"]) == len(t)
+    # the policy trotted: the legs moved and the state stayed finite
+    q_legs = np.array([m["q_legs"] for m in by_topic["/state"]])
+    assert np.all(np.isfinite(q_legs)) and np.ptp(q_legs, axis=0).max() > 0.01
