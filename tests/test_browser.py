@@ -26,21 +26,10 @@ from typing import Any
 import numpy as np
 import pytest
 
+from lab.app.browser import CHROMIUM, CHROMIUM_ARGS
+
 pytestmark = pytest.mark.slow
 
-CHROMIUM = Path("/usr/bin/chromium")
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--disable-dev-shm-usage",
-    "--use-angle=swiftshader",
-    "--enable-unsafe-swiftshader",
-]
 VIEWPORT = {"width": 1024, "height": 640}
 ARTIFACTS = Path(__file__).resolve().parent / "artifacts"
 TINY = "tiny (training snapshot)"
