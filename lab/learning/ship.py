@@ -1,0 +1,62 @@
+"""Ship a training run's policy: ``python -m lab.learning.ship --run RUN --name NAME``.
+
+Copies ``policies/runs/<RUN>/latest.pt`` to ``policies/<NAME>/policy.pt`` without the
+optimizer and critic (inference only needs the actor), writes ``policies/<NAME>/config.json``
+(the run's resolved config and observation layout, plus the iteration, env steps, the
+training command and commit), and adds ``NAME`` to ``policies/manifest.json`` with its
+description, where the app's Policy panel finds it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import torch
+
+from lab.learning.manifest import POLICIES_DIR
+from lab.learning.policy import load_policy
+
+
+def ship(run: str, name: str, description: str, root: Path = POLICIES_DIR) -> Path:
+    src = root / "runs" / run
+    if not (src / "latest.pt").is_file() or not (src / "config.json").is_file():
+        raise ValueError(f"{src}: no latest.pt + config.json (is {run!r} a training run?)")
+    if not name or "/" in name or name in ("runs", "manifest.json"):
+        raise ValueError(f"invalid policy name {name!r}: a plain directory name is needed")
+    ckpt = torch.load(src / "latest.pt", weights_only=False, map_location="cpu")
+    config = json.loads((src / "config.json").read_text())
+    infos = ckpt.get("infos") or {}
+    config["shipped"] = {
+        "run": run,
+        "iteration": int(ckpt.get("iter", 0)),
+        "env_steps": int(infos.get("env_steps", 0)),
+    }
+    dst = root / name
+    dst.mkdir(parents=True, exist_ok=True)
+    actor_only = {"actor_state_dict": ckpt["actor_state_dict"], "iter": ckpt.get("iter", 0)}
+    torch.save(actor_only, dst / "policy.pt")
+    (dst / "config.json").write_text(json.dumps(config, indent=1, default=str))
+    load_policy(dst)  # refuse to list something that does not load
+    manifest_path = root / "manifest.json"
+    manifest = json.loads(manifest_path.read_text()) if manifest_path.is_file() else {}
+    manifest[name] = {"path": name, "description": description}
+    manifest_path.write_text(json.dumps(manifest, indent=1) + "\n")
+    return dst
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description="ship a training run's policy into policies/")
+    p.add_argument("--run", required=True, help="a directory under policies/runs/")
+    p.add_argument("--name", required=True, help="the policy's name in the manifest")
+    p.add_argument("--description", default="")
+    a = p.parse_args()
+    try:
+        print(f"shipped to {ship(a.run, a.name, a.description)}")
+    except ValueError as e:
+        raise SystemExit(f"error: {e}") from None
+
+
+if __name__ == "__main__":
+    main()
