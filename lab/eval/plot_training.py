@@ -1,0 +1,66 @@
+"""Training curves of runs side by side (paper Fig. 8: teachers with / without o_w).
+
+    python -m lab.eval.plot_training teacher_wrench_s0 teacher_nowrench_s0 --out curves.png
+
+Reads ``policies/runs/<run>/progress.csv`` and plots the mean episode reward, the mean
+episode length and the mean terrain level against environment steps. Runs whose names
+differ only by ``_s<seed>`` are drawn in one colour (one line per seed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import re
+from pathlib import Path
+
+from lab.learning.manifest import POLICIES_DIR
+
+
+def read_progress(run: str, root: Path = POLICIES_DIR) -> dict[str, list[float]]:
+    path = root / "runs" / run / "progress.csv"
+    if not path.is_file():
+        raise ValueError(
+            f"{path}: no progress.csv (runs: {sorted(p.name for p in (root / 'runs').glob('*'))})"
+        )
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    return {k: [float(r[k]) for r in rows] for k in rows[0]} if rows else {}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description="plot training curves")
+    p.add_argument("runs", nargs="+")
+    p.add_argument("--out", default="training_curves.png")
+    a = p.parse_args()
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 3, figsize=(14, 4))
+    colours: dict[str, str] = {}
+    palette = ["tab:red", "tab:blue", "tab:green", "tab:orange", "tab:purple"]
+    for run in a.runs:
+        d = read_progress(run)
+        if not d:
+            continue
+        group = re.sub(r"_s\d+$", "", run)
+        c = colours.setdefault(group, palette[len(colours) % len(palette)])
+        steps = [s / 1e6 for s in d["env_steps"]]
+        for k, key in enumerate(("mean_reward", "mean_episode_len_s", "level")):
+            ax[k].plot(steps, d[key], color=c, alpha=0.8, label=run)
+    for k, title in enumerate(
+        ("mean episode reward", "mean episode length (s)", "mean terrain level")
+    ):
+        ax[k].set_title(title)
+        ax[k].set_xlabel("env steps (millions)")
+        ax[k].grid(alpha=0.3)
+    ax[0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(a.out, dpi=90)
+    print(f"wrote {a.out}")
+
+
+if __name__ == "__main__":
+    main()
