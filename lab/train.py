@@ -18,6 +18,7 @@ import dataclasses
 import json
 import os
 import shlex
+import signal
 import subprocess
 import sys
 import time
@@ -96,9 +97,12 @@ def train_teacher(args: TeacherArgs) -> Path:
     if saved is not None:
         runner.alg.load(saved, None, strict=True)
         runner.current_learning_iteration = start_it
-        levels = (saved.get("infos") or {}).get("env_levels")
+        infos = saved.get("infos") or {}
+        levels = infos.get("env_levels")
         if levels is not None and len(levels) == env.num_envs:
             env.level[:] = levels
+        if "wrench_level" in infos:
+            env.wrench_level = float(infos["wrench_level"])
 
     config = {
         "kind": "teacher",
@@ -133,6 +137,7 @@ def train_teacher(args: TeacherArgs) -> Path:
                 "mean_reward",
                 "mean_episode_len_s",
                 "level",
+                "wrench_level",
                 "fps",
             ]
         )
@@ -143,11 +148,19 @@ def train_teacher(args: TeacherArgs) -> Path:
     def save(it: int) -> None:
         d = runner.alg.save()
         d["iter"] = it
-        d["infos"] = {"env_levels": env.level.copy(), "env_steps": env_steps}
+        d["infos"] = {
+            "env_levels": env.level.copy(),
+            "wrench_level": env.wrench_level,
+            "env_steps": env_steps,
+        }
         tmp = latest.with_suffix(".tmp")
         torch.save(d, tmp)
         os.replace(tmp, latest)
 
+    def on_term(signum, frame):  # `kill` saves like Ctrl-C does
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, on_term)
     it = start_it
     try:
         while it < args.iterations:
@@ -163,10 +176,10 @@ def train_teacher(args: TeacherArgs) -> Path:
             fps = args.num_envs * args.steps_per_env / max(time.time() - t_it, 1e-9)
             writer.writerow(
                 [it, env_steps, round(time.time() - t0, 2), round(rew, 4), round(ep_len, 3),
-                 round(float(env.level.mean()), 3), round(fps)]
+                 round(float(env.level.mean()), 3), round(env.wrench_level, 3), round(fps)]
             )  # fmt: skip
             bar.set_postfix(rew=f"{rew:.2f}", ep_s=f"{ep_len:.1f}", lvl=f"{env.level.mean():.2f}",
-                            fps=f"{fps:.0f}")  # fmt: skip
+                            wl=f"{env.wrench_level:.2f}", fps=f"{fps:.0f}")  # fmt: skip
             bar.update(1)
             if it % args.save_interval == 0 or it >= args.iterations:
                 save(it - 1)

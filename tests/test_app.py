@@ -326,3 +326,44 @@ def test_cli_rejects_an_unknown_arm_listing_the_valid_ones():
     assert "unknown arm configuration 'foo'" in out.stderr
     assert all(a in out.stderr for a in ARMS), out.stderr
     assert "Traceback" not in out.stderr
+
+
+def test_scene_is_rebuilt_from_the_signal_log_of_a_killed_session(tmp_path):
+    """A hard kill leaves signals.mcap without scene.viser; the scene comes back from it."""
+    import viser
+
+    from lab.app.reconstruct import frames_of, read_viser, reconstruct
+    from lab.app.viewer import Recorder
+
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    rec_dir = tmp_path / "rec"
+    try:
+        sim = AlmaSim("heavy", "flat")
+        rec = Recorder(rec_dir, server, sim)
+        for k in range(10):
+            sim.step(7)
+            if k == 4:
+                sim.set_arm("light")
+            rec.log(1 / 30)
+        rec.signals.close()  # what a kill leaves: the log, no scene
+    finally:
+        server.stop()
+    assert not (rec_dir / "scene.viser").exists()
+    frames = list(frames_of(rec_dir / "signals.mcap"))
+    assert len(frames) == 10 and [e["kind"] for f in frames for e in f.events] == ["arm"]
+    out = reconstruct(rec_dir, use_meshes=False)
+    scene = read_viser(out)
+    assert scene["durationSeconds"] == pytest.approx(frames[-1].t - frames[0].t)
+    # every frame puts the base where the log says; the arrows are drawn every frame
+    msgs = [m for _, m in scene["messages"]]
+    base = [m["position"] for m in msgs
+            if m["type"] == "SetPositionMessage" and m["name"] == "/robot/base"]  # fmt: skip
+    logged = [f.state["base_pos"] for f in frames]
+    np.testing.assert_allclose(base, logged, atol=1e-9)
+    assert sum(m["type"] == "ArrowMessage" and m["name"] == "/wrench" for m in msgs) == 10
+    # the arm switch re-added the robot's bodies (the light arm's)
+    assert sum(m["type"] == "GlbMessage" and m["name"] == "/robot/base" for m in msgs) == 2
+    times = [t for t, _ in scene["messages"]]
+    assert np.all(np.diff(times) >= 0)
+    with pytest.raises(ValueError, match=r"no signals\.mcap"):
+        reconstruct(tmp_path)

@@ -211,3 +211,27 @@ def test_controller_runs_on_the_full_alma_model(arm):
     # a broken policy output is replaced by zeros instead of reaching the motors
     ctrl.set_policy(lambda obs: torch.full((1, 16), float("nan")))
     assert np.all(ctrl.step(data, inp) == 0.0)
+
+
+def test_wrench_curriculum_moves_with_falls_and_bounds_the_episode_scale():
+    env = _env(4, mode="plane")
+    w = env.cfg.wrench
+    assert env.wrench_level == pytest.approx(w.curriculum_start)
+    assert np.all(env.wrench_scale <= w.curriculum_start + 1e-12)
+    ids = np.arange(4)
+    survived = np.zeros(4, dtype=bool)
+    for _ in range(w.curriculum_window // 4):  # one window of survived episodes: up
+        env._update_wrench_curriculum(ids, survived)
+    assert env.wrench_level == pytest.approx(w.curriculum_start + w.curriculum_step)
+    for _ in range(3 * w.curriculum_window // 4):  # all fell: down, never below the start
+        env._update_wrench_curriculum(ids, ~survived)
+    assert env.wrench_level == pytest.approx(w.curriculum_start)
+    for _ in range(100 * w.curriculum_window // 4):  # saturates at the full range
+        env._update_wrench_curriculum(ids, survived)
+    assert env.wrench_level == pytest.approx(1.0)
+    env._reset_envs(ids)
+    assert np.all((env.wrench_scale >= 0.0) & (env.wrench_scale <= 1.0))
+    # evaluation configs draw from the full range at once
+    cfg = make_env_config(num_envs=2, play=True)
+    cfg.terrain.mode = "plane"
+    assert LocomotionEnv(cfg).wrench_level == 1.0

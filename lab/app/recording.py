@@ -20,7 +20,8 @@ A recording ``PATH`` (a directory) holds:
     The 3-D scene as viser's scene serialization, played back by ``python app.py --replay
     PATH`` with a timeline (GUI panels are not part of it). viser serialises a scene once,
     so it is written when the recording stops (button, Ctrl-C, normal exit); after a hard
-    kill only the signal log remains, which holds the states to re-draw the session.
+    kill only the signal log remains, and ``--replay`` (or ``python -m
+    lab.app.reconstruct PATH``) redraws the scene from it.
 ``meta.json``
     Versions, arm configuration, policy, start time.
 """

@@ -1,8 +1,10 @@
 """``python app.py --replay PATH``: serve a recording's scene with viser's own player.
 
 Only the standard library and viser's prebuilt client are used (no simulation stack), so a
-replay starts in a second. The page is ``/?playbackPath=/recording.viser`` (viser's
-client plays a serialized scene with a timeline).
+replay starts in a second. A recording without ``scene.viser`` (a hard-killed session) gets
+one rebuilt from its signal log first (``lab.app.reconstruct``). The page is
+``/?playbackPath=/recording.viser`` (viser's client plays a serialized scene with a
+timeline).
 """
 
 from __future__ import annotations
@@ -21,7 +23,13 @@ def replay(path: Path, host: str, port: int) -> None:
 
     scene = Path(path) / "scene.viser"
     if not scene.is_file():
-        raise ValueError(f"{path}: no scene.viser here (is it a recording directory?)")
+        if not (Path(path) / "signals.mcap").is_file():
+            raise ValueError(f"{path}: no scene.viser or signals.mcap here (is it a recording?)")
+        from lab.app.reconstruct import reconstruct
+
+        print(f"{path}: no scene.viser (the session was killed?): rebuilding it from "
+              "signals.mcap", flush=True)  # fmt: skip
+        reconstruct(Path(path))
     client = Path(viser.__file__).parent / "client" / "build"
     root = Path(tempfile.mkdtemp(prefix="alma_replay_"))
     shutil.copytree(client, root, dirs_exist_ok=True)

@@ -36,6 +36,7 @@ TORQUE_COLORS = np.array(
     [[40, 60, 200], [70, 100, 215], [100, 140, 230], [140, 175, 240], [180, 205, 250]]
 )
 MEASURED_COLOR = np.array([20, 160, 60])
+ARROW_SCALE = 0.004  # default arrow length per N (forces) and per Nm (torques), m
 
 
 @dataclass
@@ -184,8 +185,8 @@ class LabViewer:
                 "predicted torque (blue, right-hand axis, above the base), measured arm "
                 "force (green)."
             )
-            self.f_scale = gui.add_slider("force scale (m/N)", 0.001, 0.02, 0.001, 0.004)
-            self.t_scale = gui.add_slider("torque scale (m/Nm)", 0.001, 0.02, 0.001, 0.004)
+            self.f_scale = gui.add_slider("force scale (m/N)", 0.001, 0.02, 0.001, ARROW_SCALE)
+            self.t_scale = gui.add_slider("torque scale (m/Nm)", 0.001, 0.02, 0.001, ARROW_SCALE)
             self.occ = [
                 gui.add_checkbox(f"occlude t+{h:.1f} s", False) for h in (0, 0.2, 0.4, 0.6, 0.8)
             ]

@@ -37,6 +37,7 @@ def _make_env(terrain: dict | None = None, no_unobserved: bool = False, **kw) ->
     cfg = make_env_config(**kw)
     for k, v in (terrain or {}).items():
         setattr(cfg.terrain, k, v)
+    cfg.wrench.curriculum = False  # the full training wrench distribution
     if no_unobserved:
         cfg.wrench.unobserved = False
     cfg.commands.resample_time = (1e9, 1e9) if kw.get("play") else cfg.commands.resample_time

@@ -34,7 +34,7 @@ def teacher_train_cfg(
             "encoders": encoders,
             "distribution_cfg": {
                 "class_name": "rsl_rl.modules.distribution:GaussianDistribution",
-                "init_std": 0.6,
+                "init_std": 0.5,
                 "std_type": "scalar",
             },
         },

@@ -1,0 +1,231 @@
+"""Rebuild a recording's ``scene.viser`` from its signal log.
+
+    python -m lab.app.reconstruct PATH [--force]
+
+The live recorder writes ``scene.viser`` when a recording stops; a session that was killed
+hard (``kill -9``, power loss) leaves only ``signals.mcap``, which is flushed every second.
+The signal log holds the whole robot state of every frame (base pose, leg and arm joints),
+the end-effector target, the predicted and measured wrenches and the arm/scene changes, so
+the scene can be drawn again: the robot's bodies from MuJoCo's kinematics, the terrain,
+the target and the wrench arrows (the planned end-effector path is not logged and is not
+redrawn). ``python app.py --replay PATH`` does this by itself when ``scene.viser`` is
+missing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import socket
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from lab.app.recording import read_signals
+
+
+@dataclass
+class Frame:
+    """One recorded frame: the messages that share one sim time."""
+
+    t: float
+    state: dict
+    target: dict | None = None
+    predicted: dict | None = None
+    measured: dict | None = None
+    events: list[dict] = field(default_factory=list)
+
+
+def frames_of(path: Path) -> Iterator[Frame]:
+    """The frames of ``signals.mcap`` in time order (a frame starts at each ``/state``)."""
+    frame: Frame | None = None
+    pending: list[dict] = []  # events logged before the next /state
+    for topic, m in read_signals(path):
+        if topic == "/state":
+            if frame is not None:
+                yield frame
+            frame = Frame(t=float(m["t"]), state=m, events=pending)
+            pending = []
+        elif topic == "/event":
+            pending.append(m)
+        elif frame is not None and topic == "/target":
+            frame.target = m
+        elif frame is not None and topic == "/wrench/predicted":
+            frame.predicted = m
+        elif frame is not None and topic == "/wrench/measured":
+            frame.measured = m
+    if frame is not None:
+        yield frame
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class _Drawer:
+    """Draws recorded frames into a viser scene (no simulation, kinematics only)."""
+
+    def __init__(self, server, arm: str, scene: str, use_meshes: bool):
+        import mujoco
+
+        from lab.robot.conventions import JointLayout
+
+        self._mj = mujoco
+        self.server, self.use_meshes = server, use_meshes
+        self._JointLayout = JointLayout
+        self.handles: dict[int, object] = {}
+        self.arm = self.scene = ""
+        self.set_scene(scene)
+        self.set_arm(arm)
+        self.reach = server.scene.add_icosphere("/target_reachable", radius=0.03,
+                                                color=(30, 180, 80))  # fmt: skip
+
+    def set_scene(self, scene: str) -> None:
+        from lab.app.viewer import terrain_mesh
+        from lab.terrain import load_scene
+
+        sc = load_scene(scene)
+        self.terrain = sc.build_grid().heightfield if sc.kind == "curriculum" else sc.build()
+        if self.terrain is None:
+            self.server.scene.add_grid("/ground", width=20.0, height=20.0, plane_opacity=0.6,
+                                       plane_color=(200, 210, 200))  # fmt: skip
+        else:
+            self.server.scene.add_mesh_trimesh("/ground", terrain_mesh(self.terrain))
+        self.scene = scene
+        if self.arm:
+            self.set_arm(self.arm)  # the model carries the terrain
+
+    def set_arm(self, arm: str) -> None:
+        from lab.robot import build_alma
+        from lab.robot.meshes import body_meshes
+        from lab.robot.mujoco_model import build_mujoco
+
+        for h in self.handles.values():
+            h.remove()  # type: ignore[attr-defined]
+        desc = build_alma(arm)
+        self.model = build_mujoco(desc, self.terrain)
+        self.data = self._mj.MjData(self.model)
+        self.layout = self._JointLayout.of(desc)
+        self.base_body = self.model.body("base").id
+        self.handles = {
+            self.model.body(name).id: self.server.scene.add_mesh_trimesh(
+                f"/robot/{name}", mesh, cast_shadow=False, receive_shadow=False
+            )
+            for name, mesh in body_meshes(desc, use_meshes=self.use_meshes).items()
+        }
+        self.arm = arm
+
+    def draw(self, f: Frame, f_scale: float, t_scale: float) -> None:
+        from lab.app.viewer import MEASURED_COLOR, wrench_arrows
+
+        for ev in f.events:
+            detail = ev.get("detail", {})
+            if ev.get("kind") == "arm" and detail.get("to"):
+                self.set_arm(str(detail["to"]))
+            elif ev.get("kind") == "scene" and detail.get("to"):
+                self.set_scene(str(detail["to"]))
+        s, d, L = f.state, self.data, self.layout
+        d.qpos[L.base_q] = np.concatenate([s["base_pos"], s["base_quat_wxyz"]])
+        d.qpos[L.leg_q] = s["q_legs"]
+        if L.arm_q.stop > L.arm_q.start and len(s["q_arm"]) == L.arm_q.stop - L.arm_q.start:
+            d.qpos[L.arm_q] = s["q_arm"]
+        self._mj.mj_kinematics(self.model, d)
+        sc = self.server.scene
+        with self.server.atomic():
+            for bid, h in self.handles.items():
+                h.position = d.xpos[bid]  # type: ignore[attr-defined]
+                h.wxyz = d.xquat[bid]  # type: ignore[attr-defined]
+            origin = d.xpos[self.base_body].copy()
+            R = d.xmat[self.base_body].reshape(3, 3).copy()
+            if f.predicted is not None:
+                pred = np.asarray(f.predicted["wrench_base"], dtype=float)
+                pts, cols = wrench_arrows(origin, R, pred, f_scale, t_scale)
+                if f.measured is not None:
+                    meas = np.asarray(f.measured["wrench_base"], dtype=float)[0:3] @ R.T
+                    off = origin + R[:, 1] * 0.05
+                    pts = np.concatenate([pts, [[off, off + meas * f_scale + 1e-4]]])
+                    cols = np.concatenate([cols, MEASURED_COLOR[None]])
+                sc.add_arrows("/wrench", pts, cols, shaft_radius=0.008, head_radius=0.02,
+                              head_length=0.04)  # fmt: skip
+            if f.target is not None:
+                self.reach.position = tuple(f.target["ee_target_world"])  # type: ignore[attr-defined]
+
+
+def reconstruct(
+    path: Path,
+    out: Path | None = None,
+    f_scale: float | None = None,
+    t_scale: float | None = None,
+    use_meshes: bool = True,
+) -> Path:
+    """Write ``out`` (default ``PATH/scene.viser``) from ``PATH/signals.mcap``; returns it.
+    Raises ValueError when the directory holds no readable signal log."""
+    import viser
+
+    from lab.app.viewer import ARROW_SCALE
+
+    f_scale = ARROW_SCALE if f_scale is None else f_scale
+    t_scale = ARROW_SCALE if t_scale is None else t_scale
+    path = Path(path)
+    signals, meta_file = path / "signals.mcap", path / "meta.json"
+    if not signals.is_file():
+        raise ValueError(f"{path}: no signals.mcap here (is it a recording directory?)")
+    meta = json.loads(meta_file.read_text()) if meta_file.is_file() else {}
+    frames = list(frames_of(signals))
+    if not frames:
+        raise ValueError(f"{signals}: holds no /state message (nothing to draw)")
+    arm = str(meta.get("arm", "heavy"))
+    if len(frames[0].state.get("q_arm", [])) == 0:
+        arm = "none"
+    server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
+    try:
+        # the first frame's events happened before it: the model starts as meta says
+        drawer = _Drawer(server, arm, str(meta.get("scene", "flat")), use_meshes)
+        serializer = server.get_scene_serializer()
+        for k, f in enumerate(frames):
+            drawer.draw(f, f_scale, t_scale)
+            if k + 1 < len(frames):
+                serializer.insert_sleep(max(0.0, frames[k + 1].t - f.t))
+        data = serializer.serialize()
+    finally:
+        server.stop()
+    out = path / "scene.viser" if out is None else Path(out)
+    tmp = out.with_name(out.name + ".tmp")
+    tmp.write_bytes(data)
+    tmp.replace(out)
+    return out
+
+
+def read_viser(path: Path) -> dict:
+    """Decode a ``.viser`` file's header and message list (for checks and tools):
+    ``{"durationSeconds", "messages": [(time, message dict)], "viserVersion", ...}``."""
+    import msgspec
+    import zstandard
+
+    raw = Path(path).read_bytes()
+    size = int.from_bytes(raw[:8], "little")
+    inner = zstandard.ZstdDecompressor().decompress(raw[8:], max_output_size=size)
+    n = int.from_bytes(inner[:8], "little")
+    return msgspec.msgpack.decode(inner[8 : 8 + n])
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description="rebuild scene.viser from a recording's signals")
+    p.add_argument("path", type=Path)
+    p.add_argument("--force", action="store_true", help="overwrite an existing scene.viser")
+    a = p.parse_args()
+    if (a.path / "scene.viser").exists() and not a.force:
+        raise SystemExit(f"{a.path}/scene.viser exists; pass --force to rebuild it")
+    try:
+        out = reconstruct(a.path)
+    except ValueError as e:
+        raise SystemExit(str(e)) from None
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
