@@ -101,8 +101,8 @@ def train_teacher(args: TeacherArgs) -> Path:
         levels = infos.get("env_levels")
         if levels is not None and len(levels) == env.num_envs:
             env.level[:] = levels
-        if "wrench_level" in infos:
-            env.wrench_level = float(infos["wrench_level"])
+        if "wrench_level" in infos:  # per robot (a scalar in older checkpoints)
+            env.wrench_level[:] = infos["wrench_level"]
 
     config = {
         "kind": "teacher",
@@ -150,7 +150,7 @@ def train_teacher(args: TeacherArgs) -> Path:
         d["iter"] = it
         d["infos"] = {
             "env_levels": env.level.copy(),
-            "wrench_level": env.wrench_level,
+            "wrench_level": env.wrench_level.copy(),
             "env_steps": env_steps,
         }
         tmp = latest.with_suffix(".tmp")
@@ -176,10 +176,11 @@ def train_teacher(args: TeacherArgs) -> Path:
             fps = args.num_envs * args.steps_per_env / max(time.time() - t_it, 1e-9)
             writer.writerow(
                 [it, env_steps, round(time.time() - t0, 2), round(rew, 4), round(ep_len, 3),
-                 round(float(env.level.mean()), 3), round(env.wrench_level, 3), round(fps)]
+                 round(float(env.level.mean()), 3), round(float(env.wrench_level.mean()), 3),
+             round(fps)]
             )  # fmt: skip
             bar.set_postfix(rew=f"{rew:.2f}", ep_s=f"{ep_len:.1f}", lvl=f"{env.level.mean():.2f}",
-                            wl=f"{env.wrench_level:.2f}", fps=f"{fps:.0f}")  # fmt: skip
+                            wl=f"{env.wrench_level.mean():.2f}", fps=f"{fps:.0f}")  # fmt: skip
             bar.update(1)
             if it % args.save_interval == 0 or it >= args.iterations:
                 save(it - 1)

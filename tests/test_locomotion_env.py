@@ -216,22 +216,22 @@ def test_controller_runs_on_the_full_alma_model(arm):
 def test_wrench_curriculum_moves_with_falls_and_bounds_the_episode_scale():
     env = _env(4, mode="plane")
     w = env.cfg.wrench
-    assert env.wrench_level == pytest.approx(w.curriculum_start)
+    np.testing.assert_allclose(env.wrench_level, w.curriculum_start)
     assert np.all(env.wrench_scale <= w.curriculum_start + 1e-12)
     ids = np.arange(4)
-    survived = np.zeros(4, dtype=bool)
-    for _ in range(w.curriculum_window // 4):  # one window of survived episodes: up
-        env._update_wrench_curriculum(ids, survived)
-    assert env.wrench_level == pytest.approx(w.curriculum_start + w.curriculum_step)
-    for _ in range(3 * w.curriculum_window // 4):  # all fell: down, never below the start
-        env._update_wrench_curriculum(ids, ~survived)
-    assert env.wrench_level == pytest.approx(w.curriculum_start)
-    for _ in range(100 * w.curriculum_window // 4):  # saturates at the full range
-        env._update_wrench_curriculum(ids, survived)
-    assert env.wrench_level == pytest.approx(1.0)
+    fell = np.array([True, False, False, False])
+    env._episode_len[:] = env.max_episode_length
+    env._tracking_sum[:] = env.max_episode_length * np.array([0.0, 0.9, 0.9, 0.1])
+    env._update_curriculum(ids, fell)
+    # 0 fell (stays at the floor), 1-2 tracked to the end (up), 3 stood still (unchanged)
+    start, step = w.curriculum_start, w.curriculum_step
+    np.testing.assert_allclose(env.wrench_level, [start, start + step, start + step, start])
+    for _ in range(20):  # saturates at the full range
+        env._update_curriculum(ids, fell)
+    np.testing.assert_allclose(env.wrench_level, [start, 1.0, 1.0, start])
     env._reset_envs(ids)
-    assert np.all((env.wrench_scale >= 0.0) & (env.wrench_scale <= 1.0))
+    assert np.all(env.wrench_scale[0] <= start + 1e-12) and np.all(env.wrench_scale <= 1.0)
     # evaluation configs draw from the full range at once
     cfg = make_env_config(num_envs=2, play=True)
     cfg.terrain.mode = "plane"
-    assert LocomotionEnv(cfg).wrench_level == 1.0
+    np.testing.assert_allclose(LocomotionEnv(cfg).wrench_level, 1.0)

@@ -47,6 +47,9 @@ class SimOptions:
     iterations: int = 100
     ls_iterations: int = 50
     impratio: float = 10.0
+    # "pyramidal" would run the rough-terrain env 1.5x faster, but under PD the feet splay:
+    # the heavy-arm robot creeps 5.3 cm and sinks 3 cm in 17 s (elliptic: 2.0 cm, 0 cm)
+    cone: str = "elliptic"
     floor_friction: float = 1.0
     leg_kp: float = C.LEG_KP
     leg_kd: float = C.LEG_KD
@@ -172,7 +175,7 @@ def to_mjcf(
         [
             f'<mujoco model="{desc.name}">',
             '  <compiler angle="radian" autolimits="true" inertiafromgeom="false"/>',
-            f'  <option timestep="{o.timestep}" cone="elliptic" impratio="{o.impratio}" '
+            f'  <option timestep="{o.timestep}" cone="{o.cone}" impratio="{o.impratio}" '
             f'iterations="{o.iterations}" ls_iterations="{o.ls_iterations}" '
             'integrator="implicitfast"/>',
             '  <default><geom condim="3" friction="1 0.005 0.0001"/></default>',

@@ -67,18 +67,17 @@ class WrenchConfig:
     # Per-episode factor on the generated wrench (observed and predicted alike), so that
     # episodes range from a bare robot to the heaviest arm; 1.0 everywhere = the paper.
     episode_scale: tuple[float, float] = (0.0, 1.0)
-    # Curriculum on the upper end of ``episode_scale``: it starts at ``curriculum_start`` and
-    # moves by ``curriculum_step`` after every ``curriculum_window`` finished episodes, up
-    # when fewer than ``curriculum_up`` of them fell, down when more than
-    # ``curriculum_down``. Without it the full wrench topples the bare trajectory generator
-    # (zero action) in 37 of 64 episodes within 10 s, and PPO learns to stand rather than
-    # walk. Off: the full range from the start (evaluation).
+    # Per-robot curriculum on the upper end of ``episode_scale``, moved with the terrain
+    # level: a robot that finished its episode tracking its command (the terrain's promotion
+    # rule) gets ``curriculum_step`` more, one that fell ``curriculum_step`` less, never
+    # below ``curriculum_start``. So robots climb terrain and wrench together. Without it
+    # the full wrench topples the bare trajectory generator (zero action) in 37 of 64
+    # episodes within 10 s and PPO learns to stand rather than walk. A global rule on the
+    # fall rate (tried first) never moved: the terrain curriculum keeps falls near its
+    # equilibrium. Off: the full range from the start (evaluation).
     curriculum: bool = True
     curriculum_start: float = 0.2
-    curriculum_step: float = 0.05
-    curriculum_window: int = 256
-    curriculum_up: float = 0.25
-    curriculum_down: float = 0.5
+    curriculum_step: float = 0.1
 
 
 @dataclass

@@ -138,8 +138,10 @@ class LocomotionEnv(VecEnv):
         self._wrench_half_range = 0.5 * (np.array(wcfg.w_max) - np.array(wcfg.w_min))
         self.wrench_scale = np.ones(n)  # per-episode factor (WrenchConfig.episode_scale)
         # upper end of episode_scale reached by the wrench curriculum (1.0: the full range)
-        self.wrench_level = cfg.wrench.curriculum_start if cfg.wrench.curriculum else 1.0
-        self._wrench_window = [0, 0]  # finished episodes, of which fell
+        # per robot (WrenchConfig.curriculum; 1.0: the full range)
+        self.wrench_level = np.full(
+            n, cfg.wrench.curriculum_start if cfg.wrench.curriculum else 1.0
+        )
         # Experiments replace the generator's observed part by a scripted wrench; see
         # ``set_scripted_wrench``.
         self._script: Callable[[np.ndarray], np.ndarray] | None = None
@@ -248,7 +250,6 @@ class LocomotionEnv(VecEnv):
         if done_ids.size:
             extras["log"] = self._episode_log(done_ids, terminated)
             self._update_curriculum(done_ids, terminated)
-            self._update_wrench_curriculum(done_ids, terminated)
             self._reset_envs(done_ids)
         self.episode_length_buf = torch.from_numpy(self._episode_len.copy())
         self._obs = self._compute_observations()
@@ -380,34 +381,27 @@ class LocomotionEnv(VecEnv):
         if due.size:
             self._sample_commands(due)
 
-    def _update_curriculum(self, ids: np.ndarray, terminated: np.ndarray) -> None:
-        if self.grid is None or not self.cfg.terrain.curriculum:
-            return
+    def _promotions(self, ids: np.ndarray, terminated: np.ndarray) -> tuple[np.ndarray, ...]:
+        """(up, down) of finished robots ``ids``: up when the episode ran its full length
+        tracking the command, down when it fell."""
         steps = np.maximum(self._episode_len[ids], 1)
         tracking = self._tracking_sum[ids] / steps
         survived = ~terminated[ids] & (self._episode_len[ids] >= self.max_episode_length)
-        up = survived & (tracking > 0.5)  # narrow kernel: standing still scores ~0.2
-        down = terminated[ids]
+        return survived & (tracking > 0.5), terminated[ids]  # standing still scores ~0.2
+
+    def _update_curriculum(self, ids: np.ndarray, terminated: np.ndarray) -> None:
+        up, down = self._promotions(ids, terminated)
+        w = self.cfg.wrench
+        if w.curriculum:
+            step = w.curriculum_step * (up.astype(float) - down.astype(float))
+            self.wrench_level[ids] = np.clip(self.wrench_level[ids] + step, w.curriculum_start, 1.0)
+        if self.grid is None or not self.cfg.terrain.curriculum:
+            return
         lvl = self.level[ids] + up.astype(int) - down.astype(int)
         top = self.grid.num_rows
         # robots that solved the hardest level go to a random one (legged_gym's habit)
         lvl = np.where(lvl >= top, self.rng.integers(0, top, size=ids.size), lvl)
         self.level[ids] = np.clip(lvl, 0, top - 1)
-
-    def _update_wrench_curriculum(self, ids: np.ndarray, terminated: np.ndarray) -> None:
-        w = self.cfg.wrench
-        if not w.curriculum:
-            return
-        self._wrench_window[0] += ids.size
-        self._wrench_window[1] += int(terminated[ids].sum())
-        if self._wrench_window[0] < w.curriculum_window:
-            return
-        fell = self._wrench_window[1] / self._wrench_window[0]
-        if fell < w.curriculum_up:
-            self.wrench_level = min(1.0, self.wrench_level + w.curriculum_step)
-        elif fell > w.curriculum_down:
-            self.wrench_level = max(w.curriculum_start, self.wrench_level - w.curriculum_step)
-        self._wrench_window = [0, 0]
 
     def _episode_log(self, ids: np.ndarray, terminated: np.ndarray) -> dict[str, float]:
         steps = np.maximum(self._episode_len[ids], 1)
@@ -418,7 +412,7 @@ class LocomotionEnv(VecEnv):
         log["/episode/terminated_frac"] = float(np.mean(terminated[ids]))
         log["/episode/length_s"] = float(np.mean(steps * self.dt))
         log["/curriculum/mean_level"] = float(np.mean(self.level))
-        log["/curriculum/wrench_level"] = float(self.wrench_level)
+        log["/curriculum/wrench_level"] = float(np.mean(self.wrench_level))
         return log
 
     def _reset_envs(self, ids: np.ndarray) -> None:
@@ -472,7 +466,7 @@ class LocomotionEnv(VecEnv):
         self.tg.reset(ids, np.zeros(n) if det else self.rng.uniform(-np.pi, np.pi, n))
         self.gen.reset(ids)
         lo, hi = self.cfg.wrench.episode_scale
-        self.wrench_scale[ids] = self.rng.uniform(lo, max(lo, hi * self.wrench_level), n)
+        self.wrench_scale[ids] = self.rng.uniform(lo, np.maximum(lo, hi * self.wrench_level[ids]))
         self._sample_commands(ids)
         self.action[ids] = 0.0
         self.prev_action[ids] = 0.0
