@@ -12,7 +12,14 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from lab.bench.mpc import BASE_POSE, exp2_reference, run_closed_loop, run_plan
+from lab.bench.mpc import (
+    BASE_POSE,
+    exp2_reference,
+    piecewise_reference,
+    random_targets,
+    run_closed_loop,
+    run_plan,
+)
 from lab.control.arm_controller import ArmComputedTorque, ComputedTorqueGains
 from lab.control.ik import ArmIk, build_welded_mujoco
 from lab.control.mpc import (
@@ -22,6 +29,7 @@ from lab.control.mpc import (
     MpcConfig,
     MpcResult,
     MpcStatus,
+    arm_inverse_dynamics_function,
     base_pose_from,
 )
 from lab.robot import build_alma
@@ -101,6 +109,10 @@ def test_config_validation_lists_what_is_allowed():
         MpcConfig(solver="osqp")
     with pytest.raises(ValueError, match=r"no arm to plan for.*heavy"):
         ArmMpc(build_alma("none"))
+    with pytest.raises(ValueError, match=r"torque_margin must be in \(0, 1\]"):
+        MpcConfig(torque_margin=1.2)
+    with pytest.raises(ValueError, match=r"qp_iter_max must be in \[1, 1000\]"):
+        MpcConfig(qp_iter_max=0)
 
 
 # -- dynamics, kinematics, consistency --------------------------------------------------
@@ -147,17 +159,17 @@ def test_joint_reference_interpolates_exactly(heavy):
     np.testing.assert_allclose(q_late, res.q[-1])
 
 
-def test_shift_matrix_equals_the_numpy_shift(heavy):
+def test_solver_shift_equals_the_numpy_shift(heavy):
+    """The warm-start shift inside the solver (less than a node) equals ``_shifted``."""
     _, mpc = heavy
     import casadi as ca
 
     rng = np.random.default_rng(0)
     w = 0.2 * rng.normal(size=mpc._nw)  # small: the numpy version's limit clip stays idle
-    for shift in (0.0, 0.01, 0.033, 0.5, 1.2):
-        S = mpc._shift_matrix(shift)
-        np.testing.assert_allclose(
-            np.asarray(ca.mtimes(S, ca.DM(w))).ravel(), mpc._shifted(w, shift), atol=1e-14
-        )
+    w_s, s_s = ca.SX.sym("w", mpc._nw), ca.SX.sym("s")
+    shift = ca.Function("shift", [w_s, s_s], [mpc._shift_expr(w_s, s_s)])
+    for s in (0.0, 0.01, 0.033, mpc.dt - 1e-6):
+        np.testing.assert_allclose(np.asarray(shift(w, s)).ravel(), mpc._shifted(w, s), atol=1e-14)
 
 
 # -- tracking ---------------------------------------------------------------------------
@@ -219,6 +231,138 @@ def test_mobile_base_commands_stay_in_the_policy_range(heavy):
     assert first[0] > 0.2 and abs(first[1]) < 0.05 * first[0]
     assert np.linalg.norm(res.ee_w[0] - target) < 0.01
     assert b[1] > 1.0  # the base walked towards the target
+
+
+# -- torques ----------------------------------------------------------------------------
+@pytest.mark.parametrize("arm", ARMED)
+def test_casadi_rnea_matches_pinocchio(arm):
+    """The MPC's CasADi RNEA (base fixed, gravity from roll and pitch) equals
+    ``pinocchio.rnea`` of the full floating-base model at zero base velocity and
+    acceleration, armature included, for a tilted and turned base and any leg posture."""
+    desc = build_alma(arm)
+    model = build_pinocchio(desc)
+    data = model.createData()
+    L = JointLayout.of(desc)
+    rnea = arm_inverse_dynamics_function(desc, model)
+    rng = np.random.default_rng(11)
+    for _ in range(20):
+        rpy = rng.uniform(-0.6, 0.6, 3) * [1.0, 1.0, 5.0]
+        q_arm, qd, qdd = rng.uniform(-2.0, 2.0, (3, 4)) * [[1.0], [4.0], [20.0]]
+        q = pin.neutral(model)
+        q[0:3] = rng.normal(size=3)
+        q[3:7] = pin.Quaternion(rpy_to_matrix(rpy)).coeffs()
+        q[L.leg_q] = rng.uniform(-1.0, 1.0, L.n_leg)
+        q[L.arm_q] = q_arm
+        v, a = np.zeros(model.nv), np.zeros(model.nv)
+        v[L.arm_v], a[L.arm_v] = qd, qdd
+        expected = pin.rnea(model, data, q, v, a)[L.arm_v]
+        got = np.asarray(rnea(rpy[0:2], q_arm, qd, qdd)).ravel()
+        np.testing.assert_allclose(got, expected, atol=1e-9)
+
+
+def _jump_run(mpc: ArmMpc, seconds: float = 3.0, hold: float = 0.5):
+    """Plan-only loop over random reachable targets held ``hold`` s each (a jump each)."""
+    assert mpc.desc.arm is not None
+    rng = np.random.default_rng(5)
+    q, qd = np.array(mpc.desc.arm.rest_q), np.zeros(4)
+    target, out = LEVEL[0:3], []
+    for k in range(round(seconds / 0.01)):
+        t = 0.01 * k
+        if k % round(hold / 0.01) == 0:
+            q_goal = rng.uniform(mpc.q_lower_mpc, mpc.q_upper_mpc) * [1.0, 0.5, 0.8, 1.0]
+            target = LEVEL[0:3] + np.asarray(mpc.arm_fk(q_goal)[0]).ravel()
+        res = mpc.step(LEVEL, q, qd, target, t=t)
+        out.append(res)
+        q, qd, _ = res.joint_reference(t + 0.01)
+    return out
+
+
+def test_torque_bound_holds_on_target_jumps(heavy):
+    """Heavy arm, a sudden target jump every 0.5 s: the torque every plan asks over its
+    first interval (what the controller executes) stays within the bound (0.95 x 40 Nm).
+    Later nodes are linearised once a tick, so right after a jump and near postures whose
+    holding torque is at the bound they exceed it somewhat (measured: median of the plans'
+    maxima 38.0 Nm, 95th percentile 51 Nm); without the bound the same jumps ask for
+    99 Nm in the first interval (95th percentile of the plans' maxima 98 Nm)."""
+    desc, mpc = heavy
+    mpc.reset()
+    bound = mpc.tau_max
+    np.testing.assert_allclose(bound, 0.95 * C.ARM_EFFORT_NM)
+    assert list(mpc.tau_joints) == [0, 1, 2]  # FA_ROT never gets near it (< 2 Nm)
+    plans = _jump_run(mpc)
+    assert all(r.ok for r in plans)
+    first = np.array([r.tau[0] for r in plans])
+    assert np.all(np.abs(first) <= bound + 1e-3)
+    assert np.abs(first).max() > 0.99 * bound.max()  # the bound is active on the jumps
+    whole = np.array([np.abs(r.tau).max() for r in plans])
+    assert np.median(whole) <= bound.max() + 0.5
+    assert np.percentile(whole, 95) <= 1.4 * bound.max()
+    free = ArmMpc(desc, MpcConfig(mobile_base=False, torque_limit=False), PARAMS)
+    assert free.nu == 3 + 4  # no slack input without the bound
+    unbounded = [r.tau for r in _jump_run(free)]
+    assert max(np.abs(t[0]).max() for t in unbounded) > 2.0 * C.ARM_EFFORT_NM
+    assert np.percentile([np.abs(t).max() for t in unbounded], 95) > 2.0 * C.ARM_EFFORT_NM
+
+
+def test_torque_bound_is_soft_from_states_that_cannot_keep_it(heavy):
+    """Stretched out and swinging at full speed towards a joint limit: braking in time
+    needs more than the bound; the slack keeps the QP feasible, the plan brakes and the
+    message says by how much the bound is exceeded."""
+    _, mpc = heavy
+    mpc.reset()
+    q, qd = np.array([0.0, 1.6, 0.3, 0.0]), np.array([-4.0, 4.0, 4.0, 0.0])
+    res = mpc.step(LEVEL, q, qd, [0.6, 0.0, 1.0], t=0.0)
+    assert res.ok and _finite(res)
+    assert "torque bound exceeded" in res.message
+    assert np.abs(res.tau[0]).max() > mpc.tau_max.max()
+    assert np.all(res.q <= mpc.q_upper_mpc + 1e-6)  # the joint limit holds (hard)
+
+
+def test_torque_bound_in_mujoco_closed_loop(heavy):
+    """Closed loop on random jumps: the computed-torque controller never asks the drives
+    for more than their 40 Nm (without the bound the bench saw 99-490 Nm before
+    clipping)."""
+    desc, mpc = heavy
+    rng = np.random.default_rng(2)
+    targets = random_targets(desc, mpc, 3, rng)
+    log = run_closed_loop(desc, mpc, piecewise_reference(targets, 1.0), 3.0, preview=False)
+    assert set(log.status) <= {"ok", "target_adjusted"}
+    assert max(log.tau_req) <= C.ARM_EFFORT_NM
+    assert max(log.tau_plan) <= mpc.tau_max.max() + 1e-3
+    ends = np.arange(1, 4) * 1.0 - 1e-6
+    assert np.median(log.at(ends)) < 0.01  # still reaches the targets
+
+
+def test_buffered_solver_equals_a_plain_call(heavy):
+    """The RTI runs through a FunctionBuffer; on a sequence of different QPs (resting
+    guess, target jumps) each result equals a plain ``Function.call`` of the same
+    function (a buffer on the conic alone carried state between solves)."""
+    desc, mpc = heavy
+    mpc.reset()
+    solver = mpc.solver
+    fn = solver.functions[False]
+    q = np.array(desc.arm.rest_q)
+    for k, target in enumerate(([0.7, 0.3, 1.0], [0.2, -0.6, 0.7], [0.8, 0.0, 1.3])):
+        res = mpc.step(LEVEL, q, np.zeros(4), target, t=0.1 * k)
+        assert res.status == MpcStatus.OK
+        w_prev, shift, p = solver.w_prev.copy(), float(solver.shift[0]), solver.p.copy()
+        expected = np.asarray(fn(w_prev, shift, p)[0]).ravel()
+        np.testing.assert_allclose(solver.call(w_prev, shift, p, False), expected, atol=1e-12)
+        q, _, _ = res.joint_reference(0.1 * k + 0.03)
+
+
+def test_compiled_torque_rows_equal_casadi_s_own():
+    """With and without compiling the torque rows to C the plans are the same."""
+    desc = build_alma("heavy")
+    plans = []
+    for compile_torque in (True, False):
+        mpc = ArmMpc(desc, MpcConfig(mobile_base=False, compile_torque=compile_torque), PARAMS)
+        if compile_torque and not mpc.torque_compiled:
+            pytest.skip("no C compiler")
+        plans.append(_jump_run(mpc, seconds=0.6, hold=0.3))
+    for a, b in zip(*plans, strict=True):
+        np.testing.assert_allclose(a.q, b.q, atol=1e-9)
+        np.testing.assert_allclose(a.qdd, b.qdd, atol=1e-7)
 
 
 # -- limits and bad input ---------------------------------------------------------------

@@ -21,9 +21,14 @@ Scenarios:
           unannounced jump (a dragged gizmo); the error is the one left at the end of each
           hold (median over holds).
 
-The heavy arm is also solved to convergence by IPOPT on the same NLP (warm-started the same
-way) for the solver comparison, and with a mobile base (plan only). Timings depend on the
-machine's load: the header prints the load average. Nothing here asserts a timing.
+Torques: ``tau pl`` is the largest joint torque a plan asks over its first interval (the
+MPC's inverse dynamics, ``MpcResult.tau[0]``), ``tau cl`` the largest the closed-loop
+computed-torque controller asks before clipping to the drives' limit (40 Nm).
+
+The heavy arm is also run without the torque bound (``random no-tau``: same targets), solved
+to convergence by IPOPT on the same NLP (warm-started the same way) for the solver
+comparison, and with a mobile base (plan only). Timings depend on the machine's load: the
+header prints the load average. Nothing here asserts a timing.
 """
 
 from __future__ import annotations
@@ -87,13 +92,16 @@ def piecewise_reference(targets: np.ndarray, hold_s: float) -> Reference:
 
 @dataclass
 class RunLog:
-    """Per-tick solve times (s), statuses, and per-sample times / EE errors (m)."""
+    """Per-tick solve times (s), statuses, planned torques (Nm), and per-sample times / EE
+    errors (m) / requested torques (Nm)."""
 
     solve_s: list[float] = field(default_factory=list)
     cpu_s: list[float] = field(default_factory=list)
     status: list[str] = field(default_factory=list)
     t: list[float] = field(default_factory=list)
     err: list[float] = field(default_factory=list)
+    tau_plan: list[float] = field(default_factory=list)  # max |tau| of each plan's 1st interval
+    tau_req: list[float] = field(default_factory=list)  # max |tau| the controller asks (unclipped)
 
     def rms(self, t_from: float = 0.0) -> float:
         t, e = np.array(self.t), np.array(self.err)
@@ -129,6 +137,7 @@ def run_plan(mpc: ArmMpc, ref: Reference, seconds: float, preview: bool = True) 
         log.status.append(str(res.status))
         log.t.append(t)
         log.err.append(float(np.linalg.norm(res.ee_w[0] - ref(np.array([t]))[0])))
+        log.tau_plan.append(float(np.abs(res.tau[0]).max()))
         q, qd, _ = res.joint_reference(t + TICK_DT)
         s = TICK_DT / mpc.dt  # base moves linearly over the first interval
         b = res.base_pose[0] + s * (res.base_pose[1] - res.base_pose[0])
@@ -154,6 +163,7 @@ def run_closed_loop(
     data = mujoco.MjData(model)
     mujoco.mj_resetDataKeyframe(model, data, model.key("stand").id)
     ctrl = ArmComputedTorque(desc, model)
+    probe = ArmComputedTorque(desc, model, effort=np.inf)  # the request before clipping
     ee = model.site(desc.arm.ee_site if desc.arm else "ee").id
     mpc.reset()
     mpc.mobile_base = False
@@ -168,9 +178,11 @@ def run_closed_loop(
             log.solve_s.append(plan.solve_time_s)
             log.cpu_s.append(plan.cpu_time_s)
             log.status.append(str(plan.status))
+            log.tau_plan.append(float(np.abs(plan.tau[0]).max()))
         assert plan is not None
         log.t.append(t)
         log.err.append(float(np.linalg.norm(data.site_xpos[ee] - ref(np.array([t]))[0])))
+        log.tau_req.append(float(np.abs(probe.torque_from_plan(data, plan, t)).max()))
         ctrl.apply(data, plan, t)
         mujoco.mj_step(model, data)
         if on_step is not None:
@@ -191,9 +203,13 @@ def _row(arm: str, scenario: str, logs: list[RunLog], plan_err: float, cl_err: f
     ok = ("ok", "target_adjusted", "state_clamped")
     bad = sum(s not in ok for g in logs for s in g.status)
     ticks = sum(len(g.solve_s) for g in logs)
+    tau_plan = max(v for g in logs for v in g.tau_plan)
+    req = [v for g in logs for v in g.tau_req]
+    tau_req = f"{max(req):6.1f}" if req else "     -"
     return (
         f"{arm:>7} {scenario:>13} {ticks:6d} {med:7.3f} {p99:7.3f} {1e3 / med:7.0f} "
-        f"{1e3 / p99:7.0f} {cmed:7.3f} {cp99:7.3f} {plan_err * 1e3:8.2f} {cl} {bad:5d}"
+        f"{1e3 / p99:7.0f} {cmed:7.3f} {cp99:7.3f} {plan_err * 1e3:8.2f} {cl} {bad:5d} "
+        f"{tau_plan:6.1f} {tau_req}"
     )
 
 
@@ -218,20 +234,24 @@ def main() -> None:
     cfg = MpcConfig(mobile_base=False)
     load = os.getloadavg()
     print(
-        f"arm MPC: horizon {cfg.horizon_s:.1f} s, {cfg.nodes} nodes, RTI (SQP + HPIPM, "
-        f"1 iteration); MPC {1 / TICK_DT:.0f} Hz, physics {1 / PHYSICS_DT:.0f} Hz; "
+        f"arm MPC: horizon {cfg.horizon_s:.1f} s, {cfg.nodes} nodes, RTI (one Gauss-Newton "
+        f"QP, HPIPM <= {cfg.qp_iter_max} iterations), torque bound "
+        f"{cfg.torque_margin:.2f} x effort; MPC {1 / TICK_DT:.0f} Hz, physics "
+        f"{1 / PHYSICS_DT:.0f} Hz; "
         f"load average {load[0]:.2f} on {os.cpu_count()} CPUs"
     )
     print(
         "times: whole MPC tick (ms; wall clock, and CPU time of the thread, which excludes\n"
         "preemption by other processes), plan-only and closed-loop ticks pooled. plan/closed:\n"
         "EE tracking RMS (exp2, t >= 1.5 s) or median error at the end of each 1.5 s hold\n"
-        "(random), mm. fails: fallback / invalid-state ticks."
+        "(random), mm. fails: fallback / invalid-state ticks. tau pl: largest |joint torque|\n"
+        "a plan asks over its first interval; tau cl: largest torque the closed-loop\n"
+        "controller asks before clipping to the drives' 40 Nm (Nm)."
     )
     print(
         f"{'config':>7} {'scenario':>13} {'ticks':>6} {'med ms':>7} {'p99 ms':>7} "
         f"{'med Hz':>7} {'p99 Hz':>7} {'cpu med':>7} {'cpu p99':>7} {'plan mm':>8} "
-        f"{'closed':>8} {'fails':>5}"
+        f"{'closed':>8} {'fails':>5} {'tau pl':>6} {'tau cl':>6}"
     )
     t_start = time.perf_counter()
     hold = 1.5
@@ -249,6 +269,12 @@ def main() -> None:
         plan_end = float(np.median(log.at(ends)))
         print(_row(arm, "random", [log, cl], plan_end, float(np.median(cl.at(ends)))))
         if arm == "heavy":
+            free = ArmMpc(desc, MpcConfig(mobile_base=False, torque_limit=False), params)
+            log = run_plan(free, ref, hold * n_targets, preview=False)
+            cl = run_closed_loop(desc, free, ref, hold * n_targets, preview=False)
+            plan_end = float(np.median(log.at(ends)))
+            row = _row(arm, "random no-tau", [log, cl], plan_end, float(np.median(cl.at(ends))))
+            print(row)
             mobile = ArmMpc(desc, MpcConfig(mobile_base=True), params)
             log = run_plan(mobile, exp2_reference, seconds)
             print(_row(arm, "exp2 mobile", [log], log.rms(1.5), None))

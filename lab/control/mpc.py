@@ -3,7 +3,7 @@
 Model (paper eq. 2-3), for an arm of ``n`` joints on ALMA's base::
 
     x = [p_x, p_y, p_z, r_x, r_y, r_z, theta_1..n, omega_1..n]      (6 + 2n,)
-    u = [v_x, v_y, w_z, alpha_1..n]                                    (3 + n,)
+    u = [v_x, v_y, w_z, alpha_1..n (, s)]                           (3 + n (+ 1),)
 
     (p_x, p_y)' = R_z(r_z) (v_x, v_y)      p_z' = -kappa_1 (p_z - h_des)
     r_x' = -kappa_2 r_x     r_y' = -kappa_3 r_y     r_z' = w_z
@@ -33,20 +33,50 @@ without it a moving target is tracked ~10x worse, shared/DESIGN.md)::
                            + w_omega |omega_k|^2 ]
       + sum_{k=0}^{K-1} dt [ w_v |v_xy,k|^2 + w_wz w_z,k^2 + w_alpha |alpha_k|^2 ]
       + w_ee_terminal |p_ee(x_K) - p_ref,K|^2 + w_omega_terminal |omega_K|^2
+      + sum_{k=0}^{K-1} dt [ rho s_k + s_k^2 ]                 (with the torque bound)
 
 Constraints: ``x_0`` fixed to the measured state (``lbx = ubx``, so no limits on ``x_0``);
 for ``k >= 1`` the joint position limits (shrunk by ``limit_margin``) and
 ``|omega| <= omega_max``; ``|alpha| <= alpha_max``, ``|w_z| <= w_z_max``,
 ``|v_x|, |v_y| <= v_max`` and ``v_x^2 + v_y^2 <= v_max^2`` (the policy's command range).
 
+Torque bound (``MpcConfig.torque_limit``, on by default): at every interval start
+``k = 0..K-1`` and for each bounded joint ``j``::
+
+    |tau_j(r_x,k, r_y,k, theta_k, omega_k, alpha_k)| <= tau_max_j + s_k,    s_k >= 0
+
+with ``tau`` the arm's inverse dynamics, base fixed and gravity rotated by roll and pitch
+(``arm_inverse_dynamics_function``, a CasADi RNEA equal to ``pinocchio.rnea``; the wrench
+prediction's model), ``tau_max = torque_margin * effort`` (0.95 x 40 = 38 Nm: the heavy
+arm's holding torque reaches 36.4 Nm stretched out horizontally, and the controller keeps
+2 Nm for its feedback before the drives saturate). The slack ``s_k`` (the last input) with
+the exact L1 penalty ``rho = torque_penalty`` keeps the QP feasible from any measured
+state; it is zero whenever the bound can be met. ``x_0`` is fixed, so the first interval's
+torque is linear in ``alpha_0`` and the QP meets it exactly: the executed torques respect
+the bound (``python -m lab.bench.mpc``, heavy arm, random target jumps: at most 38.0 Nm
+over the first intervals against 94-109 Nm without the bound; in MuJoCo the controller's
+largest request 38.7 Nm against 99-490 Nm before clipping). Later nodes are linearised
+once a tick, so right after a jump, and near postures whose holding torque is at the
+bound, they can exceed it by several Nm for some ticks. Bounded joints: those whose torque
+over sampled extreme states reaches half the bound (FA_ROT, < 2 Nm, never is; the light
+arm bounds only SH_FLE).
+
 Solver (shared/DESIGN.md "Arm MPC"; compared with converged IPOPT by ``python -m
 lab.bench.mpc``): real-time iteration, one Gauss-Newton SQP step per control tick,
-warm-started from the previous plan shifted by the elapsed time. ``nlpsol('sqpmethod')``
-with ``qpsol='hpipm'`` (the QP keeps the OCP's stage structure ``w = [x_0, u_0, x_1, ...,
-x_K]``, ``g = [gap_0, con_0, gap_1, ...]``; ``mode='speed_abs'``), ``max_iter=1``, no line
-search, ``hess_lag`` = ``J_r^T J_r`` of the residual vector (full symmetric matrix),
-``error_on_fail=False`` (one iteration always reports "maximum iterations"). The NLP is
-built once per arm configuration; a tick changes only numbers (bounds, guess, parameters).
+warm-started from the previous plan shifted by the elapsed time. Per tick one CasADi MX
+Function, evaluated through a ``FunctionBuffer`` on preallocated numpy arrays (converting
+arrays to DMs and back cost ~0.1 ms a tick), does everything (``_RtiSolver``): shift the
+previous plan, build the QP at it (SX: Gauss-Newton Hessian ``J_r^T J_r``, gradient
+``J_r^T r``, constraint Jacobian; the torque rows' RNEA and its Jacobian per node from a
+small function compiled to C, ``compile_torque``), solve it with HPIPM (stage structure
+``[x_0, u_0, x_1, ...]``, ``g = [gap_0, con_0, gap_1, ...]``; ``mode='speed_abs'``,
+``mu0 = qp_mu0``, exit at complementarity ``qp_tol``, at most ``qp_iter_max`` iterations,
+which bounds the ticks after a target jump) and add the step. The QP's variables leave out
+what no input moves: the base height, roll and pitch follow from ``x_0`` in closed form,
+and with a welded base (``mobile_base`` False) the whole base pose is constant and there
+is no base command; so two QP variants are built (mobile or not), ``mobile_base`` picks
+one per tick. The plan keeps the full layout above. Everything is built once per arm
+configuration; a tick changes only numbers (guess, parameters).
 
 Robustness (``step`` never raises and never returns NaN): non-finite target rows are
 replaced by the previous target (or the current end-effector position); targets are
@@ -61,8 +91,13 @@ by the elapsed time. ``MpcResult.status`` says which of these happened.
 from __future__ import annotations
 
 import enum
+import hashlib
 import json
 import math
+import os
+import shutil
+import subprocess
+import tempfile
 import time
 import warnings
 from collections.abc import Callable
@@ -73,10 +108,17 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
+import pinocchio as pin
 from numpy.typing import ArrayLike
 
 from lab.robot import constants as C
-from lab.robot.casadi_kinematics import arm_fk_function, ee_world_function
+from lab.robot.casadi_kinematics import (
+    _axis_of,
+    arm_fk_function,
+    axis_angle_matrix,
+    ee_world_function,
+    rpy_matrix,
+)
 from lab.robot.description import Body, RobotDescription
 from lab.robot.pinocchio_model import build_pinocchio
 from lab.robot.spatial import rpy_to_matrix
@@ -84,6 +126,8 @@ from lab.robot.spatial import rpy_to_matrix
 BASE_MODEL_PATH = Path(__file__).resolve().parents[2] / "policies" / "base_model.json"
 NB = 6  # base pose block [p_x, p_y, p_z, r_x, r_y, r_z]
 NB_U = 3  # base command block [v_x, v_y, w_z]
+_CC_FLAGS = "-O2 -fPIC -shared"
+_SLACK_QUADRATIC = 1.0  # 1/(Nm^2 s): quadratic weight on the torque slack (strict convexity)
 SOLVERS = ("rti", "ipopt")
 _DOC_KEYS = ("source", "date", "notes")  # documentation entries of base_model.json
 
@@ -190,9 +234,12 @@ class MpcWeights:
 @dataclass(frozen=True)
 class MpcConfig:
     """Horizon, bounds and solver. ``mobile_base`` is the default of ``ArmMpc.mobile_base``
-    (False pins the base command to zero: a welded or standing base); it only changes
-    bounds, not the built solver. ``solver``: ``"rti"`` (the real-time scheme) or
-    ``"ipopt"`` (the same NLP solved to convergence, for comparisons)."""
+    (False pins the base command to zero: a welded or standing base; both QP variants are
+    built, the flag picks one per tick). ``solver``: ``"rti"`` (the real-time scheme) or
+    ``"ipopt"`` (the same NLP solved to convergence, for comparisons). ``torque_limit``,
+    ``torque_margin``, ``torque_penalty``: the torque bound of the module docstring;
+    ``compile_torque``: compile its rows to C (falls back to CasADi's virtual machine
+    without a compiler); ``qp_*``: HPIPM's options."""
 
     horizon_s: float = 1.0
     nodes: int = 20
@@ -205,7 +252,13 @@ class MpcConfig:
     ground_clearance: float = 0.05  # m above the ground estimate p_z - h_des (flat ground)
     mobile_base: bool = True
     solver: str = "rti"
-    qp_iter_max: int = 30  # HPIPM interior-point iterations per QP
+    qp_iter_max: int = 12  # HPIPM interior-point iterations per QP (bounds the tail)
+    qp_mu0: float = 100.0  # HPIPM initial barrier parameter
+    qp_tol: float = 1e-6  # HPIPM exit tolerance on the complementarity (mode speed_abs)
+    torque_limit: bool = True  # bound the planned inverse-dynamics torques (module doc)
+    torque_margin: float = 0.95  # fraction of each arm drive's effort limit the plan may use
+    torque_penalty: float = 1e4  # 1/(Nm s): L1 weight of the torque-bound slack
+    compile_torque: bool = True  # compile the torque rows' RNEA + Jacobian to C (cached)
 
     def __post_init__(self) -> None:
         if not self.horizon_s >= 1.0:
@@ -222,6 +275,15 @@ class MpcConfig:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if not 0.0 <= self.limit_margin < 0.5:
             raise ValueError(f"limit_margin must be in [0, 0.5) rad, got {self.limit_margin}")
+        if not 0.0 < self.torque_margin <= 1.0:
+            raise ValueError(f"torque_margin must be in (0, 1], got {self.torque_margin}")
+        if not self.torque_penalty > 0.0:
+            raise ValueError(f"torque_penalty must be > 0, got {self.torque_penalty}")
+        if not 1 <= self.qp_iter_max <= 1000:
+            raise ValueError(f"qp_iter_max must be in [1, 1000], got {self.qp_iter_max}")
+        for name in ("qp_mu0", "qp_tol"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
 
     @property
     def dt(self) -> float:
@@ -275,6 +337,9 @@ class MpcResult:
     ee_fn: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = field(
         default=None, repr=False, compare=False
     )
+    tau_fn: Callable[[MpcResult], np.ndarray] | None = field(
+        default=None, repr=False, compare=False
+    )
 
     @property
     def ok(self) -> bool:
@@ -287,6 +352,16 @@ class MpcResult:
         if self.ee_fn is None:
             return np.full((self.t.shape[0], 3), np.nan)
         return self.ee_fn(self.base_pose, self.q)
+
+    @cached_property
+    def tau(self) -> np.ndarray:
+        """(K, n) planned joint torques (Nm): the arm's inverse dynamics (base fixed,
+        gravity from the planned roll and pitch) at the start of each interval,
+        ``RNEA(q_k, qd_k, qdd_k)``; computed on first access. With the torque bound on,
+        ``|tau[0]| <= MpcConfig.torque_margin * effort`` for the bounded joints."""
+        if self.tau_fn is None:
+            return np.full(self.qdd.shape, np.nan)
+        return self.tau_fn(self)
 
     def joint_reference(self, t_abs: float | np.ndarray) -> tuple[np.ndarray, ...]:
         """The plan at absolute time(s) ``t_abs``: ``(q, qd, qdd)``, each (n,) for a scalar
@@ -323,6 +398,94 @@ def base_pose_from(p_world: ArrayLike, R_world_base: ArrayLike) -> np.ndarray:
     """MPC base pose (6,) = [p_x, p_y, p_z, roll, pitch, yaw] from position and rotation."""
     p = np.asarray(p_world, dtype=float).reshape(3)
     return np.concatenate([p, rpy_from_matrix(R_world_base)])
+
+
+def arm_inverse_dynamics_function(
+    desc: RobotDescription, model: pin.Model | None = None
+) -> ca.Function:
+    """``arm_rnea(roll_pitch (2,), q, qd, qdd (n,)) -> tau (n,)``: the arm's joint torques
+    (Nm) by the recursive Newton-Euler algorithm in CasADi, with the base fixed (base
+    velocity and acceleration ignored, as in the wrench prediction) and gravity rotated into
+    the base frame by the base roll and pitch (``R_world_base = Rz Ry Rx``; yaw does not
+    change it). Built from the Pinocchio model's joint placements, link inertias and
+    armature, so it equals ``pinocchio.rnea`` of the full model at zero base velocity and
+    acceleration (a test checks it to 1e-9).
+
+    Spatial vectors are ``(linear, angular)`` in each joint's frame, about its origin; a
+    joint ``i`` with placement ``(R_i, p_i)`` in its parent's frame and revolute axis
+    ``a_i``::
+
+        forward:  w_i = R^T w_p + a qd_i,          v_i = R^T (v_p + w_p x p)
+                  dw_i = R^T dw_p + a qdd_i + w_i x a qd_i
+                  dv_i = R^T (dv_p + dw_p x p) + v_i x a qd_i       (dv_0 = -g_base)
+        body:     (f_i, n_i) = I_i (dv_i, dw_i) + (v_i, w_i) x* I_i (v_i, w_i)
+        backward: tau_i = a . n_i + armature_i qdd_i,
+                  f_p += R f_i,   n_p += R n_i + p x R f_i
+    """
+    arm = desc.arm
+    if arm is None:
+        raise ValueError("arm configuration 'none' has no arm; choose one with an arm")
+    pm: pin.Model = model if model is not None else build_pinocchio(desc)
+    ids = [pm.getJointId(j) for j in arm.joints]
+    n = len(ids)
+    pos = {jid: i for i, jid in enumerate(ids)}
+    if pm.parents[ids[0]] != 1 or any(pm.parents[j] not in pos for j in ids[1:]):
+        raise RuntimeError(f"arm joints {arm.joints} are not a subtree on the base")
+    rp, q, qd, qdd = (ca.SX.sym(nm, k) for nm, k in (("rp", 2), ("q", n), ("qd", n), ("qdd", n)))
+    g = float(np.linalg.norm(pm.gravity.linear))
+    g_b = rpy_matrix(ca.vertcat(rp[0], rp[1], 0.0)).T @ ca.DM([0.0, 0.0, -g])
+    zero = ca.DM.zeros(3)
+    R_of: dict[int, Any] = {}
+    p_of: dict[int, Any] = {}
+    vel: dict[int, tuple[Any, Any]] = {}
+    acc: dict[int, tuple[Any, Any]] = {}
+    for i, jid in enumerate(ids):
+        M = pm.jointPlacements[jid]
+        a = ca.DM(_axis_of(pm.joints[jid]))
+        R = ca.DM(M.rotation) @ axis_angle_matrix(_axis_of(pm.joints[jid]), q[i])
+        p = ca.DM(M.translation)
+        parent = pm.parents[jid]
+        vp, wp = vel[parent] if parent in pos else (zero, zero)
+        dvp, dwp = acc[parent] if parent in pos else (-g_b, zero)
+        w = R.T @ wp + a * qd[i]
+        v = R.T @ (vp + ca.cross(wp, p))
+        acc[jid] = (
+            R.T @ (dvp + ca.cross(dwp, p)) + ca.cross(v, a * qd[i]),
+            R.T @ dwp + a * qdd[i] + ca.cross(w, a * qd[i]),
+        )
+        vel[jid] = (v, w)
+        R_of[jid], p_of[jid] = R, p
+    force: dict[int, tuple[Any, Any]] = {}
+    for jid in ids:
+        inertia = pm.inertias[jid]
+        m, c = float(inertia.mass), ca.DM(inertia.lever)
+        I_o = ca.DM(inertia.inertia) - m * ca.skew(c) @ ca.skew(c)  # about the joint origin
+
+        def times_inertia(lin: Any, ang: Any, m: float = m, c: Any = c, I_o: Any = I_o) -> Any:
+            return m * (lin - ca.cross(c, ang)), m * ca.cross(c, lin) + I_o @ ang
+
+        v, w = vel[jid]
+        h_lin, h_ang = times_inertia(v, w)
+        f_lin, f_ang = times_inertia(*acc[jid])
+        force[jid] = (
+            f_lin + ca.cross(w, h_lin),
+            f_ang + ca.cross(w, h_ang) + ca.cross(v, h_lin),
+        )
+    tau: list[Any] = [None] * n
+    for i in reversed(range(n)):
+        jid = ids[i]
+        f_lin, f_ang = force[jid]
+        a = ca.DM(_axis_of(pm.joints[jid]))
+        tau[i] = ca.dot(a, f_ang) + float(pm.armature[pm.idx_vs[jid]]) * qdd[i]
+        parent = pm.parents[jid]
+        if parent in pos:
+            R, p = R_of[jid], p_of[jid]
+            f_p = R @ f_lin
+            pl, pa = force[parent]
+            force[parent] = (pl + f_p, pa + R @ f_ang + ca.cross(p, f_p))
+    return ca.Function(
+        "arm_rnea", [rp, q, qd, qdd], [ca.vertcat(*tau)], ["roll_pitch", "q", "qd", "qdd"], ["tau"]
+    )
 
 
 def _body_of_joint(desc: RobotDescription, joint: str) -> Body:
@@ -387,14 +550,201 @@ class Workspace:
         """Base-frame points (M, 3) clamped into the shell (outer radius ``r_max +
         extra_reach``: what a moving base adds) and lifted out of the trunk box."""
         d = p_b - self.shoulder_b
-        r = np.sqrt(np.einsum("ij,ij->i", d, d))[:, None]
+        r = np.sqrt(np.einsum("ij,ij->i", d, d))
+        scale = np.clip(r, self.r_min, self.r_max + extra_reach) / np.maximum(r, 1e-9)
+        out = self.shoulder_b + d * scale[:, None]
         tiny = r < 1e-9
-        u = np.where(tiny, np.array([0.0, 0.0, 1.0]), d / np.where(tiny, 1.0, r))
-        out = self.shoulder_b + u * np.clip(r, self.r_min, self.r_max + extra_reach)
+        if tiny.any():  # at the pivot: straight up
+            out[tiny] = self.shoulder_b + np.array([0.0, 0.0, self.r_min])
         inside = np.all((out > self.box_lo) & (out < self.box_hi), axis=1)
         if np.any(inside):
             out[inside, 2] = self.box_hi[2]
         return out
+
+
+@dataclass(frozen=True)
+class _Ocp:
+    """One OCP transcription in the solver's variables ``z`` (stage-major ``[x_0, u_0, x_1,
+    ...]``, HPIPM's layout): residuals ``r`` (cost ``|r|^2 / 2 + lin . z``), constraints
+    ``lbg <= g <= ubg`` (per stage: gap, then the stage constraints), bounds, the plan in
+    the full layout ``w_full(z, p)``, and ``sel``: the full-layout index of each entry of
+    ``z`` (``w_full[sel] = z``)."""
+
+    z: Any
+    p: Any
+    r: Any
+    g: Any
+    jac_g: Any  # dg/dz, with the torque rows' derivatives computed once for both bounds
+    lbg: np.ndarray
+    ubg: np.ndarray
+    lbz: np.ndarray
+    ubz: np.ndarray
+    lin: np.ndarray
+    w_full: Any
+    sel: np.ndarray
+    x0_q: Any  # x_0 in the solver's variables, from p
+    nxq: int  # states per stage
+    nuq: int  # inputs per stage
+    ncon: list[int]  # stage constraints of each stage
+    torque_in: tuple[Any, Any] | None = None  # symbols (tau (nt, K), dtau/d(q, qd, qdd))
+    torque_args: list[Any] | None = None  # (roll/pitch, q, qd, qdd) per node, (., K) each
+
+
+def _jit_cache() -> Path:
+    """Where compiled functions are kept: ``$XDG_CACHE_HOME/alma_lab/casadi`` (default
+    ``~/.cache/...``), a directory of the user's own (not a shared temporary one, whose
+    libraries another user could plant)."""
+    root = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(root) / "alma_lab" / "casadi"
+
+
+def _compiled(fn: ca.Function) -> ca.Function | None:
+    """``fn`` compiled to C with the system compiler (``cc -O2``) and loaded back, cached
+    by a hash of the generated code (``_jit_cache``; a compile takes ~0.5 s, a cache hit
+    ~ms). None when no compiler is found or anything fails: the caller keeps CasADi's
+    virtual machine."""
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        return None
+    try:
+        gen = ca.CodeGenerator(fn.name() + ".c", {"with_header": False})
+        gen.add(fn)
+        code = gen.dump()
+        key = hashlib.sha256((code + _CC_FLAGS).encode()).hexdigest()[:20]
+        cache = _jit_cache()
+        lib = cache / f"{fn.name()}_{key}.so"
+        if not lib.exists():
+            cache.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryDirectory(dir=cache) as tmp:
+                src = Path(tmp) / f"{fn.name()}.c"
+                src.write_text(code)
+                out = Path(tmp) / lib.name
+                cmd = [cc, *_CC_FLAGS.split(), "-o", str(out), str(src)]
+                subprocess.run(cmd, check=True, capture_output=True, timeout=120)
+                os.replace(out, lib)  # atomic: concurrent builders agree
+        compiled = ca.external(fn.name(), str(lib))
+        if compiled.n_in() != fn.n_in() or compiled.n_out() != fn.n_out():
+            return None
+        return compiled
+    except (OSError, RuntimeError, subprocess.SubprocessError):
+        return None
+
+
+def _bind(fn: ca.Function, args: list[np.ndarray]) -> tuple[Any, Callable[[], Any], list]:
+    """A ``FunctionBuffer`` of ``fn`` reading ``args`` and writing into new arrays, so a
+    call converts nothing (``Function.call`` spends ~0.1 us an element converting numpy
+    arrays to and from DMs, ~0.1 ms a tick here). Returns the buffer, its evaluation and
+    ``[*args, *outputs]`` (keep them alive with the buffer)."""
+    buf, run = fn.buffer()
+    outs = [np.zeros(max(1, fn.nnz_out(i))) for i in range(fn.n_out())]
+    set_arg: Any = buf.set_arg  # the SWIG signature is (i, buffer); its stub adds a size
+    set_res: Any = buf.set_res
+    for i, a in enumerate(args):
+        set_arg(i, a.data)
+    for i, a in enumerate(outs):
+        set_res(i, a.data)
+    return buf, run, [*args, *outs]
+
+
+@dataclass(frozen=True)
+class _RtiParts:
+    """One RTI variant: ``z_lin(w_prev, shift_s, p)`` the shifted guess in the solver's
+    variables (``x_0`` the measured state); ``tau_args(z, p)`` the torque function's
+    inputs (None without a torque bound); ``qp(z, p[, tau, dtau]) -> (H, g, A, lba, uba,
+    lbx, ubx, w)`` the Gauss-Newton QP and the guess in the full layout; ``conic`` HPIPM;
+    ``sel`` the full-layout index of each solver variable."""
+
+    z_lin: ca.Function
+    tau_args: ca.Function | None
+    qp: ca.Function
+    conic: ca.Function
+    sel: np.ndarray
+
+
+class _RtiSolver:
+    """One real-time iteration: ``call(w_prev, shift_s, p, mobile) -> w`` (numpy, the full
+    layout) shifts the previous plan by ``shift_s`` (in ``[0, dt)``), linearises there
+    (``x_0`` set to the measured state), solves the QP with HPIPM and applies the step:
+    one MX Function per variant, evaluated through a ``FunctionBuffer`` on preallocated
+    arrays.
+
+    CasADi 3.8 pitfalls met here: HPIPM segfaults when one of its inputs or outputs is
+    left unconnected (inside an MX Function or a buffer), so all are wired; and a buffer
+    on the conic itself carried state from one solve to the next (wrong steps after a
+    target jump), while the buffered MX Function matches ``conic.call`` (tested)."""
+
+    def __init__(
+        self, variants: dict[bool, _RtiParts], tau_map: ca.Function | None, nw: int, n_p: int
+    ) -> None:
+        self.w_prev = np.zeros(nw)
+        self.shift = np.zeros(1)
+        self.p = np.zeros(n_p)
+        self.functions: dict[bool, ca.Function] = {}
+        self._run: dict[bool, tuple[Callable[[], Any], np.ndarray]] = {}
+        self._keep: list[Any] = []
+        for mobile, v in variants.items():
+            wp, sh, pp = ca.MX.sym("w_prev", nw), ca.MX.sym("shift_s"), ca.MX.sym("p", n_p)
+            z = v.z_lin(wp, sh, pp)
+            torque: list[Any] = []
+            if v.tau_args is not None and tau_map is not None:
+                torque = tau_map.call(v.tau_args.call([z, pp]))
+            qp = v.qp.call([z, pp, *torque])
+            nz = v.conic.nnz_in(7)
+            sol = v.conic(
+                h=qp[0],
+                g=qp[1],
+                a=qp[2],
+                lba=qp[3],
+                uba=qp[4],
+                lbx=qp[5],
+                ubx=qp[6],
+                x0=ca.DM.zeros(nz),
+                lam_x0=ca.DM.zeros(nz),
+                lam_a0=ca.DM.zeros(v.conic.nnz_in(9)),
+            )
+            scatter = ca.DM.triplet(v.sel.tolist(), list(range(nz)), ca.DM.ones(nz), nw, nz)
+            fn = ca.Function(
+                "arm_mpc_rti",
+                [wp, sh, pp],
+                [qp[7] + ca.mtimes(scatter, sol["x"]), sol["cost"], sol["lam_a"], sol["lam_x"]],
+                ["w_prev", "shift_s", "p"],
+                ["w", "cost", "lam_a", "lam_x"],
+            )
+            buf, run, arrays = _bind(fn, [self.w_prev, self.shift, self.p])
+            self.functions[mobile] = fn
+            self._run[mobile] = (run, arrays[3])
+            self._keep.append((fn, buf, arrays))  # alive as long as the buffers
+
+    def call(self, w_prev: np.ndarray, shift_s: float, p: np.ndarray, mobile: bool) -> np.ndarray:
+        run, w = self._run[mobile]
+        self.w_prev[:] = w_prev
+        self.shift[0] = shift_s
+        self.p[:] = p
+        run()
+        return w.copy()
+
+
+class _IpoptSolver:
+    """The same OCPs solved to convergence by IPOPT, with ``_RtiSolver``'s call."""
+
+    def __init__(
+        self,
+        variants: dict[bool, tuple[Any, ca.Function, ca.Function, ca.Function]],
+        shift: ca.Function,
+    ) -> None:
+        self.variants, self.shift = variants, shift
+        self._last = variants[False][0]
+
+    def call(self, w_prev: np.ndarray, shift_s: float, p: np.ndarray, mobile: bool) -> np.ndarray:
+        nlp, guess, expand, bounds = self.variants[mobile]
+        w0 = self.shift(w_prev, shift_s)
+        lbz, ubz, lbg, ubg = bounds.call([p])
+        self._last = nlp
+        args = {"x0": guess(w0, p), "p": p, "lbx": lbz, "ubx": ubz, "lbg": lbg, "ubg": ubg}
+        return np.asarray(expand(nlp.call(args)["x"], p)).ravel()
+
+    def stats(self) -> dict[str, Any]:
+        return self._last.stats()
 
 
 # ---------------------------------------------------------------------------------------
@@ -426,7 +776,6 @@ class ArmMpc:
         self.mobile_base = cfg.mobile_base
         self.n = len(desc.arm.joints)
         self.nx = NB + 2 * self.n
-        self.nu = NB_U + self.n
         self.K = cfg.nodes
         self.dt = cfg.dt
         self.t_grid = np.arange(self.K + 1) * self.dt  # (K+1,)
@@ -440,114 +789,50 @@ class ArmMpc:
         self.q_lower_mpc = self.q_lower + cfg.limit_margin
         self.q_upper_mpc = self.q_upper - cfg.limit_margin
         self.q_nominal = np.array(desc.arm.rest_q, dtype=float)
-        self._shift_cache: dict[float, Any] = {}
+        effort = np.array([joints[j].effort for j in desc.arm.joints], dtype=float)
+        self.tau_max = cfg.torque_margin * effort  # (n,) Nm, the planned-torque bound
+        self.arm_rnea = arm_inverse_dynamics_function(desc, pin_model)
+        self.tau_joints = self._torque_bounded_joints() if cfg.torque_limit else np.zeros(0, int)
+        self.n_slack = 1 if len(self.tau_joints) else 0  # torque-bound slack, the last input
+        self.nu = NB_U + self.n + self.n_slack
         self._build()
+        self._pvec = np.zeros(self._np)  # parameter vector, filled in place each tick
         self.reset()
 
     # -- construction ---------------------------------------------------------------------
+    def _torque_bounded_joints(self) -> np.ndarray:
+        """Indices of the joints whose torque bound can matter: those whose largest
+        inverse-dynamics torque over sampled extreme states (positions uniform in the
+        limits, |omega| in [omega_max / 2, omega_max], |alpha| = alpha_max, roll and pitch
+        within +-0.4 rad) reaches half the bound. For the others (e.g. FA_ROT: < 2 Nm of
+        38 Nm) the bound is left out of the QP."""
+        cfg, n, m = self.config, self.n, 4000
+        rng = np.random.default_rng(0)
+        q = rng.uniform(self.q_lower, self.q_upper, (m, n))
+        qd = rng.choice([-1.0, 1.0], (m, n)) * rng.uniform(0.5, 1.0, (m, n)) * cfg.omega_max
+        qdd = rng.choice([-1.0, 1.0], (m, n)) * cfg.alpha_max
+        rp = rng.uniform(-0.4, 0.4, (m, 2))
+        tau = np.asarray(self.arm_rnea.map(m)(rp.T, q.T, qd.T, qdd.T)).T
+        return np.flatnonzero(np.abs(tau).max(axis=0) >= 0.5 * self.tau_max)
+
     def _build(self) -> None:
-        cfg, W, n, K, dt = self.config, self.config.weights, self.n, self.K, self.dt
-        nx, nu = self.nx, self.nu
-        self._nw = nw = (K + 1) * nx + K * nu
-        w = ca.SX.sym("w", nw)
-        # Parameters: target trajectory (K+1, 3) row-major (CasADi reshapes column-major,
-        # so its columns are p_ref,k), nominal posture (n,), base model (4,).
-        n_p = 3 * (K + 1) + n + 4
-        p = ca.SX.sym("p", n_p)
-        target = ca.reshape(p[0 : 3 * (K + 1)], 3, K + 1)
-        q_nom = p[3 * (K + 1) : 3 * (K + 1) + n]
-        k1, k2, k3, h_des = (p[3 * (K + 1) + n + i] for i in range(4))
+        cfg, K, n, nx, nu = self.config, self.K, self.n, self.nx, self.nu
         stride = nx + nu
-        X = [w[k * stride : k * stride + nx] for k in range(K + 1)]
-        U = [w[k * stride + nx : (k + 1) * stride] for k in range(K)]
-        e1, e2, e3 = ca.exp(-k1 * dt), ca.exp(-k2 * dt), ca.exp(-k3 * dt)
+        self._nw = nw = (K + 1) * nx + K * nu
+        # Parameters: measured state x_0 (nx,), target trajectory (K+1, 3) row-major
+        # (CasADi reshapes column-major, so its columns are p_ref,k), nominal posture (n,),
+        # base model (4,).
+        self._np = n_p = nx + 3 * (K + 1) + n + 4
+        p = ca.SX.sym("p", n_p)
 
-        def f_discrete(x: Any, u: Any) -> Any:
-            yaw_mid = x[5] + 0.5 * dt * u[2]
-            c, s = ca.cos(yaw_mid), ca.sin(yaw_mid)
-            th, om, al = x[NB : NB + n], x[NB + n :], u[NB_U:]
-            return ca.vertcat(
-                x[0] + dt * (c * u[0] - s * u[1]),
-                x[1] + dt * (s * u[0] + c * u[1]),
-                h_des + (x[2] - h_des) * e1,
-                x[3] * e2,
-                x[4] * e3,
-                x[5] + dt * u[2],
-                th + dt * om + 0.5 * dt * dt * al,
-                om + dt * al,
-            )
-
-        g, res = [], []
-        for k in range(K):
-            g.append(f_discrete(X[k], U[k]) - X[k + 1])  # gap_k
-            g.append(U[k][0] ** 2 + U[k][1] ** 2)  # con_k: |v_xy|^2 <= v_max^2
-            res.append(math.sqrt(W.v_xy * dt) * U[k][0:2])
-            res.append(math.sqrt(W.w_z * dt) * U[k][2])
-            res.append(math.sqrt(W.alpha * dt) * U[k][NB_U:])
-        for k in range(1, K + 1):
-            x = X[k]
-            ee = self.ee_world(x[0:NB], x[NB : NB + n])
-            w_ee = W.ee * dt + (W.ee_terminal if k == K else 0.0)
-            w_om = W.omega * dt + (W.omega_terminal if k == K else 0.0)
-            res.append(math.sqrt(w_ee) * (ee - target[:, k]))
-            res.append(math.sqrt(W.q_dev * dt) * (x[NB : NB + n] - q_nom))
-            res.append(math.sqrt(w_om) * x[NB + n :])
-        r = ca.vertcat(*res)
-        gv = ca.vertcat(*g)
-        self._ng = gv.shape[0]
-        nlp = {"x": w, "p": p, "f": 0.5 * ca.sumsqr(r), "g": gv}
-
-        if cfg.solver == "rti":
-            Jr = ca.jacobian(r, w)
-            sigma = ca.SX.sym("lam_f")
-            lam_g = ca.SX.sym("lam_g", self._ng)
-            hess = ca.Function(
-                "gauss_newton_hess",
-                [w, p, sigma, lam_g],
-                [sigma * (Jr.T @ Jr)],
-                ["x", "p", "lam_f", "lam_g"],
-                ["hess_gamma_x_x"],
-            )
-            opts: dict[str, Any] = {
-                "hess_lag": hess,
-                "qpsol": "hpipm",
-                "max_iter": 1,
-                "max_iter_ls": 0,
-                "print_header": False,
-                "print_iteration": False,
-                "print_status": False,
-                "print_time": False,
-                "error_on_fail": False,
-                "calc_lam_p": False,  # parametric sensitivities: not needed
-                "qpsol_options": {
-                    "N": K,
-                    "nx": [nx] * (K + 1),
-                    "nu": [nu] * K + [0],
-                    "ng": [1] * K + [0],
-                    "print_time": False,
-                    "error_on_fail": False,
-                    "hpipm": {"mode": "speed_abs", "iter_max": cfg.qp_iter_max},
-                },
-            }
-            self.solver = ca.nlpsol("arm_mpc_rti", "sqpmethod", nlp, opts)
-        else:
-            opts = {
-                "print_time": False,
-                "error_on_fail": False,
-                "ipopt": {"print_level": 0, "sb": "yes", "tol": 1e-8, "max_iter": 200},
-            }
-            self.solver = ca.nlpsol("arm_mpc_ipopt", "ipopt", nlp, opts)
-        # End-effector positions of a whole plan (base poses (K+1, 6), joints (K+1, n)).
-        bp, qs = ca.SX.sym("base", K + 1, NB), ca.SX.sym("q", K + 1, n)
-        ee_rows = [self.ee_world(bp[k, :].T, qs[k, :].T).T for k in range(K + 1)]
-        self._ee_plan = ca.Function("ee_plan", [bp, qs], [ca.vertcat(*ee_rows)])
-
-        # Bounds on the stacked (K+1, nx+nu) layout; x_0 and the base box set per tick.
+        # Bounds on the full stacked (K+1, nx+nu) layout; x_0 is fixed per tick.
         Lo = np.full((K + 1, stride), -np.inf)
         Hi = np.full((K + 1, stride), np.inf)
         Lo[1:, NB : NB + n], Hi[1:, NB : NB + n] = self.q_lower_mpc, self.q_upper_mpc
         Lo[1:, NB + n : nx], Hi[1:, NB + n : nx] = -cfg.omega_max, cfg.omega_max
-        Lo[:, nx + NB_U :], Hi[:, nx + NB_U :] = -cfg.alpha_max, cfg.alpha_max
+        a0 = nx + NB_U
+        Lo[:, a0 : a0 + n], Hi[:, a0 : a0 + n] = -cfg.alpha_max, cfg.alpha_max
+        Lo[:, a0 + n :] = 0.0  # torque slack >= 0
         self._bounds: dict[bool, tuple[np.ndarray, np.ndarray]] = {}
         for mobile in (False, True):
             lo, hi = Lo.copy(), Hi.copy()
@@ -555,16 +840,270 @@ class ArmMpc:
             lo[:, nx : nx + 2], hi[:, nx : nx + 2] = -v, v
             lo[:, nx + 2], hi[:, nx + 2] = -wz, wz
             self._bounds[mobile] = (lo.ravel()[:nw].copy(), hi.ravel()[:nw].copy())
-        self._lbg = np.zeros(self._ng)
-        self._ubg = np.zeros(self._ng)
-        con = np.arange(K) * (nx + 1) + nx
-        self._lbg[con], self._ubg[con] = -np.inf, cfg.v_max**2
-        # Persistent CasADi inputs: converting numpy arrays at every call cost more than
-        # the QP (~0.6 ms a tick here), so constant inputs are converted once and the
-        # bounds are updated in place (only their x_0 block changes).
-        self._dm_bounds = {m: (ca.DM(lo), ca.DM(hi)) for m, (lo, hi) in self._bounds.items()}
-        self._dm_lbg, self._dm_ubg = ca.DM(self._lbg), ca.DM(self._ubg)
-        self._dm_lam_x, self._dm_lam_g = ca.DM.zeros(nw), ca.DM.zeros(self._ng)
+        # What a solve may return (1e-3 beyond the bounds, then clipped back).
+        self._bounds_tol = {m: (lo - 1e-3, hi + 1e-3) for m, (lo, hi) in self._bounds.items()}
+
+        self.torque_compiled = False
+        rti = cfg.solver == "rti"
+        ocps = {mobile: self._ocp(mobile, p, torque_inputs=rti) for mobile in (False, True)}
+        if rti:
+            tau_map = self._tau_jac_map() if self.n_slack else None
+            parts = {m: self._rti(o) for m, o in ocps.items()}
+            self.solver: Any = _RtiSolver(parts, tau_map, self._nw, self._np)
+        else:
+            wp, sh = ca.SX.sym("w_prev", nw), ca.SX.sym("shift_s")
+            shift = ca.Function("shift", [wp, sh], [self._shift_expr(wp, sh)])
+            self.solver = _IpoptSolver({m: self._ipopt(o) for m, o in ocps.items()}, shift)
+        # End-effector positions of a whole plan (base poses (K+1, 6), joints (K+1, n)).
+        bp, qs = ca.SX.sym("base", K + 1, NB), ca.SX.sym("q", K + 1, n)
+        ee_rows = [self.ee_world(bp[k, :].T, qs[k, :].T).T for k in range(K + 1)]
+        self._ee_plan = ca.Function("ee_plan", [bp, qs], [ca.vertcat(*ee_rows)])
+        # Inverse-dynamics torques of a whole plan (roll/pitch (K, 2), q, qd, qdd (K, n)).
+        rp = ca.SX.sym("rp", K, 2)
+        qk, qdk, qddk = (ca.SX.sym(nm, K, n) for nm in ("q", "qd", "qdd"))
+        rows = [
+            self.arm_rnea(rp[k, :].T, qk[k, :].T, qdk[k, :].T, qddk[k, :].T).T for k in range(K)
+        ]
+        self._tau_plan = ca.Function("tau_plan", [rp, qk, qdk, qddk], [ca.vertcat(*rows)])
+
+    def _ocp(self, mobile: bool, p: Any, torque_inputs: bool = False) -> _Ocp:
+        """The OCP in the variables the solver sees. The base height, roll and pitch follow
+        from ``x_0`` in closed form (no input moves them), so they are parameters, not QP
+        states; with a welded base (``mobile`` False) the whole base pose is.
+
+        ``torque_inputs``: the torque rows' values and Jacobians are the symbols
+        ``ocp.torque_in`` (filled by ``_tau_jac_map`` from ``ocp.torque_args``)
+        instead of the RNEA expressions, so ``jac_g`` is only valid for the RTI's QP."""
+        cfg, W, n, K, dt = self.config, self.config.weights, self.n, self.K, self.dt
+        nx, nu, n_s = self.nx, self.nu, self.n_slack
+        nb = 3 if mobile else 0  # base states [p_x, p_y, yaw] and inputs [v_x, v_y, w_z]
+        nxq, nuq = nb + 2 * n, nb + n + n_s
+        nz = (K + 1) * nxq + K * nuq
+        z = ca.SX.sym("z", nz)
+        Xq = [z[k * (nxq + nuq) : k * (nxq + nuq) + nxq] for k in range(K + 1)]
+        Uq = [z[k * (nxq + nuq) + nxq : (k + 1) * (nxq + nuq)] for k in range(K)]
+        x0 = p[0:nx]
+        o = nx
+        target = ca.reshape(p[o : o + 3 * (K + 1)], 3, K + 1)
+        q_nom = p[o + 3 * (K + 1) : o + 3 * (K + 1) + n]
+        k1, k2, k3, h_des = (p[o + 3 * (K + 1) + n + i] for i in range(4))
+        # Index of each solver variable in the full layout w = [x_0, u_0, x_1, ...].
+        stride = nx + nu
+        x_idx = ([0, 1, 5] if mobile else []) + list(range(NB, nx))
+        u_idx = ([0, 1, 2] if mobile else []) + list(range(NB_U, nu))
+        sel: list[int] = []
+        for k in range(K + 1):
+            sel += [k * stride + i for i in x_idx]
+            if k < K:
+                sel += [k * stride + nx + i for i in u_idx]
+        x0_q = x0[x_idx]
+
+        full: list[Any] = []  # the full-layout plan as expressions of (z, p)
+        base: list[Any] = []
+        for k in range(K + 1):
+            pz = h_des + (x0[2] - h_des) * ca.exp(-k1 * dt * k)
+            rx, ry = x0[3] * ca.exp(-k2 * dt * k), x0[4] * ca.exp(-k3 * dt * k)
+            px, py, yaw = (Xq[k][0], Xq[k][1], Xq[k][2]) if mobile else (x0[0], x0[1], x0[5])
+            base.append(ca.vertcat(px, py, pz, rx, ry, yaw))
+            full += [base[k], Xq[k][nb:]]
+            if k < K:
+                full += [Uq[k][0:nb] if mobile else ca.DM.zeros(NB_U), Uq[k][nb:]]
+        g: list[Any] = []  # constraints without the slack, torque rows once
+        rows: list[int] = []  # row of g of each constraint, in the order of lbg/ubg
+        slack_rows: list[tuple[int, int, float]] = []  # (constraint, z index, coefficient)
+        res: list[Any] = []
+        lbg: list[float] = []
+        ubg: list[float] = []
+        lin = np.zeros(nz)  # linear cost: the slack's L1 penalty
+        jt = self.tau_joints
+        nt = len(jt)
+        tau_max = self.tau_max[jt]
+
+        def add(exprs: list[Any], lo: list[float], hi: list[float]) -> None:
+            for e in exprs:
+                for i in range(e.shape[0]):
+                    rows.append(len(g))
+                    g.append(e[i])
+            lbg.extend(lo)
+            ubg.extend(hi)
+
+        split = torque_inputs and n_s > 0
+        tau_in = ca.SX.sym("tau", nt, K) if split else None
+        jac_in = ca.SX.sym("tau_jac", nt, 3 * n * K) if split else None
+        tau_args: list[list[Any]] = [[], [], [], []]  # roll/pitch, q, qd, qdd per node
+        jt_rows: list[int] = []
+        jt_cols: list[int] = []
+        jt_vals: list[Any] = []
+        ncon = [0] * (K + 1)
+        for k in range(K):
+            n_before = len(lbg)
+            x, u, xn = Xq[k], Uq[k], Xq[k + 1]
+            th, om, al = x[nb : nb + n], x[nb + n :], u[nb : nb + n]
+            gap = [th + dt * om + 0.5 * dt * dt * al - xn[nb : nb + n], om + dt * al - xn[nb + n :]]
+            if mobile:
+                yaw_mid = x[2] + 0.5 * dt * u[2]
+                c, s = ca.cos(yaw_mid), ca.sin(yaw_mid)
+                gap = [
+                    x[0] + dt * (c * u[0] - s * u[1]) - xn[0],
+                    x[1] + dt * (s * u[0] + c * u[1]) - xn[1],
+                    x[2] + dt * u[2] - xn[2],
+                    *gap,
+                ]
+            add(gap, [0.0] * nxq, [0.0] * nxq)  # gap_k
+            if mobile:  # con_k: |v_xy|^2 <= v_max^2
+                add([u[0] ** 2 + u[1] ** 2], [-np.inf], [cfg.v_max**2])
+                res.append(math.sqrt(W.v_xy * dt) * u[0:2])
+                res.append(math.sqrt(W.w_z * dt) * u[2])
+            if n_s:  # con_k: tau - s <= tau_max, tau + s >= -tau_max (s_k >= 0)
+                i_s = k * (nxq + nuq) + nxq + nb + n
+                first = len(g)
+                for lst, e in zip(tau_args, (base[k][3:5], th, om, al), strict=True):
+                    lst.append(e)
+                if tau_in is not None and jac_in is not None:
+                    tau = tau_in[:, k]
+                    i_x, i_u = k * (nxq + nuq) + nb, k * (nxq + nuq) + nxq + nb
+                    cols = [*range(i_x, i_x + 2 * n), *range(i_u, i_u + n)]
+                    for i in range(nt):
+                        for c, col in enumerate(cols):
+                            jt_rows.append(first + i)
+                            jt_cols.append(col)
+                            jt_vals.append(jac_in[i, k * 3 * n + c])
+                else:
+                    tau = self.arm_rnea(base[k][3:5], th, om, al)[jt.tolist()]
+                add([tau], [-np.inf] * nt, list(tau_max))
+                for i in range(nt):  # the same rows again for the lower bound
+                    rows.append(first + i)
+                lbg.extend(-tau_max)
+                ubg.extend([np.inf] * nt)
+                c0 = len(lbg) - 2 * nt
+                slack_rows += [(c0 + i, i_s, -1.0) for i in range(nt)]
+                slack_rows += [(c0 + nt + i, i_s, 1.0) for i in range(nt)]
+                lin[i_s] = cfg.torque_penalty * dt
+                res.append(math.sqrt(_SLACK_QUADRATIC * dt) * z[i_s])
+            res.append(math.sqrt(W.alpha * dt) * al)
+            ncon[k] = len(lbg) - n_before - nxq
+        for k in range(1, K + 1):
+            x = Xq[k]
+            ee = self.ee_world(base[k], x[nb : nb + n])
+            w_ee = W.ee * dt + (W.ee_terminal if k == K else 0.0)
+            w_om = W.omega * dt + (W.omega_terminal if k == K else 0.0)
+            res.append(math.sqrt(w_ee) * (ee - target[:, k]))
+            res.append(math.sqrt(W.q_dev * dt) * (x[nb : nb + n] - q_nom))
+            res.append(math.sqrt(w_om) * x[nb + n :])
+        lbw, ubw = self._bounds[mobile]
+        # g = P g_core + S z: P repeats the torque rows, S adds the slack.
+        g_core = ca.vertcat(*g)
+        nc = len(rows)
+        P = ca.DM.triplet(list(range(nc)), rows, ca.DM.ones(nc), nc, len(g))
+        ci, zi, cv = zip(*slack_rows, strict=True) if slack_rows else ((), (), ())
+        S = ca.DM.triplet(list(ci), list(zi), ca.DM(list(cv)), nc, nz)
+        J_core = ca.jacobian(g_core, z)
+        if jt_vals:
+            J_core = J_core + ca.SX.triplet(jt_rows, jt_cols, ca.vertcat(*jt_vals), len(g), nz)
+        return _Ocp(
+            z=z,
+            p=p,
+            r=ca.vertcat(*res),
+            g=P @ g_core + S @ z,
+            jac_g=P @ J_core + S,
+            lbg=np.array(lbg),
+            ubg=np.array(ubg),
+            lbz=lbw[sel],
+            ubz=ubw[sel],
+            lin=lin,
+            w_full=ca.vertcat(*full),
+            sel=np.array(sel),
+            x0_q=x0_q,
+            nxq=nxq,
+            nuq=nuq,
+            ncon=ncon,
+            torque_in=(tau_in, jac_in) if tau_in is not None else None,
+            torque_args=[ca.horzcat(*a) for a in tau_args] if n_s else None,
+        )
+
+    def _rti(self, ocp: _Ocp) -> _RtiParts:
+        """The pieces of one real-time iteration on ``ocp`` (see ``_RtiParts``)."""
+        cfg, K, nxq, z, p = self.config, self.K, ocp.nxq, ocp.z, ocp.p
+        Jr = ca.jacobian(ocp.r, z)
+        H = Jr.T @ Jr
+        grad = Jr.T @ ocp.r + ca.DM(ocp.lin)
+        lbx = ca.vertcat(ca.DM.zeros(nxq), ca.DM(ocp.lbz[nxq:]) - z[nxq:])
+        ubx = ca.vertcat(ca.DM.zeros(nxq), ca.DM(ocp.ubz[nxq:]) - z[nxq:])
+        lba, uba = ca.DM(ocp.lbg) - ocp.g, ca.DM(ocp.ubg) - ocp.g
+        qp_in = [z, p, *(ocp.torque_in or ())]
+        qp = ca.Function("arm_mpc_qp", qp_in, [H, grad, ocp.jac_g, lba, uba, lbx, ubx, ocp.w_full])
+        wp, sh = ca.SX.sym("w_prev", self._nw), ca.SX.sym("shift_s")
+        wg = self._shift_expr(wp, sh)
+        z_lin = ca.Function(
+            "arm_mpc_guess", [wp, sh, p], [ca.vertcat(ocp.x0_q, wg[ocp.sel[nxq:].tolist()])]
+        )
+        tau_args = None
+        if ocp.torque_args is not None:
+            tau_args = ca.Function("arm_mpc_tau_args", [z, p], ocp.torque_args)
+        conic = ca.conic(
+            "arm_mpc_hpipm",
+            "hpipm",
+            {"h": H.sparsity(), "a": ocp.jac_g.sparsity()},
+            {
+                "N": K,
+                "nx": [nxq] * (K + 1),
+                "nu": [ocp.nuq] * K + [0],
+                "ng": ocp.ncon,
+                "print_time": False,
+                "error_on_fail": False,
+                "hpipm": {
+                    "mode": "speed_abs",
+                    "iter_max": cfg.qp_iter_max,
+                    "mu0": cfg.qp_mu0,
+                    "res_m_max": cfg.qp_tol,
+                },
+            },
+        )
+        return _RtiParts(z_lin, tau_args, qp, conic, ocp.sel)
+
+    def _tau_jac_map(self) -> ca.Function:
+        """``(roll/pitch (2, K), q, qd, qdd (n, K)) -> (tau (nt, K), [dtau_k/d(q, qd,
+        qdd)]_k (nt, 3 n K))`` for the bounded joints at every node: the torque rows of
+        the QP. Compiled to C when ``config.compile_torque`` (``_compiled``: ~8x faster
+        than CasADi's virtual machine, ~0.15 ms a tick for the heavy arm)."""
+        n, jt = self.n, self.tau_joints.tolist()
+        rp, q, qd, qdd = (
+            ca.SX.sym("rp", 2),
+            ca.SX.sym("q", n),
+            ca.SX.sym("qd", n),
+            ca.SX.sym("qdd", n),
+        )
+        tau = self.arm_rnea(rp, q, qd, qdd)[jt]
+        jac = ca.densify(ca.jacobian(tau, ca.vertcat(q, qd, qdd)))
+        fn = ca.Function("alma_arm_tau_jac", [rp, q, qd, qdd], [tau, jac])
+        compiled = _compiled(fn) if self.config.compile_torque else None
+        self.torque_compiled = compiled is not None
+        return (compiled or fn).map(self.K)
+
+    def _ipopt(self, ocp: _Ocp) -> tuple[Any, ca.Function, ca.Function, ca.Function]:
+        """IPOPT on ``ocp`` (converged, for comparisons), with the maps full -> solver
+        variables (``x_0`` from ``p``), solver variables -> full and the bounds."""
+        z, p, nxq = ocp.z, ocp.p, ocp.nxq
+        f = 0.5 * ca.sumsqr(ocp.r) + ca.dot(ca.DM(ocp.lin), z)
+        opts: dict[str, Any] = {
+            "print_time": False,
+            "error_on_fail": False,
+            "ipopt": {"print_level": 0, "sb": "yes", "tol": 1e-8, "max_iter": 200},
+        }
+        nlp = ca.nlpsol("arm_mpc_ipopt", "ipopt", {"x": z, "p": p, "f": f, "g": ocp.g}, opts)
+        wg = ca.SX.sym("w_guess", self._nw)
+        guess = ca.Function("guess", [wg, p], [ca.vertcat(ocp.x0_q, wg[ocp.sel[nxq:].tolist()])])
+        bounds = ca.Function(
+            "bounds",
+            [p],
+            [
+                ca.vertcat(ocp.x0_q, ca.DM(ocp.lbz[nxq:])),
+                ca.vertcat(ocp.x0_q, ca.DM(ocp.ubz[nxq:])),
+                ca.DM(ocp.lbg),
+                ca.DM(ocp.ubg),
+            ],
+        )
+        return nlp, guess, ca.Function("expand", [z, p], [ocp.w_full]), bounds
 
     # -- plan layout ----------------------------------------------------------------------
     def _split(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -589,7 +1128,7 @@ class ArmMpc:
         ts = self.t_grid + max(0.0, float(shift_s))
         j = np.minimum((ts / dt).astype(int), K - 1)
         s = (ts - j * dt)[:, None]
-        a = U[j, NB_U:]
+        a = U[j, NB_U : NB_U + n]
         Xn = X[j] + (s / dt) * (X[j + 1] - X[j])
         Xn[:, NB : NB + n] = X[j, NB : NB + n] + s * X[j, NB + n :] + 0.5 * s * s * a
         Xn[:, NB + n :] = X[j, NB + n :] + s * a
@@ -602,58 +1141,37 @@ class ArmMpc:
         Xn[:, NB : NB + n] = np.clip(Xn[:, NB : NB + n], self.q_lower_mpc, self.q_upper_mpc)
         return self._join(Xn, Un)
 
-    def _shift_matrix(self, shift_s: float) -> Any:
-        """Sparse DM ``S`` with ``S w = _shifted(w, shift_s)`` (without the final clip into
-        the joint limits, irrelevant for a warm start), cached per shift (0.1 ms steps)."""
-        key = round(max(0.0, float(shift_s)), 4)
-        S = self._shift_cache.get(key)
-        if S is not None:
-            return S
+    def _shift_expr(self, w: Any, s: Any) -> Any:
+        """``_shifted(w, s)`` as a CasADi expression for ``0 <= s < dt`` (each node stays
+        in its interval), without the final clip into the joint limits (irrelevant for a
+        warm start): joint states on the piecewise-quadratic plan, base states linearly,
+        inputs held, the last node at rest once ``s > 0``."""
         K, n, nx, nu, dt = self.K, self.n, self.nx, self.nu, self.dt
         stride = nx + nu
-        rows: list[int] = []
-        cols: list[int] = []
-        vals: list[float] = []
-
-        def put(r: int, c: int, v: float) -> None:
-            if v != 0.0:
-                rows.append(r)
-                cols.append(c)
-                vals.append(v)
-
-        th, om = range(NB, NB + n), range(NB + n, nx)
-        for k, t in enumerate(self.t_grid + key):
-            rk = k * stride
-            if t > K * dt + 1e-9:  # past the horizon: final state at rest, no input
-                for i in range(NB + n):
-                    put(rk + i, K * stride + i, 1.0)
-                continue
-            j = min(int(t / dt), K - 1)
-            s = t - j * dt
-            cj, cj1, cu = j * stride, (j + 1) * stride, j * stride + nx
-            for i in range(NB):
-                put(rk + i, cj + i, 1.0 - s / dt)
-                put(rk + i, cj1 + i, s / dt)
-            for a, (i_th, i_om) in enumerate(zip(th, om, strict=True)):
-                put(rk + i_th, cj + i_th, 1.0)
-                put(rk + i_th, cj + i_om, s)
-                put(rk + i_th, cu + NB_U + a, 0.5 * s * s)
-                put(rk + i_om, cj + i_om, 1.0)
-                put(rk + i_om, cu + NB_U + a, s)
-            if k < K:
-                for i in range(nu):
-                    put(rk + nx + i, cu + i, 1.0)
-        S = ca.DM.triplet(rows, cols, ca.DM(vals), self._nw, self._nw)
-        if len(self._shift_cache) > 64:
-            self._shift_cache.clear()
-        self._shift_cache[key] = S
-        return S
+        X = [w[k * stride : k * stride + nx] for k in range(K + 1)]
+        out = []
+        for k in range(K):
+            x, x1, u = X[k], X[k + 1], w[k * stride + nx : (k + 1) * stride]
+            a, om = u[NB_U : NB_U + n], x[NB + n :]
+            out += [
+                x[0:NB] + (s / dt) * (x1[0:NB] - x[0:NB]),
+                x[NB : NB + n] + s * om + 0.5 * s * s * a,
+                om + s * a,
+                u,
+            ]
+        # The last node: at s = 0 the end of the last interval (X[K] for a plan that keeps
+        # its dynamics), past the horizon (s > 0) the final state at rest.
+        x, u = X[K - 1], w[(K - 1) * stride + nx : K * stride]
+        a, om = u[NB_U : NB_U + n], x[NB + n :]
+        end = ca.vertcat(X[K][0:NB], x[NB : NB + n] + dt * om + 0.5 * dt * dt * a, om + dt * a)
+        rest = ca.vertcat(X[K][0 : NB + n], ca.DM.zeros(n))
+        out.append(ca.if_else(s > 1e-9, rest, end))
+        return ca.vertcat(*out)
 
     # -- state ----------------------------------------------------------------------------
     def reset(self) -> None:
         """Forget the previous plan (the next ``step`` starts from a resting guess)."""
         self._w_prev: np.ndarray | None = None
-        self._w_prev_dm: Any = None  # the same plan as a CasADi DM (solver output)
         self._t_prev: float | None = None
         self._target_prev: np.ndarray | None = None
         self._last: MpcResult | None = None
@@ -690,8 +1208,10 @@ class ArmMpc:
         X[:, NB : NB + self.n] = q + (10 * s**3 - 15 * s**4 + 6 * s**5) * dq
         X[:, NB + self.n :] = (30 * s**2 - 60 * s**3 + 30 * s**4) / T * dq
         acc = (60 * s - 180 * s**2 + 120 * s**3) / T**2 * dq
-        U[:, NB_U:] = np.clip(acc[:-1], -self.config.alpha_max, self.config.alpha_max)
-        self._w_prev, self._t_prev, self._w_prev_dm = self._join(X, U), None, None
+        U[:, NB_U : NB_U + self.n] = np.clip(
+            acc[:-1], -self.config.alpha_max, self.config.alpha_max
+        )
+        self._w_prev, self._t_prev = self._join(X, U), None
 
     # -- per tick -------------------------------------------------------------------------
     def step(
@@ -761,34 +1281,39 @@ class ArmMpc:
             status = MpcStatus.STATE_CLAMPED
             notes.append("joint state clamped into the constraint set")
 
-        x0 = np.concatenate([b, q_c, qd_c])
+        nx = self.nx
         mobile = bool(self.mobile_base)
         lbw, ubw = self._bounds[mobile]
-        lbw[: self.nx] = ubw[: self.nx] = x0
-        pvec = np.concatenate([target.ravel(), self.q_nominal, self.base_params.as_array()])
+        pvec = self._pvec
+        pvec[0:NB] = b
+        pvec[NB : NB + n] = q_c
+        pvec[NB + n : nx] = qd_c
+        pvec[nx : nx + target.size] = target.ravel()
+        pvec[nx + target.size : nx + target.size + n] = self.q_nominal
+        pvec[-4:] = self.base_params.as_array()
+        # Initial guess: the previous plan shifted by the elapsed time (by the solver for
+        # less than a node, the usual case).
+        shift = 0.0
+        if self._w_prev is None:
+            w_prev = self._resting(b, q_c)
+        elif self._t_prev is None:
+            w_prev = self._w_prev
+        else:
+            shift = max(0.0, t_now - self._t_prev)
+            w_prev = self._w_prev
+            if shift >= self.dt:
+                w_prev, shift = self._shifted(w_prev, shift), 0.0
         try:
-            x0_dm = ca.DM(x0)
-            # Initial guess: the previous plan shifted by the elapsed time.
-            if self._w_prev_dm is not None and self._t_prev is not None:
-                w0_dm = ca.mtimes(self._shift_matrix(t_now - self._t_prev), self._w_prev_dm)
-            elif self._w_prev is not None:
-                w0_dm = ca.DM(self._w_prev)
-            else:
-                w0_dm = ca.DM(self._resting(b, q_c))
-            w0_dm[0 : self.nx] = x0_dm
-            lb_dm, ub_dm = self._dm_bounds[mobile]
-            lb_dm[0 : self.nx] = x0_dm
-            ub_dm[0 : self.nx] = x0_dm
-            args = [w0_dm, ca.DM(pvec), lb_dm, ub_dm, self._dm_lbg, self._dm_ubg]
-            out = self.solver.call([*args, self._dm_lam_x, self._dm_lam_g])
-            w = out[0].full().ravel()
+            w = self.solver.call(w_prev, shift, pvec, mobile)
         except Exception as e:  # CasADi raises RuntimeError on internal failures
             return self._fallback(t_now, t_start, MpcStatus.FALLBACK, f"solver raised: {e}")
-        if not np.isfinite(w).all() or np.any(w < lbw - 1e-3) or np.any(w > ubw + 1e-3):
+        lo_tol, hi_tol = self._bounds_tol[mobile]
+        if not (np.isfinite(w).all() and (w >= lo_tol).all() and (w <= hi_tol).all()):
             return self._fallback(t_now, t_start, MpcStatus.FALLBACK, "solve not finite/feasible")
-        w = np.minimum(np.maximum(w, lbw), ubw)
+        np.clip(w, lbw, ubw, out=w)
+        if self.n_slack and w[nx + self.nu - 1] > 1e-2:  # the first interval's slack
+            notes.append(f"torque bound exceeded by {w[nx + self.nu - 1]:.2f} Nm")
         self._w_prev, self._t_prev, self._target_prev = w, t_now, target
-        self._w_prev_dm = out[0]
         res = self._result(w, t_now, target, target_err, t_start, status, "; ".join(notes))
         self._last = res
         return res
@@ -804,7 +1329,7 @@ class ArmMpc:
         try:
             tg = np.array(target_w, dtype=float)
             if tg.shape == (3,):
-                tg = np.tile(tg, (K + 1, 1))
+                tg = np.repeat(tg[None, :], K + 1, axis=0)
             elif tg.shape != (K + 1, 3):
                 tg = np.full((K + 1, 3), np.nan)
         except (ValueError, TypeError):
@@ -816,7 +1341,7 @@ class ArmMpc:
             if self._target_prev is not None:
                 fill = self._target_prev
             else:
-                fill = np.tile(np.asarray(self.ee_world(b, q)).ravel(), (K + 1, 1))
+                fill = np.repeat(np.asarray(self.ee_world(b, q)).reshape(1, 3), K + 1, axis=0)
             tg[~finite] = fill[~finite]
         # Above the ground (flat-ground estimate from the base height), then the shell and
         # the trunk: both move points towards the shoulder or up, never below the floor.
@@ -834,6 +1359,10 @@ class ArmMpc:
 
     def _ee_of_plan(self, base_pose: np.ndarray, q: np.ndarray) -> np.ndarray:
         return np.asarray(self._ee_plan(base_pose, q))
+
+    def _tau_of_plan(self, res: MpcResult) -> np.ndarray:
+        bp = res.base_pose[:-1, 3:5]
+        return np.asarray(self._tau_plan(bp, res.q[:-1], res.qd[:-1], res.qdd))
 
     def _result(
         self,
@@ -857,7 +1386,7 @@ class ArmMpc:
             t=self.t_grid.copy(),
             q=X[:, NB : NB + n].copy(),
             qd=X[:, NB + n :].copy(),
-            qdd=U[:, NB_U:].copy(),
+            qdd=U[:, NB_U : NB_U + n].copy(),
             base_pose=X[:, 0:NB].copy(),
             base_cmd=cmd,
             target_w=target.copy(),
@@ -867,6 +1396,7 @@ class ArmMpc:
             status=status,
             message=message,
             ee_fn=self._ee_of_plan,
+            tau_fn=self._tau_of_plan,
         )
 
     def _fallback(
@@ -884,7 +1414,7 @@ class ArmMpc:
         X, U = self._split(w)
         U[:, 0:NB_U] = 0.0  # a fallback plan never drives the base
         w = self._join(X, U)
-        self._w_prev, self._t_prev, self._w_prev_dm = w, t_now, None
+        self._w_prev, self._t_prev = w, t_now
         target = self._target_prev
         if target is None:
             target = self._ee_of_plan(X[:, 0:NB], X[:, NB : NB + self.n])

@@ -3,7 +3,8 @@
     python -m lab.eval.plot_training teacher_wrench_s0 teacher_nowrench_s0 --out curves.png
 
 Reads ``policies/runs/<run>/progress.csv`` and plots the mean episode reward, the mean
-episode length and the mean terrain level against environment steps. Runs whose names
+episode length, the mean terrain level and the mean wrench-curriculum level (runs that
+log it) against environment steps. Runs whose names
 differ only by ``_s<seed>`` are drawn in one colour (one line per seed).
 """
 
@@ -38,7 +39,7 @@ def main() -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(1, 3, figsize=(14, 4))
+    fig, ax = plt.subplots(1, 4, figsize=(18, 4))
     colours: dict[str, str] = {}
     palette = ["tab:red", "tab:blue", "tab:green", "tab:orange", "tab:purple"]
     for run in a.runs:
@@ -48,11 +49,12 @@ def main() -> None:
         group = re.sub(r"_s\d+$", "", run)
         c = colours.setdefault(group, palette[len(colours) % len(palette)])
         steps = [s / 1e6 for s in d["env_steps"]]
-        for k, key in enumerate(("mean_reward", "mean_episode_len_s", "level")):
-            ax[k].plot(steps, d[key], color=c, alpha=0.8, label=run)
-    for k, title in enumerate(
-        ("mean episode reward", "mean episode length (s)", "mean terrain level")
-    ):
+        for k, key in enumerate(("mean_reward", "mean_episode_len_s", "level", "wrench_level")):
+            if key in d:
+                ax[k].plot(steps, d[key], color=c, alpha=0.8, label=run)
+    titles = ("mean episode reward", "mean episode length (s)", "mean terrain level (row)",
+              "mean wrench level (max episode scale)")  # fmt: skip
+    for k, title in enumerate(titles):
         ax[k].set_title(title)
         ax[k].set_xlabel("env steps (millions)")
         ax[k].grid(alpha=0.3)
