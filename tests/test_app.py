@@ -273,6 +273,26 @@ def test_mpc_moves_the_end_effector_to_a_reachable_target():
     assert distances[0] < 0.6 * d0 and distances[-1] < 0.3 * d0, (d0, distances)
 
 
+def test_a_far_target_is_reachable_by_walking_only_when_a_policy_walks(tiny_policies):
+    sim = AlmaSim("heavy", "flat")
+    far = sim.base_frame()[0] + np.array([2.0, 0.5, 0.1])
+    d_stand = sim.set_target(far)  # standing: clamped to the arm's reach
+    near = sim.target_w.copy()
+    assert d_stand > 0.8
+    sim.set_policy(TINY)
+    d_walk = sim.set_target(far)  # walking: only the height band limits it
+    assert d_walk < 0.05, d_walk
+    np.testing.assert_allclose(sim.target_w, far, atol=0.05)
+    assert np.linalg.norm(sim.target_w - near) > 0.8
+    # the MPC asks the policy to walk towards it
+    sim.step(20)
+    cmd = sim.command
+    assert cmd[0] > 0.1 and np.all(np.isfinite(cmd)), cmd
+    # a manual command takes the base from the MPC: back to the arm's reach
+    sim.set_manual_command(np.zeros(3))
+    assert sim.set_target(far) > 0.8
+
+
 def test_recorder_writes_a_readable_session(tmp_path):
     import viser
 

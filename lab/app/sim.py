@@ -222,14 +222,30 @@ class AlmaSim:
             raise ValueError("command out of range: |v_xy| <= 0.5 m/s and |w_z| <= 0.5 rad/s")
         self.manual_command = c
 
+    @property
+    def base_can_walk(self) -> bool:
+        """The MPC's base command drives a locomotion policy (not "stand", no manual
+        command): the base can walk to a target beyond the arm's reach."""
+        return self.policy is not None and self.mpc_drives_base and self.manual_command is None
+
     def set_target(self, target_w: np.ndarray) -> float:
         """Set the end-effector target (world); IK moves it to the closest reachable point.
+        When the base can walk, "reachable" allows the base to move horizontally: the IK
+        runs again with the base shifted by what the arm alone could not reach in x, y, so
+        only heights out of the arm's band are clamped, and the MPC walks the base there.
         Returns the distance between the asked and the reachable target (m)."""
         p = np.asarray(target_w, dtype=float).reshape(-1)
         if p.shape != (3,) or not np.all(np.isfinite(p)):
             raise ValueError(f"a target is 3 finite numbers (world x, y, z), got {target_w!r}")
         base6 = self._base_pose6()
-        res = self.stack.ik.solve(p, base6, q_init=self.data.qpos[self.layout.arm_q])
+        q_arm = self.data.qpos[self.layout.arm_q]
+        res = self.stack.ik.solve(p, base6, q_init=q_arm)
+        if self.base_can_walk and res.distance_m > 0.01:
+            moved = base6.copy()
+            moved[0:2] += p[0:2] - np.asarray(res.reachable_w, dtype=float)[0:2]
+            far = self.stack.ik.solve(p, moved, q_init=q_arm)
+            if far.distance_m < res.distance_m:
+                res = far
         self.target_asked_w = p
         self.target_w = np.asarray(res.reachable_w, dtype=float)
         self.stats.target_distance_m = float(res.distance_m)
