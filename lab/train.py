@@ -142,6 +142,11 @@ def train_teacher(args: TeacherArgs) -> Path:
             ]
         )
     t0 = time.time()
+    wall0 = 0.0  # training wall-clock before this process (progress.csv's wall_s continues)
+    if start_it > 0 and not new_file:
+        with open(progress, newline="") as f:
+            last = list(csv.DictReader(f))
+        wall0 = float(last[-1]["wall_s"]) if last else 0.0
     env_steps = start_it * args.num_envs * args.steps_per_env
     bar = tqdm(total=args.iterations, initial=start_it, desc=args.run_name, file=sys.stderr)
 
@@ -175,7 +180,7 @@ def train_teacher(args: TeacherArgs) -> Path:
             ep_len = float(sum(lb.lenbuffer) / len(lb.lenbuffer)) * env.dt if lb.lenbuffer else 0.0
             fps = args.num_envs * args.steps_per_env / max(time.time() - t_it, 1e-9)
             writer.writerow(
-                [it, env_steps, round(time.time() - t0, 2), round(rew, 4), round(ep_len, 3),
+                [it, env_steps, round(wall0 + time.time() - t0, 2), round(rew, 4), round(ep_len, 3),
                  round(float(env.level.mean()), 3), round(float(env.wrench_level.mean()), 3),
              round(fps)]
             )  # fmt: skip

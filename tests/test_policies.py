@@ -42,3 +42,53 @@ def test_ship_and_load_reject_bad_input(tmp_path):
         ship("tiny", "a/b", "", root=tmp_path)
     with pytest.raises(PolicyLoadError, match=r"no policy\.pt or latest\.pt"):
         load_policy(tmp_path)
+
+
+def _report(no_fall=0.97, err=(0.03, 0.05, 0.09), diag=0.9, lateral=0.3, push=(160, 120, 90)):
+    return {
+        "rough": {"no_fall_fraction": no_fall},
+        "flat": {"mean_error_per_speed": list(err), "falls": 0,
+                 "diagonal_contact_agreement": diag, "lateral_contact_agreement": lateral},
+        "push": {m: {"max_force_withstood_N": f}
+                 for m, f in zip(("announced", "reactive", "hidden"), push, strict=True)},
+    }  # fmt: skip
+
+
+def test_success_criteria_are_judged_by_each_threshold():
+    from lab.eval.teacher import criteria
+
+    assert criteria(_report())["all"]
+    assert not criteria(_report(no_fall=0.94))["rough"]
+    assert not criteria(_report(err=(0.05, 0.11)))["tracking"]
+    assert not criteria(_report(diag=0.7))["trot"]
+    assert not criteria(_report(diag=0.85, lateral=0.6))["trot"]  # a pace/bound, not a trot
+    assert not criteria(_report(push=(140, 100, 80)))["push"]
+    assert not criteria(_report(push=(160, 160, 160)))["push"]  # announcing must help
+    assert not criteria(_report(push=(140, 100, 80)))["all"]
+
+
+def test_evaluations_log_the_cumulative_training_time(tmp_path):
+    from lab.eval.teacher import EVAL_FIELDS, criteria, cumulative_wall_s, log_evaluation
+
+    # two resumed segments (the older clock restarted at each resume)
+    rows = [{"iteration": i, "env_steps": 100 * i, "wall_s": w}
+            for i, w in ((1, 10.0), (2, 20.0), (3, 5.0), (4, 15.0))]  # fmt: skip
+    assert cumulative_wall_s(rows) == [10.0, 20.0, 25.0, 35.0]
+    run = tmp_path / "run"
+    run.mkdir()
+    with open(run / "progress.csv", "w") as f:
+        f.write("iteration,env_steps,wall_s\n" + "".join(
+            f"{r['iteration']},{r['env_steps']},{r['wall_s']}\n" for r in rows))  # fmt: skip
+    torch.save({"iter": 2}, run / "latest.pt")  # saved after iteration 3
+    report = _report()
+    report["criteria"] = criteria(report)
+    out = log_evaluation(report, run / "latest.pt")
+    assert out == run / "evals.csv"
+    lines = out.read_text().splitlines()
+    assert lines[0].split(",") == list(EVAL_FIELDS)
+    row = dict(zip(EVAL_FIELDS, lines[1].split(","), strict=True))
+    assert (row["iteration"], row["env_steps"], row["train_wall_s"]) == ("3", "300", "25.0")
+    assert row["ok_all"] == "1" and row["push_hidden_N"] == "90"
+    # a shipped policy (no progress.csv) is not logged
+    torch.save({"iter": 2}, tmp_path / "policy.pt")
+    assert log_evaluation(report, tmp_path / "policy.pt") is None

@@ -1,12 +1,15 @@
 """Benchmark: locomotion env throughput and PPO update time (prints figures, asserts none).
 
-    python -m lab.bench.env [--envs 256] [--steps 100] [--policy policies/runs/<run>/latest.pt]
+    python -m lab.bench.env [--envs 256] [--steps 100] [--policy policies/runs/<run>]
+                            [--run <run>]
 
 Policy steps per second (observation + reward computation included) for 1 and 2 MuJoCo
 threads on flat ground (plane) and on the rough curriculum grid, with random actions
 (what PPO sees at initialisation) and, when ``--policy`` is given, with that teacher's
 deterministic actions (what a trained run sees). Then the time of one PPO update for the
-teacher network at the given env count. Numbers depend on what else runs on the machine:
+teacher network at the given env count. ``--run`` first prints the training wall-clock
+at which that run first met each success criterion, from the evaluations
+``lab.eval.teacher`` appended to its ``evals.csv``. Numbers depend on what else runs on the machine:
 run it on an idle one.
 """
 
@@ -38,24 +41,41 @@ def steps_per_second(env, steps: int, act) -> float:
     return steps * env.num_envs / (time.perf_counter() - t)
 
 
-def load_policy(path: str, env):
-    from rsl_rl.runners import OnPolicyRunner
+def time_to_criteria(run: str) -> None:
+    """Print when ``run`` first met each success criterion (from its ``evals.csv``)."""
+    import csv
 
-    from lab.learning.teacher import teacher_train_cfg
+    from lab.learning.manifest import POLICIES_DIR
 
-    ckpt = torch.load(path, weights_only=False, map_location="cpu")
-    wrench = "wrench" in path and "nowrench" not in path
-    runner = OnPolicyRunner(env, teacher_train_cfg(wrench_obs=wrench), log_dir=None)
-    runner.alg.load(ckpt, {"actor": True}, strict=True)
-    return runner.get_inference_policy()
+    path = POLICIES_DIR / "runs" / run / "evals.csv"
+    if not path.is_file():
+        print(f"{path}: no evaluations yet (python -m lab.eval.teacher --policy {path.parent})")
+        return
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    print(f"training wall-clock to the success criteria, {run} ({len(rows)} evaluations):")
+    for c in ("rough", "tracking", "trot", "push", "all"):
+        hit = [r for r in rows if r[f"ok_{c}"] == "1"]
+        if hit:
+            r = hit[0]
+            steps, hours = int(r["env_steps"]) / 1e6, float(r["train_wall_s"]) / 3600
+            print(f"  {c:9s} first met at iteration {r['iteration']} ({steps:.1f}M env steps, "
+                  f"{hours:.2f} h of training)")  # fmt: skip
+        else:
+            last = rows[-1]
+            print(f"  {c:9s} not met by iteration {last['iteration']} "
+                  f"({float(last['train_wall_s']) / 3600:.2f} h)")  # fmt: skip
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description="locomotion env + PPO benchmark")
     p.add_argument("--envs", type=int, default=256)
     p.add_argument("--steps", type=int, default=100)
-    p.add_argument("--policy", type=str, default="")
+    p.add_argument("--policy", type=str, default="", help="a run directory or checkpoint")
+    p.add_argument("--run", type=str, default="", help="print when this run met the criteria")
     args = p.parse_args()
+    if args.run:
+        time_to_criteria(args.run)
     torch.set_num_threads(1)
     gen = torch.Generator().manual_seed(0)
 
@@ -68,8 +88,10 @@ def main() -> None:
             env = _env(args.envs, threads, mode)
             rows = [("random actions", random_act)]
             if args.policy:
-                pol = load_policy(args.policy, env)
-                rows.append(("teacher", lambda obs, pol=pol: pol(obs).detach()))
+                from lab.learning.policy import load_policy
+
+                pol = load_policy(args.policy)
+                rows.append(("teacher", lambda obs, pol=pol: pol(obs)))
             for label, act in rows:
                 sps = steps_per_second(env, args.steps, act)
                 print(f"  {mode:5s} threads={threads} {label:15s} {sps:9.0f} steps/s")

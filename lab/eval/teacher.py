@@ -15,12 +15,20 @@
    ("hidden"). A force is withstood if the robot does not fall and its base stays within
    0.15 m of its pre-push lateral position during the push and the second after it. We
    report the largest force below which every force is withstood.
+
+The criteria (issue 3) are judged by ``criteria``: rough no-fall >= 95 %, mean tracking
+error <= 0.1 m/s at every speed, a trot (diagonal contact agreement >= 0.8 and at least
+0.3 above the lateral one), announced push >= 150 N and above the hidden one. A run's
+evaluations are appended to ``policies/runs/<run>/evals.csv`` (checkpoint iteration, env
+steps, cumulative training wall-clock, the figures, which criteria hold), so
+``python -m lab.bench.env --run <run>`` can say when the run first met them.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import csv
 import io
 import json
 from pathlib import Path
@@ -148,25 +156,106 @@ def announced_push(policy: LoadedPolicy, mode: str, forces: np.ndarray, seed: in
     }
 
 
+def criteria(report: dict) -> dict[str, bool]:
+    """Which of issue 3's success criteria ``report`` (``evaluate``'s output) meets."""
+    flat, push = report["flat"], report["push"]
+    announced = push["announced"]["max_force_withstood_N"]
+    diag, lateral = flat["diagonal_contact_agreement"], flat["lateral_contact_agreement"]
+    ok = {
+        "rough": report["rough"]["no_fall_fraction"] >= 0.95,
+        "tracking": max(flat["mean_error_per_speed"]) <= 0.1,
+        "trot": diag >= 0.8 and diag - lateral >= 0.3,
+        "push": announced >= 150.0 and announced > push["hidden"]["max_force_withstood_N"],
+    }
+    ok["all"] = all(ok.values())
+    return ok
+
+
+def evaluate(policy: LoadedPolicy, episodes: int = 100) -> dict:
+    rough = rough_survival(policy, episodes)
+    flat = flat_tracking(policy)
+    forces = np.arange(0.0, 310.0, 10.0)
+    push = {m: announced_push(policy, m, forces) for m in ("announced", "reactive", "hidden")}
+    report = {"policy": str(policy.path), "rough": rough, "flat": flat, "push": push}
+    report["criteria"] = criteria(report)
+    return report
+
+
+def cumulative_wall_s(rows: list[dict]) -> list[float]:
+    """Training wall-clock per ``progress.csv`` row, summed over resumed segments (each
+    process restarts its clock; a resumed segment's first rows continue the last one)."""
+    out, offset, prev = [], 0.0, 0.0
+    for r in rows:
+        w = float(r["wall_s"])
+        if w < prev:
+            offset += prev
+        prev = w
+        out.append(offset + w)
+    return out
+
+
+EVAL_FIELDS = (
+    *("iteration", "env_steps", "train_wall_s", "rough_no_fall", "track_err_max"),
+    *("flat_falls", "diag", "lateral", "push_announced_N", "push_reactive_N", "push_hidden_N"),
+    *("ok_rough", "ok_tracking", "ok_trot", "ok_push", "ok_all"),
+)
+
+
+def log_evaluation(report: dict, ckpt: Path) -> Path | None:
+    """Append ``report`` to ``evals.csv`` next to a training checkpoint (``latest.pt`` of
+    a run with ``progress.csv``); None for other checkpoints."""
+    progress = ckpt.parent / "progress.csv"
+    if not progress.is_file():
+        return None
+    import torch as _torch
+
+    it = int(_torch.load(ckpt, weights_only=False, map_location="cpu").get("iter", -1)) + 1
+    with open(progress, newline="") as f:
+        rows = list(csv.DictReader(f))
+    walls = cumulative_wall_s(rows)
+    match = [k for k, r in enumerate(rows) if int(r["iteration"]) == it]
+    k = match[-1] if match else len(rows) - 1
+    flat, push, ok = report["flat"], report["push"], report["criteria"]
+    row = [it, rows[k]["env_steps"] if rows else 0, round(walls[k], 1) if rows else 0.0,
+           report["rough"]["no_fall_fraction"], max(flat["mean_error_per_speed"]),
+           flat["falls"], round(flat["diagonal_contact_agreement"], 3),
+           round(flat["lateral_contact_agreement"], 3),
+           *(push[m]["max_force_withstood_N"] for m in ("announced", "reactive", "hidden")),
+           *(int(ok[c]) for c in ("rough", "tracking", "trot", "push", "all"))]  # fmt: skip
+    out = ckpt.parent / "evals.csv"
+    new = not out.is_file()
+    with open(out, "a", newline="") as f:
+        w = csv.writer(f)
+        if new:
+            w.writerow(EVAL_FIELDS)
+        w.writerow(row)
+    return out
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description="teacher success criteria")
     p.add_argument("--policy", required=True)
     p.add_argument("--out", default="")
     p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--no-log", action="store_true", help="do not append to the run's evals.csv")
     args = p.parse_args()
     torch.set_num_threads(1)
-    policy = load_policy(args.policy)
-    rough = rough_survival(policy, args.episodes)
-    print("rough terrain:", rough)
-    flat = flat_tracking(policy)
-    print("flat tracking:", flat)
-    forces = np.arange(0.0, 310.0, 10.0)
-    push = {m: announced_push(policy, m, forces) for m in ("announced", "reactive", "hidden")}
-    for m, r in push.items():
+    try:
+        policy = load_policy(args.policy)
+    except ValueError as e:
+        raise SystemExit(str(e)) from None
+    report = evaluate(policy, args.episodes)
+    print("rough terrain:", report["rough"])
+    print("flat tracking:", report["flat"])
+    for m, r in report["push"].items():
         print(f"push {m}: withstands {r['max_force_withstood_N']:.0f} N")
-    report = {"policy": str(policy.path), "rough": rough, "flat": flat, "push": push}
+    print("criteria met:", report["criteria"])
     if args.out:
         Path(args.out).write_text(json.dumps(report, indent=1))
+    if not args.no_log:
+        logged = log_evaluation(report, policy.path)
+        if logged is not None:
+            print(f"appended to {logged}")
 
 
 if __name__ == "__main__":
