@@ -54,7 +54,7 @@ def make_tiny_policy(root: Path, run: str = "tiny") -> Path:
     torch.nn.init.zeros_(last.bias)
     out = root / "runs" / run
     out.mkdir(parents=True, exist_ok=True)
-    torch.save(runner.alg.save(), out / "latest.pt")
+    torch.save({**runner.alg.save(), "iter": 4}, out / "latest.pt")  # as lab.train saves
     config = {
         "kind": "teacher",
         "env": env_cfg.to_dict(),

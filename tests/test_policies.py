@@ -16,6 +16,7 @@ from tests.test_app import make_tiny_policy
 def test_ship_then_load_gives_the_same_actions(tmp_path):
     run = make_tiny_policy(tmp_path, run="tiny")
     before = load_policy(run)
+    assert before.iteration == 5  # "iter" 4 saved: five iterations done
     dst = ship("tiny", "teacher", "a test teacher", root=tmp_path)
     after = load_policy(dst)
     from tensordict import TensorDict
@@ -79,16 +80,18 @@ def test_evaluations_log_the_cumulative_training_time(tmp_path):
     with open(run / "progress.csv", "w") as f:
         f.write("iteration,env_steps,wall_s\n" + "".join(
             f"{r['iteration']},{r['env_steps']},{r['wall_s']}\n" for r in rows))  # fmt: skip
-    torch.save({"iter": 2}, run / "latest.pt")  # saved after iteration 3
+    from types import SimpleNamespace
+
     report = _report()
     report["criteria"] = criteria(report)
-    out = log_evaluation(report, run / "latest.pt")
-    assert out == run / "evals.csv"
+    ckpt = SimpleNamespace(path=run / "latest.pt", iteration=3)  # saved after iteration 3
+    out = log_evaluation(report, ckpt)  # type: ignore[arg-type]
+    assert out is not None and out == run / "evals.csv"
     lines = out.read_text().splitlines()
     assert lines[0].split(",") == list(EVAL_FIELDS)
     row = dict(zip(EVAL_FIELDS, lines[1].split(","), strict=True))
     assert (row["iteration"], row["env_steps"], row["train_wall_s"]) == ("3", "300", "25.0")
     assert row["ok_all"] == "1" and row["push_hidden_N"] == "90"
     # a shipped policy (no progress.csv) is not logged
-    torch.save({"iter": 2}, tmp_path / "policy.pt")
-    assert log_evaluation(report, tmp_path / "policy.pt") is None
+    shipped = SimpleNamespace(path=tmp_path / "policy.pt", iteration=3)
+    assert log_evaluation(report, shipped) is None  # type: ignore[arg-type]

@@ -201,15 +201,13 @@ EVAL_FIELDS = (
 )
 
 
-def log_evaluation(report: dict, ckpt: Path) -> Path | None:
+def log_evaluation(report: dict, policy: LoadedPolicy) -> Path | None:
     """Append ``report`` to ``evals.csv`` next to a training checkpoint (``latest.pt`` of
     a run with ``progress.csv``); None for other checkpoints."""
-    progress = ckpt.parent / "progress.csv"
-    if not progress.is_file():
+    progress = policy.path.parent / "progress.csv"
+    if not progress.is_file() or policy.iteration is None:
         return None
-    import torch as _torch
-
-    it = int(_torch.load(ckpt, weights_only=False, map_location="cpu").get("iter", -1)) + 1
+    it = policy.iteration
     with open(progress, newline="") as f:
         rows = list(csv.DictReader(f))
     walls = cumulative_wall_s(rows)
@@ -222,7 +220,7 @@ def log_evaluation(report: dict, ckpt: Path) -> Path | None:
            round(flat["lateral_contact_agreement"], 3),
            *(push[m]["max_force_withstood_N"] for m in ("announced", "reactive", "hidden")),
            *(int(ok[c]) for c in ("rough", "tracking", "trot", "push", "all"))]  # fmt: skip
-    out = ckpt.parent / "evals.csv"
+    out = policy.path.parent / "evals.csv"
     new = not out.is_file()
     with open(out, "a", newline="") as f:
         w = csv.writer(f)
@@ -253,7 +251,7 @@ def main() -> None:
     if args.out:
         Path(args.out).write_text(json.dumps(report, indent=1))
     if not args.no_log:
-        logged = log_evaluation(report, policy.path)
+        logged = log_evaluation(report, policy)
         if logged is not None:
             print(f"appended to {logged}")
 

@@ -28,6 +28,7 @@ class LoadedPolicy:
     layout: dict[str, list[tuple[str, int]]]
     config: dict
     path: Path
+    iteration: int | None = None  # PPO iterations done when saved (training checkpoints)
 
     @torch.no_grad()
     def __call__(self, obs: TensorDict) -> torch.Tensor:
@@ -101,4 +102,8 @@ def load_policy(path: str | Path) -> LoadedPolicy:
     except RuntimeError as e:
         raise PolicyLoadError(f"{p}: weights do not match the recorded config ({e})") from e
     actor.eval()
-    return LoadedPolicy(actor, list(runner_cfg["obs_groups"]["actor"]), layout, config, p)
+    it = state.get("iter") if isinstance(state, dict) else None
+    iteration = int(it) + 1 if isinstance(it, int) else None
+    return LoadedPolicy(
+        actor, list(runner_cfg["obs_groups"]["actor"]), layout, config, p, iteration
+    )
