@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
+import numpy as np
 import tyro
 
 REPO = Path(__file__).resolve().parent.parent
@@ -58,6 +59,24 @@ def _git_commit() -> str:
         return out.stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
+
+
+def _trim_progress(path: Path, last_iteration: int) -> None:
+    """Keep the complete rows of ``progress.csv`` up to ``last_iteration`` (what the
+    checkpoint holds): after a hard kill the file can hold later or half-written rows."""
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        return
+    header, keep = rows[0], [rows[0]]
+    for r in rows[1:]:
+        if len(r) == len(header) and all(r) and int(r[0]) <= last_iteration:
+            keep.append(r)
+    if len(keep) != len(rows):
+        tmp = path.with_suffix(".tmp")
+        with open(tmp, "w", newline="") as f:
+            csv.writer(f).writerows(keep)
+        os.replace(tmp, path)
 
 
 def train_teacher(args: TeacherArgs) -> Path:
@@ -101,8 +120,9 @@ def train_teacher(args: TeacherArgs) -> Path:
         levels = infos.get("env_levels")
         if levels is not None and len(levels) == env.num_envs:
             env.level[:] = levels
-        if "wrench_level" in infos:  # per robot (a scalar in older checkpoints)
-            env.wrench_level[:] = infos["wrench_level"]
+        wl = np.asarray(infos.get("wrench_level", []), dtype=float)
+        if wl.ndim == 0 or wl.shape == env.wrench_level.shape:  # a scalar in older checkpoints
+            env.wrench_level[:] = wl
 
     config = {
         "kind": "teacher",
@@ -125,6 +145,8 @@ def train_teacher(args: TeacherArgs) -> Path:
     runner.save = lambda path, infos=None: None  # type: ignore[method-assign]  # we save below
 
     progress = ckpt_dir / "progress.csv"
+    if start_it > 0 and progress.exists():
+        _trim_progress(progress, start_it)  # rows past the checkpoint (a hard kill) go
     new_file = not progress.exists() or start_it == 0
     csv_file = open(progress, "w" if start_it == 0 else "a", newline="")
     writer = csv.writer(csv_file)
@@ -196,6 +218,7 @@ def train_teacher(args: TeacherArgs) -> Path:
     except KeyboardInterrupt:
         print("\ninterrupted: saving", file=sys.stderr)
     finally:
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)  # a second kill must not cut the save
         save(it - 1)
         csv_file.close()
         bar.close()

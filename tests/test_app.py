@@ -288,9 +288,14 @@ def test_a_far_target_is_reachable_by_walking_only_when_a_policy_walks(tiny_poli
     sim.step(20)
     cmd = sim.command
     assert cmd[0] > 0.1 and np.all(np.isfinite(cmd)), cmd
-    # a manual command takes the base from the MPC: back to the arm's reach
+    # a manual command takes the base from the MPC: the same target is re-clamped to the
+    # arm's reach at once, and released again with the command
     sim.set_manual_command(np.zeros(3))
-    assert sim.set_target(far) > 0.8
+    assert sim.stats.target_distance_m > 0.8
+    sim.set_manual_command(None)
+    assert sim.stats.target_distance_m < 0.05
+    sim.set_policy(AlmaSim.STAND)  # standing: out of reach again
+    assert sim.stats.target_distance_m > 0.8
 
 
 def test_recorder_writes_a_readable_session(tmp_path):
@@ -371,6 +376,7 @@ def test_scene_is_rebuilt_from_the_signal_log_of_a_killed_session(tmp_path):
     assert not (rec_dir / "scene.viser").exists()
     frames = list(frames_of(rec_dir / "signals.mcap"))
     assert len(frames) == 10 and [e["kind"] for f in frames for e in f.events] == ["arm"]
+    assert frames[4].events and frames[4].events[0]["detail"]["to"] == "light"  # logged at k=4
     out = reconstruct(rec_dir, use_meshes=False)
     scene = read_viser(out)
     assert scene["durationSeconds"] == pytest.approx(frames[-1].t - frames[0].t)

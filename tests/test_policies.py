@@ -64,7 +64,8 @@ def test_success_criteria_are_judged_by_each_threshold():
     assert not criteria(_report(diag=0.7))["trot"]
     assert not criteria(_report(diag=0.85, lateral=0.6))["trot"]  # a pace/bound, not a trot
     assert not criteria(_report(push=(140, 100, 80)))["push"]
-    assert not criteria(_report(push=(160, 160, 160)))["push"]  # announcing must help
+    assert not criteria(_report(push=(160, 160, 100)))["push"]  # announcing must help
+    assert not criteria(_report(push=(160, 120, 160)))["push"]
     assert not criteria(_report(push=(140, 100, 80)))["all"]
 
 
@@ -95,3 +96,12 @@ def test_evaluations_log_the_cumulative_training_time(tmp_path):
     # a shipped policy (no progress.csv) is not logged
     shipped = SimpleNamespace(path=tmp_path / "policy.pt", iteration=3)
     assert log_evaluation(report, shipped) is None  # type: ignore[arg-type]
+
+
+def test_resume_trims_progress_rows_past_the_checkpoint(tmp_path):
+    from lab.train import _trim_progress
+
+    path = tmp_path / "progress.csv"
+    path.write_text("iteration,env_steps,wall_s\n1,10,1.0\n2,20,2.0\n3,30,3.0\n4,4")
+    _trim_progress(path, 2)  # the checkpoint holds 2 iterations; 3 and a torn row go
+    assert path.read_text().splitlines() == ["iteration,env_steps,wall_s", "1,10,1.0", "2,20,2.0"]

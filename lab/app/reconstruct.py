@@ -39,17 +39,21 @@ class Frame:
 
 
 def frames_of(path: Path) -> Iterator[Frame]:
-    """The frames of ``signals.mcap`` in time order (a frame starts at each ``/state``)."""
+    """The frames of ``signals.mcap`` in time order (a frame starts at each ``/state``).
+    ``Recorder.log`` writes a frame's ``/state`` first and then the events of the sim
+    steps before it, so an event belongs to the frame whose ``/state`` precedes it: that
+    state already shows its effect (a new arm, a new scene). Events logged before any
+    ``/state`` go to the first frame."""
     frame: Frame | None = None
-    pending: list[dict] = []  # events logged before the next /state
+    early: list[dict] = []
     for topic, m in read_signals(path):
         if topic == "/state":
             if frame is not None:
                 yield frame
-            frame = Frame(t=float(m["t"]), state=m, events=pending)
-            pending = []
+            frame = Frame(t=float(m["t"]), state=m, events=early)
+            early = []
         elif topic == "/event":
-            pending.append(m)
+            (frame.events if frame is not None else early).append(m)
         elif frame is not None and topic == "/target":
             frame.target = m
         elif frame is not None and topic == "/wrench/predicted":
@@ -183,7 +187,7 @@ def reconstruct(
         arm = "none"
     server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
     try:
-        # the first frame's events happened before it: the model starts as meta says
+        # the model starts as meta.json says; each frame applies its events first
         drawer = _Drawer(server, arm, str(meta.get("scene", "flat")), use_meshes)
         serializer = server.get_scene_serializer()
         for k, f in enumerate(frames):

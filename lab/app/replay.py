@@ -2,7 +2,8 @@
 
 Only the standard library and viser's prebuilt client are used (no simulation stack), so a
 replay starts in a second. A recording without ``scene.viser`` (a hard-killed session) gets
-one rebuilt from its signal log first (``lab.app.reconstruct``). The page is
+one rebuilt from its signal log first (``lab.app.reconstruct``, which does import the
+robot model and MuJoCo, for the kinematics). The page is
 ``/?playbackPath=/recording.viser`` (viser's client plays a serialized scene with a
 timeline).
 """
@@ -29,7 +30,10 @@ def replay(path: Path, host: str, port: int) -> None:
 
         print(f"{path}: no scene.viser (the session was killed?): rebuilding it from "
               "signals.mcap", flush=True)  # fmt: skip
-        reconstruct(Path(path))
+        try:
+            reconstruct(Path(path))
+        except OSError as e:  # e.g. a read-only recording directory
+            raise ValueError(f"{path}: cannot write the rebuilt scene.viser ({e})") from e
     client = Path(viser.__file__).parent / "client" / "build"
     root = Path(tempfile.mkdtemp(prefix="alma_replay_"))
     shutil.copytree(client, root, dirs_exist_ok=True)

@@ -209,18 +209,23 @@ class AlmaSim:
         self.policy, self.policy_name = policy, name
         self.loco.set_policy(policy)
         self._event("policy", {"from": old, "to": name})
+        self.set_target(self.target_asked_w)  # whether the base walks decides what is reachable
 
     def set_manual_command(self, command: np.ndarray | None) -> None:
         """Override the MPC's base command with (v_x, v_y, w_z), or None to give it back."""
         if command is None:
             self.manual_command = None
+            self.set_target(self.target_asked_w)  # the MPC may walk the base again
             return
         c = np.asarray(command, dtype=float).reshape(-1)
         if c.shape != (3,) or not np.all(np.isfinite(c)):
             raise ValueError(f"a command is 3 finite numbers (v_x, v_y, w_z), got {command!r}")
         if np.hypot(c[0], c[1]) > 0.5 + 1e-9 or abs(c[2]) > 0.5 + 1e-9:
             raise ValueError("command out of range: |v_xy| <= 0.5 m/s and |w_z| <= 0.5 rad/s")
+        walked = self.base_can_walk
         self.manual_command = c
+        if walked:
+            self.set_target(self.target_asked_w)  # back to the arm's reach
 
     @property
     def base_can_walk(self) -> bool:

@@ -52,7 +52,7 @@ def time_to_criteria(run: str) -> None:
         print(f"{path}: no evaluations yet (python -m lab.eval.teacher --policy {path.parent})")
         return
     with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
+        rows = sorted(csv.DictReader(f), key=lambda r: int(r["iteration"]))
     print(f"training wall-clock to the success criteria, {run} ({len(rows)} evaluations):")
     for c in ("rough", "tracking", "trot", "push", "all"):
         hit = [r for r in rows if r[f"ok_{c}"] == "1"]

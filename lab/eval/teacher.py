@@ -18,7 +18,8 @@
 
 The criteria (issue 3) are judged by ``criteria``: rough no-fall >= 95 %, mean tracking
 error <= 0.1 m/s at every speed, a trot (diagonal contact agreement >= 0.8 and at least
-0.3 above the lateral one), announced push >= 150 N and above the hidden one. A run's
+0.3 above the lateral one), announced push >= 150 N and above both unannounced ones
+(reactive and hidden). A run's
 evaluations are appended to ``policies/runs/<run>/evals.csv`` (checkpoint iteration, env
 steps, cumulative training wall-clock, the figures, which criteria hold), so
 ``python -m lab.bench.env --run <run>`` can say when the run first met them.
@@ -165,7 +166,9 @@ def criteria(report: dict) -> dict[str, bool]:
         "rough": report["rough"]["no_fall_fraction"] >= 0.95,
         "tracking": max(flat["mean_error_per_speed"]) <= 0.1,
         "trot": diag >= 0.8 and diag - lateral >= 0.3,
-        "push": announced >= 150.0 and announced > push["hidden"]["max_force_withstood_N"],
+        "push": announced >= 150.0
+        and announced > push["hidden"]["max_force_withstood_N"]
+        and announced > push["reactive"]["max_force_withstood_N"],
     }
     ok["all"] = all(ok.values())
     return ok
@@ -212,7 +215,10 @@ def log_evaluation(report: dict, policy: LoadedPolicy) -> Path | None:
         rows = list(csv.DictReader(f))
     walls = cumulative_wall_s(rows)
     match = [k for k, r in enumerate(rows) if int(r["iteration"]) == it]
-    k = match[-1] if match else len(rows) - 1
+    if not match:
+        print(f"{progress}: no row for iteration {it}; evaluation not logged")
+        return None
+    k = match[-1]
     flat, push, ok = report["flat"], report["push"], report["criteria"]
     row = [it, rows[k]["env_steps"] if rows else 0, round(walls[k], 1) if rows else 0.0,
            report["rough"]["no_fall_fraction"], max(flat["mean_error_per_speed"]),

@@ -137,8 +137,8 @@ class LocomotionEnv(VecEnv):
         self.gen = WrenchSequenceGenerator(wcfg, n, np.random.default_rng(self.rng.integers(2**63)))
         self._wrench_half_range = 0.5 * (np.array(wcfg.w_max) - np.array(wcfg.w_min))
         self.wrench_scale = np.ones(n)  # per-episode factor (WrenchConfig.episode_scale)
-        # upper end of episode_scale reached by the wrench curriculum (1.0: the full range)
-        # per robot (WrenchConfig.curriculum; 1.0: the full range)
+        # per robot: upper end of episode_scale reached by the wrench curriculum
+        # (WrenchConfig.curriculum; 1.0: the full range)
         self.wrench_level = np.full(
             n, cfg.wrench.curriculum_start if cfg.wrench.curriculum else 1.0
         )

@@ -146,8 +146,9 @@ def wrap_phase(phase: np.ndarray) -> np.ndarray:
 @dataclass(frozen=True)
 class GaitConfig:
     base_frequency: float = 1.3  # Hz (Lee 2020: ~1.25)
-    # Hz per unit action. 0.5 let exploration noise (std 0.6) random-walk the four phases
-    # out of the trot within ~5 s (33 of 64 zero-mean noisy episodes fell vs 14 at 0.1).
+    # Hz per unit action. At 0.5, exploration noise (std 0.6) random-walked the four phases
+    # out of the trot within ~5 s: 33 of 64 noisy zero-mean episodes fell in 10 s, vs 14
+    # at 0.1 (flat, no wrench); 0.2 keeps a +-0.8 Hz range at the action clip.
     frequency_scale: float = 0.2
     apex_height: float = 0.12  # m swing apex (DESIGN: ~0.2 m clearance in Lee 2020)
     residual_scale: float = 0.2  # rad per unit action
