@@ -105,3 +105,28 @@ def test_resume_trims_progress_rows_past_the_checkpoint(tmp_path):
     path.write_text("iteration,env_steps,wall_s\n1,10,1.0\n2,20,2.0\n3,30,3.0\n4,4")
     _trim_progress(path, 2)  # the checkpoint holds 2 iterations; 3 and a torn row go
     assert path.read_text().splitlines() == ["iteration,env_steps,wall_s", "1,10,1.0", "2,20,2.0"]
+
+
+def test_fit_decay_recovers_an_exponential_and_rejects_what_is_not_one():
+    import numpy as np
+
+    from lab.eval.fit_base_model import fit_decay
+
+    t = np.arange(0.0, 1.5, 0.02)
+    assert fit_decay(t, 0.04 * np.exp(-4.0 * t)) == pytest.approx(4.0, rel=1e-9)
+    assert fit_decay(t, -0.2 * np.exp(-15.0 * t)) == pytest.approx(15.0, rel=1e-9)
+    # only the part before the first sign change (an overshoot) is fitted
+    y = np.exp(-5.0 * t) - 0.1
+    assert 5.0 < fit_decay(t, y) < 8.0
+    assert np.isnan(fit_decay(t, np.zeros_like(t)))
+    assert np.isnan(fit_decay(t[:3], np.exp(-t[:3])))
+
+
+def test_base_model_fit_is_deterministic_on_the_tiny_policy(tmp_path):
+    """The pulsed robots equal the control robot until their pulse (no random input)."""
+    from lab.eval.fit_base_model import measure
+
+    policy = load_policy(make_tiny_policy(tmp_path))
+    res = measure(policy)
+    assert res["pre_pulse_difference"] == 0.0
+    assert 0.3 < res["h_des"] < 0.7

@@ -618,11 +618,15 @@ def test_disabled_parts_output_zeros() -> None:
     assert np.array_equal(off.observed_world, np.zeros((3, 6)))
     assert np.array_equal(off.predictions_base(rot), np.zeros((3, 5, 6)))
     assert np.array_equal(off.unobserved_base(acc, acc), np.zeros((3, 6)))
-    # the flags gate outputs only: the sampled state is the same as with both enabled
+    # the flags gate outputs: the random streams advance as with both enabled, but a
+    # disabled disturbance has zero coefficients (what the privileged observation reads)
     off.step()
     on.step()
     assert np.array_equal(off.knots_world, on.knots_world)
-    assert np.array_equal(off.force_coeff, on.force_coeff)
+    assert np.array_equal(off.force_coeff, np.zeros((3, 3)))
+    assert np.array_equal(off.torque_coeff, np.zeros((3, 3)))
+    assert np.abs(on.force_coeff).max() > 0.0
+    assert off._rng_unobserved.random() == on._rng_unobserved.random()
 
 
 # ---------------------------------------------------------------------------- frames

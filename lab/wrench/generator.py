@@ -430,6 +430,9 @@ class WrenchSequenceGenerator:
         self._beta[sel] = self._rng_observed.uniform(cfg.beta_range[0], cfg.beta_range[1], k)
         self._force_coeff[sel] = sample_in_ball(self._rng_unobserved, cfg.force_coeff_radius, k)
         self._torque_coeff[sel] = sample_in_ball(self._rng_unobserved, cfg.torque_coeff_radius, k)
+        if not cfg.unobserved_enabled:  # drawn anyway (same random stream), but not in force:
+            self._force_coeff[sel] = 0.0  # the privileged observation must read what acts
+            self._torque_coeff[sel] = 0.0
         self._steps_since_reset[sel] = 0
 
     def step(self) -> None:
