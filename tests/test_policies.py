@@ -41,6 +41,10 @@ def test_ship_and_load_reject_bad_input(tmp_path):
     make_tiny_policy(tmp_path, run="tiny")
     with pytest.raises(ValueError, match="invalid policy name"):
         ship("tiny", "a/b", "", root=tmp_path)
+    with pytest.raises(ValueError, match=r"must be a \.pt file name"):
+        ship("tiny", "x", "", root=tmp_path, checkpoint="../../tiny/latest.pt")
+    with pytest.raises(ValueError, match=r"no snap\.pt"):
+        ship("tiny", "x", "", root=tmp_path, checkpoint="snap.pt")
     with pytest.raises(PolicyLoadError, match=r"no policy\.pt or latest\.pt"):
         load_policy(tmp_path)
 
@@ -119,7 +123,8 @@ def test_fit_decay_recovers_an_exponential_and_rejects_what_is_not_one():
     y = np.exp(-5.0 * t) - 0.1
     assert 5.0 < fit_decay(t, y) < 8.0
     assert np.isnan(fit_decay(t, np.zeros_like(t)))
-    assert np.isnan(fit_decay(t[:3], np.exp(-t[:3])))
+    assert np.isnan(fit_decay(t[:2], np.exp(-t[:2])))
+    assert fit_decay(t, np.exp(-40.0 * t)) == pytest.approx(40.0, rel=1e-9)  # fast roll
 
 
 def test_base_model_fit_is_deterministic_on_the_tiny_policy(tmp_path):

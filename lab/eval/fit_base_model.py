@@ -10,7 +10,7 @@ robots start identically (same pose, same gait phase, flat ground, zero command)
 robot gets no pulse: the simulation is deterministic, so the difference between a pulsed
 robot and that control is the pulse's response alone, without the trot's own ripple.
 After the pulse we fit y(t) = y(0) exp(-k t) by least squares on log|y|, from the end of
-the pulse until the response falls below a fifth of its start or changes sign, on the
+the pulse until the response falls below a tenth of its start or changes sign, on the
 mean of a coordinate's eight responses normalised by their start (the per-pulse rates,
 which vary with the gait phase the pulse meets, are printed too). h_des is the control robot's
 mean base height above the ground while it stands. ``--write`` stores the result in
@@ -51,15 +51,15 @@ def _env(n: int, seed: int) -> LocomotionEnv:
     return env
 
 
-def fit_decay(t: np.ndarray, y: np.ndarray, min_fraction: float = 0.2) -> float:
+def fit_decay(t: np.ndarray, y: np.ndarray, min_fraction: float = 0.1) -> float:
     """Rate k of y(t) ~ y(0) exp(-k t) (t from 0), by least squares on log|y| over the
     samples until |y| first drops below ``min_fraction`` |y(0)| or changes sign; NaN with
-    fewer than 4 such samples."""
+    fewer than 3 such samples (a decay faster than ~50 1/s at 50 Hz)."""
     if y.size == 0 or y[0] == 0.0:
         return float("nan")
     keep = (np.sign(y) == np.sign(y[0])) & (np.abs(y) >= min_fraction * abs(y[0]))
     n = int(np.argmin(keep)) if not keep.all() else keep.size
-    if n < 4:
+    if n < 3:
         return float("nan")
     A = np.stack([np.ones(n), t[:n]], axis=-1)
     coef, *_ = np.linalg.lstsq(A, np.log(np.abs(y[:n])), rcond=None)

@@ -221,7 +221,7 @@ def log_evaluation(report: dict, policy: LoadedPolicy) -> Path | None:
     k = match[-1]
     flat, push, ok = report["flat"], report["push"], report["criteria"]
     row = [it, rows[k]["env_steps"] if rows else 0, round(walls[k], 1) if rows else 0.0,
-           report["rough"]["no_fall_fraction"], max(flat["mean_error_per_speed"]),
+           round(report["rough"]["no_fall_fraction"], 4), max(flat["mean_error_per_speed"]),
            flat["falls"], round(flat["diagonal_contact_agreement"], 3),
            round(flat["lateral_contact_agreement"], 3),
            *(push[m]["max_force_withstood_N"] for m in ("announced", "reactive", "hidden")),

@@ -1,10 +1,11 @@
 """Ship a training run's policy: ``python -m lab.learning.ship --run RUN --name NAME``.
 
-Copies ``policies/runs/<RUN>/latest.pt`` to ``policies/<NAME>/policy.pt`` without the
-optimizer and critic (inference only needs the actor), writes ``policies/<NAME>/config.json``
-(the run's resolved config and observation layout, plus the iteration, env steps, the
-training command and commit), and adds ``NAME`` to ``policies/manifest.json`` with its
-description, where the app's Policy panel finds it.
+Copies ``policies/runs/<RUN>/latest.pt`` (or ``--checkpoint``, another snapshot of that
+run) to ``policies/<NAME>/policy.pt`` without the optimizer and critic (inference only
+needs the actor), writes ``policies/<NAME>/config.json`` (the run's resolved config and
+observation layout, plus the iteration, env steps, the training command and commit, and
+the run's ``evals.csv`` row for that iteration when there is one), and adds ``NAME`` to
+``policies/manifest.json`` with its description, where the app's Policy panel finds it.
 """
 
 from __future__ import annotations
@@ -19,20 +20,38 @@ from lab.learning.manifest import POLICIES_DIR
 from lab.learning.policy import load_policy
 
 
-def ship(run: str, name: str, description: str, root: Path = POLICIES_DIR) -> Path:
+def ship(
+    run: str,
+    name: str,
+    description: str,
+    root: Path = POLICIES_DIR,
+    checkpoint: str = "latest.pt",
+) -> Path:
     src = root / "runs" / run
-    if not (src / "latest.pt").is_file() or not (src / "config.json").is_file():
-        raise ValueError(f"{src}: no latest.pt + config.json (is {run!r} a training run?)")
+    if not checkpoint.endswith(".pt") or Path(checkpoint).name != checkpoint:
+        raise ValueError(f"--checkpoint must be a .pt file name in {src}, got {checkpoint!r}")
+    if not (src / checkpoint).is_file() or not (src / "config.json").is_file():
+        raise ValueError(f"{src}: no {checkpoint} + config.json (is {run!r} a training run?)")
     if not name or "/" in name or name in ("runs", "manifest.json"):
         raise ValueError(f"invalid policy name {name!r}: a plain directory name is needed")
-    ckpt = torch.load(src / "latest.pt", weights_only=False, map_location="cpu")
+    ckpt = torch.load(src / checkpoint, weights_only=False, map_location="cpu")
     config = json.loads((src / "config.json").read_text())
     infos = ckpt.get("infos") or {}
     config["shipped"] = {
         "run": run,
+        "checkpoint": checkpoint,
         "iteration": int(ckpt.get("iter", 0)),
         "env_steps": int(infos.get("env_steps", 0)),
     }
+    evals = src / "evals.csv"
+    if evals.is_file():
+        import csv
+
+        with open(evals, newline="") as f:
+            done = int(ckpt.get("iter", -1)) + 1
+            rows = [r for r in csv.DictReader(f) if int(r["iteration"]) == done]
+        if rows:
+            config["shipped"]["evaluation"] = rows[-1]
     dst = root / name
     dst.mkdir(parents=True, exist_ok=True)
     actor_only = {"actor_state_dict": ckpt["actor_state_dict"], "iter": ckpt.get("iter", 0)}
@@ -51,9 +70,10 @@ def main() -> None:
     p.add_argument("--run", required=True, help="a directory under policies/runs/")
     p.add_argument("--name", required=True, help="the policy's name in the manifest")
     p.add_argument("--description", default="")
+    p.add_argument("--checkpoint", default="latest.pt", help="a file in the run's directory")
     a = p.parse_args()
     try:
-        print(f"shipped to {ship(a.run, a.name, a.description)}")
+        print(f"shipped to {ship(a.run, a.name, a.description, checkpoint=a.checkpoint)}")
     except ValueError as e:
         raise SystemExit(f"error: {e}") from None
 
