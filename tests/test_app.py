@@ -285,9 +285,17 @@ def test_a_far_target_is_reachable_by_walking_only_when_a_policy_walks(tiny_poli
     np.testing.assert_allclose(sim.target_w, far, atol=0.05)
     assert np.linalg.norm(sim.target_w - near) > 0.8
     # the MPC asks the policy to walk towards it
-    sim.step(20)
+    from lab.app.sim import COMMAND_SLEW
+
+    cmds = []
+    for _ in range(25):  # 25 policy steps (0.5 s)
+        sim.step(sim.decimation)
+        cmds.append(sim.command.copy())
     cmd = sim.command
     assert cmd[0] > 0.1 and np.all(np.isfinite(cmd)), cmd
+    # the command ramps at the slew limit, never jumps (the policy falls under flips)
+    steps = np.abs(np.diff(np.array(cmds), axis=0))
+    assert np.all(steps <= COMMAND_SLEW * 0.02 + 1e-12), steps.max(axis=0)
     # a manual command takes the base from the MPC: the same target is re-clamped to the
     # arm's reach at once, and released again with the command
     sim.set_manual_command(np.zeros(3))

@@ -84,6 +84,9 @@ class SimStats:
     events: list[tuple[float, str, dict]] = field(default_factory=list)
 
 
+COMMAND_SLEW = np.array([1.0, 1.0, 2.0])  # m/s^2, m/s^2, rad/s^2: base command rate limit
+
+
 class AlmaSim:
     """ALMA with arm configuration ``arm`` on scene ``scene``, driven by ``policy``."""
 
@@ -315,13 +318,24 @@ class AlmaSim:
             cmd = np.asarray(self.plan.base_cmd, dtype=float)
         else:
             cmd = np.zeros(3)
+        # Slew-rate limit: the MPC models the base as following its command at once and
+        # flips it between its bounds within a few ticks when the target moves fast; the
+        # policy, trained on commands held for 4-8 s, falls under such flips.
+        step = COMMAND_SLEW * self.model.opt.timestep * self.decimation
+        cmd = self.command + np.clip(cmd - self.command, -step, step)
         self.command = cmd
         t0 = time.perf_counter()
         if self.policy is None:
             self.loco.stand(d)
         else:
             shown = np.where(self.occlusion[:, None], np.nan, pred)  # NaN rows: occluded
-            self.loco.step(d, LocomotionInputs(cmd, shown, occlusion=self.occlusion.copy()))
+            ext = self.wrench_meas_b + self.external_wrench_b()  # what the teacher's env reports
+            self.loco.step(
+                d,
+                LocomotionInputs(
+                    cmd, shown, occlusion=self.occlusion.copy(), external_wrench_b=ext
+                ),
+            )
         self.stats.policy_ms = 1e3 * (time.perf_counter() - t0)
 
     def step(self, n: int = 1) -> None:

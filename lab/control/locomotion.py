@@ -40,6 +40,12 @@ class LocomotionInputs:
     # horizons whose prediction the policy does not see (paper Sec. IV-H): their inputs
     # are replaced by samples of the policy normaliser's running mean and variance
     occlusion: np.ndarray = field(default_factory=lambda: np.zeros(5, dtype=bool))
+    # (6,) the true external wrench on the base (base frame, about the base origin) for the
+    # teacher's privileged "external_wrench" term, as the training env reports the wrench
+    # it applies. The full ALMA model feels its arm through the joint, not through
+    # xfrc_applied, so the caller passes the measured arm mount wrench (+ pushes); None
+    # reads xfrc_applied on the base (the bare robot, where everything external is there).
+    external_wrench_b: np.ndarray | None = None
 
 
 class LocomotionController:
@@ -94,7 +100,11 @@ class LocomotionController:
         s = self.state(data)
         pred = np.asarray(inp.wrench_pred_b, dtype=float).reshape(1, 5, 6).copy()
         pred = np.where(np.isfinite(pred), pred, 0.0)
-        ext_w = data.xfrc_applied[self.idx.base_body][None]
+        if inp.external_wrench_b is not None:
+            ext_b = np.asarray(inp.external_wrench_b, dtype=float).reshape(1, 6)
+            ext_b = np.where(np.isfinite(ext_b), ext_b, 0.0)
+        else:
+            ext_b = wrench_world_to_base(s.R_wb, data.xfrc_applied[self.idx.base_body][None])
         return TermInputs(
             state=s,
             command=np.asarray(inp.command, dtype=float).reshape(1, 3),
@@ -106,7 +116,7 @@ class LocomotionController:
             swing_height=swing_height(self.tg.phase, self.cfg.gait.apex_height),
             wrench_pred_b=pred,
             wrench_pred_noisy_b=pred,
-            external_wrench_b=wrench_world_to_base(s.R_wb, ext_w),
+            external_wrench_b=ext_b,
             unobserved_coeffs=np.zeros((1, 6)),
             friction=np.ones(1),
             payload=np.zeros((1, 4)),
