@@ -46,6 +46,11 @@ class TeacherArgs:
     threads: int = 1  # MuJoCo batch threads (torch always uses 1)
     terrain: Literal["grid", "plane"] = "grid"
     resume: bool = True
+    # announced step pushes per second and robot (lab/envs/locomotion/pushes.py; 0: off)
+    step_pushes: float = 0.0
+    # branch a new run from another run's checkpoint (weights, optimiser, curriculum
+    # levels, iteration count and its progress.csv rows); ignored once the run has its own
+    init_from: Path | None = None
     max_minutes: float = 0.0  # stop cleanly after this wall time (0: no limit)
     policies_dir: Path = REPO / "policies" / "runs"
     log_dir: Path = REPO / "runs"
@@ -79,6 +84,29 @@ def _trim_progress(path: Path, last_iteration: int) -> None:
         os.replace(tmp, path)
 
 
+def _branch(source: Path, progress: Path) -> dict:
+    """Load the checkpoint a branched run starts from and copy its run's progress rows up
+    to that checkpoint into the new run's ``progress.csv``."""
+    import torch
+
+    if source.is_dir():
+        source = source / "latest.pt"
+    if not source.is_file():
+        raise SystemExit(f"--init-from: no checkpoint at {source} (a run directory or .pt)")
+    try:
+        saved = torch.load(source, weights_only=False, map_location="cpu")
+        it = int(saved["iter"])
+    except Exception as exc:
+        raise SystemExit(f"--init-from: {source} is not a training checkpoint ({exc})") from exc
+    rows = source.parent / "progress.csv"
+    if rows.exists():
+        tmp = progress.with_suffix(".tmp")
+        tmp.write_bytes(rows.read_bytes())
+        _trim_progress(tmp, it + 1)
+        os.replace(tmp, progress)
+    return saved
+
+
 def train_teacher(args: TeacherArgs) -> Path:
     import torch
     from rsl_rl.runners import OnPolicyRunner
@@ -99,8 +127,12 @@ def train_teacher(args: TeacherArgs) -> Path:
 
     start_it = 0
     saved = None
+    progress = ckpt_dir / "progress.csv"
     if args.resume and latest.exists():
         saved = torch.load(latest, weights_only=False, map_location="cpu")
+        start_it = int(saved["iter"]) + 1
+    elif args.init_from is not None:
+        saved = _branch(args.init_from, progress)
         start_it = int(saved["iter"]) + 1
     if start_it >= args.iterations:
         print(f"{args.run_name}: already at iteration {start_it} >= {args.iterations}")
@@ -109,6 +141,9 @@ def train_teacher(args: TeacherArgs) -> Path:
     env_cfg = make_env_config(num_envs=args.num_envs, seed=args.seed + start_it)
     env_cfg.num_threads = args.threads
     env_cfg.terrain.mode = args.terrain
+    if args.step_pushes < 0:
+        raise SystemExit(f"--step-pushes must be >= 0 (pushes per second); got {args.step_pushes}")
+    env_cfg.wrench.step_pushes = args.step_pushes
     torch.manual_seed(args.seed + start_it)
     env = LocomotionEnv(env_cfg)
     train_cfg = teacher_train_cfg(args.wrench_obs, args.steps_per_env, args.save_interval)
@@ -144,7 +179,6 @@ def train_teacher(args: TeacherArgs) -> Path:
     runner.logger.stop_logging_writer = lambda: None  # type: ignore[method-assign]
     runner.save = lambda path, infos=None: None  # type: ignore[method-assign]  # we save below
 
-    progress = ckpt_dir / "progress.csv"
     if start_it > 0 and progress.exists():
         _trim_progress(progress, start_it)  # rows past the checkpoint (a hard kill) go
     new_file = not progress.exists() or start_it == 0

@@ -8,7 +8,6 @@ without depending on what ``policies/`` holds.
 from __future__ import annotations
 
 import json
-import socket
 import subprocess
 import sys
 import time
@@ -19,6 +18,7 @@ import numpy as np
 import pytest
 
 import lab.app.sim as sim_module
+from lab.app.reconstruct import free_port
 from lab.app.recording import TOPICS, read_signals
 from lab.app.sim import AlmaSim
 from lab.learning.manifest import available_policies
@@ -65,12 +65,6 @@ def make_tiny_policy(root: Path, run: str = "tiny") -> Path:
     }
     (out / "config.json").write_text(json.dumps(config, indent=1, default=str))
     return out
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture(scope="module")

@@ -235,3 +235,64 @@ def test_wrench_curriculum_moves_with_falls_and_bounds_the_episode_scale():
     cfg = make_env_config(num_envs=2, play=True)
     cfg.terrain.mode = "plane"
     np.testing.assert_allclose(LocomotionEnv(cfg).wrench_level, 1.0)
+
+
+def test_step_pushes_schedule_announced_horizontal_steps():
+    from lab.envs.locomotion.pushes import StepPushes
+
+    n, dt = 400, 0.02
+    p = StepPushes(n, 1.0, (50.0, 100.0), (0.5, 1.0), (1.0, 2.0), np.random.default_rng(0))
+    scale = np.linspace(0.5, 1.0, n)
+    t = np.zeros(n)
+    seen = np.zeros(n, dtype=bool)
+    for _ in range(250):
+        prev_start, prev_end = p.start.copy(), p.end.copy()
+        p.step(t, dt, scale)
+        new = p.start != prev_start
+        # a new push starts 1-2 s ahead, only where none was pending or acting
+        assert np.all((p.start[new] - t[new] >= 1.0) & (p.start[new] - t[new] <= 2.0))
+        assert np.all(t[new] >= prev_end[new])
+        seen |= new
+        t = t + dt
+    assert seen.mean() > 0.95  # rate 1/s over 5 s
+    d = p.end - p.start
+    assert np.all((d[np.isfinite(d)] >= 0.5) & (d[np.isfinite(d)] <= 1.0))
+    mag = np.linalg.norm(p.force, axis=1)
+    on = np.isfinite(p.start)
+    assert np.all(p.force[:, 2] == 0.0)
+    assert np.all((mag[on] >= 50.0 * scale[on] - 1e-9) & (mag[on] <= 100.0 * scale[on] + 1e-9))
+    w = p.wrench_world(np.where(on, 0.5 * (p.start + np.where(on, p.end, 0.0)), 0.0))
+    np.testing.assert_allclose(w[on, 0:3], p.force[on])
+    assert np.all(p.wrench_world(p.end)[on] == 0.0)
+    p.reset(np.arange(n))
+    assert np.all(p.wrench_world(t) == 0.0)
+    with pytest.raises(ValueError, match="step_push_force"):
+        StepPushes(2, 1.0, (100.0, 50.0), (0.5, 1.0), (1.0, 2.0), np.random.default_rng(0))
+    with pytest.raises(ValueError, match="rate"):
+        StepPushes(2, -1.0, (0.0, 50.0), (0.5, 1.0), (1.0, 2.0), np.random.default_rng(0))
+
+
+def test_step_push_is_predicted_before_it_acts():
+    """With only the pushes on, the 0.8 s prediction equals the wrench applied 0.8 s later
+    (40 policy steps), and the pushes do reach the base."""
+    cfg = make_env_config(num_envs=4, seed=3)
+    cfg.terrain.mode = "plane"
+    cfg.wrench.observed = False
+    cfg.wrench.unobserved = False
+    cfg.wrench.curriculum = False
+    cfg.wrench.step_pushes = 2.0
+    cfg.wrench.step_push_force = (30.0, 60.0)  # the bare trajectory generator stands this
+    cfg.deterministic_spawn = True
+    cfg.randomization.enabled = False
+    env = LocomotionEnv(cfg)
+    preds, applied = [], []
+    for _ in range(120):
+        env.step(torch.zeros(4, 16))
+        inp = env._last_inputs
+        preds.append(np.einsum("nij,nj->ni", inp.state.R_wb, inp.wrench_pred_b[:, 4, 0:3]))
+        applied.append(env.external_wrench_w[:, 0:3].copy())
+    preds, applied = np.array(preds), np.array(applied)
+    assert env._episode_len.min() == 120  # no resets
+    # the prediction made after step k (for t_k + 0.8 s) is applied during step k + 41
+    np.testing.assert_allclose(preds[:-41], applied[41:], atol=1e-9)
+    assert np.abs(applied).max() > 30.0

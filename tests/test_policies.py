@@ -135,3 +135,50 @@ def test_base_model_fit_is_deterministic_on_the_tiny_policy(tmp_path):
     res = measure(policy)
     assert res["pre_pulse_difference"] == 0.0
     assert 0.3 < res["h_des"] < 0.7
+
+
+def test_training_branches_from_another_run(tmp_path):
+    """``--init-from`` starts a run from another run's checkpoint: the iteration count,
+    weights and progress rows carry over; the new run's own config (pushes) is recorded."""
+    import csv
+    import json
+
+    from lab.train import TeacherArgs, train_teacher
+
+    common = dict(num_envs=4, steps_per_env=8, save_interval=1, terrain="plane",
+                  policies_dir=tmp_path / "p", log_dir=tmp_path / "l")  # fmt: skip
+    train_teacher(TeacherArgs(run_name="a", iterations=2, **common))  # type: ignore[arg-type]
+    a = torch.load(tmp_path / "p" / "a" / "latest.pt", weights_only=False)
+    args = TeacherArgs(run_name="b", iterations=3, init_from=tmp_path / "p" / "a",
+                       step_pushes=0.5, **common)  # type: ignore[arg-type]  # fmt: skip
+    train_teacher(args)
+    b = torch.load(tmp_path / "p" / "b" / "latest.pt", weights_only=False)
+    assert (a["iter"], b["iter"]) == (1, 2)
+
+    def rows(run):
+        with open(tmp_path / "p" / run / "progress.csv", newline="") as f:
+            return list(csv.DictReader(f))
+
+    ra, rb = rows("a"), rows("b")
+    assert [r["iteration"] for r in rb] == ["1", "2", "3"]
+    assert rb[:2] == ra
+    assert float(rb[2]["wall_s"]) > float(ra[1]["wall_s"])  # the clock continues
+    assert int(rb[2]["env_steps"]) == 3 * 4 * 8
+    cfg = json.loads((tmp_path / "p" / "b" / "config.json").read_text())
+    assert cfg["env"]["wrench"]["step_pushes"] == 0.5
+    wa, wb = a["actor_state_dict"], b["actor_state_dict"]
+    assert any(not torch.equal(wa[k], wb[k]) for k in wa)  # trained on from a's weights
+    with pytest.raises(SystemExit, match="no checkpoint"):
+        train_teacher(TeacherArgs(run_name="c", init_from=tmp_path / "nope", **common))  # type: ignore[arg-type]
+    with pytest.raises(SystemExit, match="step-pushes"):
+        train_teacher(TeacherArgs(run_name="d", step_pushes=-1.0, **common))  # type: ignore[arg-type]
+
+
+def test_running_mean_of_training_curves_skips_missing_values():
+    from lab.eval.plot_training import running_mean
+
+    nan = float("nan")
+    assert running_mean([1.0, 2.0, nan, 4.0, 5.0], 2) == [1.0, 1.5, 2.0, 4.0, 4.5]
+    assert running_mean([3.0, 5.0, 7.0], 1) == [3.0, 5.0, 7.0]
+    out = running_mean([nan, nan, 2.0], 3)
+    assert out[0] != out[0] and out[2] == 2.0

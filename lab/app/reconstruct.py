@@ -64,7 +64,8 @@ def frames_of(path: Path) -> Iterator[Frame]:
         yield frame
 
 
-def _free_port() -> int:
+def free_port() -> int:
+    """A free TCP port on 127.0.0.1."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
@@ -124,7 +125,7 @@ class _Drawer:
         self.arm = arm
 
     def draw(self, f: Frame, f_scale: float, t_scale: float) -> None:
-        from lab.app.viewer import MEASURED_COLOR, wrench_arrows
+        from lab.app.viewer import draw_wrench
 
         for ev in f.events:
             detail = ev.get("detail", {})
@@ -147,14 +148,10 @@ class _Drawer:
             R = d.xmat[self.base_body].reshape(3, 3).copy()
             if f.predicted is not None:
                 pred = np.asarray(f.predicted["wrench_base"], dtype=float)
-                pts, cols = wrench_arrows(origin, R, pred, f_scale, t_scale)
+                meas = None
                 if f.measured is not None:
-                    meas = np.asarray(f.measured["wrench_base"], dtype=float)[0:3] @ R.T
-                    off = origin + R[:, 1] * 0.05
-                    pts = np.concatenate([pts, [[off, off + meas * f_scale + 1e-4]]])
-                    cols = np.concatenate([cols, MEASURED_COLOR[None]])
-                sc.add_arrows("/wrench", pts, cols, shaft_radius=0.008, head_radius=0.02,
-                              head_length=0.04)  # fmt: skip
+                    meas = np.asarray(f.measured["wrench_base"], dtype=float)
+                draw_wrench(sc, origin, R, pred, meas, f_scale, t_scale)
             if f.target is not None:
                 self.reach.position = tuple(f.target["ee_target_world"])  # type: ignore[attr-defined]
 
@@ -185,7 +182,7 @@ def reconstruct(
     arm = str(meta.get("arm", "heavy"))
     if len(frames[0].state.get("q_arm", [])) == 0:
         arm = "none"
-    server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
     try:
         # the model starts as meta.json says; each frame applies its events first
         drawer = _Drawer(server, arm, str(meta.get("scene", "flat")), use_meshes)

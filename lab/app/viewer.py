@@ -88,6 +88,26 @@ def wrench_arrows(
     return pts, cols
 
 
+def draw_wrench(
+    scene,
+    origin: np.ndarray,
+    R: np.ndarray,
+    pred_b: np.ndarray,
+    meas_b: np.ndarray | None,
+    f_scale: float,
+    t_scale: float,
+) -> None:
+    """Draw the predicted wrenches (H, 6) and the measured one (6,) or None, base frame,
+    as the arrows ``/wrench`` of ``scene`` (the live viewer and recording replays)."""
+    pts, cols = wrench_arrows(origin, R, pred_b, f_scale, t_scale)
+    if meas_b is not None:
+        meas = meas_b[0:3] @ R.T * f_scale
+        off = origin + R[:, 1] * 0.05
+        pts = np.concatenate([pts, np.array([[off, off + meas + 1e-4]])])
+        cols = np.concatenate([cols, MEASURED_COLOR[None]])
+    scene.add_arrows("/wrench", pts, cols, shaft_radius=0.008, head_radius=0.02, head_length=0.04)
+
+
 class LabViewer:
     def __init__(self, cfg: ViewerConfig):
         self.cfg = cfg
@@ -343,14 +363,8 @@ class LabViewer:
     def _draw_overlays(self) -> None:
         sc, sim = self.server.scene, self.sim
         origin, R = sim.base_frame()
-        pts, cols = wrench_arrows(
-            origin, R, sim.wrench_pred_b, self.f_scale.value, self.t_scale.value
-        )
-        meas = sim.wrench_meas_b[0:3] @ R.T * self.f_scale.value
-        off = origin + R[:, 1] * 0.05
-        pts = np.concatenate([pts, np.array([[off, off + meas + 1e-4]])])
-        cols = np.concatenate([cols, MEASURED_COLOR[None]])
-        sc.add_arrows("/wrench", pts, cols, shaft_radius=0.008, head_radius=0.02, head_length=0.04)
+        draw_wrench(sc, origin, R, sim.wrench_pred_b, sim.wrench_meas_b,
+                    self.f_scale.value, self.t_scale.value)  # fmt: skip
         if sim.plan is not None:
             ee = sim.plan.ee_w
             if np.all(np.isfinite(ee)):

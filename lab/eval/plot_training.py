@@ -5,7 +5,8 @@
 Reads ``policies/runs/<run>/progress.csv`` and plots the mean episode reward, the mean
 episode length, the mean terrain level and the mean wrench-curriculum level (runs that
 log it) against environment steps. Runs whose names
-differ only by ``_s<seed>`` are drawn in one colour (one line per seed).
+differ only by ``_s<seed>`` are drawn in one colour (one line per seed). ``--smooth N``
+draws the running mean over the last N iterations (1: raw).
 """
 
 from __future__ import annotations
@@ -29,11 +30,30 @@ def read_progress(run: str, root: Path = POLICIES_DIR) -> dict[str, list[float]]
     return {k: [float(r[k]) for r in rows] for k in rows[0]} if rows else {}
 
 
+def running_mean(values: list[float], window: int) -> list[float]:
+    """Mean over the last ``window`` values at every index (fewer at the start); NaN
+    entries (iterations before any episode ended) are skipped."""
+    out, acc, n, buf = [], 0.0, 0, []
+    for v in values:
+        buf.append(v)
+        if v == v:
+            acc, n = acc + v, n + 1
+        if len(buf) > window:
+            old = buf.pop(0)
+            if old == old:
+                acc, n = acc - old, n - 1
+        out.append(acc / n if n else float("nan"))
+    return out
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description="plot training curves")
     p.add_argument("runs", nargs="+")
     p.add_argument("--out", default="training_curves.png")
+    p.add_argument("--smooth", type=int, default=25, help="running-mean window (iterations)")
     a = p.parse_args()
+    if a.smooth < 1:
+        raise SystemExit(f"--smooth must be >= 1 iteration; got {a.smooth}")
     import matplotlib
 
     matplotlib.use("Agg")
@@ -51,7 +71,7 @@ def main() -> None:
         steps = [s / 1e6 for s in d["env_steps"]]
         for k, key in enumerate(("mean_reward", "mean_episode_len_s", "level", "wrench_level")):
             if key in d:
-                ax[k].plot(steps, d[key], color=c, alpha=0.8, label=run)
+                ax[k].plot(steps, running_mean(d[key], a.smooth), color=c, alpha=0.8, label=run)
     titles = ("mean episode reward", "mean episode length (s)", "mean terrain level (row)",
               "mean wrench level (max episode scale)")  # fmt: skip
     for k, title in enumerate(titles):

@@ -3,8 +3,9 @@
     python -m lab.eval.teacher --policy policies/runs/teacher_wrench_s0 [--out report.json]
 
 1. **Rough terrain**: 100 robots, one 20 s episode each, on rough tiles of difficulty
-   0.5-1.0 under the training wrench distribution (observed + unobserved): the share that
-   finishes without a fall.
+   0.5-1.0 under the policy's training wrench distribution (observed + unobserved, plus
+   the announced step pushes if it was trained with them): the share that finishes
+   without a fall.
 2. **Flat tracking**: commands of 0.1-0.5 m/s in 10 directions (no yaw, no wrench): mean
    |v_cmd - v_xy| over the last 5 of 10 s, per speed.
 3. **Gait**: on the same run, how often diagonal feet share their contact state
@@ -41,11 +42,23 @@ from lab.envs.locomotion.config import make_env_config
 from lab.envs.locomotion.env import LocomotionEnv
 from lab.learning.policy import LoadedPolicy, load_policy
 
+PUSH_KEYS = ("step_pushes", "step_push_force", "step_push_duration", "step_push_lead")
 
-def _make_env(terrain: dict | None = None, no_unobserved: bool = False, **kw) -> LocomotionEnv:
+
+def training_pushes(policy: LoadedPolicy) -> dict:
+    """The announced step pushes the policy was trained with (``WrenchConfig``), {} if none."""
+    w = (policy.config.get("env") or {}).get("wrench") or {}
+    return {k: w[k] for k in PUSH_KEYS if k in w} if w.get("step_pushes") else {}
+
+
+def _make_env(
+    terrain: dict | None = None, no_unobserved: bool = False, wrench: dict | None = None, **kw
+) -> LocomotionEnv:
     cfg = make_env_config(**kw)
     for k, v in (terrain or {}).items():
         setattr(cfg.terrain, k, v)
+    for k, v in (wrench or {}).items():
+        setattr(cfg.wrench, k, v)
     cfg.wrench.curriculum = False  # the full training wrench distribution
     if no_unobserved:
         cfg.wrench.unobserved = False
@@ -64,6 +77,7 @@ def rough_survival(policy: LoadedPolicy, n: int = 100, seed: int = 0) -> dict:
             "difficulty_range": (0.5, 1.0),
             "curriculum": False,
         },
+        wrench=training_pushes(policy),
     )
     done_once = np.zeros(n, dtype=bool)
     fell = np.zeros(n, dtype=bool)
@@ -78,6 +92,7 @@ def rough_survival(policy: LoadedPolicy, n: int = 100, seed: int = 0) -> dict:
         "difficulty": [0.5, 1.0],
         "no_fall_fraction": float(1.0 - fell.mean()),
         "mean_difficulty": float(np.mean(0.5 + 0.5 * env.level / 4)),
+        "step_pushes": training_pushes(policy),
     }
 
 
@@ -174,11 +189,16 @@ def criteria(report: dict) -> dict[str, bool]:
     return ok
 
 
+def push_test(policy: LoadedPolicy) -> dict:
+    """The three push modes on 0-300 N in 10 N steps (module docstring, criterion 4)."""
+    forces = np.arange(0.0, 310.0, 10.0)
+    return {m: announced_push(policy, m, forces) for m in ("announced", "reactive", "hidden")}
+
+
 def evaluate(policy: LoadedPolicy, episodes: int = 100) -> dict:
     rough = rough_survival(policy, episodes)
     flat = flat_tracking(policy)
-    forces = np.arange(0.0, 310.0, 10.0)
-    push = {m: announced_push(policy, m, forces) for m in ("announced", "reactive", "hidden")}
+    push = push_test(policy)
     report = {"policy": str(policy.path), "rough": rough, "flat": flat, "push": push}
     report["criteria"] = criteria(report)
     return report
@@ -242,12 +262,17 @@ def main() -> None:
     p.add_argument("--out", default="")
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--no-log", action="store_true", help="do not append to the run's evals.csv")
+    p.add_argument("--push-only", action="store_true", help="only the push test (not logged)")
     args = p.parse_args()
     torch.set_num_threads(1)
     try:
         policy = load_policy(args.policy)
     except ValueError as e:
         raise SystemExit(str(e)) from None
+    if args.push_only:
+        for m, r in push_test(policy).items():
+            print(f"push {m}: withstands {r['max_force_withstood_N']:.0f} N")
+        return
     report = evaluate(policy, args.episodes)
     print("rough terrain:", report["rough"])
     print("flat tracking:", report["flat"])

@@ -78,6 +78,13 @@ class WrenchConfig:
     curriculum: bool = True
     curriculum_start: float = 0.2
     curriculum_step: float = 0.1
+    # Announced step pushes (``pushes.py``): expected new pushes per second and robot while
+    # none is pending (0: off, the paper's smooth generator only), their magnitude (N,
+    # times the robot's wrench curriculum level), duration (s) and announcement lead (s).
+    step_pushes: float = 0.0
+    step_push_force: tuple[float, float] = (30.0, 250.0)
+    step_push_duration: tuple[float, float] = (0.5, 1.5)
+    step_push_lead: tuple[float, float] = (1.0, 2.0)
 
 
 @dataclass

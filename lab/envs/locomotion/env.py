@@ -39,6 +39,7 @@ from lab.envs.locomotion.observations import (
     group_layout,
     scan_offsets,
 )
+from lab.envs.locomotion.pushes import StepPushes
 from lab.envs.locomotion.state import ModelIndex, state_from_arrays
 from lab.robot import build_alma
 from lab.robot import constants as C
@@ -146,6 +147,11 @@ class LocomotionEnv(VecEnv):
         # ``set_scripted_wrench``.
         self._script: Callable[[np.ndarray], np.ndarray] | None = None
         self._script_mode = "announced"
+        # (its stream is drawn only when pushes are on: older configs keep their streams)
+        w = cfg.wrench
+        push_rng = np.random.default_rng(self.rng.integers(2**63) if w.step_pushes > 0 else 0)
+        self.pushes = StepPushes(n, w.step_pushes, w.step_push_force, w.step_push_duration,
+                                 w.step_push_lead, push_rng)  # fmt: skip
         self.command = np.zeros((n, 3))
         self._command_timer = np.zeros(n)
 
@@ -246,6 +252,7 @@ class LocomotionEnv(VecEnv):
         extras: dict[str, Any] = {"time_outs": torch.from_numpy(time_out.copy())}
         done_ids = np.flatnonzero(dones)
         self.gen.step()
+        self.pushes.step(self.time, self.dt, self.wrench_level)
         self._update_commands()
         if done_ids.size:
             extras["log"] = self._episode_log(done_ids, terminated)
@@ -288,6 +295,7 @@ class LocomotionEnv(VecEnv):
             observed = self._script(self.time)
         else:
             observed = self.wrench_scale[:, None] * self.gen.observed_world
+            observed = observed + self.pushes.wrench_world(self.time)
         total = observed + unobs
         self.external_wrench_w = total
         base = self.idx.base_body
@@ -316,6 +324,10 @@ class LocomotionEnv(VecEnv):
                 pred_w[:] = 0.0
         else:
             pred_w = self.wrench_scale[:, None, None] * self.gen.predictions_world()
+            if self.pushes.rate > 0.0:
+                t = self.time
+                push = [self.pushes.wrench_world(t + hk) for hk in self.wrench_cfg.horizons]
+                pred_w = pred_w + np.stack(push, axis=1)
         pred_b = wrench_world_to_base(state.R_wb, pred_w)
         noisy = pred_b
         if self._rz.enabled and self._rz.wrench_noise_rel > 0.0:
@@ -465,6 +477,7 @@ class LocomotionEnv(VecEnv):
         # controllers and generator
         self.tg.reset(ids, np.zeros(n) if det else self.rng.uniform(-np.pi, np.pi, n))
         self.gen.reset(ids)
+        self.pushes.reset(ids)
         lo, hi = self.cfg.wrench.episode_scale
         self.wrench_scale[ids] = self.rng.uniform(lo, np.maximum(lo, hi * self.wrench_level[ids]))
         self._sample_commands(ids)

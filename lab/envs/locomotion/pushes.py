@@ -1,0 +1,91 @@
+"""Announced step pushes: horizontal step forces on the base, known before they act.
+
+The paper's push experiment (Sec. IV-F) announces a 1 s lateral step force in the wrench
+prediction. The smooth polynomial generator never produces a step, so a teacher trained
+only on it meets the announced step out of distribution and withstands no more with the
+warning than without it. With ``WrenchConfig.step_pushes > 0`` each robot also receives,
+at random times, a step force of random horizontal direction that becomes part of the
+OBSERVED wrench: it is applied while it lasts and shows in every prediction horizon that
+reaches it, so the policy sees it coming ``lead`` seconds ahead (the longest horizon is
+0.8 s, so any lead above that shows the whole onset).
+
+Per robot at most one push is scheduled or acting at a time. While none is, a new one is
+scheduled with probability ``rate * dt`` per step: it starts ``lead ~ U(lead_range)``
+after now, lasts ``duration ~ U(duration_range)`` and has a magnitude
+``U(force_range) * scale`` (the env passes its wrench curriculum level as ``scale``).
+Times are the env's episode times; :meth:`reset` clears the robots that restart.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["StepPushes"]
+
+
+def _range(value: tuple[float, float], name: str, lo: float) -> tuple[float, float]:
+    a, b = (float(v) for v in value)
+    if not (np.isfinite(a) and np.isfinite(b) and lo <= a <= b):
+        raise ValueError(f"{name} must be (low, high) with {lo} <= low <= high; got {value!r}")
+    return a, b
+
+
+class StepPushes:
+    """Scheduler of announced horizontal step forces for ``num`` robots.
+
+    Args:
+        num: number of robots.
+        rate: expected new pushes per second while none is pending (>= 0; 0 never pushes).
+        force_range: (low, high) magnitude (N) before ``scale``.
+        duration_range: (low, high) duration (s), low > 0.
+        lead_range: (low, high) time (s) from scheduling to onset.
+        rng: random stream (the env hands a child of its own).
+    """
+
+    def __init__(
+        self,
+        num: int,
+        rate: float,
+        force_range: tuple[float, float],
+        duration_range: tuple[float, float],
+        lead_range: tuple[float, float],
+        rng: np.random.Generator,
+    ) -> None:
+        if not (np.isfinite(rate) and rate >= 0.0):
+            raise ValueError(f"step push rate must be a finite number >= 0 (1/s); got {rate!r}")
+        self.rate = float(rate)
+        self.force_range = _range(force_range, "step_push_force", 0.0)
+        self.duration_range = _range(duration_range, "step_push_duration", 1e-3)
+        self.lead_range = _range(lead_range, "step_push_lead", 0.0)
+        self.rng = rng
+        self.start = np.full(num, np.inf)  # episode time of the onset (inf: none pending)
+        self.end = np.full(num, -np.inf)
+        self.force = np.zeros((num, 3))  # world frame, horizontal
+
+    def reset(self, ids: np.ndarray) -> None:
+        self.start[ids] = np.inf
+        self.end[ids] = -np.inf
+        self.force[ids] = 0.0
+
+    def step(self, t: np.ndarray, dt: float, scale: np.ndarray) -> None:
+        """Schedule new pushes at episode times ``t`` (N,) with magnitudes times ``scale``."""
+        if self.rate == 0.0:
+            return
+        free = t >= self.end
+        new = np.flatnonzero(free & (self.rng.random(t.shape[0]) < self.rate * dt))
+        if not new.size:
+            return
+        k = new.size
+        start = t[new] + self.rng.uniform(*self.lead_range, k)
+        self.start[new] = start
+        self.end[new] = start + self.rng.uniform(*self.duration_range, k)
+        ang = self.rng.uniform(-np.pi, np.pi, k)
+        mag = self.rng.uniform(*self.force_range, k) * scale[new]
+        self.force[new] = np.stack([mag * np.cos(ang), mag * np.sin(ang), np.zeros(k)], axis=-1)
+
+    def wrench_world(self, t: np.ndarray) -> np.ndarray:
+        """(N, 6) wrench at episode times ``t`` (N,): the force while a push acts, else 0."""
+        on = (t >= self.start) & (t < self.end)
+        w = np.zeros((t.shape[0], 6))
+        w[:, 0:3] = np.where(on[:, None], self.force, 0.0)
+        return w
