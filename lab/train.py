@@ -158,6 +158,8 @@ def train_teacher(args: TeacherArgs) -> Path:
         wl = np.asarray(infos.get("wrench_level", []), dtype=float)
         if wl.ndim == 0 or wl.shape == env.wrench_level.shape:  # a scalar in older checkpoints
             env.wrench_level[:] = wl
+        runner.logger.rewbuffer.extend(infos.get("reward_buffer", []))
+        runner.logger.lenbuffer.extend(infos.get("length_buffer", []))
 
     config = {
         "kind": "teacher",
@@ -213,6 +215,10 @@ def train_teacher(args: TeacherArgs) -> Path:
             "env_levels": env.level.copy(),
             "wrench_level": env.wrench_level.copy(),
             "env_steps": env_steps,
+            # the last 100 episodes' returns and lengths, so a resumed run's curves do not
+            # dip while the buffers refill with the first (short, fallen) episodes
+            "reward_buffer": list(runner.logger.rewbuffer),
+            "length_buffer": list(runner.logger.lenbuffer),
         }
         tmp = latest.with_suffix(".tmp")
         torch.save(d, tmp)

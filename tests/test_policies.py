@@ -54,7 +54,7 @@ def _report(no_fall=0.97, err=(0.03, 0.05, 0.09), diag=0.9, lateral=0.3, push=(1
         "rough": {"no_fall_fraction": no_fall},
         "flat": {"mean_error_per_speed": list(err), "falls": 0,
                  "diagonal_contact_agreement": diag, "lateral_contact_agreement": lateral},
-        "push": {m: {"max_force_withstood_N": f}
+        "push": {m: {"max_force_withstood_N": f, "max_force_withstood_from_onset_N": f - 10}
                  for m, f in zip(("announced", "reactive", "hidden"), push, strict=True)},
     }  # fmt: skip
 
@@ -97,6 +97,19 @@ def test_evaluations_log_the_cumulative_training_time(tmp_path):
     row = dict(zip(EVAL_FIELDS, lines[1].split(","), strict=True))
     assert (row["iteration"], row["env_steps"], row["train_wall_s"]) == ("3", "300", "25.0")
     assert row["ok_all"] == "1" and row["push_hidden_N"] == "90"
+    assert row["push_hidden_onset_N"] == "80"
+    # an evals.csv from before the onset columns: its push figures were from the onset
+    old_fields = EVAL_FIELDS[: EVAL_FIELDS.index("ok_all") + 1]
+    old = dict(zip(EVAL_FIELDS, lines[1].split(","), strict=True))
+    (run / "evals.csv").write_text(
+        ",".join(old_fields) + "\n" + ",".join(old[k] for k in old_fields) + "\n"
+    )
+    log_evaluation(report, ckpt)  # type: ignore[arg-type]
+    lines = out.read_text().splitlines()
+    assert lines[0].split(",") == list(EVAL_FIELDS) and len(lines) == 3
+    first = dict(zip(EVAL_FIELDS, lines[1].split(","), strict=True))
+    assert (first["push_announced_N"], first["push_announced_onset_N"]) == ("", "160")
+    assert dict(zip(EVAL_FIELDS, lines[2].split(","), strict=True)) == row
     # a shipped policy (no progress.csv) is not logged
     shipped = SimpleNamespace(path=tmp_path / "policy.pt", iteration=3)
     assert log_evaluation(report, shipped) is None  # type: ignore[arg-type]

@@ -14,8 +14,11 @@
    robot faces +x) of 0-300 N in 10 N steps for 1 s from t = 3 s, seen in the wrench
    observation 1 s ahead ("announced"), only when it acts ("reactive") or never
    ("hidden"). A force is withstood if the robot does not fall and its base stays within
-   0.15 m of its pre-push lateral position during the push and the second after it. We
-   report the largest force below which every force is withstood.
+   0.15 m of where it stood before the push was announced (t = 2 s, before it shows in
+   any prediction horizon) from then until 1 s after the push. We report the largest
+   force below which every force is withstood. An announced policy leans towards the
+   force before it acts, so measuring from the onset instead (the leaned pose) would
+   count that lean against it; that figure is reported too (``..._from_onset``).
 
 The criteria (issue 3) are judged by ``criteria``: rough no-fall >= 95 %, mean tracking
 error <= 0.1 m/s at every speed, a trot (diagonal contact agreement >= 0.8 and at least
@@ -131,6 +134,9 @@ def flat_tracking(policy: LoadedPolicy, seed: int = 0) -> dict:
     }
 
 
+ANNOUNCE_S = 1.0  # s, how far ahead the announced push shows (the longest horizon is 0.8 s)
+
+
 def announced_push(policy: LoadedPolicy, mode: str, forces: np.ndarray, seed: int = 0) -> dict:
     n = forces.size
     env = _make_env(num_envs=n, seed=seed, play=True, deterministic_spawn=True,
@@ -145,31 +151,40 @@ def announced_push(policy: LoadedPolicy, mode: str, forces: np.ndarray, seed: in
 
     env.set_scripted_wrench(script, mode)
     obs = env.get_observations()
-    y0 = np.zeros(n)
-    dev = np.zeros(n)
+    t_ref = t0 - ANNOUNCE_S  # before the push shows in any prediction horizon
+    y_ref, y_on = np.zeros(n), np.zeros(n)
+    dev, dev_on = np.zeros(n), np.zeros(n)
     fell = np.zeros(n, dtype=bool)
     for _ in range(round((t1 + 1.5) / env.dt)):
-        t = env.time.copy()
+        t = env.time.copy()  # the state after this step is at t + dt
         obs, _, dones, extras = env.step(policy(obs))
         fell |= dones.numpy() & ~extras["time_outs"].numpy()
         y = env._last_inputs.state.base_pos_w[:, 1]
-        if np.all(np.abs(t - (t0 - env.dt)) < 1e-9):
-            y0 = y.copy()
-        if t[0] >= t0 and t[0] <= t1 + 1.0:
-            dev = np.maximum(dev, np.abs(y - y0))
-    ok = ~fell & (dev < 0.15)
-    first_bad = np.flatnonzero(~ok)
-    if not first_bad.size:
-        limit = float(forces[-1])
-    else:
-        limit = float(forces[first_bad[0] - 1]) if first_bad[0] > 0 else 0.0
+        if np.all(np.abs(t + env.dt - t_ref) < 1e-9):
+            y_ref = y.copy()
+        if np.all(np.abs(t + env.dt - t0) < 1e-9):
+            y_on = y.copy()
+        if t_ref <= t[0] + env.dt <= t1 + 1.0:
+            dev = np.maximum(dev, np.abs(y - y_ref))
+        if t0 <= t[0] + env.dt <= t1 + 1.0:
+            dev_on = np.maximum(dev_on, np.abs(y - y_on))
     return {
         "mode": mode,
-        "max_force_withstood_N": limit,
+        "max_force_withstood_N": _withstood(forces, ~fell & (dev < 0.15)),
+        "max_force_withstood_from_onset_N": _withstood(forces, ~fell & (dev_on < 0.15)),
         "forces": forces.tolist(),
         "fell": fell.tolist(),
         "max_lateral_deviation_m": dev.round(3).tolist(),
+        "max_lateral_deviation_from_onset_m": dev_on.round(3).tolist(),
     }
+
+
+def _withstood(forces: np.ndarray, ok: np.ndarray) -> float:
+    """The largest force below which every force is withstood (0 if the first fails)."""
+    first_bad = np.flatnonzero(~ok)
+    if not first_bad.size:
+        return float(forces[-1])
+    return float(forces[first_bad[0] - 1]) if first_bad[0] > 0 else 0.0
 
 
 def criteria(report: dict) -> dict[str, bool]:
@@ -195,8 +210,8 @@ def push_test(policy: LoadedPolicy) -> dict:
     return {m: announced_push(policy, m, forces) for m in ("announced", "reactive", "hidden")}
 
 
-def evaluate(policy: LoadedPolicy, episodes: int = 100) -> dict:
-    rough = rough_survival(policy, episodes)
+def evaluate(policy: LoadedPolicy, episodes: int = 100, seed: int = 0) -> dict:
+    rough = rough_survival(policy, episodes, seed)
     flat = flat_tracking(policy)
     push = push_test(policy)
     report = {"policy": str(policy.path), "rough": rough, "flat": flat, "push": push}
@@ -221,7 +236,30 @@ EVAL_FIELDS = (
     *("iteration", "env_steps", "train_wall_s", "rough_no_fall", "track_err_max"),
     *("flat_falls", "diag", "lateral", "push_announced_N", "push_reactive_N", "push_hidden_N"),
     *("ok_rough", "ok_tracking", "ok_trot", "ok_push", "ok_all"),
+    # the same push limits measured from the push onset (see the module docstring)
+    *("push_announced_onset_N", "push_reactive_onset_N", "push_hidden_onset_N"),
 )
+_PUSH_COLS = ("push_announced_N", "push_reactive_N", "push_hidden_N")
+
+
+def _upgrade_evals(path: Path) -> None:
+    """Rewrite an ``evals.csv`` from before the onset columns existed: its push figures were
+    measured from the onset, so they move there and the announcement-referenced columns
+    stay empty for those rows."""
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if rows and set(EVAL_FIELDS) <= set(rows[0]):
+        return
+    for r in rows:
+        for col in _PUSH_COLS:
+            r[col.replace("_N", "_onset_N")] = r.get(col, "")
+            r[col] = ""
+    tmp = path.with_suffix(".tmp")
+    with open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(EVAL_FIELDS), extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+    tmp.replace(path)
 
 
 def log_evaluation(report: dict, policy: LoadedPolicy) -> Path | None:
@@ -245,9 +283,13 @@ def log_evaluation(report: dict, policy: LoadedPolicy) -> Path | None:
            flat["falls"], round(flat["diagonal_contact_agreement"], 3),
            round(flat["lateral_contact_agreement"], 3),
            *(push[m]["max_force_withstood_N"] for m in ("announced", "reactive", "hidden")),
-           *(int(ok[c]) for c in ("rough", "tracking", "trot", "push", "all"))]  # fmt: skip
+           *(int(ok[c]) for c in ("rough", "tracking", "trot", "push", "all")),
+           *(push[m].get("max_force_withstood_from_onset_N", "")
+             for m in ("announced", "reactive", "hidden"))]  # fmt: skip
     out = policy.path.parent / "evals.csv"
     new = not out.is_file()
+    if not new:
+        _upgrade_evals(out)
     with open(out, "a", newline="") as f:
         w = csv.writer(f)
         if new:
@@ -256,11 +298,17 @@ def log_evaluation(report: dict, policy: LoadedPolicy) -> Path | None:
     return out
 
 
+def _push_line(mode: str, r: dict) -> str:
+    ref, onset = r["max_force_withstood_N"], r["max_force_withstood_from_onset_N"]
+    return f"push {mode}: withstands {ref:.0f} N (from the onset: {onset:.0f} N)"
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description="teacher success criteria")
     p.add_argument("--policy", required=True)
     p.add_argument("--out", default="")
     p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--seed", type=int, default=0, help="seed of the rough-terrain episodes")
     p.add_argument("--no-log", action="store_true", help="do not append to the run's evals.csv")
     p.add_argument("--push-only", action="store_true", help="only the push test (not logged)")
     args = p.parse_args()
@@ -271,17 +319,21 @@ def main() -> None:
         raise SystemExit(str(e)) from None
     if args.push_only:
         for m, r in push_test(policy).items():
-            print(f"push {m}: withstands {r['max_force_withstood_N']:.0f} N")
+            print(_push_line(m, r))
         return
-    report = evaluate(policy, args.episodes)
+    if args.episodes < 1:
+        raise SystemExit(f"--episodes must be >= 1; got {args.episodes}")
+    report = evaluate(policy, args.episodes, args.seed)
     print("rough terrain:", report["rough"])
     print("flat tracking:", report["flat"])
     for m, r in report["push"].items():
-        print(f"push {m}: withstands {r['max_force_withstood_N']:.0f} N")
+        print(_push_line(m, r))
     print("criteria met:", report["criteria"])
     if args.out:
         Path(args.out).write_text(json.dumps(report, indent=1))
-    if not args.no_log:
+    if args.seed != 0:
+        print("not appended to evals.csv: its rows are for the default seed 0")
+    elif not args.no_log:
         logged = log_evaluation(report, policy)
         if logged is not None:
             print(f"appended to {logged}")
