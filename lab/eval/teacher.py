@@ -3,9 +3,10 @@
     python -m lab.eval.teacher --policy policies/runs/teacher_wrench_s0 [--out report.json]
 
 1. **Rough terrain**: 100 robots, one 20 s episode each, on rough tiles of difficulty
-   0.5-1.0 under the policy's training wrench distribution (observed + unobserved, plus
-   the announced step pushes if it was trained with them): the share that finishes
-   without a fall.
+   0.5-1.0 under the wrench generator's training distribution (observed + unobserved,
+   the paper's): the share that finishes without a fall. A policy trained with announced
+   step pushes (``--step-pushes``) is also run with those pushes added
+   (``rough.with_step_pushes``, reported, not judged).
 2. **Flat tracking**: commands of 0.1-0.5 m/s in 10 directions (no yaw, no wrench): mean
    |v_cmd - v_xy| over the last 5 of 10 s, per speed.
 3. **Gait**: on the same run, how often diagonal feet share their contact state
@@ -70,7 +71,11 @@ def _make_env(
         return LocomotionEnv(cfg)
 
 
-def rough_survival(policy: LoadedPolicy, n: int = 100, seed: int = 0) -> dict:
+def rough_survival(
+    policy: LoadedPolicy, n: int = 100, seed: int = 0, pushes: dict | None = None
+) -> dict:
+    """No-fall share of ``n`` rough episodes under the generator's wrench distribution,
+    plus the announced step pushes ``pushes`` (``WrenchConfig`` fields) if given."""
     env = _make_env(
         num_envs=n,
         seed=seed,
@@ -80,7 +85,7 @@ def rough_survival(policy: LoadedPolicy, n: int = 100, seed: int = 0) -> dict:
             "difficulty_range": (0.5, 1.0),
             "curriculum": False,
         },
-        wrench=training_pushes(policy),
+        wrench=pushes,
     )
     done_once = np.zeros(n, dtype=bool)
     fell = np.zeros(n, dtype=bool)
@@ -95,7 +100,7 @@ def rough_survival(policy: LoadedPolicy, n: int = 100, seed: int = 0) -> dict:
         "difficulty": [0.5, 1.0],
         "no_fall_fraction": float(1.0 - fell.mean()),
         "mean_difficulty": float(np.mean(0.5 + 0.5 * env.level / 4)),
-        "step_pushes": training_pushes(policy),
+        "step_pushes": pushes or {},
     }
 
 
@@ -212,6 +217,9 @@ def push_test(policy: LoadedPolicy) -> dict:
 
 def evaluate(policy: LoadedPolicy, episodes: int = 100, seed: int = 0) -> dict:
     rough = rough_survival(policy, episodes, seed)
+    pushes = training_pushes(policy)
+    if pushes:  # trained with step pushes: the same episodes with them as well
+        rough["with_step_pushes"] = rough_survival(policy, episodes, seed, pushes)
     flat = flat_tracking(policy)
     push = push_test(policy)
     report = {"policy": str(policy.path), "rough": rough, "flat": flat, "push": push}
@@ -324,7 +332,9 @@ def main() -> None:
     if args.episodes < 1:
         raise SystemExit(f"--episodes must be >= 1; got {args.episodes}")
     report = evaluate(policy, args.episodes, args.seed)
-    print("rough terrain:", report["rough"])
+    print("rough terrain:", {k: v for k, v in report["rough"].items() if k != "with_step_pushes"})
+    if "with_step_pushes" in report["rough"]:
+        print("  with step pushes:", report["rough"]["with_step_pushes"]["no_fall_fraction"])
     print("flat tracking:", report["flat"])
     for m, r in report["push"].items():
         print(_push_line(m, r))
