@@ -49,7 +49,7 @@ class TeacherArgs:
     # announced step pushes per second and robot (lab/envs/locomotion/pushes.py; 0: off)
     step_pushes: float = 0.0
     # branch a new run from another run's checkpoint (weights, optimiser, curriculum
-    # levels, iteration count and its progress.csv rows); ignored once the run has its own
+    # levels, iteration count, progress and evaluation rows); ignored once the run has its own
     init_from: Path | None = None
     max_minutes: float = 0.0  # stop cleanly after this wall time (0: no limit)
     policies_dir: Path = REPO / "policies" / "runs"
@@ -85,8 +85,8 @@ def _trim_progress(path: Path, last_iteration: int) -> None:
 
 
 def _branch(source: Path, progress: Path) -> dict:
-    """Load the checkpoint a branched run starts from and copy its run's progress rows up
-    to that checkpoint into the new run's ``progress.csv``."""
+    """Load the checkpoint a branched run starts from and copy its run's progress and
+    evaluation rows up to that checkpoint into the new run's directory."""
     import torch
 
     if source.is_dir():
@@ -104,6 +104,13 @@ def _branch(source: Path, progress: Path) -> dict:
         tmp.write_bytes(rows.read_bytes())
         _trim_progress(tmp, it + 1)
         os.replace(tmp, progress)
+    evals = source.parent / "evals.csv"  # the ancestors' evaluations (lab.eval.teacher)
+    if evals.exists():
+        with open(evals, newline="") as f:
+            table = list(csv.reader(f))
+        keep = table[:1] + [r for r in table[1:] if r and int(r[0]) <= it + 1]
+        with open(progress.parent / "evals.csv", "w", newline="") as f:
+            csv.writer(f).writerows(keep)
     return saved
 
 

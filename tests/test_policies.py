@@ -51,7 +51,7 @@ def test_ship_and_load_reject_bad_input(tmp_path):
 
 def _report(no_fall=0.97, err=(0.03, 0.05, 0.09), diag=0.9, lateral=0.3, push=(160, 120, 90)):
     return {
-        "rough": {"no_fall_fraction": no_fall},
+        "rough": {"no_fall_fraction": no_fall, "episodes": 100},
         "flat": {"mean_error_per_speed": list(err), "falls": 0,
                  "diagonal_contact_agreement": diag, "lateral_contact_agreement": lateral},
         "push": {m: {"max_force_withstood_N": f, "max_force_withstood_from_onset_N": f - 10}
@@ -162,6 +162,8 @@ def test_training_branches_from_another_run(tmp_path):
                   policies_dir=tmp_path / "p", log_dir=tmp_path / "l")  # fmt: skip
     train_teacher(TeacherArgs(run_name="a", iterations=2, **common))  # type: ignore[arg-type]
     a = torch.load(tmp_path / "p" / "a" / "latest.pt", weights_only=False)
+    # evaluations of a's checkpoints: up to the branch point they carry over
+    (tmp_path / "p" / "a" / "evals.csv").write_text("iteration,x\n2,0.5\n7,0.9\n")
     args = TeacherArgs(run_name="b", iterations=3, init_from=tmp_path / "p" / "a",
                        step_pushes=0.5, **common)  # type: ignore[arg-type]  # fmt: skip
     train_teacher(args)
@@ -175,6 +177,7 @@ def test_training_branches_from_another_run(tmp_path):
     ra, rb = rows("a"), rows("b")
     assert [r["iteration"] for r in rb] == ["1", "2", "3"]
     assert rb[:2] == ra
+    assert (tmp_path / "p" / "b" / "evals.csv").read_text().split() == ["iteration,x", "2,0.5"]
     assert float(rb[2]["wall_s"]) > float(ra[1]["wall_s"])  # the clock continues
     assert int(rb[2]["env_steps"]) == 3 * 4 * 8
     cfg = json.loads((tmp_path / "p" / "b" / "config.json").read_text())
@@ -195,3 +198,26 @@ def test_running_mean_of_training_curves_skips_missing_values():
     assert running_mean([3.0, 5.0, 7.0], 1) == [3.0, 5.0, 7.0]
     out = running_mean([nan, nan, 2.0], 3)
     assert out[0] != out[0] and out[2] == 2.0
+
+
+def test_push_test_applies_the_same_force_in_every_mode():
+    """A policy that ignores its inputs (zero action) must respond identically whether the
+    push is announced, reactive or hidden: only the observation may differ."""
+    import numpy as np
+
+    from lab.eval.teacher import _withstood, announced_push
+
+    zero = lambda obs: torch.zeros(obs.batch_size[0], 16)  # noqa: E731
+    forces = np.array([0.0, 60.0])
+    runs = {m: announced_push(zero, m, forces) for m in ("announced", "reactive", "hidden")}  # type: ignore[arg-type]
+    dev = runs["announced"]["max_lateral_deviation_m"]
+    for r in runs.values():
+        assert r["max_lateral_deviation_m"] == dev
+        assert (
+            r["max_lateral_deviation_from_onset_m"]
+            == runs["announced"]["max_lateral_deviation_from_onset_m"]
+        )
+    assert dev[1] > dev[0] + 0.01  # 60 N moves the bare trajectory generator sideways
+    assert _withstood(np.array([0.0, 10.0, 20.0, 30.0]), np.array([1, 1, 0, 1], bool)) == 10.0
+    assert _withstood(np.array([0.0, 10.0]), np.array([1, 1], bool)) == 10.0
+    assert _withstood(np.array([0.0, 10.0]), np.array([0, 1], bool)) == 0.0

@@ -246,22 +246,26 @@ EVAL_FIELDS = (
     *("ok_rough", "ok_tracking", "ok_trot", "ok_push", "ok_all"),
     # the same push limits measured from the push onset (see the module docstring)
     *("push_announced_onset_N", "push_reactive_onset_N", "push_hidden_onset_N"),
+    "rough_episodes",
 )
 _PUSH_COLS = ("push_announced_N", "push_reactive_N", "push_hidden_N")
 
 
 def _upgrade_evals(path: Path) -> None:
-    """Rewrite an ``evals.csv`` from before the onset columns existed: its push figures were
-    measured from the onset, so they move there and the announcement-referenced columns
-    stay empty for those rows."""
+    """Rewrite an ``evals.csv`` from before the newer columns existed (missing ones stay
+    empty). Rows from before the onset columns measured their push figures from the
+    onset, so those move there and the announcement-referenced columns stay empty."""
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
-    if rows and set(EVAL_FIELDS) <= set(rows[0]):
+    if not rows or set(EVAL_FIELDS) <= set(rows[0]):
         return
     for r in rows:
-        for col in _PUSH_COLS:
-            r[col.replace("_N", "_onset_N")] = r.get(col, "")
-            r[col] = ""
+        if "push_announced_onset_N" not in r:
+            for col in _PUSH_COLS:
+                r[col.replace("_N", "_onset_N")] = r.get(col, "")
+                r[col] = ""
+        for col in EVAL_FIELDS:
+            r.setdefault(col, "")
     tmp = path.with_suffix(".tmp")
     with open(tmp, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(EVAL_FIELDS), extrasaction="ignore")
@@ -293,7 +297,8 @@ def log_evaluation(report: dict, policy: LoadedPolicy) -> Path | None:
            *(push[m]["max_force_withstood_N"] for m in ("announced", "reactive", "hidden")),
            *(int(ok[c]) for c in ("rough", "tracking", "trot", "push", "all")),
            *(push[m].get("max_force_withstood_from_onset_N", "")
-             for m in ("announced", "reactive", "hidden"))]  # fmt: skip
+             for m in ("announced", "reactive", "hidden")),
+           report["rough"].get("episodes", "")]  # fmt: skip
     out = policy.path.parent / "evals.csv"
     new = not out.is_file()
     if not new:
