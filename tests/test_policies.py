@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 import torch
@@ -221,3 +222,19 @@ def test_push_test_applies_the_same_force_in_every_mode():
     assert _withstood(np.array([0.0, 10.0, 20.0, 30.0]), np.array([1, 1, 0, 1], bool)) == 10.0
     assert _withstood(np.array([0.0, 10.0]), np.array([1, 1], bool)) == 10.0
     assert _withstood(np.array([0.0, 10.0]), np.array([0, 1], bool)) == 0.0
+
+
+def test_training_pushes_are_read_from_the_policy_config():
+    from types import SimpleNamespace
+
+    from lab.eval.teacher import training_pushes
+
+    w = {"step_pushes": 0.1, "step_push_force": [30.0, 250.0], "step_push_duration": [0.5, 1.5],
+         "step_push_lead": [1.0, 2.0], "scale": 1.0}  # fmt: skip
+    got = training_pushes(SimpleNamespace(config={"env": {"wrench": w}}))  # type: ignore[arg-type]
+    assert got == {k: w[k] for k in w if k != "scale"}
+    off = {"env": {"wrench": {**w, "step_pushes": 0.0}}}
+    assert training_pushes(SimpleNamespace(config=off)) == {}  # type: ignore[arg-type]
+    assert training_pushes(SimpleNamespace(config={})) == {}  # type: ignore[arg-type]
+    shipped = load_policy(Path(__file__).resolve().parent.parent / "policies" / "teacher")
+    assert training_pushes(shipped)["step_pushes"] == 0.1
