@@ -238,3 +238,20 @@ def test_training_pushes_are_read_from_the_policy_config():
     assert training_pushes(SimpleNamespace(config={})) == {}  # type: ignore[arg-type]
     shipped = load_policy(Path(__file__).resolve().parent.parent / "policies" / "teacher")
     assert training_pushes(shipped)["step_pushes"] == 0.1
+
+
+def test_push_response_traces_are_consistent():
+    import numpy as np
+
+    from lab.eval.push_response import push_response, summary
+
+    zero = lambda obs: torch.zeros(obs.batch_size[0], 16)  # noqa: E731
+    resp = push_response(zero, 60.0)  # type: ignore[arg-type]
+    a, h = resp["announced"], resp["hidden"]
+    np.testing.assert_array_equal(a["y"], h["y"])  # zero action: observation-independent
+    assert a["t"][0] > 0 and np.all(np.diff(a["t"]) > 0) and np.all(np.isfinite(a["roll"]))
+    assert abs(a["y"][np.argmin(np.abs(a["t"] - 2.0))]) < 1e-12  # relative to t = 2 s
+    s = summary(resp)["announced"]
+    assert s["max_displacement_m"] > 0.01
+    # the bare trajectory generator falls under it: the trace ends at the fall
+    assert s["fell"] and a["t"][-1] < 5.5 and len(a["y"]) == len(a["roll"]) == len(a["t"])
