@@ -18,6 +18,7 @@ import dataclasses
 import json
 import os
 import shlex
+import shutil
 import signal
 import subprocess
 import sys
@@ -99,11 +100,8 @@ def _branch(source: Path, progress: Path) -> dict:
     except Exception as exc:
         raise SystemExit(f"--init-from: {source} is not a training checkpoint ({exc})") from exc
     rows = source.parent / "progress.csv"
-    if rows.exists():
-        tmp = progress.with_suffix(".tmp")
-        tmp.write_bytes(rows.read_bytes())
-        _trim_progress(tmp, it + 1)
-        os.replace(tmp, progress)
+    if rows.exists():  # trimmed to the checkpoint like any resumed run's, below
+        shutil.copyfile(rows, progress)
     evals = source.parent / "evals.csv"  # the ancestors' evaluations (lab.eval.teacher)
     if evals.exists():
         with open(evals, newline="") as f:
@@ -125,6 +123,8 @@ def train_teacher(args: TeacherArgs) -> Path:
 
     if args.num_envs < 1 or args.iterations < 1 or args.save_interval < 1:
         raise SystemExit("--num-envs, --iterations and --save-interval must be >= 1")
+    if args.step_pushes < 0:
+        raise SystemExit(f"--step-pushes must be >= 0 (pushes per second); got {args.step_pushes}")
     torch.set_num_threads(1)
     ckpt_dir = args.policies_dir / args.run_name
     ckpt_dir.mkdir(parents=True, exist_ok=True)
@@ -148,8 +148,6 @@ def train_teacher(args: TeacherArgs) -> Path:
     env_cfg = make_env_config(num_envs=args.num_envs, seed=args.seed + start_it)
     env_cfg.num_threads = args.threads
     env_cfg.terrain.mode = args.terrain
-    if args.step_pushes < 0:
-        raise SystemExit(f"--step-pushes must be >= 0 (pushes per second); got {args.step_pushes}")
     env_cfg.wrench.step_pushes = args.step_pushes
     torch.manual_seed(args.seed + start_it)
     env = LocomotionEnv(env_cfg)

@@ -16,10 +16,10 @@ import argparse
 import numpy as np
 import torch
 
-from lab.eval.teacher import ANNOUNCE_S, _make_env
+from lab.eval.teacher import ANNOUNCE_S, PUSH_OFF_S, PUSH_ON_S, push_env
 from lab.learning.policy import LoadedPolicy, load_policy
 
-T_ON, T_OFF = 3.0, 4.0
+T_ON, T_OFF = PUSH_ON_S, PUSH_OFF_S
 MODES = ("announced", "reactive", "hidden")
 
 
@@ -28,16 +28,7 @@ def push_response(policy: LoadedPolicy, force: float) -> dict[str, dict[str, np.
     (rad) of the base after every policy step, and ``fell``."""
     out = {}
     for mode in MODES:
-        env = _make_env(num_envs=1, seed=0, play=True, deterministic_spawn=True,
-                        terrain={"mode": "plane"}, no_unobserved=True)  # fmt: skip
-        env.command[:] = 0.0
-
-        def script(t: np.ndarray) -> np.ndarray:
-            w = np.zeros((t.shape[0], 6))
-            w[:, 1] = np.where((t >= T_ON) & (t < T_OFF), force, 0.0)
-            return w
-
-        env.set_scripted_wrench(script, mode)
+        env = push_env(np.array([force]), mode)
         obs = env.get_observations()
         ts, ys, rolls, fell = [], [], [], False
         for _ in range(round((T_OFF + 1.5) / env.dt)):

@@ -140,21 +140,29 @@ def flat_tracking(policy: LoadedPolicy, seed: int = 0) -> dict:
 
 
 ANNOUNCE_S = 1.0  # s, how far ahead the announced push shows (the longest horizon is 0.8 s)
+PUSH_ON_S, PUSH_OFF_S = 3.0, 4.0  # episode times the lateral push acts between
+
+
+def push_env(forces: np.ndarray, mode: str, seed: int = 0) -> LocomotionEnv:
+    """One standing robot per force (N, world +y) on a plane, pushed from ``PUSH_ON_S`` to
+    ``PUSH_OFF_S`` and observing it as ``mode`` says (``set_scripted_wrench``)."""
+    env = _make_env(num_envs=forces.size, seed=seed, play=True, deterministic_spawn=True,
+                    terrain={"mode": "plane"}, no_unobserved=True)  # fmt: skip
+    env.command[:] = 0.0
+
+    def script(t: np.ndarray) -> np.ndarray:
+        w = np.zeros((t.shape[0], 6))
+        w[:, 1] = np.where((t >= PUSH_ON_S) & (t < PUSH_OFF_S), forces, 0.0)
+        return w
+
+    env.set_scripted_wrench(script, mode)
+    return env
 
 
 def announced_push(policy: LoadedPolicy, mode: str, forces: np.ndarray, seed: int = 0) -> dict:
     n = forces.size
-    env = _make_env(num_envs=n, seed=seed, play=True, deterministic_spawn=True,
-                    terrain={"mode": "plane"}, no_unobserved=True)  # fmt: skip
-    env.command[:] = 0.0
-    t0, t1 = 3.0, 4.0
-
-    def script(t: np.ndarray) -> np.ndarray:
-        w = np.zeros((t.shape[0], 6))
-        w[:, 1] = np.where((t >= t0) & (t < t1), forces, 0.0)
-        return w
-
-    env.set_scripted_wrench(script, mode)
+    env = push_env(forces, mode, seed)
+    t0, t1 = PUSH_ON_S, PUSH_OFF_S
     obs = env.get_observations()
     t_ref = t0 - ANNOUNCE_S  # before the push shows in any prediction horizon
     y_ref, y_on = np.zeros(n), np.zeros(n)
