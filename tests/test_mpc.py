@@ -29,6 +29,7 @@ from lab.control.mpc import (
     MpcConfig,
     MpcResult,
     MpcStatus,
+    MpcWeights,
     arm_inverse_dynamics_function,
     base_pose_from,
 )
@@ -54,8 +55,9 @@ def _finite(res: MpcResult) -> bool:
     return all(np.all(np.isfinite(a)) for a in arrays) and math.isfinite(res.target_error_m)
 
 
-def _settle(mpc: ArmMpc, target, seconds=2.0, base=LEVEL, dt=0.01):
-    """Plan-only loop (the next state is the plan at t + dt); returns the last result."""
+def _settle(mpc: ArmMpc, target, seconds=2.0, base=LEVEL, dt=0.01, log=None):
+    """Plan-only loop (the next state is the plan at t + dt); returns the last result.
+    ``log``: a list that receives each tick's base command."""
     assert mpc.desc.arm is not None
     q = np.array(mpc.desc.arm.rest_q)
     qd = np.zeros_like(q)
@@ -63,6 +65,8 @@ def _settle(mpc: ArmMpc, target, seconds=2.0, base=LEVEL, dt=0.01):
     res = None
     for k in range(round(seconds / dt)):
         res = mpc.step(b, q, qd, target, t=k * dt)
+        if log is not None:
+            log.append(res.base_cmd)
         q, qd, _ = res.joint_reference(k * dt + dt)
         b = res.base_pose[0] + (dt / mpc.dt) * (res.base_pose[1] - res.base_pose[0])
     assert res is not None
@@ -73,9 +77,10 @@ def _settle(mpc: ArmMpc, target, seconds=2.0, base=LEVEL, dt=0.01):
 def test_base_model_file_loads():
     """policies/base_model.json (the documented defaults, or the fit) is valid."""
     data = json.loads(BASE_MODEL_PATH.read_text())
-    assert {"kappa", "h_des"} <= set(data)
+    assert {"kappa", "h_des", "kappa_v", "kappa_w"} <= set(data)
     p = BaseModelParams.load(strict=True)
-    np.testing.assert_allclose(p.as_array(), [*data["kappa"], data["h_des"]])
+    expected = [*data["kappa"], data["h_des"], data["kappa_v"], data["kappa_w"]]
+    np.testing.assert_allclose(p.as_array(), expected)
 
 
 def test_base_model_loading_validates(tmp_path):
@@ -87,6 +92,8 @@ def test_base_model_loading_validates(tmp_path):
     fit = {"kappa": [4.0, 6.0, 7.5], "h_des": 0.48, "source": "fitted", "date": "2026-12-13"}
     f.write_text(json.dumps(fit))
     assert BaseModelParams.load(f, strict=True) == BaseModelParams(4.0, 6.0, 7.5, 0.48)
+    f.write_text(json.dumps({**fit, "kappa_v": 12.0, "kappa_w": 25.0}))
+    assert BaseModelParams.load(f, strict=True) == BaseModelParams(4.0, 6.0, 7.5, 0.48, 12.0, 25.0)
     f.write_text(json.dumps({"kappa_4": 1.0}))
     with pytest.raises(ValueError, match=r"kappa_4.*allowed.*'h_des', 'kappa'"):
         BaseModelParams.load(f, strict=True)
@@ -214,23 +221,100 @@ def test_moving_target_tracking_on_plan_and_in_mujoco(heavy):
 
 def test_mobile_base_commands_stay_in_the_policy_range(heavy):
     """A target 2.5 m ahead of a base turned to +y: the MPC drives the base forward (heading
-    frame: v_x > 0, v_y ~ 0), |v| <= 0.5 m/s, |w_z| <= 0.5 rad/s, and gets there."""
+    frame: v_x > 0, v_y ~ 0), |v| <= 0.5 m/s, |w_z| <= 0.5 rad/s, and gets there. The
+    command starts from rest and changes at most at its rate bound."""
     desc, _ = heavy
-    mpc = ArmMpc(desc, MpcConfig(mobile_base=True), PARAMS)
+    cfg = MpcConfig(mobile_base=True)
+    mpc = ArmMpc(desc, cfg, PARAMS)
     base = np.array([0.0, 0.0, 0.5, 0.0, 0.0, math.pi / 2])
     target = np.array([0.0, 2.5, 1.0])
-    res = mpc.step(base, np.array(desc.arm.rest_q), np.zeros(4), target, t=0.0)
-    cmds = [res.base_cmd]
-    res, _, b = _settle(mpc, target, 8.0, base=base)
+    cmds: list[np.ndarray] = []
+    res, _, b = _settle(mpc, target, 8.0, base=base, log=cmds)
     for k in range(5):
         cmds.append(mpc.step(b, res.q[0], res.qd[0], target, t=8.0 + 0.01 * k).base_cmd)
     c = np.array(cmds)
+    np.testing.assert_allclose(c[0], 0.0, atol=1e-9)  # continuous from rest
     assert np.all(np.hypot(c[:, 0], c[:, 1]) <= 0.5 + 1e-9)
     assert np.all(np.abs(c[:, 2]) <= 0.5 + 1e-9)
-    first = cmds[0]
-    assert first[0] > 0.2 and abs(first[1]) < 0.05 * first[0]
+    step = np.abs(np.diff(c, axis=0)).max(axis=0)  # per 10 ms tick
+    assert np.all(step[0:2] <= cfg.cmd_acc_max * 0.01 + 1e-6)
+    assert step[2] <= cfg.cmd_yaw_acc_max * 0.01 + 1e-6
+    walking = c[100]  # after 1 s
+    assert walking[0] > 0.2 and abs(walking[1]) < 0.05 * walking[0]
     assert np.linalg.norm(res.ee_w[0] - target) < 0.01
     assert b[1] > 1.0  # the base walked towards the target
+
+
+# -- the base command ---------------------------------------------------------------------
+def test_lagged_command_step_matches_integration():
+    """The closed-form interval of the command-following model equals a fine Euler
+    integration of c' = r, v' = kappa (c - v), p' = v."""
+    from lab.control.mpc import _lagged_command_step
+
+    v, c = np.array([0.1, -0.2, 0.3]), np.array([0.2, 0.1, -0.1])
+    r, kappa, dt = np.array([0.5, -1.0, 0.3]), np.array([4.0, 12.0, 30.0]), 0.05
+    c_n, v_n, moved = _lagged_command_step(v, c, r, kappa, dt)
+    h, vv, cc, d = dt / 20000, v.copy(), c.copy(), np.zeros(3)
+    for _ in range(20000):  # midpoint steps
+        vm = vv + 0.5 * h * kappa * (cc - vv)
+        d += h * vm
+        vv = vv + h * kappa * (cc + 0.5 * h * r - vm)
+        cc = cc + h * r
+    np.testing.assert_allclose(c_n, cc, atol=1e-12)
+    np.testing.assert_allclose(v_n, vv, atol=1e-7)
+    np.testing.assert_allclose(moved, d, atol=1e-9)
+
+
+def _walk_figures(cfg: MpcConfig, ref, seconds: float):
+    from lab.bench.mpc import command_figures, run_walk
+
+    log = run_walk(ArmMpc(build_alma("heavy"), cfg, BaseModelParams.load()), ref, seconds)
+    return log, command_figures(log)
+
+
+UNDAMPED = MpcConfig(
+    weights=MpcWeights(cmd_rate_xy=0.0, cmd_rate_wz=0.0), cmd_acc_max=100.0, cmd_yaw_acc_max=100.0
+)
+
+
+def test_walking_command_on_target_jumps_is_smooth():
+    """Targets jumping 3 m from side to side every 3 s (a gizmo dragged to and fro), the
+    base a lagged stand-in for the walking robot: the command changes by at most its rate
+    bound per 0.1 s (0.8 m/s^2 per component: 0.113 m/s in norm; 1.5 rad/s^2), reverses at
+    most twice per jump and component, and the MPC without the rate cost and bound (the
+    command as an input, as before) reverses more and jumps by > 0.4 m/s in 0.1 s. The
+    arm still reaches the targets the base can walk to (ends of holds: < 0.05 m)."""
+    from lab.bench.mpc import piecewise_reference
+
+    jumps = np.array([[0.3, 1.5, 0.8], [0.3, -1.5, 0.8]] * 3)
+    ref = piecewise_reference(jumps, 3.0)
+    log, (rev, lin, yaw) = _walk_figures(MpcConfig(), ref, 18.0)
+    _, (rev_old, lin_old, _) = _walk_figures(UNDAMPED, ref, 18.0)
+    assert lin <= 0.8 * 0.1 * math.sqrt(2.0) + 1e-3 and yaw <= 1.5 * 0.1 + 1e-3
+    assert rev * 18.0 / 60.0 <= 2 * 3 * 6  # reversals in the run <= 2 per jump and component
+    assert rev_old > rev and lin_old > 0.4
+    assert np.min(log.at(3.0 * np.arange(1, 7) - 1e-6)) < 0.05
+
+
+@pytest.mark.slow
+def test_walking_command_on_the_exp1_reference():
+    """Paper Experiment 1 targets (3 x 3 m square, 0.6-1.1 m high, 5 s holds) walked to by
+    the lagged stand-in: the EE error at the end of each hold stays that of the undamped
+    command (median < 0.02 m) while the command reverses at most 2.5 times per hold in all
+    (measured: 10.5/min, i.e. 0.9 per hold) and never changes by more than its rate bound
+    per 0.1 s; the undamped command changes by > 0.4 m/s in 0.1 s."""
+    from lab.bench.mpc import piecewise_reference, walk_targets
+
+    n = 8
+    ref = piecewise_reference(walk_targets(n, np.random.default_rng(1)), 5.0)
+    ends = 5.0 * (np.arange(n) + 1) - 1e-6
+    log, (rev, lin, yaw) = _walk_figures(MpcConfig(), ref, 5.0 * n)
+    log_old, (_, lin_old, _) = _walk_figures(UNDAMPED, ref, 5.0 * n)
+    assert np.median(log.at(ends)) < 0.02
+    assert np.median(log.at(ends)) < np.median(log_old.at(ends)) + 0.005
+    assert rev * (5.0 / 60.0) <= 2.5
+    assert lin <= 0.8 * 0.1 * math.sqrt(2.0) + 1e-3 and yaw <= 1.5 * 0.1 + 1e-3
+    assert lin_old > 0.4
 
 
 # -- torques ----------------------------------------------------------------------------

@@ -18,6 +18,7 @@ callbacks only enqueue them), so the state is never touched concurrently.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -208,6 +209,10 @@ class AlmaSim:
             if name not in entries:
                 raise ValueError(f"unknown policy {name!r}; available: {self.policy_names()}")
             policy = load_policy(entries[name].path)  # raises PolicyLoadError (ValueError)
+        self.use_policy(policy, name)
+
+    def use_policy(self, policy: LoadedPolicy | None, name: str) -> None:
+        """Drive the legs with an already loaded ``policy`` (None: stand), shown as ``name``."""
         old = self.policy_name
         self.policy, self.policy_name = policy, name
         self.loco.set_policy(policy)
@@ -287,12 +292,27 @@ class AlmaSim:
         pos, R = base_pose_mj(self.data.qpos[None])
         return base_pose_from(pos[0], R[0])
 
+    def base_twist_heading(self) -> np.ndarray:
+        """Measured base velocity (v_x, v_y in the heading frame, w_z world yaw rate)."""
+        vel = np.zeros(6)  # (angular, linear), world frame, at the base origin
+        mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_BODY,
+                                 self.base_body, vel, 0)  # fmt: skip
+        R = self.data.xmat[self.base_body].reshape(3, 3)
+        yaw = math.atan2(R[1, 0], R[0, 0])
+        c, s = math.cos(yaw), math.sin(yaw)
+        return np.array([c * vel[3] + s * vel[4], -s * vel[3] + c * vel[4], vel[2]])
+
     def _mpc_tick(self) -> None:
         d, L = self.data, self.layout
         t0 = time.perf_counter()
+        # the MPC's command state follows what the policy is given when that is not the
+        # MPC's (a manual command, or a standing robot), so handing back is continuous
+        own = self.base_can_walk
+        self.stack.mpc.mobile_base = own  # otherwise the plan keeps the base where it is
         res = self.stack.mpc.step(
-            self._base_pose6(), d.qpos[L.arm_q], d.qvel[L.arm_v], self.target_w, self.time
-        )
+            self._base_pose6(), d.qpos[L.arm_q], d.qvel[L.arm_v], self.target_w, self.time,
+            base_twist=self.base_twist_heading(), command=None if own else self.command,
+        )  # fmt: skip
         self.stats.mpc_ms = 1e3 * (time.perf_counter() - t0)
         self.stats.mpc_status = str(res.status)
         if np.all(np.isfinite(res.q)):
@@ -315,12 +335,12 @@ class AlmaSim:
         if self.manual_command is not None:
             cmd = self.manual_command
         elif self.mpc_drives_base and self.plan is not None:
-            cmd = np.asarray(self.plan.base_cmd, dtype=float)
+            cmd = np.asarray(self.plan.base_cmd_at(self.time), dtype=float)
         else:
             cmd = np.zeros(3)
-        # Slew-rate limit: the MPC models the base as following its command at once and
-        # flips it between its bounds within a few ticks when the target moves fast; the
-        # policy, trained on commands held for 4-8 s, falls under such flips.
+        # Slew-rate limit, a safety net: the MPC's command is a state whose rate it bounds
+        # below this (MpcConfig.cmd_acc_max), so only a manual command or a hand-over
+        # between sources is shaped here.
         step = COMMAND_SLEW * self.model.opt.timestep * self.decimation
         cmd = self.command + np.clip(cmd - self.command, -step, step)
         self.command = cmd

@@ -34,6 +34,7 @@ header prints the load average. Nothing here asserts a timing.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import time
 from collections.abc import Callable
@@ -102,6 +103,7 @@ class RunLog:
     err: list[float] = field(default_factory=list)
     tau_plan: list[float] = field(default_factory=list)  # max |tau| of each plan's 1st interval
     tau_req: list[float] = field(default_factory=list)  # max |tau| the controller asks (unclipped)
+    cmd: list[np.ndarray] = field(default_factory=list)  # base command (3,) per tick (walks)
 
     def rms(self, t_from: float = 0.0) -> float:
         t, e = np.array(self.t), np.array(self.err)
@@ -142,6 +144,78 @@ def run_plan(mpc: ArmMpc, ref: Reference, seconds: float, preview: bool = True) 
         s = TICK_DT / mpc.dt  # base moves linearly over the first interval
         b = res.base_pose[0] + s * (res.base_pose[1] - res.base_pose[0])
     return log
+
+
+def walk_targets(count: int, rng: np.random.Generator, half: float = 1.5) -> np.ndarray:
+    """(count, 3) paper Experiment 1 targets on flat ground: uniform in the square
+    ``[-half, half]^2`` m around the origin, U(0.6, 1.1) m high."""
+    xy = rng.uniform(-half, half, (count, 2))
+    return np.concatenate([xy, rng.uniform(0.6, 1.1, (count, 1))], axis=1)
+
+
+@dataclass(frozen=True)
+class LaggedBase:
+    """A stand-in for the walking robot: its heading-frame velocity follows the command
+    with a first-order lag after a dead time, ``v'(t) = kappa (c(t - delay) - v)``, and the
+    twist the MPC is given carries a trot-like ripple of amplitude ``ripple`` (m/s, rad/s
+    on w_z) at ``ripple_hz``, lateral and yaw in phase."""
+
+    kappa: tuple[float, float, float] = (12.0, 12.0, 20.0)
+    delay_s: float = 0.02
+    ripple: float = 0.05
+    ripple_hz: float = 1.3
+
+
+def run_walk(
+    mpc: ArmMpc, ref: Reference, seconds: float, plant: LaggedBase | None = None
+) -> RunLog:
+    """The mobile MPC driving ``LaggedBase`` (the arm follows the plan exactly) from
+    ``BASE_POSE``, with the reference's value now (no preview: a target that jumps). The
+    command is read from the plan at each tick (``base_cmd_at``); error: planned EE at
+    ``t0`` (from the true base pose) vs ``ref(t0)``."""
+    plant = plant or LaggedBase()
+    mpc.reset()
+    mpc.mobile_base = True
+    log = RunLog()
+    b = BASE_POSE.copy()
+    q = np.array(mpc.desc.arm.rest_q if mpc.desc.arm else [], dtype=float)
+    qd = np.zeros_like(q)
+    v = np.zeros(3)
+    kappa = np.array(plant.kappa)
+    lag = max(0, round(plant.delay_s / TICK_DT))
+    sent: list[np.ndarray] = [np.zeros(3)] * (lag + 1)
+    for k in range(round(seconds / TICK_DT)):
+        t = k * TICK_DT
+        wobble = plant.ripple * math.sin(2.0 * math.pi * plant.ripple_hz * t)
+        twist = v + np.array([0.0, wobble, wobble])
+        res = mpc.step(b, q, qd, ref(np.array([t]))[0], t, base_twist=twist)
+        cmd = res.base_cmd_at(t)
+        log.solve_s.append(res.solve_time_s)
+        log.cpu_s.append(res.cpu_time_s)
+        log.status.append(str(res.status))
+        log.t.append(t)
+        log.err.append(float(np.linalg.norm(res.ee_w[0] - ref(np.array([t]))[0])))
+        log.tau_plan.append(float(np.abs(res.tau[0]).max()))
+        log.cmd.append(cmd)
+        sent = [*sent[1:], cmd]
+        v = v + (1.0 - np.exp(-kappa * TICK_DT)) * (sent[0] - v)
+        c, s_ = math.cos(b[5]), math.sin(b[5])
+        b[0] += TICK_DT * (c * v[0] - s_ * v[1])
+        b[1] += TICK_DT * (s_ * v[0] + c * v[1])
+        b[5] += TICK_DT * v[2]
+        q, qd, _ = res.joint_reference(t + TICK_DT)
+    return log
+
+
+def command_figures(log: RunLog) -> tuple[float, float, float]:
+    """(reversals per minute, largest |change of (v_x, v_y)| and of w_z over 0.1 s) of a
+    walk's commands (``lab.eval.soak``'s definitions)."""
+    from lab.eval.command_stats import count_reversals, max_change
+
+    c = np.array(log.cmd)
+    minutes = len(c) * TICK_DT / 60.0
+    lin, yaw = max_change(c, TICK_DT)
+    return float(count_reversals(c).sum() / minutes), lin, yaw
 
 
 StepHook = Callable[[float, mujoco.MjModel, mujoco.MjData, MpcResult], None]
@@ -255,6 +329,7 @@ def main() -> None:
     )
     t_start = time.perf_counter()
     hold = 1.5
+    walks: list[tuple[float, float, float]] = []
     for arm in arms:
         desc = build_alma(arm)
         mpc = ArmMpc(desc, cfg, params)
@@ -278,10 +353,21 @@ def main() -> None:
             mobile = ArmMpc(desc, MpcConfig(mobile_base=True), params)
             log = run_plan(mobile, exp2_reference, seconds)
             print(_row(arm, "exp2 mobile", [log], log.rms(1.5), None))
+            n_walk = 4 if args.quick else 12
+            walk = walk_targets(n_walk, rng)
+            log = run_walk(mobile, piecewise_reference(walk, 5.0), 5.0 * n_walk)
+            ends = 5.0 * (np.arange(n_walk) + 1) - 1e-6
+            print(_row(arm, "exp1 walk", [log], float(np.median(log.at(ends))), None))
+            walks.append(command_figures(log))
             if not args.no_ipopt:
                 ipopt = ArmMpc(desc, MpcConfig(mobile_base=False, solver="ipopt"), params)
                 log = run_plan(ipopt, exp2_reference, seconds)
                 print(_row(arm, "exp2 IPOPT", [log], log.rms(1.5), None))
+    for rev, lin, yaw in walks:
+        print(
+            f"exp1 walk (heavy, mobile base, lagged-base stand-in): base command reversals "
+            f"{rev:.1f}/min, largest change per 0.1 s {lin:.3f} m/s, {yaw:.3f} rad/s"
+        )
     print(f"total {time.perf_counter() - t_start:.1f} s")
 
 

@@ -125,7 +125,10 @@ from lab.robot.spatial import rpy_to_matrix
 
 BASE_MODEL_PATH = Path(__file__).resolve().parents[2] / "policies" / "base_model.json"
 NB = 6  # base pose block [p_x, p_y, p_z, r_x, r_y, r_z]
-NB_U = 3  # base command block [v_x, v_y, w_z]
+I_V = 6  # base velocity block [v_x, v_y, w_z] (heading frame), states I_V..I_V+3
+I_C = 9  # base command block [c_x, c_y, c_wz] (heading frame), states I_C..I_C+3
+NXB = 12  # base states: pose, velocity, command; the joints follow
+NB_U = 3  # base command-rate inputs [c_x', c_y', c_wz']
 _CC_FLAGS = "-O2 -fPIC -shared"
 _SLACK_QUADRATIC = 1.0  # 1/(Nm^2 s): quadratic weight on the torque slack (strict convexity)
 SOLVERS = ("rti", "ipopt")
@@ -141,20 +144,24 @@ class BaseModelParams:
     responses and stored in ``policies/base_model.json``.
 
     ``kappa_1`` (1/s): decay rate of the base height ``p_z`` towards ``h_des`` (m);
-    ``kappa_2``, ``kappa_3`` (1/s): decay rates of roll and pitch towards zero.
+    ``kappa_2``, ``kappa_3`` (1/s): decay rates of roll and pitch towards zero;
+    ``kappa_v``, ``kappa_w`` (1/s): rates at which the base's horizontal velocity and yaw
+    rate follow the command, ``v' = kappa_v (c_xy - v)``, ``w_z' = kappa_w (c_wz - w_z)``.
     """
 
     kappa_1: float = 5.0
     kappa_2: float = 5.0
     kappa_3: float = 5.0
     h_des: float = 0.5
+    kappa_v: float = 4.0
+    kappa_w: float = 4.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
             v = getattr(self, f.name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ValueError(f"BaseModelParams.{f.name} must be a finite number, got {v!r}")
-        for name in ("kappa_1", "kappa_2", "kappa_3"):
+        for name in ("kappa_1", "kappa_2", "kappa_3", "kappa_v", "kappa_w"):
             if not 0.0 < getattr(self, name) <= 1000.0:
                 raise ValueError(
                     f"BaseModelParams.{name} must be in (0, 1000] 1/s, got {getattr(self, name)}"
@@ -163,16 +170,19 @@ class BaseModelParams:
             raise ValueError(f"BaseModelParams.h_des must be in [0.1, 1.5] m, got {self.h_des}")
 
     def as_array(self) -> np.ndarray:
-        """(4,) = [kappa_1, kappa_2, kappa_3, h_des]."""
-        return np.array([self.kappa_1, self.kappa_2, self.kappa_3, self.h_des])
+        """(6,) = [kappa_1, kappa_2, kappa_3, h_des, kappa_v, kappa_w]."""
+        return np.array(
+            [self.kappa_1, self.kappa_2, self.kappa_3, self.h_des, self.kappa_v, self.kappa_w]
+        )
 
     @staticmethod
     def from_dict(d: dict[str, Any]) -> BaseModelParams:
-        """Read ``{"kappa": [k1, k2, k3], "h_des": h}`` (what ``lab.eval.fit_base_model``
-        writes) or ``kappa_1``, ``kappa_2``, ``kappa_3`` separately. ``source``, ``date``,
+        """Read ``{"kappa": [k1, k2, k3], "h_des": h, "kappa_v": kv, "kappa_w": kw}`` (what
+        ``lab.eval.fit_base_model`` writes) or ``kappa_1``, ``kappa_2``, ``kappa_3``
+        separately; missing keys keep their defaults. ``source``, ``date``,
         ``notes`` and keys starting with ``_`` are documentation. Raises ValueError for
         anything else, listing the allowed keys."""
-        allowed = ["h_des", "kappa", "kappa_1", "kappa_2", "kappa_3"]
+        allowed = ["h_des", "kappa", "kappa_1", "kappa_2", "kappa_3", "kappa_v", "kappa_w"]
         values: dict[str, float] = {}
 
         def number(key: str, v: Any) -> float:
@@ -229,6 +239,8 @@ class MpcWeights:
     alpha: float = 2e-3  # 1/((rad/s^2)^2 s)
     v_xy: float = 20.0  # 1/((m/s)^2 s): the base moves when the arm alone falls short
     w_z: float = 10.0  # 1/((rad/s)^2 s)
+    cmd_rate_xy: float = 80.0  # 1/((m/s^2)^2 s): the command's rate, c_xy'
+    cmd_rate_wz: float = 40.0  # 1/((rad/s^2)^2 s): c_wz'
 
 
 @dataclass(frozen=True)
@@ -246,6 +258,8 @@ class MpcConfig:
     weights: MpcWeights = field(default_factory=MpcWeights)
     v_max: float = 0.5  # m/s, |v_xy| (paper Sec. IV: commands up to 0.5 m/s)
     w_z_max: float = 0.5  # rad/s
+    cmd_acc_max: float = 0.8  # m/s^2, |c_x'|, |c_y'|
+    cmd_yaw_acc_max: float = 1.5  # rad/s^2, |c_wz'|
     omega_max: float = C.ARM_VELOCITY_RAD_S
     alpha_max: float = C.ARM_ACCELERATION_RAD_S2
     limit_margin: float = 0.05  # rad inside the joint ranges
@@ -270,7 +284,8 @@ class MpcConfig:
             raise ValueError(f"nodes must be in [4, 200], got {self.nodes}")
         if self.solver not in SOLVERS:
             raise ValueError(f"unknown solver {self.solver!r}; choose one of {list(SOLVERS)}")
-        for name in ("v_max", "w_z_max", "omega_max", "alpha_max"):
+        bounds = ("v_max", "w_z_max", "cmd_acc_max", "cmd_yaw_acc_max", "omega_max", "alpha_max")
+        for name in bounds:
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if not 0.0 <= self.limit_margin < 0.5:
@@ -315,8 +330,11 @@ class MpcResult:
     held over ``[t_k, t_k+1)``; ``base_pose`` (K+1, 6) planned ``[p, roll, pitch, yaw]``
     (world); ``target_w`` (K+1, 3) the (clamped) target the plan tracks (world);
     ``target_error_m`` the distance between the asked and the used target at ``t0``;
-    ``base_cmd`` (3,) = ``(v_x, v_y, w_z)`` for the locomotion policy (heading frame, m/s
-    and rad/s); ``solve_time_s`` the whole tick (solver and bookkeeping, wall clock) and
+    ``base_cmd`` (3,) = ``(v_x, v_y, w_z)`` for the locomotion policy at ``t0`` (heading
+    frame, m/s and rad/s; ``base_cmd_at`` gives it at later times); ``base_vel`` (K+1, 3)
+    the base velocity the plan expects, ``base_cmd_plan`` (K+1, 3) the planned command
+    and ``base_cmd_rate`` (K, 3) its rate, held over each interval; ``solve_time_s`` the
+    whole tick (solver and bookkeeping, wall clock) and
     ``cpu_time_s`` the CPU time the tick's thread used (excludes preemption by other
     processes).
     """
@@ -328,6 +346,9 @@ class MpcResult:
     qdd: np.ndarray
     base_pose: np.ndarray
     base_cmd: np.ndarray
+    base_vel: np.ndarray
+    base_cmd_plan: np.ndarray
+    base_cmd_rate: np.ndarray
     target_w: np.ndarray
     target_error_m: float
     solve_time_s: float
@@ -363,6 +384,17 @@ class MpcResult:
             return np.full(self.qdd.shape, np.nan)
         return self.tau_fn(self)
 
+    def base_cmd_at(self, t_abs: float) -> np.ndarray:
+        """The planned base command (3,) at absolute time ``t_abs``:
+        ``c(t_k + s) = c_k + s c'_k``, continuous in time. Times are clamped to
+        ``[t0, t0 + horizon]``; a non-finite time reads ``t0``."""
+        dt = float(self.t[1] - self.t[0])
+        K = self.base_cmd_rate.shape[0]
+        ts = float(t_abs) - self.t0
+        ts = min(max(ts if math.isfinite(ts) else 0.0, 0.0), float(self.t[-1]))
+        k = min(int(ts / dt), K - 1)
+        return self.base_cmd_plan[k] + (ts - k * dt) * self.base_cmd_rate[k]
+
     def joint_reference(self, t_abs: float | np.ndarray) -> tuple[np.ndarray, ...]:
         """The plan at absolute time(s) ``t_abs``: ``(q, qd, qdd)``, each (n,) for a scalar
         or (M, n) for M times. Exact for piecewise-constant accelerations:
@@ -385,6 +417,26 @@ class MpcResult:
 # ---------------------------------------------------------------------------------------
 # Helpers
 # ---------------------------------------------------------------------------------------
+def _lagged_command_step(vel: Any, cmd: Any, rate: Any, kappa: Any, dt: float) -> tuple:
+    """One interval of the base's command-following model, exact for a constant command
+    rate ``r`` (per component, ``c' = r``, ``v' = kappa (c - v)``)::
+
+        c+ = c + dt r
+        v+ = c+ - r / kappa + (v - c + r / kappa) exp(-kappa dt)
+        D  = int_0^dt v = c dt + r dt^2 / 2 - r dt / kappa
+                          + (v - c + r / kappa) (1 - exp(-kappa dt)) / kappa
+
+    Returns ``(c+, v+, D)`` (CasADi expressions or numpy arrays, like the inputs)."""
+    exp = ca.exp if isinstance(kappa, (ca.SX, ca.MX)) else np.exp
+    E = exp(-kappa * dt)
+    lead = rate / kappa
+    e = vel - cmd + lead
+    c_next = cmd + dt * rate
+    v_next = c_next - lead + e * E
+    moved = cmd * dt + 0.5 * rate * dt * dt - lead * dt + e * (1.0 - E) / kappa
+    return c_next, v_next, moved
+
+
 def rpy_from_matrix(R: ArrayLike) -> np.ndarray:
     """(roll, pitch, yaw) with ``R = Rz(yaw) Ry(pitch) Rx(roll)``, pitch in [-pi/2, pi/2]."""
     M = np.asarray(R, dtype=float)
@@ -775,7 +827,7 @@ class ArmMpc:
         self.base_params = base_params or BaseModelParams.load()
         self.mobile_base = cfg.mobile_base
         self.n = len(desc.arm.joints)
-        self.nx = NB + 2 * self.n
+        self.nx = NXB + 2 * self.n
         self.K = cfg.nodes
         self.dt = cfg.dt
         self.t_grid = np.arange(self.K + 1) * self.dt  # (K+1,)
@@ -821,15 +873,15 @@ class ArmMpc:
         self._nw = nw = (K + 1) * nx + K * nu
         # Parameters: measured state x_0 (nx,), target trajectory (K+1, 3) row-major
         # (CasADi reshapes column-major, so its columns are p_ref,k), nominal posture (n,),
-        # base model (4,).
-        self._np = n_p = nx + 3 * (K + 1) + n + 4
+        # base model (6,).
+        self._np = n_p = nx + 3 * (K + 1) + n + 6
         p = ca.SX.sym("p", n_p)
 
         # Bounds on the full stacked (K+1, nx+nu) layout; x_0 is fixed per tick.
         Lo = np.full((K + 1, stride), -np.inf)
         Hi = np.full((K + 1, stride), np.inf)
-        Lo[1:, NB : NB + n], Hi[1:, NB : NB + n] = self.q_lower_mpc, self.q_upper_mpc
-        Lo[1:, NB + n : nx], Hi[1:, NB + n : nx] = -cfg.omega_max, cfg.omega_max
+        Lo[1:, NXB : NXB + n], Hi[1:, NXB : NXB + n] = self.q_lower_mpc, self.q_upper_mpc
+        Lo[1:, NXB + n : nx], Hi[1:, NXB + n : nx] = -cfg.omega_max, cfg.omega_max
         a0 = nx + NB_U
         Lo[:, a0 : a0 + n], Hi[:, a0 : a0 + n] = -cfg.alpha_max, cfg.alpha_max
         Lo[:, a0 + n :] = 0.0  # torque slack >= 0
@@ -837,8 +889,13 @@ class ArmMpc:
         for mobile in (False, True):
             lo, hi = Lo.copy(), Hi.copy()
             v, wz = (cfg.v_max, cfg.w_z_max) if mobile else (0.0, 0.0)
-            lo[:, nx : nx + 2], hi[:, nx : nx + 2] = -v, v
-            lo[:, nx + 2], hi[:, nx + 2] = -wz, wz
+            a, aw = (cfg.cmd_acc_max, cfg.cmd_yaw_acc_max) if mobile else (0.0, 0.0)
+            lo[1:, I_C : I_C + 2], hi[1:, I_C : I_C + 2] = -v, v  # the command states
+            lo[1:, I_C + 2], hi[1:, I_C + 2] = -wz, wz
+            if not mobile:  # a pinned base: its velocity and command read zero
+                lo[1:, I_V:NXB], hi[1:, I_V:NXB] = 0.0, 0.0
+            lo[:, nx : nx + 2], hi[:, nx : nx + 2] = -a, a  # their rates
+            lo[:, nx + 2], hi[:, nx + 2] = -aw, aw
             self._bounds[mobile] = (lo.ravel()[:nw].copy(), hi.ravel()[:nw].copy())
         # What a solve may return (1e-3 beyond the bounds, then clipped back).
         self._bounds_tol = {m: (lo - 1e-3, hi + 1e-3) for m, (lo, hi) in self._bounds.items()}
@@ -876,8 +933,9 @@ class ArmMpc:
         instead of the RNEA expressions, so ``jac_g`` is only valid for the RTI's QP."""
         cfg, W, n, K, dt = self.config, self.config.weights, self.n, self.K, self.dt
         nx, nu, n_s = self.nx, self.nu, self.n_slack
-        nb = 3 if mobile else 0  # base states [p_x, p_y, yaw] and inputs [v_x, v_y, w_z]
-        nxq, nuq = nb + 2 * n, nb + n + n_s
+        # base states [p_x, p_y, yaw, v_x, v_y, w_z, c_x, c_y, c_wz], inputs the c rates
+        nbx, nbu = (9, 3) if mobile else (0, 0)
+        nxq, nuq = nbx + 2 * n, nbu + n + n_s
         nz = (K + 1) * nxq + K * nuq
         z = ca.SX.sym("z", nz)
         Xq = [z[k * (nxq + nuq) : k * (nxq + nuq) + nxq] for k in range(K + 1)]
@@ -886,10 +944,10 @@ class ArmMpc:
         o = nx
         target = ca.reshape(p[o : o + 3 * (K + 1)], 3, K + 1)
         q_nom = p[o + 3 * (K + 1) : o + 3 * (K + 1) + n]
-        k1, k2, k3, h_des = (p[o + 3 * (K + 1) + n + i] for i in range(4))
+        k1, k2, k3, h_des, k_v, k_w = (p[o + 3 * (K + 1) + n + i] for i in range(6))
         # Index of each solver variable in the full layout w = [x_0, u_0, x_1, ...].
         stride = nx + nu
-        x_idx = ([0, 1, 5] if mobile else []) + list(range(NB, nx))
+        x_idx = ([0, 1, 5, *range(I_V, NXB)] if mobile else []) + list(range(NXB, nx))
         u_idx = ([0, 1, 2] if mobile else []) + list(range(NB_U, nu))
         sel: list[int] = []
         for k in range(K + 1):
@@ -905,9 +963,9 @@ class ArmMpc:
             rx, ry = x0[3] * ca.exp(-k2 * dt * k), x0[4] * ca.exp(-k3 * dt * k)
             px, py, yaw = (Xq[k][0], Xq[k][1], Xq[k][2]) if mobile else (x0[0], x0[1], x0[5])
             base.append(ca.vertcat(px, py, pz, rx, ry, yaw))
-            full += [base[k], Xq[k][nb:]]
+            full += [base[k], Xq[k][3:9] if mobile else ca.DM.zeros(NXB - NB), Xq[k][nbx:]]
             if k < K:
-                full += [Uq[k][0:nb] if mobile else ca.DM.zeros(NB_U), Uq[k][nb:]]
+                full += [Uq[k][0:nbu] if mobile else ca.DM.zeros(NB_U), Uq[k][nbu:]]
         g: list[Any] = []  # constraints without the slack, torque rows once
         rows: list[int] = []  # row of g of each constraint, in the order of lbg/ubg
         slack_rows: list[tuple[int, int, float]] = []  # (constraint, z index, coefficient)
@@ -938,30 +996,39 @@ class ArmMpc:
         for k in range(K):
             n_before = len(lbg)
             x, u, xn = Xq[k], Uq[k], Xq[k + 1]
-            th, om, al = x[nb : nb + n], x[nb + n :], u[nb : nb + n]
-            gap = [th + dt * om + 0.5 * dt * dt * al - xn[nb : nb + n], om + dt * al - xn[nb + n :]]
+            th, om, al = x[nbx : nbx + n], x[nbx + n :], u[nbu : nbu + n]
+            gap = [
+                th + dt * om + 0.5 * dt * dt * al - xn[nbx : nbx + n],
+                om + dt * al - xn[nbx + n :],
+            ]
             if mobile:
-                yaw_mid = x[2] + 0.5 * dt * u[2]
+                vel, cmd, rate = x[3:6], x[6:9], u[0:3]
+                kap = ca.vertcat(k_v, k_v, k_w)
+                cmd_n, vel_n, moved = _lagged_command_step(vel, cmd, rate, kap, dt)
+                yaw_mid = x[2] + 0.5 * moved[2]
                 c, s = ca.cos(yaw_mid), ca.sin(yaw_mid)
                 gap = [
-                    x[0] + dt * (c * u[0] - s * u[1]) - xn[0],
-                    x[1] + dt * (s * u[0] + c * u[1]) - xn[1],
-                    x[2] + dt * u[2] - xn[2],
+                    x[0] + (c * moved[0] - s * moved[1]) - xn[0],
+                    x[1] + (s * moved[0] + c * moved[1]) - xn[1],
+                    x[2] + moved[2] - xn[2],
+                    vel_n - xn[3:6],
+                    cmd_n - xn[6:9],
                     *gap,
                 ]
             add(gap, [0.0] * nxq, [0.0] * nxq)  # gap_k
-            if mobile:  # con_k: |v_xy|^2 <= v_max^2
-                add([u[0] ** 2 + u[1] ** 2], [-np.inf], [cfg.v_max**2])
-                res.append(math.sqrt(W.v_xy * dt) * u[0:2])
-                res.append(math.sqrt(W.w_z * dt) * u[2])
+            if mobile:  # con_k: |c_xy,k+1|^2 <= v_max^2 (linear in x_k, u_k)
+                c_next = x[6:8] + dt * u[0:2]
+                add([c_next[0] ** 2 + c_next[1] ** 2], [-np.inf], [cfg.v_max**2])
+                res.append(math.sqrt(W.cmd_rate_xy * dt) * u[0:2])
+                res.append(math.sqrt(W.cmd_rate_wz * dt) * u[2])
             if n_s:  # con_k: tau - s <= tau_max, tau + s >= -tau_max (s_k >= 0)
-                i_s = k * (nxq + nuq) + nxq + nb + n
+                i_s = k * (nxq + nuq) + nxq + nbu + n
                 first = len(g)
                 for lst, e in zip(tau_args, (base[k][3:5], th, om, al), strict=True):
                     lst.append(e)
                 if tau_in is not None and jac_in is not None:
                     tau = tau_in[:, k]
-                    i_x, i_u = k * (nxq + nuq) + nb, k * (nxq + nuq) + nxq + nb
+                    i_x, i_u = k * (nxq + nuq) + nbx, k * (nxq + nuq) + nxq + nbu
                     cols = [*range(i_x, i_x + 2 * n), *range(i_u, i_u + n)]
                     for i in range(nt):
                         for c, col in enumerate(cols):
@@ -984,12 +1051,15 @@ class ArmMpc:
             ncon[k] = len(lbg) - n_before - nxq
         for k in range(1, K + 1):
             x = Xq[k]
-            ee = self.ee_world(base[k], x[nb : nb + n])
+            ee = self.ee_world(base[k], x[nbx : nbx + n])
             w_ee = W.ee * dt + (W.ee_terminal if k == K else 0.0)
             w_om = W.omega * dt + (W.omega_terminal if k == K else 0.0)
             res.append(math.sqrt(w_ee) * (ee - target[:, k]))
-            res.append(math.sqrt(W.q_dev * dt) * (x[nb : nb + n] - q_nom))
-            res.append(math.sqrt(w_om) * x[nb + n :])
+            res.append(math.sqrt(W.q_dev * dt) * (x[nbx : nbx + n] - q_nom))
+            res.append(math.sqrt(w_om) * x[nbx + n :])
+            if mobile:  # the command itself: the base moves when the arm alone falls short
+                res.append(math.sqrt(W.v_xy * dt) * x[6:8])
+                res.append(math.sqrt(W.w_z * dt) * x[8])
         lbw, ubw = self._bounds[mobile]
         # g = P g_core + S z: P repeats the torque rows, S adds the slack.
         g_core = ca.vertcat(*g)
@@ -1116,7 +1186,9 @@ class ArmMpc:
         return Z.ravel()[: self._nw].copy()
 
     def _resting(self, base_pose: np.ndarray, q: np.ndarray) -> np.ndarray:
-        X = np.tile(np.concatenate([base_pose, q, np.zeros(self.n)]), (self.K + 1, 1))
+        X = np.tile(
+            np.concatenate([base_pose, np.zeros(NXB - NB), q, np.zeros(self.n)]), (self.K + 1, 1)
+        )
         return self._join(X, np.zeros((self.K, self.nu)))
 
     def _shifted(self, w: np.ndarray, shift_s: float) -> np.ndarray:
@@ -1130,15 +1202,15 @@ class ArmMpc:
         s = (ts - j * dt)[:, None]
         a = U[j, NB_U : NB_U + n]
         Xn = X[j] + (s / dt) * (X[j + 1] - X[j])
-        Xn[:, NB : NB + n] = X[j, NB : NB + n] + s * X[j, NB + n :] + 0.5 * s * s * a
-        Xn[:, NB + n :] = X[j, NB + n :] + s * a
+        Xn[:, NXB : NXB + n] = X[j, NXB : NXB + n] + s * X[j, NXB + n :] + 0.5 * s * s * a
+        Xn[:, NXB + n :] = X[j, NXB + n :] + s * a
         Un = U[j[:K]].copy()
         past = ts > K * dt + 1e-9  # (at exactly K dt the last node is still the plan)
         if np.any(past):
             Xn[past] = X[K]
-            Xn[past, NB + n :] = 0.0
+            Xn[past, NXB + n :] = 0.0
             Un[past[:K]] = 0.0
-        Xn[:, NB : NB + n] = np.clip(Xn[:, NB : NB + n], self.q_lower_mpc, self.q_upper_mpc)
+        Xn[:, NXB : NXB + n] = np.clip(Xn[:, NXB : NXB + n], self.q_lower_mpc, self.q_upper_mpc)
         return self._join(Xn, Un)
 
     def _shift_expr(self, w: Any, s: Any) -> Any:
@@ -1152,19 +1224,19 @@ class ArmMpc:
         out = []
         for k in range(K):
             x, x1, u = X[k], X[k + 1], w[k * stride + nx : (k + 1) * stride]
-            a, om = u[NB_U : NB_U + n], x[NB + n :]
+            a, om = u[NB_U : NB_U + n], x[NXB + n :]
             out += [
-                x[0:NB] + (s / dt) * (x1[0:NB] - x[0:NB]),
-                x[NB : NB + n] + s * om + 0.5 * s * s * a,
+                x[0:NXB] + (s / dt) * (x1[0:NXB] - x[0:NXB]),
+                x[NXB : NXB + n] + s * om + 0.5 * s * s * a,
                 om + s * a,
                 u,
             ]
         # The last node: at s = 0 the end of the last interval (X[K] for a plan that keeps
         # its dynamics), past the horizon (s > 0) the final state at rest.
         x, u = X[K - 1], w[(K - 1) * stride + nx : K * stride]
-        a, om = u[NB_U : NB_U + n], x[NB + n :]
-        end = ca.vertcat(X[K][0:NB], x[NB : NB + n] + dt * om + 0.5 * dt * dt * a, om + dt * a)
-        rest = ca.vertcat(X[K][0 : NB + n], ca.DM.zeros(n))
+        a, om = u[NB_U : NB_U + n], x[NXB + n :]
+        end = ca.vertcat(X[K][0:NXB], x[NXB : NXB + n] + dt * om + 0.5 * dt * dt * a, om + dt * a)
+        rest = ca.vertcat(X[K][0 : NXB + n], ca.DM.zeros(n))
         out.append(ca.if_else(s > 1e-9, rest, end))
         return ca.vertcat(*out)
 
@@ -1205,8 +1277,8 @@ class ArmMpc:
         T = self.t_grid[-1]
         s = (self.t_grid / T)[:, None]
         X, U = self._split(self._resting(b, q))
-        X[:, NB : NB + self.n] = q + (10 * s**3 - 15 * s**4 + 6 * s**5) * dq
-        X[:, NB + self.n :] = (30 * s**2 - 60 * s**3 + 30 * s**4) / T * dq
+        X[:, NXB : NXB + self.n] = q + (10 * s**3 - 15 * s**4 + 6 * s**5) * dq
+        X[:, NXB + self.n :] = (30 * s**2 - 60 * s**3 + 30 * s**4) / T * dq
         acc = (60 * s - 180 * s**2 + 120 * s**3) / T**2 * dq
         U[:, NB_U : NB_U + self.n] = np.clip(
             acc[:-1], -self.config.alpha_max, self.config.alpha_max
@@ -1221,12 +1293,18 @@ class ArmMpc:
         qd: np.ndarray,
         target_w: np.ndarray,
         t: float | None = None,
+        base_twist: np.ndarray | None = None,
+        command: np.ndarray | None = None,
     ) -> MpcResult:
         """One MPC tick (see the class doc). ``t`` is the absolute time (s); when None the
-        tick is one node after the previous one."""
+        tick is one node after the previous one. ``base_twist`` (3,): the measured base
+        velocity ``(v_x, v_y, w_z)`` in the heading frame (None: the previous plan's
+        prediction). ``command`` (3,): the base command the policy is following now, when
+        it is not this MPC's (a manual override); None continues the previous plan's
+        command, so the command is continuous from tick to tick."""
         t_start = (time.perf_counter(), time.thread_time())
         try:
-            return self._step(base_pose, q, qd, target_w, t, t_start)
+            return self._step(base_pose, q, qd, target_w, t, t_start, base_twist, command)
         except Exception as e:  # never raise into the control loop
             return self._fallback(t, t_start, MpcStatus.FALLBACK, f"internal error: {e!r}")
 
@@ -1257,6 +1335,8 @@ class ArmMpc:
         target_w: Any,
         t: float | None,
         t_start: tuple[float, float],
+        base_twist: Any = None,
+        command: Any = None,
     ) -> MpcResult:
         n = self.n
         t_now = self._time(t)
@@ -1286,11 +1366,12 @@ class ArmMpc:
         lbw, ubw = self._bounds[mobile]
         pvec = self._pvec
         pvec[0:NB] = b
-        pvec[NB : NB + n] = q_c
-        pvec[NB + n : nx] = qd_c
+        pvec[I_V:I_C], pvec[I_C:NXB] = self._base_motion(t_now, base_twist, command)
+        pvec[NXB : NXB + n] = q_c
+        pvec[NXB + n : nx] = qd_c
         pvec[nx : nx + target.size] = target.ravel()
         pvec[nx + target.size : nx + target.size + n] = self.q_nominal
-        pvec[-4:] = self.base_params.as_array()
+        pvec[-6:] = self.base_params.as_array()
         # Initial guess: the previous plan shifted by the elapsed time (by the solver for
         # less than a node, the usual case).
         shift = 0.0
@@ -1317,6 +1398,42 @@ class ArmMpc:
         res = self._result(w, t_now, target, target_err, t_start, status, "; ".join(notes))
         self._last = res
         return res
+
+    def _vector3(self, v: Any) -> np.ndarray | None:
+        try:
+            a = np.asarray(v, dtype=float).reshape(3)
+        except (ValueError, TypeError):
+            return None
+        return a if np.all(np.isfinite(a)) else None
+
+    def _base_motion(self, t_now: float, base_twist: Any, command: Any) -> tuple[np.ndarray, ...]:
+        """The base velocity and command at ``t_now`` (the MPC's initial state): the
+        measured twist, or the previous plan's prediction; the caller's command, or the
+        previous plan's command at ``t_now`` (so it is continuous), or, with no plan yet,
+        the measured velocity. The command is clamped into its bounds."""
+        cfg = self.config
+        v_pred = c_prev = None
+        if self._w_prev is not None and self._t_prev is not None:
+            X, U = self._split(self._w_prev)
+            s = min(max(t_now - self._t_prev, 0.0), self.K * self.dt)
+            k = min(int(s / self.dt), self.K - 1)
+            f = s / self.dt - k
+            v_pred = X[k, I_V:I_C] + f * (X[k + 1, I_V:I_C] - X[k, I_V:I_C])
+            c_prev = X[k, I_C:NXB] + (s - k * self.dt) * U[k, 0:NB_U]
+        elif self._w_prev is not None:  # a warm start: its command
+            v_pred = c_prev = self._split(self._w_prev)[0][0, I_C:NXB]
+        v0 = self._vector3(base_twist)
+        if v0 is None:
+            v0 = v_pred if v_pred is not None else np.zeros(3)
+        c0 = self._vector3(command)
+        if c0 is None:
+            c0 = c_prev if c_prev is not None else v0
+        c0 = np.array(c0, dtype=float)
+        speed = math.hypot(c0[0], c0[1])
+        if speed > cfg.v_max:
+            c0[0:2] *= cfg.v_max / speed
+        c0[2] = min(max(c0[2], -cfg.w_z_max), cfg.w_z_max)
+        return v0, c0
 
     def _prepare_target(
         self, b: np.ndarray, q: np.ndarray, target_w: Any
@@ -1376,7 +1493,7 @@ class ArmMpc:
     ) -> MpcResult:
         n, cfg = self.n, self.config
         X, U = self._split(w)
-        cmd = U[0, 0:NB_U].copy()
+        cmd = X[0, I_C:NXB].copy()
         speed = math.hypot(cmd[0], cmd[1])
         if speed > cfg.v_max:  # the linearised disc constraint can overshoot for one tick
             cmd[0:2] *= cfg.v_max / speed
@@ -1384,11 +1501,14 @@ class ArmMpc:
         return MpcResult(
             t0=t_now,
             t=self.t_grid.copy(),
-            q=X[:, NB : NB + n].copy(),
-            qd=X[:, NB + n :].copy(),
+            q=X[:, NXB : NXB + n].copy(),
+            qd=X[:, NXB + n :].copy(),
             qdd=U[:, NB_U : NB_U + n].copy(),
             base_pose=X[:, 0:NB].copy(),
             base_cmd=cmd,
+            base_vel=X[:, I_V:I_C].copy(),
+            base_cmd_plan=X[:, I_C:NXB].copy(),
+            base_cmd_rate=U[:, 0:NB_U].copy(),
             target_w=target.copy(),
             target_error_m=target_err,
             solve_time_s=time.perf_counter() - t_start[0],
@@ -1413,11 +1533,12 @@ class ArmMpc:
             w = self._resting(b, self.q_nominal)
         X, U = self._split(w)
         U[:, 0:NB_U] = 0.0  # a fallback plan never drives the base
+        X[:, I_V:NXB] = 0.0
         w = self._join(X, U)
         self._w_prev, self._t_prev = w, t_now
         target = self._target_prev
         if target is None:
-            target = self._ee_of_plan(X[:, 0:NB], X[:, NB : NB + self.n])
+            target = self._ee_of_plan(X[:, 0:NB], X[:, NXB : NXB + self.n])
         res = self._result(w, t_now, target, 0.0, t_start, status, msg)
         self._last = res
         return res

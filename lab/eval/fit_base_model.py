@@ -2,7 +2,10 @@
 
     python -m lab.eval.fit_base_model --policy policies/runs/teacher_wrench_s0 [--write]
 
-The MPC models the base as p_z' = -k1 (p_z - h_des), r_x' = -k2 r_x, r_y' = -k3 r_y. We
+The MPC models the base as p_z' = -k1 (p_z - h_des), r_x' = -k2 r_x, r_y' = -k3 r_y, and
+its horizontal velocity and yaw rate as following the command with a first-order lag,
+v' = kappa_v (c_xy - v), w_z' = kappa_w (c_wz - w_z) (``measure_velocity``: command steps
+from standing, fitted the same way). For k1..k3 we
 measure these on the policy's responses to a short wrench pulse (not shown to the
 policy) that displaces one coordinate: a vertical force for p_z, a torque about x for
 roll, about y for pitch, both signs, each at four times spread over a gait cycle. All
@@ -44,7 +47,8 @@ def _env(n: int, seed: int) -> LocomotionEnv:
     cfg = make_env_config(num_envs=n, seed=seed, play=True, deterministic_spawn=True)
     cfg.terrain.mode = "plane"
     cfg.wrench.unobserved = False
-    cfg.commands.resample_time = (1e9, 1e9)
+    cfg.commands.changing_prob = 0.0
+    cfg.commands.held_time = (1e9, 1e9)
     with contextlib.redirect_stdout(io.StringIO()):
         env = LocomotionEnv(cfg)
     env.command[:] = 0.0
@@ -127,6 +131,51 @@ def measure(policy: LoadedPolicy, seed: int = 0) -> dict:
     return out
 
 
+STEP_STARTS = (2.0, 2.2, 2.4, 2.6)  # s, spread over a gait cycle
+STEP_LEN = 2.0  # s of response fitted after each command step
+STEP_SIZE = 0.3  # m/s on v_x, v_y; rad/s on w_z
+
+
+def measure_velocity(policy: LoadedPolicy, seed: int = 0) -> dict:
+    """Rates ``kappa_v``, ``kappa_w`` at which the base follows a command step: robots
+    standing under a zero command get a step of +-``STEP_SIZE`` on one of v_x, v_y, w_z at
+    one of four times; the response is the difference to an unstepped control robot
+    (deterministic, so the trot's ripple cancels), and ``e(t) = 1 - v(t) / c`` of the mean
+    normalised response is fitted as ``exp(-kappa t)`` (``fit_decay``). v_x and v_y share
+    ``kappa_v``: their responses are averaged."""
+    cases = [(c, sign, t0) for c in range(3) for sign in (1.0, -1.0) for t0 in STEP_STARTS]
+    n = len(cases) + 1
+    env = _env(n, seed)
+    env.set_scripted_wrench(lambda t: np.zeros((t.shape[0], 6)), "hidden")
+    obs = env.get_observations()
+    log_t, log_v = [], []
+    fell = np.zeros(n, dtype=bool)
+    for _ in range(round((max(STEP_STARTS) + STEP_LEN) / env.dt)):
+        for r, (c, sign, t0) in enumerate(cases):
+            if abs(env.time[r] - t0) < 1e-9:
+                env.command[r, c] = sign * STEP_SIZE
+        act = torch.cat([policy(obs[i : i + 1]) for i in range(n)])  # see ``measure``
+        obs, _, dones, extras = env.step(act)
+        fell |= dones.numpy() & ~extras["time_outs"].numpy()
+        s = env._last_inputs.state
+        log_t.append(env.time[0])
+        log_v.append(np.concatenate([s.lin_vel_b[:, 0:2], s.ang_vel_b[:, 2:3]], axis=-1))
+    t, v = np.array(log_t), np.array(log_v)  # (T,), (T, n, 3)
+    dev = v[:, :-1] - v[:, -1:]
+    out: dict = {"fell_velocity": fell.tolist()}
+    curves: dict[int, list[np.ndarray]] = {0: [], 1: [], 2: []}
+    for r, (c, sign, t0) in enumerate(cases):
+        after = np.flatnonzero(t >= t0 + env.dt - 1e-9)[: round(STEP_LEN / env.dt)]
+        curves[c].append(1.0 - dev[after, r, c] / (sign * STEP_SIZE))
+    t_fit = np.arange(1, round(STEP_LEN / env.dt) + 1) * env.dt  # the first sample is dt in
+    for name, comps in (("kappa_v", (0, 1)), ("kappa_w", (2,))):
+        mean = np.mean([cv for c in comps for cv in curves[c]], axis=0)
+        # e(0) = 1 by definition: fit e from t = 0 with that point prepended
+        out[name] = fit_decay(np.concatenate([[0.0], t_fit]), np.concatenate([[1.0], mean]))
+        out[f"{name}_steady_state"] = float(1.0 - mean[-round(0.5 / env.dt) :].mean())
+    return out
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description="fit kappa_1..3 and h_des of the MPC base model")
     p.add_argument("--policy", required=True)
@@ -138,14 +187,18 @@ def main() -> None:
     except ValueError as e:
         raise SystemExit(str(e)) from None
     res = measure(policy)
+    res.update(measure_velocity(policy))
     print(json.dumps(res, indent=1))
     if args.write:
-        kappas = [res["kappa_1"], res["kappa_2"], res["kappa_3"]]
-        if not all(np.isfinite(kappas)) or any(k <= 0 for k in kappas) or any(res["fell"]):
+        kappas = [res["kappa_1"], res["kappa_2"], res["kappa_3"], res["kappa_v"], res["kappa_w"]]
+        bad = any(res["fell"]) or any(res["fell_velocity"])
+        if not all(np.isfinite(kappas)) or any(k <= 0 for k in kappas) or bad:
             raise SystemExit("fit failed (a robot fell or a decay was not measurable): not written")
         record = {
-            "kappa": kappas,
+            "kappa": kappas[:3],
             "h_des": res["h_des"],
+            "kappa_v": res["kappa_v"],
+            "kappa_w": res["kappa_w"],
             "source": f"fitted by lab.eval.fit_base_model on {policy.path}",
             "date": time.strftime("%Y-%m-%d"),
         }

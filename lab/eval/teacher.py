@@ -66,16 +66,26 @@ def _make_env(
     cfg.wrench.curriculum = False  # the full training wrench distribution
     if no_unobserved:
         cfg.wrench.unobserved = False
-    cfg.commands.resample_time = (1e9, 1e9) if kw.get("play") else cfg.commands.resample_time
+    # held commands (issue 3's criteria); ``changing_commands`` sets its own stream
+    cfg.commands.changing_prob = 0.0
+    if kw.get("play"):
+        cfg.commands.held_time = (1e9, 1e9)
     with contextlib.redirect_stdout(io.StringIO()):
         return LocomotionEnv(cfg)
 
 
 def rough_survival(
-    policy: LoadedPolicy, n: int = 100, seed: int = 0, pushes: dict | None = None
+    policy: LoadedPolicy,
+    n: int = 100,
+    seed: int = 0,
+    pushes: dict | None = None,
+    changing: bool = False,
 ) -> dict:
     """No-fall share of ``n`` rough episodes under the generator's wrench distribution,
-    plus the announced step pushes ``pushes`` (``WrenchConfig`` fields) if given."""
+    plus the announced step pushes ``pushes`` (``WrenchConfig`` fields) if given, and the
+    mean velocity tracking error |c_xy - v_xy| over the robots' time standing. Commands
+    are held 4-8 s (issue 3's criterion) or, with ``changing``, all changing as the MPC
+    sends them (``CommandConfig.changing_prob = 1``)."""
     env = _make_env(
         num_envs=n,
         seed=seed,
@@ -87,20 +97,32 @@ def rough_survival(
         },
         wrench=pushes,
     )
+    if changing:
+        env.cfg.commands.changing_prob = 1.0
+        env.commands.reset(np.arange(n))
+        env.set_scripted_wrench(None)  # recompute the observation with the new commands
     done_once = np.zeros(n, dtype=bool)
     fell = np.zeros(n, dtype=bool)
+    err_sum, err_n = 0.0, 0
     obs = env.get_observations()
     for _ in range(env.max_episode_length):
+        cmd = env.command[:, 0:2].copy()
         obs, _, dones, extras = env.step(policy(obs))
         d = dones.numpy() & ~done_once
         fell |= d & ~extras["time_outs"].numpy()
         done_once |= dones.numpy()
+        live = ~done_once
+        v = env._last_inputs.state.lin_vel_b[:, 0:2]
+        err_sum += float(np.linalg.norm(cmd - v, axis=-1)[live].sum())
+        err_n += int(live.sum())
     return {
         "episodes": n,
         "difficulty": [0.5, 1.0],
         "no_fall_fraction": float(1.0 - fell.mean()),
+        "mean_tracking_error": err_sum / max(err_n, 1),
         "mean_difficulty": float(np.mean(0.5 + 0.5 * env.level / 4)),
         "step_pushes": pushes or {},
+        "commands": "changing" if changing else "held",
     }
 
 
@@ -228,9 +250,13 @@ def evaluate(policy: LoadedPolicy, episodes: int = 100, seed: int = 0) -> dict:
     pushes = training_pushes(policy)
     if pushes:  # trained with step pushes: the same episodes with them as well
         rough["with_step_pushes"] = rough_survival(policy, episodes, seed, pushes)
+    changing = rough_survival(policy, episodes, seed, changing=True)
+    changing["mean_tracking_error_held"] = rough["mean_tracking_error"]
+    changing["no_fall_fraction_held"] = rough["no_fall_fraction"]
     flat = flat_tracking(policy)
     push = push_test(policy)
-    report = {"policy": str(policy.path), "rough": rough, "flat": flat, "push": push}
+    report = {"policy": str(policy.path), "rough": rough, "changing": changing, "flat": flat,
+              "push": push}  # fmt: skip
     report["criteria"] = criteria(report)
     return report
 
@@ -255,6 +281,12 @@ EVAL_FIELDS = (
     # the same push limits measured from the push onset (see the module docstring)
     *("push_announced_onset_N", "push_reactive_onset_N", "push_hidden_onset_N"),
     "rough_episodes",
+    # changing commands (the MPC's stream; ``changing_commands``)
+    *("changing_no_fall", "changing_track_err", "changing_track_err_held"),
+    # deployment soaks (``lab.eval.soak``): rows of kind "soak" fill only these
+    *("kind", "soak_arm", "soak_scene", "soak_reference", "soak_minutes", "soak_falls"),
+    *("soak_falls_per_hour", "soak_ee_err_median_m", "soak_ee_err_p90_m", "soak_tilt_deg"),
+    *("soak_reversals_per_min", "soak_max_change_lin", "soak_max_change_yaw", "soak_commit"),
 )
 _PUSH_COLS = ("push_announced_N", "push_reactive_N", "push_hidden_N")
 
@@ -274,6 +306,7 @@ def _upgrade_evals(path: Path) -> None:
                 r[col] = ""
         for col in EVAL_FIELDS:
             r.setdefault(col, "")
+        r["kind"] = r["kind"] or "criteria"
     tmp = path.with_suffix(".tmp")
     with open(tmp, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(EVAL_FIELDS), extrasaction="ignore")
@@ -298,25 +331,93 @@ def log_evaluation(report: dict, policy: LoadedPolicy) -> Path | None:
         return None
     k = match[-1]
     flat, push, ok = report["flat"], report["push"], report["criteria"]
-    row = [it, rows[k]["env_steps"] if rows else 0, round(walls[k], 1) if rows else 0.0,
-           round(report["rough"]["no_fall_fraction"], 4), max(flat["mean_error_per_speed"]),
-           flat["falls"], round(flat["diagonal_contact_agreement"], 3),
-           round(flat["lateral_contact_agreement"], 3),
-           *(push[m]["max_force_withstood_N"] for m in ("announced", "reactive", "hidden")),
-           *(int(ok[c]) for c in ("rough", "tracking", "trot", "push", "all")),
-           *(push[m].get("max_force_withstood_from_onset_N", "")
-             for m in ("announced", "reactive", "hidden")),
-           report["rough"].get("episodes", "")]  # fmt: skip
-    out = policy.path.parent / "evals.csv"
+    row = {
+        "iteration": it,
+        "env_steps": rows[k]["env_steps"],
+        "train_wall_s": round(walls[k], 1),
+        "rough_no_fall": round(report["rough"]["no_fall_fraction"], 4),
+        "track_err_max": max(flat["mean_error_per_speed"]),
+        "flat_falls": flat["falls"],
+        "diag": round(flat["diagonal_contact_agreement"], 3),
+        "lateral": round(flat["lateral_contact_agreement"], 3),
+        "rough_episodes": report["rough"].get("episodes", ""),
+        "kind": "criteria",
+    }
+    for m in ("announced", "reactive", "hidden"):
+        row[f"push_{m}_N"] = push[m]["max_force_withstood_N"]
+        row[f"push_{m}_onset_N"] = push[m].get("max_force_withstood_from_onset_N", "")
+    for c in ("rough", "tracking", "trot", "push", "all"):
+        row[f"ok_{c}"] = int(ok[c])
+    ch = report.get("changing")
+    if ch:
+        row["changing_no_fall"] = round(ch["no_fall_fraction"], 4)
+        row["changing_track_err"] = round(ch["mean_tracking_error"], 4)
+        row["changing_track_err_held"] = round(ch["mean_tracking_error_held"], 4)
+    return _append_row(policy.path.parent / "evals.csv", row)
+
+
+def _append_row(out: Path, row: dict) -> Path:
+    """Append ``row`` (EVAL_FIELDS keys; missing ones empty) to ``out``, upgrading an
+    older file's columns first."""
     new = not out.is_file()
     if not new:
         _upgrade_evals(out)
     with open(out, "a", newline="") as f:
-        w = csv.writer(f)
+        w = csv.DictWriter(f, fieldnames=list(EVAL_FIELDS), restval="")
         if new:
-            w.writerow(EVAL_FIELDS)
+            w.writeheader()
         w.writerow(row)
     return out
+
+
+def run_dir_of(policy: LoadedPolicy) -> tuple[Path, int] | None:
+    """The training run directory a policy comes from and its iteration: the directory of
+    a training checkpoint, or the run a shipped policy records (``config.json``'s
+    ``shipped.run``). None when neither is there."""
+    if (policy.path.parent / "progress.csv").is_file() and policy.iteration is not None:
+        return policy.path.parent, policy.iteration
+    shipped = policy.config.get("shipped") or {}
+    run, it = shipped.get("run"), shipped.get("iteration")
+    if not run or it is None:
+        return None
+    d = Path(__file__).resolve().parents[2] / "policies" / "runs" / str(run)
+    return (d, int(it) + 1) if (d / "progress.csv").is_file() else None
+
+
+def log_soak(res, policy: LoadedPolicy) -> Path | None:
+    """Append a soak's figures (``lab.eval.soak.SoakResult``) to its run's ``evals.csv``
+    as a row of kind "soak"; None when the policy has no training run."""
+    found = run_dir_of(policy)
+    if found is None:
+        return None
+    run, it = found
+    with open(run / "progress.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    walls = cumulative_wall_s(rows)
+    match = [k for k, r in enumerate(rows) if int(r["iteration"]) == it]
+    k = match[-1] if match else len(rows) - 1
+    from lab.train import _git_commit
+
+    row = {
+        "iteration": it,
+        "env_steps": rows[k]["env_steps"] if rows else "",
+        "train_wall_s": round(walls[k], 1) if rows else "",
+        "kind": "soak",
+        "soak_arm": res.arm,
+        "soak_scene": res.scene,
+        "soak_reference": res.reference,
+        "soak_minutes": res.minutes,
+        "soak_falls": res.falls,
+        "soak_falls_per_hour": round(res.falls_per_hour, 2),
+        "soak_ee_err_median_m": round(res.ee_error_median_m, 4),
+        "soak_ee_err_p90_m": round(res.ee_error_p90_m, 4),
+        "soak_tilt_deg": round(res.mean_tilt_deg, 2),
+        "soak_reversals_per_min": round(res.reversals_per_min, 2),
+        "soak_max_change_lin": round(res.max_change_01s_lin, 3),
+        "soak_max_change_yaw": round(res.max_change_01s_yaw, 3),
+        "soak_commit": _git_commit()[:10],
+    }
+    return _append_row(run / "evals.csv", row)
 
 
 def _push_line(mode: str, r: dict) -> str:
@@ -348,6 +449,12 @@ def main() -> None:
     print("rough terrain:", {k: v for k, v in report["rough"].items() if k != "with_step_pushes"})
     if "with_step_pushes" in report["rough"]:
         print("  with step pushes:", report["rough"]["with_step_pushes"]["no_fall_fraction"])
+    ch = report["changing"]
+    print(
+        f"changing commands: no fall {ch['no_fall_fraction']:.2f} "
+        f"(held: {ch['no_fall_fraction_held']:.2f}), tracking error "
+        f"{ch['mean_tracking_error']:.3f} m/s (held: {ch['mean_tracking_error_held']:.3f})"
+    )
     print("flat tracking:", report["flat"])
     for m, r in report["push"].items():
         print(_push_line(m, r))

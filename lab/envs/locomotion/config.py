@@ -30,12 +30,18 @@ class TerrainConfig:
 
 @dataclass
 class CommandConfig:
-    """Base velocity commands, as the MPC sends them: |v_xy| <= 0.5 m/s, |w_z| <= 0.5."""
+    """Base velocity commands, as the MPC sends them: |v_xy| <= 0.5 m/s, |w_z| <= 0.5 rad/s.
+    Held and changing episodes; see ``commands.py`` for the process."""
 
     max_lin: float = 0.5  # m/s, norm of (v_x, v_y)
     max_yaw: float = 0.5  # rad/s
-    standing_prob: float = 0.15
-    resample_time: tuple[float, float] = (4.0, 8.0)  # s
+    standing_prob: float = 0.15  # a target is zero
+    changing_prob: float = 0.6  # an episode's commands change (the MPC's stream)
+    held_time: tuple[float, float] = (4.0, 8.0)  # s between targets, held episodes
+    resample_time: tuple[float, float] = (0.5, 4.0)  # s between targets, changing episodes
+    flip_prob: float = 0.3  # a changing target is the current command reversed
+    step_prob: float = 0.25  # a changing target is reached at once (else ramped)
+    ramp_lin_acc: tuple[float, float] = (0.25, 2.0)  # m/s^2 on v_x, v_y (w_z scaled)
 
 
 @dataclass

@@ -29,6 +29,7 @@ from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
 from lab.envs.locomotion import rewards as R
+from lab.envs.locomotion.commands import CommandStream
 from lab.envs.locomotion.config import LocomotionEnvConfig
 from lab.envs.locomotion.gait import NOMINAL_Q, TrajectoryGenerator, swing_height
 from lab.envs.locomotion.observations import (
@@ -152,8 +153,7 @@ class LocomotionEnv(VecEnv):
         push_rng = np.random.default_rng(self.rng.integers(2**63) if w.step_pushes > 0 else 0)
         self.pushes = StepPushes(n, w.step_pushes, w.step_push_force, w.step_push_duration,
                                  w.step_push_lead, push_rng)  # fmt: skip
-        self.command = np.zeros((n, 3))
-        self._command_timer = np.zeros(n)
+        self.commands = CommandStream(cfg.commands, n, self.dt, self.rng)
 
         # -- buffers ---------------------------------------------------------------------
         self.action = np.zeros((n, 16))
@@ -253,7 +253,7 @@ class LocomotionEnv(VecEnv):
         done_ids = np.flatnonzero(dones)
         self.gen.step()
         self.pushes.step(self.time, self.dt, self.wrench_level)
-        self._update_commands()
+        self.commands.step()
         if done_ids.size:
             extras["log"] = self._episode_log(done_ids, terminated)
             self._update_curriculum(done_ids, terminated)
@@ -262,6 +262,11 @@ class LocomotionEnv(VecEnv):
         self._obs = self._compute_observations()
         rew = torch.from_numpy(reward.astype(np.float32))
         return self._obs, rew, torch.from_numpy(dones.copy()), extras
+
+    @property
+    def command(self) -> np.ndarray:
+        """(N, 3) base velocity command (v_x, v_y in the base frame, w_z); writable in place."""
+        return self.commands.command
 
     @property
     def time(self) -> np.ndarray:
@@ -374,25 +379,6 @@ class LocomotionEnv(VecEnv):
         inp = self._term_inputs(self._state())
         return {g: group_layout(inp, t) for g, t in self.cfg.observations.groups.items()}
 
-    def _sample_commands(self, ids: np.ndarray) -> None:
-        c = self.cfg.commands
-        k = ids.size
-        ang = self.rng.uniform(-np.pi, np.pi, k)
-        speed = c.max_lin * np.sqrt(self.rng.uniform(0.0, 1.0, k))
-        cmd = np.stack(
-            [speed * np.cos(ang), speed * np.sin(ang), self.rng.uniform(-c.max_yaw, c.max_yaw, k)],
-            axis=-1,
-        )
-        cmd[self.rng.uniform(size=k) < c.standing_prob] = 0.0
-        self.command[ids] = cmd
-        self._command_timer[ids] = self.rng.uniform(*c.resample_time, size=k)
-
-    def _update_commands(self) -> None:
-        self._command_timer -= self.dt
-        due = np.flatnonzero(self._command_timer <= 0.0)
-        if due.size:
-            self._sample_commands(due)
-
     def _promotions(self, ids: np.ndarray, terminated: np.ndarray) -> tuple[np.ndarray, ...]:
         """(up, down) of finished robots ``ids``: up when the episode ran its full length
         tracking the command, down when it fell."""
@@ -480,7 +466,7 @@ class LocomotionEnv(VecEnv):
         self.pushes.reset(ids)
         lo, hi = self.cfg.wrench.episode_scale
         self.wrench_scale[ids] = self.rng.uniform(lo, np.maximum(lo, hi * self.wrench_level[ids]))
-        self._sample_commands(ids)
+        self.commands.reset(ids)
         self.action[ids] = 0.0
         self.prev_action[ids] = 0.0
         self.prev_prev_action[ids] = 0.0

@@ -1,0 +1,241 @@
+"""Deployment soak: the paper's Experiment 1 reference in the app's own loop (``AlmaSim``).
+
+    python -m lab.eval.soak --policy teacher --arm heavy --scene rough --minutes 30
+
+References (``--reference``):
+
+- ``exp1`` (paper Experiment 1): every ``hold_s`` = 5 s a new end-effector target, uniform
+  in a 3 x 3 m square centred on the spawn point, at a height U(0.6, 1.1) m above the
+  ground under it. Targets beyond the arm's reach make the MPC walk the base.
+- ``drag``: the target is swept back and forth across the square (y from -1.5 to +1.5 m
+  and back, 1 s per sweep, 0.3 m ahead of the spawn point at 0.8 m), as a user dragging
+  the gizmo to and fro.
+
+A **fall** is a base tilt above 60 degrees, a base lower than 0.25 m over the ground
+under it (the training env's terminations) or a diverged simulation; the robot is then
+reset to the spawn point and the soak goes on. Figures (``SoakResult``):
+
+- falls per hour of simulated time, with the time of each fall;
+- end-effector error at the end of each hold, |p_ee - p_target| against the asked
+  target (median and 90th percentile; ``exp1`` only);
+- mean |base tilt| (angle between the base z axis and the world z axis, degrees);
+- command reversals per minute: a component of the base command the policy receives
+  counts a reversal each time it crosses from above +0.05 to below -0.05 (m/s or rad/s)
+  or back; and the largest change of the command over 0.1 s (norm of (v_x, v_y), and
+  |w_z|).
+
+The row is appended to the policy's training run's ``evals.csv`` (``kind = soak``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import torch
+import tyro
+
+from lab.app.sim import AlmaSim
+from lab.eval.command_stats import count_reversals, max_change
+from lab.learning.policy import LoadedPolicy
+
+REFERENCES = ("exp1", "drag")
+SQUARE_HALF_M = 1.5
+HEIGHT_RANGE_M = (0.6, 1.1)
+FALL_TILT_DEG = 60.0
+FALL_HEIGHT_M = 0.25
+
+
+@dataclass
+class SoakResult:
+    """Figures of one soak (see the module docstring)."""
+
+    policy: str
+    arm: str
+    scene: str
+    reference: str
+    minutes: float
+    falls: int
+    fall_times_s: list[float]
+    falls_per_hour: float
+    ee_error_median_m: float
+    ee_error_p90_m: float
+    mean_tilt_deg: float
+    reversals_per_min: float
+    reversals_per_min_xyz: list[float]
+    max_change_01s_lin: float  # m/s over 0.1 s
+    max_change_01s_yaw: float  # rad/s over 0.1 s
+    holds: int
+    wall_s: float
+    commands: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 3)))
+
+    def summary(self) -> str:
+        return (
+            f"{self.policy} / {self.arm} / {self.scene} / {self.reference}, "
+            f"{self.minutes:g} min: {self.falls} falls ({self.falls_per_hour:.1f}/h); "
+            f"EE error at hold end median {1e3 * self.ee_error_median_m:.0f} mm, "
+            f"p90 {1e3 * self.ee_error_p90_m:.0f} mm; mean tilt {self.mean_tilt_deg:.1f} deg; "
+            f"command reversals {self.reversals_per_min:.1f}/min; largest change per 0.1 s "
+            f"{self.max_change_01s_lin:.2f} m/s, {self.max_change_01s_yaw:.2f} rad/s"
+        )
+
+
+def _ground(sim: AlmaSim, xy: np.ndarray) -> float:
+    return 0.0 if sim.terrain is None else float(sim.terrain.height_at(xy[None])[0])
+
+
+def _tilt_deg(sim: AlmaSim) -> float:
+    _, R = sim.base_frame()
+    return math.degrees(math.acos(max(-1.0, min(1.0, float(R[2, 2])))))
+
+
+def _fell(sim: AlmaSim) -> bool:
+    p, _ = sim.base_frame()
+    low = p[2] - _ground(sim, p[0:2]) < FALL_HEIGHT_M
+    return sim.diverged or low or _tilt_deg(sim) > FALL_TILT_DEG
+
+
+def run_soak(
+    policy: str | LoadedPolicy,
+    arm: str = "heavy",
+    scene: str = "rough",
+    minutes: float = 30.0,
+    reference: str = "exp1",
+    seed: int = 0,
+    hold_s: float = 5.0,
+    progress: bool = True,
+) -> SoakResult:
+    """Run a soak (module docstring) and return its figures."""
+    if reference not in REFERENCES:
+        raise ValueError(f"unknown reference {reference!r}; valid: {list(REFERENCES)}")
+    if not (minutes > 0.0 and math.isfinite(minutes)):
+        raise ValueError(f"minutes must be a positive number; got {minutes!r}")
+    if not hold_s > 0.0:
+        raise ValueError(f"hold_s must be > 0; got {hold_s!r}")
+    sim = AlmaSim(arm=arm, scene=scene)
+    if isinstance(policy, LoadedPolicy):
+        sim.use_policy(policy, str(policy.path))
+        name = str(policy.path)
+    else:
+        sim.set_policy(policy)
+        name = policy
+    rng = np.random.default_rng(seed)
+    policy_dt = sim.model.opt.timestep * sim.decimation
+    n_steps = round(60.0 * minutes / policy_dt)
+    hold_steps = round(hold_s / policy_dt)
+    commands = np.zeros((n_steps, 3))
+    tilt = np.zeros(n_steps)
+    fall_times: list[float] = []
+    ee_err: list[float] = []
+    target = None
+    t0 = time.perf_counter()
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=n_steps, desc=f"soak {arm}/{scene}", unit="step", mininterval=2.0)
+    for k in range(n_steps):
+        t = k * policy_dt
+        if reference == "exp1" and k % hold_steps == 0:
+            if target is not None and k > 0:
+                ee_err.append(float(np.linalg.norm(sim.ee_w - target)))
+            xy = rng.uniform(-SQUARE_HALF_M, SQUARE_HALF_M, 2)
+            target = np.array([*xy, _ground(sim, xy) + rng.uniform(*HEIGHT_RANGE_M)])
+            sim.set_target(target)
+        elif reference == "drag":
+            phase = (t % 2.0) / 1.0  # 0..2: out and back, 1 s each
+            y = -SQUARE_HALF_M + 2.0 * SQUARE_HALF_M * (phase if phase <= 1.0 else 2.0 - phase)
+            xy = np.array([0.3, y])
+            target = np.array([*xy, _ground(sim, xy) + 0.8])
+            sim.set_target(target)
+        sim.step(sim.decimation)
+        commands[k] = sim.command
+        tilt[k] = _tilt_deg(sim)
+        if _fell(sim):
+            fall_times.append(round(t, 2))
+            sim.reset()
+            if target is not None:
+                sim.set_target(target)
+        if bar is not None:
+            bar.update(1)
+            if k % 500 == 0:
+                bar.set_postfix(falls=len(fall_times))
+    if bar is not None:
+        bar.close()
+    if reference == "exp1" and target is not None:
+        ee_err.append(float(np.linalg.norm(sim.ee_w - target)))
+    rev = count_reversals(commands)
+    lin, yaw = max_change(commands, policy_dt)
+    err = np.asarray(ee_err) if ee_err else np.full(1, np.nan)
+    return SoakResult(
+        policy=name,
+        arm=arm,
+        scene=scene,
+        reference=reference,
+        minutes=minutes,
+        falls=len(fall_times),
+        fall_times_s=fall_times,
+        falls_per_hour=len(fall_times) * 60.0 / minutes,
+        ee_error_median_m=float(np.median(err)),
+        ee_error_p90_m=float(np.percentile(err, 90)),
+        mean_tilt_deg=float(tilt.mean()),
+        reversals_per_min=float(rev.sum() / minutes),
+        reversals_per_min_xyz=(rev / minutes).round(2).tolist(),
+        max_change_01s_lin=lin,
+        max_change_01s_yaw=yaw,
+        holds=len(ee_err),
+        wall_s=time.perf_counter() - t0,
+        commands=commands,
+    )
+
+
+@dataclass
+class SoakArgs:
+    """Run the Experiment 1 reference in the app's loop and count falls."""
+
+    policy: str = "teacher"  # a name from the Policy panel or a checkpoint directory
+    arm: str = "heavy"
+    scene: str = "rough"
+    minutes: float = 30.0  # simulated
+    reference: Literal["exp1", "drag"] = "exp1"
+    seed: int = 0
+    log: bool = True  # append the row to the policy's run's evals.csv
+
+
+def main() -> None:
+    args = tyro.cli(SoakArgs)
+    torch.set_num_threads(1)
+    from lab.eval.teacher import log_soak
+    from lab.learning.manifest import available_policies
+    from lab.learning.policy import load_policy
+
+    entries = available_policies()
+    try:
+        if args.policy in entries:
+            pol: str | LoadedPolicy = args.policy
+            loaded = load_policy(entries[args.policy].path)
+        elif Path(args.policy).exists():
+            pol = loaded = load_policy(args.policy)
+        else:
+            raise SystemExit(
+                f"--policy {args.policy!r}: not a policy name ({sorted(entries)}) "
+                "nor a checkpoint directory"
+            )
+        res = run_soak(pol, args.arm, args.scene, args.minutes, args.reference, args.seed)
+    except ValueError as e:
+        raise SystemExit(str(e)) from None
+    print(res.summary())
+    if res.fall_times_s:
+        print("falls at (s):", ", ".join(f"{t:.1f}" for t in res.fall_times_s))
+    print(f"wall-clock {res.wall_s:.0f} s ({60 * res.minutes / res.wall_s:.1f}x real time)")
+    if args.log:
+        out = log_soak(res, loaded)
+        print(f"appended to {out}" if out else "not logged: the policy has no training run")
+
+
+if __name__ == "__main__":
+    main()
