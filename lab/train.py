@@ -25,7 +25,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Literal, cast
 
 import numpy as np
 import tyro
@@ -112,10 +112,93 @@ def _branch(source: Path, progress: Path) -> dict:
     return saved
 
 
+@dataclass
+class StudentArgs:
+    """Distil a recurrent student from a teacher, DAgger-style (paper Sec. III-D, Fig. 7b)."""
+
+    run_name: str = "student_ours_s0"
+    variant: Literal[
+        "ours", "current_prediction", "instantaneous", "no_wrench", "no_unobserved"
+    ] = "ours"
+    teacher: Path = REPO / "policies" / "teacher"  # a shipped teacher or a run directory
+    seed: int = 0
+    num_envs: int = 256
+    iterations: int = 1500  # total distillation iterations (resumes count towards it)
+    steps_per_env: int = 24
+    save_interval: int = 25
+    threads: int = 1
+    terrain: Literal["grid", "plane"] = "grid"
+    resume: bool = True
+    max_minutes: float = 0.0
+    policies_dir: Path = REPO / "policies" / "runs"
+    log_dir: Path = REPO / "runs"
+
+
+def _restore_env(env, infos: dict) -> None:
+    """Curriculum levels saved with a checkpoint, back into a new env."""
+    levels = infos.get("env_levels")
+    if levels is not None and len(levels) == env.num_envs:
+        env.level[:] = levels
+    wl = np.asarray(infos.get("wrench_level", []), dtype=float)
+    if wl.ndim == 0 or wl.shape == env.wrench_level.shape:  # a scalar in older checkpoints
+        env.wrench_level[:] = wl
+
+
+def train_student(args: StudentArgs) -> Path:
+    import torch
+    from rsl_rl.runners import DistillationRunner
+
+    from lab.envs.locomotion.config import make_env_config
+    from lab.envs.locomotion.env import LocomotionEnv
+    from lab.learning.models import EncodedMLPModel
+    from lab.learning.policy import PolicyLoadError, load_policy
+    from lab.learning.student import TwoStreamStudent, student_train_cfg
+
+    if args.num_envs < 1 or args.iterations < 1 or args.save_interval < 1:
+        raise SystemExit("--num-envs, --iterations and --save-interval must be >= 1")
+    try:
+        teacher = load_policy(args.teacher)
+    except PolicyLoadError as e:
+        raise SystemExit(f"--teacher: {e}") from None
+    if teacher.config.get("kind") != "teacher":
+        raise SystemExit(f"--teacher: {teacher.path} is not a PPO teacher checkpoint")
+    teacher_state = torch.load(teacher.path, weights_only=False, map_location="cpu")
+    t_wrench = (teacher.config.get("env") or {}).get("wrench") or {}
+
+    def build(start_it: int, saved: dict | None, log_dir: str):
+        env_cfg = make_env_config(num_envs=args.num_envs, seed=args.seed + start_it)
+        env_cfg.num_threads = args.threads
+        env_cfg.terrain.mode = args.terrain
+        env_cfg.wrench.step_pushes = float(t_wrench.get("step_pushes", 0.0))
+        if args.variant == "no_unobserved":
+            env_cfg.wrench.unobserved = False
+        torch.manual_seed(args.seed + start_it)
+        env = LocomotionEnv(env_cfg)
+        cfg = student_train_cfg(
+            args.variant, teacher.config["runner"], args.steps_per_env, args.save_interval
+        )
+        runner = DistillationRunner(env, cfg, log_dir=log_dir, device="cpu")
+        if saved is not None:
+            runner.alg.load(saved, None, strict=True)
+            runner.current_learning_iteration = start_it
+            _restore_env(env, saved.get("infos") or {})
+        else:
+            runner.alg.load({"actor_state_dict": teacher_state["actor_state_dict"]}, None, True)
+            student = cast(TwoStreamStudent, runner.alg.student)
+            student.init_from_teacher(cast(EncodedMLPModel, runner.alg.teacher))
+            levels = (teacher_state.get("infos") or {}).get("env_levels")
+            if levels is not None and len(levels) == env.num_envs:
+                env.level[:] = levels  # start on the terrain the teacher mastered
+            env.wrench_level[:] = 1.0
+        extra = {"teacher": str(teacher.path), "teacher_iteration": teacher.iteration}
+        return env, env_cfg, cfg, runner, extra
+
+    return _train(args, "student", build)
+
+
 def train_teacher(args: TeacherArgs) -> Path:
     import torch
     from rsl_rl.runners import OnPolicyRunner
-    from tqdm import tqdm
 
     from lab.envs.locomotion.config import make_env_config
     from lab.envs.locomotion.env import LocomotionEnv
@@ -125,6 +208,34 @@ def train_teacher(args: TeacherArgs) -> Path:
         raise SystemExit("--num-envs, --iterations and --save-interval must be >= 1")
     if args.step_pushes < 0:
         raise SystemExit(f"--step-pushes must be >= 0 (pushes per second); got {args.step_pushes}")
+
+    def build(start_it: int, saved: dict | None, log_dir: str):
+        env_cfg = make_env_config(num_envs=args.num_envs, seed=args.seed + start_it)
+        env_cfg.num_threads = args.threads
+        env_cfg.terrain.mode = args.terrain
+        env_cfg.wrench.step_pushes = args.step_pushes
+        torch.manual_seed(args.seed + start_it)
+        env = LocomotionEnv(env_cfg)
+        train_cfg = teacher_train_cfg(args.wrench_obs, args.steps_per_env, args.save_interval)
+        runner = OnPolicyRunner(env, train_cfg, log_dir=log_dir, device="cpu")
+        if saved is not None:
+            runner.alg.load(saved, None, strict=True)
+            runner.current_learning_iteration = start_it
+            _restore_env(env, saved.get("infos") or {})
+        return env, env_cfg, train_cfg, runner, {}
+
+    return _train(args, "teacher", build)
+
+
+def _train(args, kind: str, build) -> Path:
+    """The training loop shared by teachers and students: resume or branch, config.json,
+    progress bar and ``progress.csv``, TensorBoard, checkpoints every ``save_interval``
+    and on SIGTERM / Ctrl-C. ``build(start_it, saved, log_dir) -> (env, env_cfg,
+    runner_cfg, runner, extra_config)`` makes the env and the rsl-rl runner (weights restored from
+    ``saved`` when resuming)."""
+    import torch
+    from tqdm import tqdm
+
     torch.set_num_threads(1)
     ckpt_dir = args.policies_dir / args.run_name
     ckpt_dir.mkdir(parents=True, exist_ok=True)
@@ -138,41 +249,27 @@ def train_teacher(args: TeacherArgs) -> Path:
     if args.resume and latest.exists():
         saved = torch.load(latest, weights_only=False, map_location="cpu")
         start_it = int(saved["iter"]) + 1
-    elif args.init_from is not None:
+    elif getattr(args, "init_from", None) is not None:
         saved = _branch(args.init_from, progress)
         start_it = int(saved["iter"]) + 1
     if start_it >= args.iterations:
         print(f"{args.run_name}: already at iteration {start_it} >= {args.iterations}")
         return latest
 
-    env_cfg = make_env_config(num_envs=args.num_envs, seed=args.seed + start_it)
-    env_cfg.num_threads = args.threads
-    env_cfg.terrain.mode = args.terrain
-    env_cfg.wrench.step_pushes = args.step_pushes
-    torch.manual_seed(args.seed + start_it)
-    env = LocomotionEnv(env_cfg)
-    train_cfg = teacher_train_cfg(args.wrench_obs, args.steps_per_env, args.save_interval)
-    runner = OnPolicyRunner(env, train_cfg, log_dir=str(log_dir), device="cpu")
+    env, env_cfg, train_cfg, runner, extra = build(start_it, saved, str(log_dir))
     if saved is not None:
-        runner.alg.load(saved, None, strict=True)
-        runner.current_learning_iteration = start_it
         infos = saved.get("infos") or {}
-        levels = infos.get("env_levels")
-        if levels is not None and len(levels) == env.num_envs:
-            env.level[:] = levels
-        wl = np.asarray(infos.get("wrench_level", []), dtype=float)
-        if wl.ndim == 0 or wl.shape == env.wrench_level.shape:  # a scalar in older checkpoints
-            env.wrench_level[:] = wl
         runner.logger.rewbuffer.extend(infos.get("reward_buffer", []))
         runner.logger.lenbuffer.extend(infos.get("length_buffer", []))
 
     config = {
-        "kind": "teacher",
+        "kind": kind,
+        **extra,
         "args": {k: str(v) for k, v in dataclasses.asdict(args).items()},
         "env": env_cfg.to_dict(),
         "runner": train_cfg,
         "observation_layout": env.observation_layout(),
-        "command": "python -m lab.train teacher " + shlex.join(sys.argv[2:]),
+        "command": f"python -m lab.train {kind} " + shlex.join(sys.argv[2:]),
         "commit": _git_commit(),
     }
     (ckpt_dir / "config.json").write_text(json.dumps(config, indent=1, default=str))
@@ -273,9 +370,11 @@ def train_teacher(args: TeacherArgs) -> Path:
 
 
 def main() -> None:
-    cmd = tyro.extras.subcommand_cli_from_dict({"teacher": TeacherArgs})
+    cmd = tyro.extras.subcommand_cli_from_dict({"teacher": TeacherArgs, "student": StudentArgs})
     if isinstance(cmd, TeacherArgs):
         train_teacher(cmd)
+    elif isinstance(cmd, StudentArgs):
+        train_student(cmd)
 
 
 if __name__ == "__main__":

@@ -85,6 +85,11 @@ class SimStats:
     events: list[tuple[float, str, dict]] = field(default_factory=list)
 
 
+FALL_TILT_DEG = 60.0  # a fall: base tilt above this (the training env's termination)...
+FALL_HEIGHT_M = 0.25  # ...or the base lower than this over the ground under it
+UP_TILT_DEG = 30.0  # a fallen robot counts as up again below this tilt...
+UP_HOLD_S = 1.0  # ...held this long
+
 COMMAND_SLEW = np.array([1.0, 1.0, 2.0])  # m/s^2, m/s^2, rad/s^2: base command rate limit
 
 
@@ -115,6 +120,10 @@ class AlmaSim:
         self.wrench_pred_b = np.zeros((5, 6))
         self.wrench_meas_b = np.zeros(6)
         self.command = np.zeros(3)
+        self.falls: list[float] = []  # sim times of the falls since the last reset
+        self.reset_time = 0.0  # sim time of the last reset (or respawn)
+        self._down = False
+        self._up_since: float | None = None
         self._substep = 0
         self._build(arm, scene, keep_pose=False)
         if policy is not None:
@@ -151,6 +160,8 @@ class AlmaSim:
                 data.qvel[new_s] = old.qvel[old_s]
             data.ctrl[L.leg_ctrl] = old.ctrl[L_old.leg_ctrl]
         else:
+            self.falls, self._down, self._up_since = [], False, None  # a respawn: a new count
+            self.reset_time = self.time
             ground = 0.0 if terrain is None else float(terrain.height_at(np.zeros(2)))
             base = np.array([[0.0, 0.0, C.SPAWN_BASE_HEIGHT + ground]])
             set_base_pose_mj(data.qpos[None], base, np.zeros(1))
@@ -386,9 +397,30 @@ class AlmaSim:
             # the state stays finite, so the warning counters are what shows it
             if not np.all(np.isfinite(d.qpos)) or any(d.warning[w].number for w in _UNSTABLE):
                 self.diverged = True
+                self._count_fall()
                 break
+            if self._substep % self.decimation == 0:
+                self._count_fall()
         if not self.diverged:
             self.wrench_meas_b = mount_wrench_mujoco(self.desc, m, d)
+
+    def _count_fall(self) -> None:
+        """Log a fall (time and event) when the robot goes down; it counts again only after
+        it has been up (tilt below ``UP_TILT_DEG``) for ``UP_HOLD_S``, or a reset (a robot
+        rolling over passes upright for an instant)."""
+        tilt = self.tilt_deg
+        p, _ = self.base_frame()
+        ground = 0.0 if self.terrain is None else float(self.terrain.height_at(p[None, 0:2])[0])
+        down = self.diverged or tilt > FALL_TILT_DEG or p[2] - ground < FALL_HEIGHT_M
+        if down and not self._down:
+            self.falls.append(round(self.time, 3))
+            self._event("fall", {"tilt_deg": round(tilt, 1), "height_m": round(p[2] - ground, 3)})
+        if down or tilt > UP_TILT_DEG:
+            self._up_since = None
+        elif self._up_since is None:
+            self._up_since = self.time
+        recovered = self._up_since is not None and self.time - self._up_since >= UP_HOLD_S
+        self._down = down or (self._down and not recovered)
 
     # -- read-outs -------------------------------------------------------------------------
     def body_poses(self) -> tuple[np.ndarray, np.ndarray]:
@@ -397,8 +429,14 @@ class AlmaSim:
 
     @property
     def fallen(self) -> bool:
-        up = self.data.xmat[self.base_body].reshape(3, 3)[:, 2]
-        return bool(up[2] < 0.5)
+        """Down since the last counted fall (see ``falls``) and not up again."""
+        return self._down
+
+    @property
+    def tilt_deg(self) -> float:
+        """Angle between the base z axis and the world z axis (degrees)."""
+        up_z = float(self.data.xmat[self.base_body][8])
+        return math.degrees(math.acos(max(-1.0, min(1.0, up_z))))
 
     @property
     def ee_w(self) -> np.ndarray:

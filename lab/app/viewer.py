@@ -223,6 +223,7 @@ class LabViewer:
             self.follow = gui.add_checkbox("camera follows the robot", False)
             self.rtf = gui.add_markdown("real-time factor: -")
             self.timing = gui.add_markdown("")
+            self.falls_md = gui.add_markdown("falls since reset: 0")
 
         with tabs.add_tab("Plots"):
             U = viser.uplot
@@ -506,6 +507,7 @@ class LabViewer:
                 f"physics {st.physics_ms:.2f} ms/step, policy {st.policy_ms:.2f} ms, "
                 f"MPC {st.mpc_ms:.2f} ms ({st.mpc_status}), wrench {st.wrench_ms:.2f} ms"
             )
+            self.falls_md.content = falls_text(self.sim.falls, self.sim.time - self.sim.reset_time)
             if not self.sim.diverged:
                 fallen = " (fallen: press Reset)" if self.sim.fallen else ""
                 self.status.content = (
@@ -513,6 +515,16 @@ class LabViewer:
                     f"policy *{self.sim.policy_name}*{fallen}"
                 )
             time.sleep(max(0.0, dt_frame - busy))
+
+
+def falls_text(falls: list[float], since_s: float) -> str:
+    """The Sim tab's fall count: how many since the last reset, in how long (``since_s``),
+    and at which sim times (the last five)."""
+    if not falls:
+        return f"falls since reset: **0** in {since_s:.0f} s"
+    when = ", ".join(f"{t:.1f} s" for t in falls[-5:])
+    more = f" (last 5 of {len(falls)})" if len(falls) > 5 else ""
+    return f"falls since reset: **{len(falls)}** in {since_s:.0f} s, at {when}{more}"
 
 
 class Recorder:

@@ -1,44 +1,62 @@
 """Floating-base arm MPC of paper Sec. III-B (eq. 2-3), solved by real-time iteration.
 
-Model (paper eq. 2-3), for an arm of ``n`` joints on ALMA's base::
+Model (paper eq. 2-3, with the base's horizontal motion as the policy follows its
+command), for an arm of ``n`` joints on ALMA's base::
 
-    x = [p_x, p_y, p_z, r_x, r_y, r_z, theta_1..n, omega_1..n]      (6 + 2n,)
-    u = [v_x, v_y, w_z, alpha_1..n (, s)]                           (3 + n (+ 1),)
+    x = [p_x, p_y, p_z, r_x, r_y, r_z, v_x, v_y, w_z, c_x, c_y, c_wz,
+         theta_1..n, omega_1..n]                                     (12 + 2n,)
+    u = [c_x', c_y', c_wz', alpha_1..n (, s)]                        (3 + n (+ 1),)
 
     (p_x, p_y)' = R_z(r_z) (v_x, v_y)      p_z' = -kappa_1 (p_z - h_des)
     r_x' = -kappa_2 r_x     r_y' = -kappa_3 r_y     r_z' = w_z
-    theta' = omega          omega' = alpha
+    (v_x, v_y)' = kappa_v ((c_x, c_y) - (v_x, v_y))    w_z' = kappa_w (c_wz - w_z)
+    c' = u_c                theta' = omega          omega' = alpha
+
+The base command ``c`` sent to the locomotion policy is a state and its rate the input:
+the command is continuous from tick to tick (``MpcResult.base_cmd_at``), its rate is
+bounded and penalised, and the plan knows that the base reaches a new command only after
+the policy's lag (``kappa_v``, ``kappa_w``, fitted to the policy by
+``lab.eval.fit_base_model`` like kappa_1..3). With the command as an input and the base
+following it at once, the RTI flipped the command between its bounds whenever the target
+moved; a walking robot cannot follow that.
 
 Frames: ``p`` is the base origin (geometric centre of the trunk) in the world frame;
 ``(r_x, r_y, r_z)`` = roll, pitch, yaw with ``R_world_base = Rz Ry Rx``
-(``lab.robot.casadi_kinematics.rpy_matrix``). The base command ``(v_x, v_y)`` is expressed
-in the base *heading* frame (the world frame turned by the yaw only), the frame in which
-the locomotion policy reads its command; with roll and pitch near zero it is the base
-frame. ``w_z`` is the yaw rate. The paper writes ``p_xy' = v_xy`` without naming the frame;
-the heading frame is our choice because it is what the policy tracks.
+(``lab.robot.casadi_kinematics.rpy_matrix``). The base velocity ``(v_x, v_y)`` and command
+``(c_x, c_y)`` are expressed in the base *heading* frame (the world frame turned by the yaw
+only), the frame in which the locomotion policy reads its command; with roll and pitch
+near zero it is the base frame. ``w_z``, ``c_wz`` are yaw rates. The paper writes
+``p_xy' = v_xy`` without naming the frame; the heading frame is our choice because it is
+what the policy tracks.
 
 Discretisation: ``K = nodes`` intervals of ``dt = horizon_s / K`` (default 1 s, 20 nodes),
-exact for piecewise-constant inputs except the planar rotation (mid-interval heading)::
+exact for piecewise-constant inputs except the planar rotation (mid-interval heading);
+``_lagged_command_step`` gives ``c+``, ``v+`` and the interval's displacement ``D``
+(integral of the velocity) in closed form::
 
-    p_xy+ = p_xy + dt R_z(r_z + dt w_z / 2) v_xy
+    p_xy+ = p_xy + R_z(r_z + D_wz / 2) D_xy,   r_z+ = r_z + D_wz,   c+ = c + dt u_c
     p_z+  = h_des + (p_z - h_des) exp(-kappa_1 dt),   r_x+ = r_x exp(-kappa_2 dt), ...
     theta+ = theta + dt omega + dt^2 alpha / 2,        omega+ = omega + dt alpha
 
 Cost (a sum of squares, so Gauss-Newton applies); ``p_ee(x)`` is the end-effector position
 in the world frame (``lab.robot.casadi_kinematics.ee_world_function``) and ``p_ref,k`` the
 caller's target trajectory sampled on the MPC's time grid (a preview of the moving target;
-without it a moving target is tracked ~10x worse, shared/DESIGN.md)::
+without it a moving target is tracked ~10x worse)::
 
     J = sum_{k=1}^{K} dt [ w_ee |p_ee(x_k) - p_ref,k|^2 + w_q |theta_k - theta_nom|^2
-                           + w_omega |omega_k|^2 ]
-      + sum_{k=0}^{K-1} dt [ w_v |v_xy,k|^2 + w_wz w_z,k^2 + w_alpha |alpha_k|^2 ]
+                           + w_omega |omega_k|^2 + w_v |c_xy,k|^2 + w_wz c_wz,k^2 ]
+      + sum_{k=0}^{K-1} dt [ w_dv |c_xy,k'|^2 + w_dw c_wz,k'^2 + w_alpha |alpha_k|^2 ]
       + w_ee_terminal |p_ee(x_K) - p_ref,K|^2 + w_omega_terminal |omega_K|^2
       + sum_{k=0}^{K-1} dt [ rho s_k + s_k^2 ]                 (with the torque bound)
 
 Constraints: ``x_0`` fixed to the measured state (``lbx = ubx``, so no limits on ``x_0``);
-for ``k >= 1`` the joint position limits (shrunk by ``limit_margin``) and
-``|omega| <= omega_max``; ``|alpha| <= alpha_max``, ``|w_z| <= w_z_max``,
-``|v_x|, |v_y| <= v_max`` and ``v_x^2 + v_y^2 <= v_max^2`` (the policy's command range).
+for ``k >= 1`` the joint position limits (shrunk by ``limit_margin``),
+``|omega| <= omega_max``, ``|c_wz| <= w_z_max``, ``|c_x|, |c_y| <= v_max`` and
+``c_x^2 + c_y^2 <= v_max^2`` (the policy's command range; imposed on
+``c_k+1 = c_k + dt u_c,k`` as a stage constraint); ``|alpha| <= alpha_max``,
+``|c_x'|, |c_y'| <= cmd_acc_max``, ``|c_wz'| <= cmd_yaw_acc_max``. The initial velocity is
+the measured twist (``step(base_twist=...)``) or the previous plan's; the initial command
+is the previous plan's at the tick's time, or the caller's (a manual command in force).
 
 Torque bound (``MpcConfig.torque_limit``, on by default): at every interval start
 ``k = 0..K-1`` and for each bounded joint ``j``::
@@ -61,7 +79,7 @@ bound, they can exceed it by several Nm for some ticks. Bounded joints: those wh
 over sampled extreme states reaches half the bound (FA_ROT, < 2 Nm, never is; the light
 arm bounds only SH_FLE).
 
-Solver (shared/DESIGN.md "Arm MPC"; compared with converged IPOPT by ``python -m
+Solver (compared with converged IPOPT by ``python -m
 lab.bench.mpc``): real-time iteration, one Gauss-Newton SQP step per control tick,
 warm-started from the previous plan shifted by the elapsed time. Per tick one CasADi MX
 Function, evaluated through a ``FunctionBuffer`` on preallocated numpy arrays (converting

@@ -46,8 +46,6 @@ from lab.learning.policy import LoadedPolicy
 REFERENCES = ("exp1", "drag")
 SQUARE_HALF_M = 1.5
 HEIGHT_RANGE_M = (0.6, 1.1)
-FALL_TILT_DEG = 60.0
-FALL_HEIGHT_M = 0.25
 
 
 @dataclass
@@ -74,11 +72,14 @@ class SoakResult:
     commands: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 3)))
 
     def summary(self) -> str:
+        ee = "no holds"
+        if self.holds:
+            ee = (f"EE error at hold end median {1e3 * self.ee_error_median_m:.0f} mm, "
+                  f"p90 {1e3 * self.ee_error_p90_m:.0f} mm")  # fmt: skip
         return (
             f"{self.policy} / {self.arm} / {self.scene} / {self.reference}, "
             f"{self.minutes:g} min: {self.falls} falls ({self.falls_per_hour:.1f}/h); "
-            f"EE error at hold end median {1e3 * self.ee_error_median_m:.0f} mm, "
-            f"p90 {1e3 * self.ee_error_p90_m:.0f} mm; mean tilt {self.mean_tilt_deg:.1f} deg; "
+            f"{ee}; mean tilt {self.mean_tilt_deg:.1f} deg; "
             f"command reversals {self.reversals_per_min:.1f}/min; largest change per 0.1 s "
             f"{self.max_change_01s_lin:.2f} m/s, {self.max_change_01s_yaw:.2f} rad/s"
         )
@@ -86,17 +87,6 @@ class SoakResult:
 
 def _ground(sim: AlmaSim, xy: np.ndarray) -> float:
     return 0.0 if sim.terrain is None else float(sim.terrain.height_at(xy[None])[0])
-
-
-def _tilt_deg(sim: AlmaSim) -> float:
-    _, R = sim.base_frame()
-    return math.degrees(math.acos(max(-1.0, min(1.0, float(R[2, 2])))))
-
-
-def _fell(sim: AlmaSim) -> bool:
-    p, _ = sim.base_frame()
-    low = p[2] - _ground(sim, p[0:2]) < FALL_HEIGHT_M
-    return sim.diverged or low or _tilt_deg(sim) > FALL_TILT_DEG
 
 
 def run_soak(
@@ -154,8 +144,8 @@ def run_soak(
             sim.set_target(target)
         sim.step(sim.decimation)
         commands[k] = sim.command
-        tilt[k] = _tilt_deg(sim)
-        if _fell(sim):
+        tilt[k] = sim.tilt_deg
+        if sim.falls:  # counted by the sim (its Sim tab shows the same)
             fall_times.append(round(t, 2))
             sim.reset()
             if target is not None:

@@ -80,6 +80,8 @@ def load_policy(path: str | Path) -> LoadedPolicy:
     try:
         config = json.loads(cfg_path.read_text())
         runner_cfg = config["runner"]
+        # a PPO run's policy is its "actor"; a distillation run's is its "student"
+        role = "student" if "student" in runner_cfg else "actor"
         layout = {
             g: [(t, int(w)) for t, w in terms] for g, terms in config["observation_layout"].items()
         }
@@ -87,16 +89,16 @@ def load_policy(path: str | Path) -> LoadedPolicy:
         raise PolicyLoadError(f"{cfg_path}: unreadable config ({e})") from e
     try:
         state = torch.load(p, weights_only=False, map_location="cpu")
-        actor_state = state["actor_state_dict"]
+        actor_state = state[f"{role}_state_dict"]
     except Exception as e:
         raise PolicyLoadError(f"{p}: not a readable checkpoint ({type(e).__name__}: {e})") from e
     obs = TensorDict(
         {g: torch.zeros(1, sum(w for _, w in terms)) for g, terms in layout.items()},
         batch_size=[1],
     )
-    actor_cfg = dict(runner_cfg["actor"])
+    actor_cfg = dict(runner_cfg[role])
     cls = resolve_callable(actor_cfg.pop("class_name"))
-    actor = cls(obs, runner_cfg["obs_groups"], "actor", 16, **actor_cfg)
+    actor = cls(obs, runner_cfg["obs_groups"], role, 16, **actor_cfg)
     try:
         actor.load_state_dict(actor_state, strict=True)
     except RuntimeError as e:
@@ -104,6 +106,4 @@ def load_policy(path: str | Path) -> LoadedPolicy:
     actor.eval()
     it = state.get("iter") if isinstance(state, dict) else None
     iteration = int(it) + 1 if isinstance(it, int) else None
-    return LoadedPolicy(
-        actor, list(runner_cfg["obs_groups"]["actor"]), layout, config, p, iteration
-    )
+    return LoadedPolicy(actor, list(runner_cfg["obs_groups"][role]), layout, config, p, iteration)

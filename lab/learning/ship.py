@@ -49,12 +49,17 @@ def ship(
 
         with open(evals, newline="") as f:
             done = int(ckpt.get("iter", -1)) + 1
-            rows = [r for r in csv.DictReader(f) if int(r["iteration"]) == done]
+            rows = [
+                r
+                for r in csv.DictReader(f)
+                if int(r["iteration"]) == done and r.get("kind", "criteria") in ("", "criteria")
+            ]
         if rows:
             config["shipped"]["evaluation"] = rows[-1]
     dst = root / name
     dst.mkdir(parents=True, exist_ok=True)
-    actor_only = {"actor_state_dict": ckpt["actor_state_dict"], "iter": ckpt.get("iter", 0)}
+    key = "student_state_dict" if "student_state_dict" in ckpt else "actor_state_dict"
+    actor_only = {key: ckpt[key], "iter": ckpt.get("iter", 0)}
     torch.save(actor_only, dst / "policy.pt")
     (dst / "config.json").write_text(json.dumps(config, indent=1, default=str))
     load_policy(dst)  # refuse to list something that does not load

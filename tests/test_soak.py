@@ -1,0 +1,112 @@
+"""Deployment soak (``lab.eval.soak``), the sim's fall count and the command statistics."""
+
+from __future__ import annotations
+
+import csv
+import shutil
+
+import numpy as np
+import pytest
+
+from lab.app.sim import AlmaSim
+from lab.app.viewer import falls_text
+from lab.eval.command_stats import count_reversals, max_change
+from lab.learning.manifest import POLICIES_DIR
+
+
+def test_count_reversals_uses_hysteresis():
+    x = np.array([0.0, 0.1, 0.2, 0.04, -0.04, 0.03, -0.06, -0.2, 0.01, 0.06, 0.3, -0.1])
+    # +0.1 .. then dips to -0.04 (inside the band: no reversal), -0.06 (one), 0.06 (two),
+    # -0.1 (three)
+    assert count_reversals(x[:, None]).tolist() == [3]
+    both = np.stack([x, -x], axis=1)
+    assert count_reversals(both).tolist() == [3, 3]
+    assert count_reversals(np.zeros((10, 3))).tolist() == [0, 0, 0]
+
+
+def test_max_change_over_a_window():
+    t = np.arange(0.0, 2.0, 0.02)
+    cmd = np.stack([0.5 * t, np.zeros_like(t), np.where(t > 1.0, 0.3, 0.0)], axis=1)
+    lin, yaw = max_change(cmd, 0.02, 0.1)
+    assert lin == pytest.approx(0.05)  # 0.5 m/s^2 over 0.1 s
+    assert yaw == pytest.approx(0.3)  # the step
+
+
+def test_falls_are_counted_once_each_and_reset_clears_them():
+    """A standing ALMA (joint PD, no policy) knocked over by a 900 N sideways push is one
+    fall, logged with its time and as an event; it is not counted again while it lies
+    there; Reset clears the count."""
+    sim = AlmaSim(arm="heavy", scene="flat")
+    sim.step(100)
+    assert sim.falls == [] and not sim.fallen and sim.tilt_deg < 5.0
+    sim.start_push(np.array([0.0, 900.0, 0.0]), duration_s=0.5)
+    sim.step(800)  # 4 s
+    assert len(sim.falls) == 1 and sim.fallen
+    assert 0.5 < sim.falls[0] < 4.5
+    assert any(kind == "fall" for _, kind, _ in sim.stats.events)
+    sim.step(200)
+    assert len(sim.falls) == 1  # still down: the same fall
+    text = falls_text(sim.falls, sim.time - sim.reset_time)
+    assert "**1**" in text and f"{sim.falls[0]:.1f} s" in text
+    sim.reset()
+    assert sim.falls == [] and not sim.fallen
+    assert falls_text(sim.falls, 0.0).startswith("falls since reset: **0**")
+
+
+def test_soak_rows_go_to_the_runs_evals(tmp_path):
+    """``log_soak`` appends a row of kind "soak" to the run's evals.csv, after upgrading
+    the file's older rows (kind "criteria", their figures kept)."""
+    from lab.eval.soak import run_soak
+    from lab.eval.teacher import EVAL_FIELDS, log_soak
+    from lab.learning.policy import load_policy
+
+    run = tmp_path / "run"
+    src = POLICIES_DIR / "runs" / "teacher_push_s0"
+    run.mkdir()
+    for f in ("latest.pt", "config.json", "progress.csv", "evals.csv"):
+        shutil.copy(src / f, run / f)
+    with open(run / "evals.csv", newline="") as f:
+        before = list(csv.DictReader(f))
+    policy = load_policy(run)
+    res = run_soak(policy, arm="light", scene="flat", minutes=0.2, progress=False)
+    assert res.holds >= 2 and np.isfinite(res.ee_error_median_m)
+    assert res.commands.shape == (round(12.0 / 0.02), 3)
+    out = log_soak(res, policy)
+    assert out is not None and out == run / "evals.csv"
+    with open(out, newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert list(rows[0]) == list(EVAL_FIELDS)
+    assert len(rows) == len(before) + 1
+    assert all(r["kind"] == "criteria" for r in rows[:-1])
+    assert [r["rough_no_fall"] for r in rows[:-1]] == [r["rough_no_fall"] for r in before]
+    last = rows[-1]
+    assert last["kind"] == "soak" and last["soak_arm"] == "light"
+    assert int(last["soak_falls"]) == res.falls and last["rough_no_fall"] == ""
+    assert int(last["iteration"]) == policy.iteration
+
+
+def test_soak_rejects_bad_arguments():
+    from lab.eval.soak import run_soak
+
+    with pytest.raises(ValueError, match="unknown reference"):
+        run_soak("teacher", reference="circle", progress=False)
+    with pytest.raises(ValueError, match="minutes must be a positive"):
+        run_soak("teacher", minutes=0.0, progress=False)
+    with pytest.raises(ValueError, match="unknown arm configuration"):
+        run_soak("teacher", arm="octopus", minutes=1.0, progress=False)
+
+
+@pytest.mark.slow
+def test_short_soak_on_flat_has_no_fall():
+    """The shipped teacher walks 2 simulated minutes of Experiment 1 targets on flat ground
+    with the heavy arm without a fall; its command reverses at most ~3 times per 5 s hold
+    (all components; the MPC before the command was a state: 180/min) and changes by at
+    most the MPC's rate bound per 0.1 s (0.113 m/s, 0.15 rad/s)."""
+    from lab.eval.soak import run_soak
+
+    res = run_soak("teacher", arm="heavy", scene="flat", minutes=2.0, progress=False)
+    assert res.falls == 0, res.fall_times_s
+    assert res.reversals_per_min < 36.0
+    assert res.max_change_01s_lin <= 0.8 * 0.1 * np.sqrt(2.0) + 0.01
+    assert res.max_change_01s_yaw <= 1.5 * 0.1 + 0.01
+    assert res.ee_error_median_m < 0.05

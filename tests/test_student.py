@@ -1,0 +1,135 @@
+"""Two-stream student (paper Fig. 7b) and its DAgger distillation (eq. 9-10)."""
+
+from __future__ import annotations
+
+import csv
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from lab.learning.policy import load_policy
+from lab.learning.student import VARIANTS, TwoStreamStudent, student_groups, student_train_cfg
+
+TEACHER = load_policy("policies/teacher")
+WIDTHS = {g: sum(w for _, w in t) for g, t in TEACHER.layout.items()}
+
+
+def _obs(n: int = 4, seed: int = 0) -> TensorDict:
+    g = torch.Generator().manual_seed(seed)
+    return TensorDict(
+        {k: torch.randn(n, w, generator=g) for k, w in WIDTHS.items()}, batch_size=[n]
+    )
+
+
+def _student(variant: str) -> TwoStreamStudent:
+    torch.manual_seed(0)
+    cfg = student_train_cfg(variant, TEACHER.config["runner"])
+    s = dict(cfg["student"])
+    s.pop("class_name")
+    return TwoStreamStudent(_obs(), cfg["obs_groups"], "student", 16, **s)
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_every_variant_steps_with_finite_outputs(variant):
+    m = _student(variant)
+    obs = _obs()
+    a = m(obs)
+    assert a.shape == (4, 16) and torch.isfinite(a).all()
+    extras = m.last
+    assert extras["e_scan"].shape == (4, 24) and extras["e_w"].shape == (4, 16)
+    n_dec = WIDTHS["privileged"] + WIDTHS["height_scan"] + WIDTHS["decoder_targets"]
+    assert extras["decoded"].shape == (4, n_dec)
+    assert ("wrench_noisy" in m.obs_groups) == (variant != "no_wrench")
+
+
+def test_the_streams_are_recurrent_and_reset_per_robot():
+    m = _student("ours")
+    obs = _obs()
+    first = m(obs)
+    second = m(obs)  # same input, new hidden state: a recurrent model answers differently
+    assert not torch.allclose(first, second)
+    m.reset(torch.tensor([1, 0, 0, 0]))
+    third = m(obs)
+    torch.testing.assert_close(third[0], first[0])  # robot 0 restarted
+    assert not torch.allclose(third[1], first[1])
+    m.reset()
+    torch.testing.assert_close(m(obs), first)
+
+
+def test_the_decoder_reads_only_the_belief_stream():
+    """Changing the wrench observation changes the actions but not what the decoder
+    estimates (the external wrench is decoded from proprioception and the scan alone)."""
+    m = _student("ours")
+    obs = _obs()
+    a0, dec0 = m(obs), m.last["decoded"]
+    m.reset()
+    other = obs.clone()
+    other["wrench_noisy"] = other["wrench_noisy"] + 3.0
+    a1, dec1 = m(other), m.last["decoded"]
+    torch.testing.assert_close(dec0, dec1)
+    assert not torch.allclose(a0, a1)
+
+
+def test_instantaneous_sees_only_the_current_wrench():
+    m = _student("instantaneous")
+    obs = _obs()
+    a0 = m(obs)
+    m.reset()
+    other = obs.clone()
+    other["wrench_noisy"][:, 6:30] += 5.0  # horizons 0.2-0.8 s
+    torch.testing.assert_close(m(other), a0)
+    m.reset()
+    other["wrench_noisy"][:, 0:6] += 5.0  # horizon 0
+    assert not torch.allclose(m(other), a0)
+
+
+def test_current_prediction_keeps_no_wrench_history():
+    m = _student("current_prediction")
+    assert not any(isinstance(x, torch.nn.GRU) for x in m.wrench.modules())  # type: ignore[union-attr]
+
+
+def test_init_from_teacher_copies_the_head_and_proprio_statistics():
+    m = _student("ours")
+    m.init_from_teacher(TEACHER.actor)  # type: ignore[arg-type]
+    for a, b in zip(m.mlp.parameters(), TEACHER.actor.mlp.parameters(), strict=True):
+        torch.testing.assert_close(a, b)
+    p = WIDTHS["proprio"]
+    torch.testing.assert_close(m.norms["proprio"]._mean, TEACHER.actor.obs_normalizer._mean[:, :p])
+
+
+def test_bad_variant_is_rejected():
+    with pytest.raises(ValueError, match="unknown student variant 'big'"):
+        student_groups("big")
+
+
+@pytest.mark.slow
+def test_distillation_reduces_the_losses(tmp_path):
+    """20 DAgger iterations of the ``ours`` student from the shipped teacher (16 robots on
+    a plane): the action, embedding and decoder losses all fall, the checkpoint resumes,
+    and the recorded config loads back as a policy that acts."""
+    from lab.train import StudentArgs, train_student
+
+    args = StudentArgs(
+        run_name="s", num_envs=16, iterations=20, terrain="plane", save_interval=10,
+        policies_dir=tmp_path / "p", log_dir=tmp_path / "l",
+    )  # fmt: skip
+    train_student(args)
+    log = (tmp_path / "l" / "s" / "train.log").read_text()
+
+    def losses(name: str) -> list[float]:
+        return [float(line.split(":")[-1]) for line in log.splitlines()
+                if line.strip().startswith(f"Mean {name} loss")]  # fmt: skip
+
+    for name in ("action", "embedding", "decoder"):
+        v = losses(name)
+        assert len(v) == 20
+        assert sum(v[-5:]) < 0.8 * sum(v[:5]), (name, v)
+    args.iterations = 22
+    train_student(args)
+    with open(tmp_path / "p" / "s" / "progress.csv", newline="") as f:
+        assert [int(r["iteration"]) for r in csv.DictReader(f)][-1] == 22
+    pol = load_policy(tmp_path / "p" / "s")
+    assert pol.groups == student_groups("ours")
+    a = pol(_obs(1))
+    assert a.shape == (1, 16) and torch.isfinite(a).all()
