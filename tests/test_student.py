@@ -90,12 +90,18 @@ def test_current_prediction_keeps_no_wrench_history():
 
 
 def test_init_from_teacher_copies_the_head_and_proprio_statistics():
+    from lab.learning.models import EncodedMLPModel
+
     m = _student("ours")
-    m.init_from_teacher(TEACHER.actor)  # type: ignore[arg-type]
-    for a, b in zip(m.mlp.parameters(), TEACHER.actor.mlp.parameters(), strict=True):
+    teacher = TEACHER.actor
+    assert isinstance(teacher, EncodedMLPModel)
+    m.init_from_teacher(teacher)
+    for a, b in zip(m.mlp.parameters(), teacher.mlp.parameters(), strict=True):
         torch.testing.assert_close(a, b)
     p = WIDTHS["proprio"]
-    torch.testing.assert_close(m.norms["proprio"]._mean, TEACHER.actor.obs_normalizer._mean[:, :p])
+    mean_s = m.norms["proprio"].state_dict()["_mean"]
+    mean_t = teacher.obs_normalizer.state_dict()["_mean"]
+    torch.testing.assert_close(mean_s, mean_t[:, :p])
 
 
 def test_bad_variant_is_rejected():
