@@ -1,4 +1,4 @@
-"""Success criteria of a locomotion teacher (issue 3), measured and printed.
+"""Success criteria of a locomotion teacher, measured and printed.
 
     python -m lab.eval.teacher --policy policies/runs/teacher_wrench_s0 [--out report.json]
 
@@ -21,7 +21,12 @@
    force before it acts, so measuring from the onset instead (the leaned pose) would
    count that lean against it; that figure is reported too (``..._from_onset``).
 
-The criteria (issue 3) are judged by ``criteria``: rough no-fall >= 95 %, mean tracking
+5. **Changing commands**: the episodes of criterion 1 with every command changing as the
+   arm MPC sends them (``CommandConfig.changing_prob = 1``: new targets every 0.5-4 s,
+   ramps, steps, sign changes): no-fall share and mean |c_xy - v_xy|, beside the same
+   figures with held commands (reported, not judged).
+
+The criteria are judged by ``criteria``: rough no-fall >= 95 %, mean tracking
 error <= 0.1 m/s at every speed, a trot (diagonal contact agreement >= 0.8 and at least
 0.3 above the lateral one), announced push >= 150 N and above both unannounced ones
 (reactive and hidden). A run's
@@ -66,7 +71,7 @@ def _make_env(
     cfg.wrench.curriculum = False  # the full training wrench distribution
     if no_unobserved:
         cfg.wrench.unobserved = False
-    # held commands (issue 3's criteria); ``changing_commands`` sets its own stream
+    # held commands (the criteria's); ``rough_survival(changing=True)`` changes them
     cfg.commands.changing_prob = 0.0
     if kw.get("play"):
         cfg.commands.held_time = (1e9, 1e9)
@@ -84,7 +89,7 @@ def rough_survival(
     """No-fall share of ``n`` rough episodes under the generator's wrench distribution,
     plus the announced step pushes ``pushes`` (``WrenchConfig`` fields) if given, and the
     mean velocity tracking error |c_xy - v_xy| over the robots' time standing. Commands
-    are held 4-8 s (issue 3's criterion) or, with ``changing``, all changing as the MPC
+    are held 4-8 s (the rough criterion) or, with ``changing``, all changing as the MPC
     sends them (``CommandConfig.changing_prob = 1``)."""
     env = _make_env(
         num_envs=n,
@@ -223,7 +228,7 @@ def _withstood(forces: np.ndarray, ok: np.ndarray) -> float:
 
 
 def criteria(report: dict) -> dict[str, bool]:
-    """Which of issue 3's success criteria ``report`` (``evaluate``'s output) meets."""
+    """Which of the success criteria ``report`` (``evaluate``'s output) meets."""
     flat, push = report["flat"], report["push"]
     announced = push["announced"]["max_force_withstood_N"]
     diag, lateral = flat["diagonal_contact_agreement"], flat["lateral_contact_agreement"]
