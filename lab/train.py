@@ -30,7 +30,7 @@ from typing import Literal, cast
 import numpy as np
 import tyro
 
-REPO = Path(__file__).resolve().parent.parent
+from lab.paths import REPO, RUNS_DIR
 
 
 @dataclass
@@ -53,7 +53,7 @@ class TeacherArgs:
     # levels, iteration count, progress and evaluation rows); ignored once the run has its own
     init_from: Path | None = None
     max_minutes: float = 0.0  # stop cleanly after this wall time (0: no limit)
-    policies_dir: Path = REPO / "policies" / "runs"
+    policies_dir: Path = RUNS_DIR
     log_dir: Path = REPO / "runs"
 
 
@@ -130,7 +130,7 @@ class StudentArgs:
     terrain: Literal["grid", "plane"] = "grid"
     resume: bool = True
     max_minutes: float = 0.0
-    policies_dir: Path = REPO / "policies" / "runs"
+    policies_dir: Path = RUNS_DIR
     log_dir: Path = REPO / "runs"
 
 

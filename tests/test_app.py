@@ -18,7 +18,6 @@ import numpy as np
 import pytest
 
 import lab.app.sim as sim_module
-from lab.app.reconstruct import free_port
 from lab.app.recording import TOPICS, read_signals
 from lab.app.sim import AlmaSim
 from lab.learning.manifest import available_policies
@@ -301,24 +300,28 @@ def test_a_far_target_is_reachable_by_walking_only_when_a_policy_walks(tiny_poli
 
 
 def test_recorder_writes_a_readable_session(tmp_path):
-    import viser
+    from mcap.reader import make_reader
 
-    from lab.app.viewer import Recorder
+    from lab.app.reconstruct import read_viser
+    from lab.app.recorder import Recorder
 
-    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
-    try:
-        sim = AlmaSim("heavy", "flat")
-        marker = server.scene.add_icosphere("/ee", radius=0.03)
-        rec = Recorder(tmp_path / "rec", server, sim)
-        for k in range(12):
-            sim.step(7)
-            marker.position = tuple(sim.ee_w)
-            if k == 6:
-                sim.set_arm("light")
-            rec.log(1 / 30)
-        rec.close()
-    finally:
-        server.stop()
+    sim = AlmaSim("heavy", "flat")
+    rec = Recorder(tmp_path / "rec", sim, f_scale=0.01, t_scale=0.002)
+    for k in range(12):
+        sim.step(7)
+        if k == 6:
+            sim.set_arm("light")
+        rec.log()
+    assert rec.close(wait=True).returncode == 0
+    # a cleanly stopped log opens in the standard reader's indexed mode
+    with open(tmp_path / "rec" / "signals.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics is not None
+    assert summary.statistics.message_count == 12 * (len(TOPICS) - 1) + 1
+    scene = read_viser(tmp_path / "rec" / "scene.viser")
+    msgs = [m for _, m in scene["messages"]]
+    assert sum(m["type"] == "ArrowMessage" and m["name"] == "/wrench" for m in msgs) == 12
+    assert any(m["type"] == "LineSegmentsMessage" and m["name"] == "/plan" for m in msgs)
     files = {p.name: p.stat().st_size for p in (tmp_path / "rec").iterdir()}
     assert files.keys() >= {"signals.mcap", "scene.viser", "meta.json"}
     assert files["scene.viser"] > 0
@@ -357,24 +360,18 @@ def test_cli_rejects_an_unknown_arm_listing_the_valid_ones():
 
 def test_scene_is_rebuilt_from_the_signal_log_of_a_killed_session(tmp_path):
     """A hard kill leaves signals.mcap without scene.viser; the scene comes back from it."""
-    import viser
-
     from lab.app.reconstruct import frames_of, read_viser, reconstruct
-    from lab.app.viewer import Recorder
+    from lab.app.recorder import Recorder
 
-    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
     rec_dir = tmp_path / "rec"
-    try:
-        sim = AlmaSim("heavy", "flat")
-        rec = Recorder(rec_dir, server, sim)
-        for k in range(10):
-            sim.step(7)
-            if k == 4:
-                sim.set_arm("light")
-            rec.log(1 / 30)
-        rec.signals.close()  # what a kill leaves: the log, no scene
-    finally:
-        server.stop()
+    sim = AlmaSim("heavy", "flat")
+    rec = Recorder(rec_dir, sim)
+    for k in range(10):
+        sim.step(7)
+        if k == 4:
+            sim.set_arm("light")
+        rec.log()
+    rec.signals.close()  # what a kill leaves: the log, no scene
     assert not (rec_dir / "scene.viser").exists()
     frames = list(frames_of(rec_dir / "signals.mcap"))
     assert len(frames) == 10 and [e["kind"] for f in frames for e in f.events] == ["arm"]

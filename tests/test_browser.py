@@ -102,9 +102,10 @@ class Lab:
 def lab(tmp_path_factory) -> Iterator[Lab]:
     require_browser()
     from playwright.sync_api import sync_playwright
-    from test_app import free_port, make_tiny_policy
+    from test_app import make_tiny_policy
 
     import lab.app.sim as sim_module
+    from lab.app.reconstruct import free_port
     from lab.app.viewer import LabViewer, ViewerConfig
     from lab.learning.manifest import available_policies
 
@@ -134,7 +135,7 @@ def lab(tmp_path_factory) -> Iterator[Lab]:
         finally:
             viewer.running = False
             thread.join(10.0)
-            viewer._stop_recording()
+            viewer._stop_recording(wait=True)
             browser.close()
             pw.stop()
             viewer.server.stop()
@@ -251,7 +252,8 @@ def test_record_tab_records_a_session_that_reads_back(lab: Lab, tmp_path):
     page.get_by_role("button", name="Stop recording").click()
     wait_for(lambda: viewer.recorder is None, 30, "the recording to stop")
     expect(page.get_by_text("saved", exact=False)).to_be_visible()
-
+    # the scene is drawn from the log in another process; the page says when it is there
+    expect(page.get_by_text("replay: ", exact=False)).to_be_visible(timeout=120_000)
     assert (rec / "scene.viser").stat().st_size > 1000
     meta = (rec / "meta.json").read_text()
     assert '"light"' in meta and TINY in meta

@@ -23,21 +23,21 @@ from lab.bench.mpc import (
 from lab.control.arm_controller import ArmComputedTorque, ComputedTorqueGains
 from lab.control.ik import ArmIk, build_welded_mujoco
 from lab.control.mpc import (
-    BASE_MODEL_PATH,
     ArmMpc,
     BaseModelParams,
     MpcConfig,
     MpcResult,
     MpcStatus,
     MpcWeights,
-    arm_inverse_dynamics_function,
-    base_pose_from,
 )
+from lab.control.mpc.ocp import shift_expr
+from lab.dynamics.arm_rnea import arm_inverse_dynamics_function
+from lab.paths import BASE_MODEL_PATH
 from lab.robot import build_alma
 from lab.robot import constants as C
 from lab.robot.conventions import JointLayout
 from lab.robot.pinocchio_model import build_pinocchio
-from lab.robot.spatial import rpy_to_matrix
+from lab.robot.spatial import base_pose_from, rpy_to_matrix
 
 ARMED = ("light", "heavy", "long", "wrist", "brick")
 PARAMS = BaseModelParams(h_des=0.5)
@@ -174,7 +174,7 @@ def test_solver_shift_equals_the_numpy_shift(heavy):
     rng = np.random.default_rng(0)
     w = 0.2 * rng.normal(size=mpc._nw)  # small: the numpy version's limit clip stays idle
     w_s, s_s = ca.SX.sym("w", mpc._nw), ca.SX.sym("s")
-    shift = ca.Function("shift", [w_s, s_s], [mpc._shift_expr(w_s, s_s)])
+    shift = ca.Function("shift", [w_s, s_s], [shift_expr(mpc.problem, w_s, s_s)])
     for s in (0.0, 0.01, 0.033, mpc.dt - 1e-6):
         np.testing.assert_allclose(np.asarray(shift(w, s)).ravel(), mpc._shifted(w, s), atol=1e-14)
 
@@ -249,11 +249,11 @@ def test_mobile_base_commands_stay_in_the_policy_range(heavy):
 def test_lagged_command_step_matches_integration():
     """The closed-form interval of the command-following model equals a fine Euler
     integration of c' = r, v' = kappa (c - v), p' = v."""
-    from lab.control.mpc import _lagged_command_step
+    from lab.control.mpc import lagged_command_step
 
     v, c = np.array([0.1, -0.2, 0.3]), np.array([0.2, 0.1, -0.1])
     r, kappa, dt = np.array([0.5, -1.0, 0.3]), np.array([4.0, 12.0, 30.0]), 0.05
-    c_n, v_n, moved = _lagged_command_step(v, c, r, kappa, dt)
+    c_n, v_n, moved = lagged_command_step(v, c, r, kappa, dt)
     h, vv, cc, d = dt / 20000, v.copy(), c.copy(), np.zeros(3)
     for _ in range(20000):  # midpoint steps
         vm = vv + 0.5 * h * kappa * (cc - vv)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from lab.app.recording import SignalLog, read_signals
+from lab.app.recording import SignalLog, is_indexed, read_signals, repair_signals
 
 
 def test_signal_log_round_trip_with_the_standard_reader(tmp_path):
@@ -41,6 +41,28 @@ def test_a_killed_recording_keeps_all_flushed_chunks(tmp_path):
     path.write_bytes(data[: len(data) - 11])  # and the last write was cut short
     got = [m["x"] for _, m in read_signals(path)]
     assert got == list(range(len(got))) and len(got) >= 39
+
+
+def test_repair_makes_a_killed_log_open_in_indexed_mode(tmp_path):
+    from mcap.reader import make_reader
+
+    path = tmp_path / "signals.mcap"
+    log = SignalLog(path, flush_every_s=0.0)
+    for k in range(40):
+        log.write("/state", 0.02 * k, x=k)
+    log.write("/event", 0.5, kind="push", detail={"force": 100})
+    log._file.flush()  # killed: no summary
+    assert not is_indexed(path)
+    recovered = list(read_signals(path))
+    assert repair_signals(path) == len(recovered) >= 40
+    assert is_indexed(path) and (tmp_path / "signals.mcap.broken").is_file()  # nothing lost
+    with open(path, "rb") as f:
+        got = [
+            (ch.topic, m.data) for _, ch, m in make_reader(f).iter_messages(log_time_order=False)
+        ]
+    assert [t for t, _ in got] == [t for t, _ in recovered]
+    assert list(read_signals(path)) == recovered
+    assert repair_signals(path) is None  # a finished file is left alone
 
 
 def test_bad_topic_and_nan_are_rejected(tmp_path):

@@ -1,20 +1,20 @@
-"""Rebuild a recording's ``scene.viser`` from its signal log.
+"""Draw a recording's ``scene.viser`` from its signal log: the one writer of scenes.
 
     python -m lab.app.reconstruct PATH [--force]
 
-The live recorder writes ``scene.viser`` when a recording stops; a session that was killed
-hard (``kill -9``, power loss) leaves only ``signals.mcap``, which is flushed every second.
-The signal log holds the whole robot state of every frame (base pose, leg and arm joints),
-the end-effector target, the predicted and measured wrenches and the arm/scene changes, so
-the scene can be drawn again: the robot's bodies from MuJoCo's kinematics, the terrain,
-the target and the wrench arrows (the planned end-effector path is not logged and is not
-redrawn). ``python app.py --replay PATH`` does this by itself when ``scene.viser`` is
-missing.
+The live recorder (``lab.app.recorder``) only streams ``signals.mcap``; when a recording
+stops it runs this in a separate process. A session killed hard (``kill -9``, power loss)
+leaves ``signals.mcap`` flushed up to its last second and no ``scene.viser``;
+``python app.py --replay PATH`` runs this by itself then. The signal log holds the whole
+robot state of every frame (base pose, leg and arm joints), the end-effector target, the
+predicted and measured wrenches, the plan's end-effector path and the arm/scene changes,
+so the scene is drawn from it: the robot's bodies from MuJoCo's kinematics, the terrain,
+the target, the wrench arrows (at the scales in ``meta.json``) and the planned path. A
+log cut short is first rewritten with its index (``recording.repair_signals``).
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import socket
 from collections.abc import Iterator
@@ -22,8 +22,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import tyro
 
-from lab.app.recording import read_signals
+from lab.app.recording import read_signals, repair_signals
 
 
 @dataclass
@@ -35,6 +36,7 @@ class Frame:
     target: dict | None = None
     predicted: dict | None = None
     measured: dict | None = None
+    mpc: dict | None = None
     events: list[dict] = field(default_factory=list)
 
 
@@ -60,6 +62,8 @@ def frames_of(path: Path) -> Iterator[Frame]:
             frame.predicted = m
         elif frame is not None and topic == "/wrench/measured":
             frame.measured = m
+        elif frame is not None and topic == "/mpc":
+            frame.mpc = m
     if frame is not None:
         yield frame
 
@@ -90,7 +94,7 @@ class _Drawer:
                                                 color=(30, 180, 80))  # fmt: skip
 
     def set_scene(self, scene: str) -> None:
-        from lab.app.viewer import terrain_mesh
+        from lab.app.drawing import terrain_mesh
         from lab.terrain import load_scene
 
         sc = load_scene(scene)
@@ -125,7 +129,7 @@ class _Drawer:
         self.arm = arm
 
     def draw(self, f: Frame, f_scale: float, t_scale: float) -> None:
-        from lab.app.viewer import draw_wrench
+        from lab.app.drawing import draw_wrench
 
         for ev in f.events:
             detail = ev.get("detail", {})
@@ -152,6 +156,10 @@ class _Drawer:
                 if f.measured is not None:
                     meas = np.asarray(f.measured["wrench_base"], dtype=float)
                 draw_wrench(sc, origin, R, pred, meas, f_scale, t_scale)
+            plan = np.asarray((f.mpc or {}).get("ee_plan_world") or [], dtype=float)
+            if plan.ndim == 2 and plan.shape[0] > 1 and plan.shape[1] == 3:
+                seg = np.stack([plan[:-1], plan[1:]], axis=1)
+                sc.add_line_segments("/plan", seg, (250, 140, 0), thickness=0.006)
             if f.target is not None:
                 self.reach.position = tuple(f.target["ee_target_world"])  # type: ignore[attr-defined]
 
@@ -163,19 +171,21 @@ def reconstruct(
     t_scale: float | None = None,
     use_meshes: bool = True,
 ) -> Path:
-    """Write ``out`` (default ``PATH/scene.viser``) from ``PATH/signals.mcap``; returns it.
+    """Write ``out`` (default ``PATH/scene.viser``) from ``PATH/signals.mcap`` (repaired
+    first when it lacks its index); returns it. Arrow scales default to ``meta.json``'s.
     Raises ValueError when the directory holds no readable signal log."""
     import viser
 
-    from lab.app.viewer import ARROW_SCALE
+    from lab.app.drawing import ARROW_SCALE
 
-    f_scale = ARROW_SCALE if f_scale is None else f_scale
-    t_scale = ARROW_SCALE if t_scale is None else t_scale
     path = Path(path)
     signals, meta_file = path / "signals.mcap", path / "meta.json"
     if not signals.is_file():
         raise ValueError(f"{path}: no signals.mcap here (is it a recording directory?)")
     meta = json.loads(meta_file.read_text()) if meta_file.is_file() else {}
+    f_scale = float(f_scale or meta.get("f_scale") or ARROW_SCALE)
+    t_scale = float(t_scale or meta.get("t_scale") or ARROW_SCALE)
+    repair_signals(signals)
     frames = list(frames_of(signals))
     if not frames:
         raise ValueError(f"{signals}: holds no /state message (nothing to draw)")
@@ -214,11 +224,16 @@ def read_viser(path: Path) -> dict:
     return msgspec.msgpack.decode(inner[8 : 8 + n])
 
 
+@dataclass
+class ReconstructArgs:
+    """Draw a recording's scene.viser from its signals.mcap."""
+
+    path: tyro.conf.Positional[Path]  # the recording directory
+    force: bool = False  # overwrite an existing scene.viser
+
+
 def main() -> None:
-    p = argparse.ArgumentParser(description="rebuild scene.viser from a recording's signals")
-    p.add_argument("path", type=Path)
-    p.add_argument("--force", action="store_true", help="overwrite an existing scene.viser")
-    a = p.parse_args()
+    a = tyro.cli(ReconstructArgs)
     if (a.path / "scene.viser").exists() and not a.force:
         raise SystemExit(f"{a.path}/scene.viser exists; pass --force to rebuild it")
     try:

@@ -11,17 +11,20 @@ A recording ``PATH`` (a directory) holds:
     FA_ROT),
     ``/command`` (t, v_x, v_y, w_z, source), ``/target`` (t, ee_target_world, asked, ee_world),
     ``/wrench/predicted`` (t, horizons, wrench_base 5x6), ``/wrench/measured`` (t,
-    wrench_base 6), ``/mpc`` (t, solve_ms, status), ``/event`` (t, kind, detail: policy and
+    wrench_base 6), ``/mpc`` (t, solve_ms, status, ee_plan_world: the plan's end-effector
+    path, (K+1) x 3 or empty), ``/event`` (t, kind, detail: policy and
     arm changes, pushes, resets). Why MCAP: it is self-describing (each channel carries a
     JSON schema), indexed for seeking, and written in chunks, so a crash loses only the
     chunk in progress: we close a chunk every second, and ``read_signals`` reads a
     truncated file up to its last complete chunk.
 ``scene.viser``
     The 3-D scene as viser's scene serialization, played back by ``python app.py --replay
-    PATH`` with a timeline (GUI panels are not part of it). viser serialises a scene once,
-    so it is written when the recording stops (button, Ctrl-C, normal exit); after a hard
-    kill only the signal log remains, and ``--replay`` (or ``python -m
-    lab.app.reconstruct PATH``) redraws the scene from it.
+    PATH`` with a timeline (GUI panels are not part of it). It is drawn from the signal
+    log (``lab.app.reconstruct``) when the recording stops (button, Ctrl-C, normal exit);
+    after a hard kill only the signal log remains, and ``--replay`` (or ``python -m
+    lab.app.reconstruct PATH``) draws it then. A log cut short by a kill has no summary
+    or index; ``repair_signals`` (run by both) rewrites it from its complete chunks so that
+    indexed MCAP readers open it.
 ``meta.json``
     Versions, arm configuration, policy, start time.
 """
@@ -141,3 +144,37 @@ def read_signals(path: Path) -> Iterator[tuple[str, dict]]:
                 channels[r.id] = r.topic
             elif isinstance(r, Message):
                 yield channels.get(r.channel_id, "?"), json.loads(r.data)
+
+
+def is_indexed(path: Path) -> bool:
+    """True when ``path`` is a finished MCAP file: an indexed reader finds its summary."""
+    from mcap.reader import make_reader
+
+    try:
+        with open(path, "rb") as f:
+            return make_reader(f).get_summary() is not None
+    except Exception:  # a file cut short: no footer, or a summary that does not parse
+        return False
+
+
+def repair_signals(path: Path) -> int | None:
+    """Rewrite a signal log that lacks its summary (a killed session) from what
+    ``read_signals`` recovers, so that indexed MCAP readers open it; the original is kept
+    as ``signals.mcap.broken``. Returns the number of messages recovered, or None when the
+    file was already finished (nothing is touched)."""
+    path = Path(path)
+    if is_indexed(path):
+        return None
+    messages = list(read_signals(path))
+    tmp = path.with_name(path.name + ".tmp")
+    log = SignalLog(tmp)
+    try:
+        for topic, m in messages:
+            if topic in log._channels:
+                fields = {k: v for k, v in m.items() if k != "t"}
+                log.write(topic, float(m["t"]), **fields)
+    finally:
+        log.close()
+    path.replace(path.with_name(path.name + ".broken"))
+    tmp.replace(path)
+    return len(messages)

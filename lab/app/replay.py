@@ -23,6 +23,11 @@ def replay(path: Path, host: str, port: int) -> None:
     import tempfile
 
     scene = Path(path) / "scene.viser"
+    if (Path(path) / "signals.mcap").is_file():
+        from lab.app.recording import repair_signals
+
+        if repair_signals(Path(path) / "signals.mcap") is not None:
+            print(f"{path}: signals.mcap was cut short; rewrote it with its index", flush=True)
     if not scene.is_file():
         if not (Path(path) / "signals.mcap").is_file():
             raise ValueError(f"{path}: no scene.viser or signals.mcap here (is it a recording?)")

@@ -29,15 +29,16 @@ from lab.control.arm_controller import ArmComputedTorque
 from lab.control.hold import ArmHold
 from lab.control.ik import ArmIk
 from lab.control.locomotion import LocomotionController, LocomotionInputs
-from lab.control.mpc import ArmMpc, MpcResult, base_pose_from
+from lab.control.mpc import ArmMpc, MpcResult
 from lab.dynamics.wrench_prediction import HORIZON_OFFSETS_S, WrenchPredictor, mount_wrench_mujoco
 from lab.learning.manifest import available_policies
 from lab.learning.policy import LoadedPolicy, load_policy
-from lab.robot import ARM_CONFIG_NAMES, build_alma
+from lab.robot import ARMED_CONFIG_NAMES, build_alma
 from lab.robot import constants as C
 from lab.robot.conventions import JointLayout, base_pose_mj, set_base_pose_mj
 from lab.robot.description import RobotDescription
 from lab.robot.mujoco_model import build_mujoco
+from lab.robot.spatial import base_pose_from
 from lab.terrain import available_scenes, load_scene
 from lab.wrench import wrench_to_com, wrench_world_to_base
 
@@ -138,9 +139,10 @@ class AlmaSim:
         return self._stacks[desc.arm_config]
 
     def _build(self, arm: str, scene: str, keep_pose: bool) -> None:
-        if arm == "none" or arm not in ARM_CONFIG_NAMES:
-            valid = [a for a in ARM_CONFIG_NAMES if a != "none"]
-            raise ValueError(f"unknown arm configuration {arm!r}; valid: {valid}")
+        if arm not in ARMED_CONFIG_NAMES:
+            raise ValueError(
+                f"unknown arm configuration {arm!r}; valid: {list(ARMED_CONFIG_NAMES)}"
+            )
         if scene not in available_scenes():
             raise ValueError(f"unknown scene {scene!r}; valid: {available_scenes()}")
         sc = load_scene(scene)

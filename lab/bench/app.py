@@ -168,7 +168,7 @@ def streamed(arm: str, policy: str | None, seconds: float) -> None:
             t = time.perf_counter()
             viewer._stream()
             if f % 3 == 0:
-                viewer._update_plots()
+                viewer.plots.update(viewer.sim)
             bd.add("streaming to viser (poses, arrows, plots)", time.perf_counter() - t)
 
         wall, sim_s = run_loop(sim, seconds, bd, per_frame)

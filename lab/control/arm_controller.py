@@ -31,6 +31,7 @@ import pinocchio as pin
 
 from lab.robot import constants as C
 from lab.robot import conventions as cv
+from lab.robot.arm import require_arm
 from lab.robot.description import RobotDescription
 from lab.robot.pinocchio_model import build_pinocchio
 
@@ -65,11 +66,7 @@ class ArmComputedTorque:
         gains: ComputedTorqueGains | None = None,
         effort: float = C.ARM_EFFORT_NM,
     ) -> None:
-        if desc.arm is None:
-            raise ValueError(
-                "arm configuration 'none' has no arm to control; use one of "
-                "light, heavy, long, wrist, brick"
-            )
+        arm = require_arm(desc, "to control")
         self.desc = desc
         self.gains = gains or ComputedTorqueGains()
         self.effort = float(effort)
@@ -80,7 +77,7 @@ class ArmComputedTorque:
         names = [pm.names[j] for j in range(2, pm.njoints)]  # revolute joints, model order
         self._mj_qpos = np.array([model.joint(nm).qposadr[0] for nm in names])
         self._mj_dof = np.array([model.joint(nm).dofadr[0] for nm in names])
-        arm = desc.arm.joints
+        arm = arm.joints
         self.arm_qpos = np.array([model.joint(j).qposadr[0] for j in arm])
         self.arm_dof = np.array([model.joint(j).dofadr[0] for j in arm])
         self.arm_ctrl = np.array([model.actuator(j).id for j in arm])

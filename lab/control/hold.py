@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from lab.robot.arm import require_arm
 from lab.robot.conventions import JointLayout
 from lab.robot.description import RobotDescription
 
@@ -28,10 +29,9 @@ class ArmHold:
 
     @staticmethod
     def of(desc: RobotDescription, kp: float = 60.0, kd: float = 4.0) -> ArmHold:
-        if desc.arm is None:
-            raise ValueError("arm configuration 'none' has no arm to hold")
+        arm = require_arm(desc, "to hold")
         effort = np.array([j.effort for j in desc.joints() if j.group == "arm"])
-        return ArmHold(JointLayout.of(desc), np.array(desc.arm.rest_q), effort, kp, kd)
+        return ArmHold(JointLayout.of(desc), np.array(arm.rest_q), effort, kp, kd)
 
     def torque(self, data: mujoco.MjData) -> np.ndarray:
         L = self.layout

@@ -13,7 +13,7 @@ moved into the base frame with the measured base pose ``[p, roll, pitch, yaw]``
 with ``e_ee`` the end-effector position error (orientation free). It stops when the step
 is below ``tol``; the end-effector point then reached is the *reachable target*, and
 ``IkResult.distance_m`` is its distance to the asked one. Targets are first clamped by
-``lab.control.mpc.Workspace`` (out of the trunk, into the arm's shell) and non-finite
+``lab.control.workspace.Workspace`` (out of the trunk, into the arm's shell) and non-finite
 targets keep the current end-effector position.
 """
 
@@ -26,7 +26,8 @@ import mink
 import mujoco
 import numpy as np
 
-from lab.control.mpc import Workspace
+from lab.control.workspace import Workspace
+from lab.robot.arm import require_arm
 from lab.robot.casadi_kinematics import arm_fk_function
 from lab.robot.description import RobotDescription
 from lab.robot.mujoco_model import SimOptions, stand_qpos, to_mjcf
@@ -100,26 +101,22 @@ class ArmIk:
         tol: float = 1e-4,
         tol_m: float = 1e-3,
     ) -> None:
-        if desc.arm is None:
-            raise ValueError(
-                "arm configuration 'none' has no arm for IK; use one of "
-                "light, heavy, long, wrist, brick"
-            )
+        arm = require_arm(desc, "for IK")
         if not (posture_cost >= 0.0 and damping >= 0.0 and max_iters >= 1 and tol > 0.0):
             raise ValueError(
                 "need posture_cost >= 0, damping >= 0, max_iters >= 1 and tol > 0; got "
                 f"{posture_cost}, {damping}, {max_iters}, {tol}"
             )
         self.desc = desc
-        self.arm = desc.arm
+        self.arm = arm
         self.max_iters, self.tol, self.tol_m, self.damping = max_iters, tol, tol_m, damping
         self.model = build_welded_mujoco(desc)
         m = self.model
-        self.arm_qpos = np.array([m.joint(j).qposadr[0] for j in desc.arm.joints])
+        self.arm_qpos = np.array([m.joint(j).qposadr[0] for j in arm.joints])
         leg_dofs = [int(m.joint(j).dofadr[0]) for j in desc.leg_joint_names]
         self.configuration = mink.Configuration(m, m.key("stand").qpos.copy())
         self.ee_task = mink.FrameTask(
-            desc.arm.ee_site, "site", position_cost=1.0, orientation_cost=0.0, lm_damping=1e-3
+            arm.ee_site, "site", position_cost=1.0, orientation_cost=0.0, lm_damping=1e-3
         )
         self.posture_task = mink.PostureTask(m, cost=posture_cost)
         self.posture_task.set_target(m.key("stand").qpos.copy())
@@ -128,7 +125,7 @@ class ArmIk:
         # The IK finds the closest reachable point itself: clamp only out of the trunk
         # (the shell at the full reach is a no-op safety net).
         self.workspace = Workspace.of(desc, arm_fk_function(desc), margin=0.0)
-        self.ee_site = m.site(desc.arm.ee_site).id
+        self.ee_site = m.site(arm.ee_site).id
 
     def nominal_posture(self) -> np.ndarray:
         """(n,) the arm's rest posture (the MPC's nominal joint configuration)."""

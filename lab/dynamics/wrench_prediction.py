@@ -41,6 +41,7 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 
+from lab.robot.arm import require_arm
 from lab.robot.conventions import JointLayout
 from lab.robot.description import RobotDescription
 from lab.robot.mujoco_model import MOUNT_SENSOR_SITE
@@ -57,12 +58,7 @@ class JointPlan(Protocol):
 
 
 def _require_arm(desc: RobotDescription):
-    if desc.arm is None:
-        raise ValueError(
-            "arm configuration 'none' has no arm and exerts no arm wrench; use one of "
-            "light, heavy, long, wrist, brick"
-        )
-    return desc.arm
+    return require_arm(desc, "and exerts no arm wrench")
 
 
 def base_link_wrench(desc: RobotDescription, R_world_base: np.ndarray) -> np.ndarray:

@@ -27,7 +27,6 @@ import contextlib
 import io
 import json
 import time
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -35,8 +34,8 @@ import torch
 from lab.envs.locomotion.config import make_env_config
 from lab.envs.locomotion.env import LocomotionEnv
 from lab.learning.policy import LoadedPolicy, load_policy
+from lab.paths import BASE_MODEL_PATH
 
-BASE_MODEL_PATH = Path(__file__).resolve().parent.parent.parent / "policies" / "base_model.json"
 PULSE_STARTS = (3.0, 3.2, 3.4, 3.6)  # s, spread over a gait cycle (1 / 1.3 Hz)
 PULSE_LEN, DECAY_LEN = 0.3, 1.5
 # pulse per coordinate: Fz (N) for the height, Tx / Ty (Nm) for roll / pitch

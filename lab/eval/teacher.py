@@ -50,6 +50,7 @@ import torch
 from lab.envs.locomotion.config import make_env_config
 from lab.envs.locomotion.env import LocomotionEnv
 from lab.learning.policy import LoadedPolicy, load_policy
+from lab.paths import RUNS_DIR
 
 PUSH_KEYS = ("step_pushes", "step_push_force", "step_push_duration", "step_push_lead")
 
@@ -385,7 +386,7 @@ def run_dir_of(policy: LoadedPolicy) -> tuple[Path, int] | None:
     run, it = shipped.get("run"), shipped.get("iteration")
     if not run or it is None:
         return None
-    d = Path(__file__).resolve().parents[2] / "policies" / "runs" / str(run)
+    d = RUNS_DIR / str(run)
     return (d, int(it) + 1) if (d / "progress.csv").is_file() else None
 
 

@@ -11,7 +11,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-POLICIES_DIR = Path(__file__).resolve().parent.parent.parent / "policies"
+from lab.paths import POLICIES_DIR
 
 
 @dataclass(frozen=True)

@@ -8,11 +8,18 @@ only place that knows how MuJoCo and Pinocchio differ (quaternion order, base ve
 frames). Importing this package loads neither MuJoCo, Pinocchio nor CasADi.
 """
 
-from lab.robot.arm import ARM_CONFIG_NAMES, ARM_CONFIGS, resolve_arm_config
+from lab.robot.arm import (
+    ARM_CONFIG_NAMES,
+    ARM_CONFIGS,
+    ARMED_CONFIG_NAMES,
+    require_arm,
+    resolve_arm_config,
+)
 from lab.robot.build import build_alma
 from lab.robot.description import ArmSpec, Body, Geom, Joint, RobotDescription
 
 __all__ = [
+    "ARMED_CONFIG_NAMES",
     "ARM_CONFIGS",
     "ARM_CONFIG_NAMES",
     "ArmSpec",
@@ -21,5 +28,6 @@ __all__ = [
     "Joint",
     "RobotDescription",
     "build_alma",
+    "require_arm",
     "resolve_arm_config",
 ]

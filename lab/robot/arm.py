@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from lab.robot import constants as C
-from lab.robot.description import ArmSpec, Body, Geom, Joint
+from lab.robot.description import ArmSpec, Body, Geom, Joint, RobotDescription
 from lab.robot.spatial import (
     Inertial,
     Pose,
@@ -57,6 +57,19 @@ ARM_CONFIGS: dict[str, ArmConfig | None] = {
     "brick": ArmConfig("brick", "DynaArm holding a fixed 2.3 kg brick", payload="brick"),
 }
 ARM_CONFIG_NAMES = tuple(ARM_CONFIGS)
+ARMED_CONFIG_NAMES = tuple(name for name, cfg in ARM_CONFIGS.items() if cfg is not None)
+
+
+def require_arm(desc: RobotDescription, purpose: str = "") -> ArmSpec:
+    """``desc.arm``; ValueError naming the configurations that have one when the robot has
+    none (``purpose``, e.g. "to plan for", completes the message)."""
+    if desc.arm is None:
+        what = f" {purpose}" if purpose else ""
+        raise ValueError(
+            f"arm configuration 'none' has no arm{what}; use one of {list(ARMED_CONFIG_NAMES)}"
+        )
+    return desc.arm
+
 
 _ARM_RGBA = (0.85, 0.45, 0.1, 1.0)
 _PAYLOAD_RGBA = (0.25, 0.25, 0.3, 1.0)

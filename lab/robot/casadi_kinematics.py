@@ -21,6 +21,7 @@ import casadi as ca
 import numpy as np
 import pinocchio as pin
 
+from lab.robot.arm import require_arm
 from lab.robot.description import RobotDescription
 from lab.robot.pinocchio_model import build_pinocchio
 
@@ -97,13 +98,12 @@ def frame_in_base(model: pin.Model, frame: str, q_chain: Expr) -> tuple[Expr, Ex
 def arm_fk_function(desc: RobotDescription, model: pin.Model | None = None) -> ca.Function:
     """``arm_fk(q_arm (N,)) -> (p_ee_base (3,), R_ee_base (3, 3))``: the arm's tool point
     in the base frame. Raises ValueError for the arm-less configuration ``none``."""
-    if desc.arm is None:
-        raise ValueError("arm configuration 'none' has no arm; choose one with an arm")
+    arm = require_arm(desc)
     model = model or build_pinocchio(desc)
-    q = ca.SX.sym("q_arm", len(desc.arm.joints))
-    p, R, names = frame_in_base(model, desc.arm.ee_site, q)
-    if tuple(names) != desc.arm.joints:
-        raise RuntimeError(f"arm chain {names} differs from {desc.arm.joints}")
+    q = ca.SX.sym("q_arm", len(arm.joints))
+    p, R, names = frame_in_base(model, arm.ee_site, q)
+    if tuple(names) != arm.joints:
+        raise RuntimeError(f"arm chain {names} differs from {arm.joints}")
     return ca.Function("arm_fk", [q], [p, R], ["q_arm"], ["p_ee_base", "R_ee_base"])
 
 

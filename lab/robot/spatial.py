@@ -7,9 +7,11 @@ Pinocchio order ``(x, y, z, w)`` is handled only in ``lab.robot.conventions``).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 
 def rpy_to_matrix(rpy: np.ndarray | tuple[float, float, float]) -> np.ndarray:
@@ -136,3 +138,18 @@ def cylinder_inertia_z(mass: float, radius: float, length: float) -> np.ndarray:
 
 def sphere_inertia(mass: float, radius: float) -> np.ndarray:
     return np.eye(3) * 0.4 * mass * radius * radius
+
+
+def rpy_from_matrix(R: ArrayLike) -> np.ndarray:
+    """(roll, pitch, yaw) with ``R = Rz(yaw) Ry(pitch) Rx(roll)``, pitch in [-pi/2, pi/2]."""
+    M = np.asarray(R, dtype=float)
+    pitch = math.asin(max(-1.0, min(1.0, -float(M[2, 0]))))
+    roll = math.atan2(float(M[2, 1]), float(M[2, 2]))
+    yaw = math.atan2(float(M[1, 0]), float(M[0, 0]))
+    return np.array([roll, pitch, yaw])
+
+
+def base_pose_from(p_world: ArrayLike, R_world_base: ArrayLike) -> np.ndarray:
+    """MPC base pose (6,) = [p_x, p_y, p_z, roll, pitch, yaw] from position and rotation."""
+    p = np.asarray(p_world, dtype=float).reshape(3)
+    return np.concatenate([p, rpy_from_matrix(R_world_base)])

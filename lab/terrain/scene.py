@@ -26,6 +26,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from lab.paths import SCENES_DIR
 from lab.terrain.generators import (
     DEFAULT_RESOLUTION,
     DEFAULT_TILE_SIZE,
@@ -38,7 +39,6 @@ from lab.terrain.heightfield import HeightField
 
 __all__ = ["CURRICULUM", "SCENES_DIR", "Scene", "available_scenes", "load_scene"]
 
-SCENES_DIR: Path = Path(__file__).resolve().parents[2] / "scenes"
 """The repository's ``scenes/`` folder (two levels above ``lab/terrain``)."""
 
 CURRICULUM = "curriculum"

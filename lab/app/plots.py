@@ -1,0 +1,94 @@
+"""The viewer's live plots (viser uPlot panels) and their PNG export.
+
+Each sample is one row ``[t, tilt, |w_xy|, |v_xy - c_xy|, MPC ms, wrench predicted at t+0
+(6), wrench measured (6)]``; the last ``history`` samples are kept (a bounded ring).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+import viser
+import viser.uplot
+
+from lab.app.sim import AlmaSim
+
+WRENCH_NAMES = ("Fx", "Fy", "Fz", "Tx", "Ty", "Tz")
+WRENCH_COLORS = ("red", "orange", "brown", "blue", "navy", "purple")
+
+
+class LivePlots:
+    """Three plots: base tilt and roll/pitch rate; velocity tracking error and MPC time;
+    the arm's wrench on the base, predicted (t+0) against measured."""
+
+    def __init__(self, gui: viser.GuiApi, history: int = 300) -> None:
+        U = viser.uplot
+        x = np.zeros(1)
+        t_series = U.Series(label="t")
+        self.history: deque[np.ndarray] = deque(maxlen=history)
+        self.tilt = gui.add_uplot(
+            (x, x, x),
+            (t_series, U.Series(label="tilt (deg)", stroke="red"),
+             U.Series(label="roll/pitch rate (rad/s)", stroke="blue")),
+            title="base tilt and roll/pitch rate", aspect=2.0,
+        )  # fmt: skip
+        self.vel = gui.add_uplot(
+            (x, x, x),
+            (t_series, U.Series(label="|v - v_cmd| (m/s)", stroke="green"),
+             U.Series(label="MPC solve (ms)", stroke="gray")),
+            title="velocity tracking error and MPC time", aspect=2.0,
+        )  # fmt: skip
+        pairs = list(zip(WRENCH_NAMES, WRENCH_COLORS, strict=True))
+        pred = [U.Series(label=f"{n} pred", stroke=c) for n, c in pairs]
+        meas = [U.Series(label=f"{n} meas", stroke=c, dash=(4.0, 4.0)) for n, c in pairs]
+        self.wrench = gui.add_uplot(
+            (x,) * 13,
+            (t_series, *pred, *meas),
+            title="arm wrench on the base: predicted (t+0) vs measured",
+            aspect=1.5,
+        )
+
+    def update(self, sim: AlmaSim) -> None:
+        """Append the sim's current sample and redraw."""
+        _, R = sim.base_frame()
+        tilt = np.degrees(np.arccos(np.clip(R[2, 2], -1, 1)))
+        w = sim.data.qvel[3:6]
+        s = sim.loco.state(sim.data)
+        verr = float(np.linalg.norm(sim.command[0:2] - s.lin_vel_b[0, 0:2]))
+        self.history.append(
+            np.concatenate([[sim.time, tilt, np.linalg.norm(w[0:2]), verr, sim.stats.mpc_ms],
+                            sim.wrench_pred_b[0], sim.wrench_meas_b])
+        )  # fmt: skip
+        h = np.array(self.history)
+        t = h[:, 0]
+        self.tilt.data = (t, h[:, 1], h[:, 2])
+        self.vel.data = (t, h[:, 3], h[:, 4])
+        self.wrench.data = (t, *[h[:, 5 + k] for k in range(12)])
+
+    def export(self, out: Path) -> Path:
+        """The plots' history as one PNG at ``out``; ValueError when nothing is plotted."""
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        h = np.array(self.history)
+        if h.size == 0:
+            raise ValueError("nothing to export yet")
+        fig, ax = plt.subplots(3, 1, figsize=(8, 9), sharex=True)
+        ax[0].plot(h[:, 0], h[:, 1], label="tilt (deg)")
+        ax[0].plot(h[:, 0], h[:, 2], label="roll/pitch rate (rad/s)")
+        ax[1].plot(h[:, 0], h[:, 3], label="|v - v_cmd| (m/s)")
+        ax[1].plot(h[:, 0], h[:, 4], label="MPC solve (ms)")
+        for k, n in enumerate(WRENCH_NAMES[:3]):
+            ax[2].plot(h[:, 0], h[:, 5 + k], label=f"{n} predicted")
+            ax[2].plot(h[:, 0], h[:, 11 + k], "--", label=f"{n} measured")
+        for a in ax:
+            a.legend(fontsize=7)
+        ax[2].set_xlabel("sim time (s)")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(out, dpi=100)
+        plt.close(fig)
+        return out

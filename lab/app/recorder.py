@@ -1,0 +1,89 @@
+"""The live recorder: a session's signals streamed to disk as they happen.
+
+``Recorder(path, sim)`` writes one frame of signals per ``log`` call to ``signals.mcap``
+(``recording.SignalLog``, flushed every second) and keeps nothing of the session in
+memory, so a recording of any length costs the server the same memory. ``close`` finishes
+the log (its summary and index) and builds ``scene.viser`` from it in a separate process
+(``python -m lab.app.reconstruct PATH --force``), the one writer of scenes: the
+server's memory does not carry the scene's messages either. A hard-killed session leaves
+``signals.mcap`` readable up to its last flushed chunk, and ``--replay`` rebuilds the rest.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from lab.app.recording import SignalLog
+from lab.app.sim import AlmaSim
+from lab.dynamics.wrench_prediction import HORIZON_OFFSETS_S
+
+
+class Recorder:
+    """A recording directory: ``signals.mcap`` + ``meta.json``, then ``scene.viser``.
+
+    ``f_scale``, ``t_scale``: the wrench arrows' lengths (m per N, m per Nm) that the
+    rebuilt scene draws, stored in ``meta.json``."""
+
+    def __init__(
+        self, path: Path, sim: AlmaSim, f_scale: float | None = None, t_scale: float | None = None
+    ):
+        self.path = Path(path)
+        self.path.mkdir(parents=True, exist_ok=True)
+        self.sim = sim
+        self.signals = SignalLog(self.path / "signals.mcap")
+        self._events_seen = len(sim.stats.events)
+        self.scene_job: subprocess.Popen | None = None
+        meta = {"arm": sim.arm, "scene": sim.scene, "policy": sim.policy_name,
+                "started": time.strftime("%Y-%m-%dT%H:%M:%S"), "sim_time": sim.time,
+                "f_scale": f_scale, "t_scale": t_scale}  # fmt: skip
+        (self.path / "meta.json").write_text(json.dumps(meta, indent=1))
+
+    def log(self) -> None:
+        """Write the sim's current frame (state, command, target, wrenches, MPC, the plan's
+        end-effector path, and the events since the last frame)."""
+        sim, d = self.sim, self.sim.data
+        t = sim.time
+        st, L, b = sim.loco.state(d), sim.layout, sim.base_body
+        self.signals.write(
+            "/state", t, base_pos=d.xpos[b], base_quat_wxyz=d.xquat[b],
+            base_lin_vel_world=st.lin_vel_w[0], base_ang_vel_base=st.ang_vel_b[0],
+            q_legs=d.qpos[L.leg_q], q_arm=d.qpos[L.arm_q], qd_legs=d.qvel[L.leg_v],
+            qd_arm=d.qvel[L.arm_v],
+        )  # fmt: skip
+        source = "manual" if sim.manual_command is not None else "mpc"
+        self.signals.write(
+            "/command", t, v_x=sim.command[0], v_y=sim.command[1], w_z=sim.command[2],
+            source=source,
+        )  # fmt: skip
+        self.signals.write(
+            "/target", t, ee_target_world=sim.target_w, asked=sim.target_asked_w, ee_world=sim.ee_w
+        )
+        self.signals.write("/wrench/predicted", t, horizons=list(HORIZON_OFFSETS_S),
+                           wrench_base=sim.wrench_pred_b)  # fmt: skip
+        self.signals.write("/wrench/measured", t, wrench_base=sim.wrench_meas_b)
+        plan: list = []
+        if sim.plan is not None:
+            ee = sim.plan.ee_w
+            plan = ee.tolist() if ee.size and bool((ee == ee).all()) else []
+        self.signals.write("/mpc", t, solve_ms=sim.stats.mpc_ms, status=sim.stats.mpc_status,
+                           ee_plan_world=plan)  # fmt: skip
+        for te, kind, detail in sim.stats.events[self._events_seen :]:
+            self.signals.write("/event", te, kind=kind, detail=detail)
+        self._events_seen = len(sim.stats.events)
+
+    def close(self, wait: bool = False) -> subprocess.Popen:
+        """Finish the signal log and start building ``scene.viser`` from it in another
+        process (returned; ``wait`` blocks until it is written)."""
+        self.signals.close()
+        if self.scene_job is None:
+            cmd = [sys.executable, "-m", "lab.app.reconstruct", str(self.path), "--force"]
+            self.scene_job = subprocess.Popen(
+                cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+            )
+        if wait:
+            self.scene_job.wait()
+        return self.scene_job

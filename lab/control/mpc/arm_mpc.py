@@ -1,0 +1,494 @@
+"""``ArmMpc``: the floating-base arm MPC of paper Sec. III-B for one arm configuration,
+solved by real-time iteration (``ocp`` states the problem, ``solvers`` the solvers).
+
+Robustness (``step`` never raises and never returns NaN): non-finite target rows are
+replaced by the previous target (or the current end-effector position); targets are
+lifted ``ground_clearance`` above the ground (estimated at ``p_z - h_des``) and clamped to
+the reachable shell around the shoulder and out of the trunk; a measured joint
+state outside the constraint set is clamped into it (positions into the limits, velocities
+to those from which the limits can still be kept), so the QP stays feasible; a solve that
+fails (exception, non-finite or bound-violating result) returns the previous plan shifted
+by the elapsed time. ``MpcResult.status`` says which of these happened.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from lab.control.mpc.config import (
+    I_C,
+    I_V,
+    NB,
+    NB_U,
+    NXB,
+    BaseModelParams,
+    MpcConfig,
+    MpcResult,
+    MpcStatus,
+)  # fmt: skip
+from lab.control.mpc.ocp import ArmProblem, shift_expr, transcribe
+from lab.control.mpc.solvers import IpoptSolver, RtiSolver, ipopt_parts, rti_parts, tau_jac_map
+from lab.control.workspace import Workspace
+from lab.dynamics.arm_rnea import arm_inverse_dynamics_function
+from lab.robot.arm import require_arm
+from lab.robot.casadi_kinematics import arm_fk_function, ee_world_function
+from lab.robot.description import RobotDescription
+from lab.robot.pinocchio_model import build_pinocchio
+from lab.robot.spatial import rpy_to_matrix
+
+
+class ArmMpc:
+    """The arm MPC for one arm configuration: build once, call ``step`` every tick.
+
+    ``step(base_pose, q, qd, target_w, t)`` takes the measured base pose (6,) (world,
+    ``[p, roll, pitch, yaw]``), arm joint positions and velocities (n,), and the target: a
+    point (3,) or a trajectory (K+1, 3) sampled at ``mpc.time_grid(t)`` (world frame), and
+    returns an ``MpcResult``. It never raises and never returns non-finite numbers.
+    """
+
+    def __init__(
+        self,
+        desc: RobotDescription,
+        config: MpcConfig | None = None,
+        base_params: BaseModelParams | None = None,
+    ) -> None:
+        arm = require_arm(desc, "to plan for")
+        self.desc = desc
+        self.config = cfg = config or MpcConfig()
+        self.base_params = base_params or BaseModelParams.load()
+        self.mobile_base = cfg.mobile_base
+        self.n = len(arm.joints)
+        self.nx = NXB + 2 * self.n
+        self.K = cfg.nodes
+        self.dt = cfg.dt
+        self.t_grid = np.arange(self.K + 1) * self.dt  # (K+1,)
+        pin_model = build_pinocchio(desc)
+        self.ee_world = ee_world_function(desc, pin_model)
+        self.arm_fk = arm_fk_function(desc, pin_model)
+        self.workspace = Workspace.of(desc, self.arm_fk)
+        joints = {j.name: j for j in desc.joints()}
+        limits = np.array([(joints[j].lower, joints[j].upper) for j in arm.joints])
+        self.q_lower, self.q_upper = limits[:, 0].copy(), limits[:, 1].copy()
+        self.q_lower_mpc = self.q_lower + cfg.limit_margin
+        self.q_upper_mpc = self.q_upper - cfg.limit_margin
+        self.q_nominal = np.array(arm.rest_q, dtype=float)
+        effort = np.array([joints[j].effort for j in arm.joints], dtype=float)
+        self.tau_max = cfg.torque_margin * effort  # (n,) Nm, the planned-torque bound
+        self.arm_rnea = arm_inverse_dynamics_function(desc, pin_model)
+        self.tau_joints = self._torque_bounded_joints() if cfg.torque_limit else np.zeros(0, int)
+        self.n_slack = 1 if len(self.tau_joints) else 0  # torque-bound slack, the last input
+        self.nu = NB_U + self.n + self.n_slack
+        self._build()
+        self._pvec = np.zeros(self._np)  # parameter vector, filled in place each tick
+        self.reset()
+
+    # -- construction ---------------------------------------------------------------------
+    def _torque_bounded_joints(self) -> np.ndarray:
+        """Indices of the joints whose torque bound can matter: those whose largest
+        inverse-dynamics torque over sampled extreme states (positions uniform in the
+        limits, |omega| in [omega_max / 2, omega_max], |alpha| = alpha_max, roll and pitch
+        within +-0.4 rad) reaches half the bound. For the others (e.g. FA_ROT: < 2 Nm of
+        38 Nm) the bound is left out of the QP."""
+        cfg, n, m = self.config, self.n, 4000
+        rng = np.random.default_rng(0)
+        q = rng.uniform(self.q_lower, self.q_upper, (m, n))
+        qd = rng.choice([-1.0, 1.0], (m, n)) * rng.uniform(0.5, 1.0, (m, n)) * cfg.omega_max
+        qdd = rng.choice([-1.0, 1.0], (m, n)) * cfg.alpha_max
+        rp = rng.uniform(-0.4, 0.4, (m, 2))
+        tau = np.asarray(self.arm_rnea.map(m)(rp.T, q.T, qd.T, qdd.T)).T
+        return np.flatnonzero(np.abs(tau).max(axis=0) >= 0.5 * self.tau_max)
+
+    def _build(self) -> None:
+        cfg, K, n, nx, nu = self.config, self.K, self.n, self.nx, self.nu
+        stride = nx + nu
+        self._nw = nw = (K + 1) * nx + K * nu
+        # Parameters: measured state x_0 (nx,), target trajectory (K+1, 3) row-major
+        # (CasADi reshapes column-major, so its columns are p_ref,k), nominal posture (n,),
+        # base model (6,).
+        self._np = n_p = nx + 3 * (K + 1) + n + 6
+        p = ca.SX.sym("p", n_p)
+
+        # Bounds on the full stacked (K+1, nx+nu) layout; x_0 is fixed per tick.
+        Lo = np.full((K + 1, stride), -np.inf)
+        Hi = np.full((K + 1, stride), np.inf)
+        Lo[1:, NXB : NXB + n], Hi[1:, NXB : NXB + n] = self.q_lower_mpc, self.q_upper_mpc
+        Lo[1:, NXB + n : nx], Hi[1:, NXB + n : nx] = -cfg.omega_max, cfg.omega_max
+        a0 = nx + NB_U
+        Lo[:, a0 : a0 + n], Hi[:, a0 : a0 + n] = -cfg.alpha_max, cfg.alpha_max
+        Lo[:, a0 + n :] = 0.0  # torque slack >= 0
+        self._bounds: dict[bool, tuple[np.ndarray, np.ndarray]] = {}
+        for mobile in (False, True):
+            lo, hi = Lo.copy(), Hi.copy()
+            v, wz = (cfg.v_max, cfg.w_z_max) if mobile else (0.0, 0.0)
+            a, aw = (cfg.cmd_acc_max, cfg.cmd_yaw_acc_max) if mobile else (0.0, 0.0)
+            lo[1:, I_C : I_C + 2], hi[1:, I_C : I_C + 2] = -v, v  # the command states
+            lo[1:, I_C + 2], hi[1:, I_C + 2] = -wz, wz
+            if not mobile:  # a pinned base: its velocity and command read zero
+                lo[1:, I_V:NXB], hi[1:, I_V:NXB] = 0.0, 0.0
+            lo[:, nx : nx + 2], hi[:, nx : nx + 2] = -a, a  # their rates
+            lo[:, nx + 2], hi[:, nx + 2] = -aw, aw
+            self._bounds[mobile] = (lo.ravel()[:nw].copy(), hi.ravel()[:nw].copy())
+        # What a solve may return (1e-3 beyond the bounds, then clipped back).
+        self._bounds_tol = {m: (lo - 1e-3, hi + 1e-3) for m, (lo, hi) in self._bounds.items()}
+
+        self.problem = prob = ArmProblem(
+            config=cfg, n=n, nx=nx, nu=nu, K=K, dt=self.dt, nw=nw, n_p=n_p,
+            n_slack=self.n_slack, tau_joints=self.tau_joints, tau_max=self.tau_max,
+            ee_world=self.ee_world, arm_rnea=self.arm_rnea, bounds=self._bounds,
+        )  # fmt: skip
+        self.torque_compiled = False
+        rti = cfg.solver == "rti"
+        ocps = {m: transcribe(prob, m, p, torque_inputs=rti) for m in (False, True)}
+        if rti:
+            tau_map = None
+            if self.n_slack:
+                tau_map, self.torque_compiled = tau_jac_map(prob)
+            parts = {m: rti_parts(prob, o) for m, o in ocps.items()}
+            self.solver: Any = RtiSolver(parts, tau_map, nw, n_p)
+        else:
+            wp, sh = ca.SX.sym("w_prev", nw), ca.SX.sym("shift_s")
+            shift = ca.Function("shift", [wp, sh], [shift_expr(prob, wp, sh)])
+            self.solver = IpoptSolver({m: ipopt_parts(prob, o) for m, o in ocps.items()}, shift)
+        # End-effector positions of a whole plan (base poses (K+1, 6), joints (K+1, n)).
+        bp, qs = ca.SX.sym("base", K + 1, NB), ca.SX.sym("q", K + 1, n)
+        ee_rows = [self.ee_world(bp[k, :].T, qs[k, :].T).T for k in range(K + 1)]
+        self._ee_plan = ca.Function("ee_plan", [bp, qs], [ca.vertcat(*ee_rows)])
+        # Inverse-dynamics torques of a whole plan (roll/pitch (K, 2), q, qd, qdd (K, n)).
+        rp = ca.SX.sym("rp", K, 2)
+        qk, qdk, qddk = (ca.SX.sym(nm, K, n) for nm in ("q", "qd", "qdd"))
+        rows = [
+            self.arm_rnea(rp[k, :].T, qk[k, :].T, qdk[k, :].T, qddk[k, :].T).T for k in range(K)
+        ]
+        self._tau_plan = ca.Function("tau_plan", [rp, qk, qdk, qddk], [ca.vertcat(*rows)])
+
+    # -- plan layout ----------------------------------------------------------------------
+    def _split(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``w`` -> states X (K+1, nx) and inputs U (K, nu)."""
+        Z = np.concatenate([w, np.zeros(self.nu)]).reshape(self.K + 1, self.nx + self.nu)
+        return Z[:, : self.nx], Z[: self.K, self.nx :]
+
+    def _join(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:
+        Z = np.concatenate([X, np.vstack([U, np.zeros((1, self.nu))])], axis=1)
+        return Z.ravel()[: self._nw].copy()
+
+    def _resting(self, base_pose: np.ndarray, q: np.ndarray) -> np.ndarray:
+        X = np.tile(
+            np.concatenate([base_pose, np.zeros(NXB - NB), q, np.zeros(self.n)]), (self.K + 1, 1)
+        )
+        return self._join(X, np.zeros((self.K, self.nu)))
+
+    def _shifted(self, w: np.ndarray, shift_s: float) -> np.ndarray:
+        """The plan ``w`` re-sampled ``shift_s`` later on the same grid: joint states on the
+        exact piecewise-quadratic trajectory, base states linearly, inputs held; past the
+        horizon the plan stays at its final state, at rest."""
+        K, n, dt = self.K, self.n, self.dt
+        X, U = self._split(w)
+        ts = self.t_grid + max(0.0, float(shift_s))
+        j = np.minimum((ts / dt).astype(int), K - 1)
+        s = (ts - j * dt)[:, None]
+        a = U[j, NB_U : NB_U + n]
+        Xn = X[j] + (s / dt) * (X[j + 1] - X[j])
+        Xn[:, NXB : NXB + n] = X[j, NXB : NXB + n] + s * X[j, NXB + n :] + 0.5 * s * s * a
+        Xn[:, NXB + n :] = X[j, NXB + n :] + s * a
+        Un = U[j[:K]].copy()
+        past = ts > K * dt + 1e-9  # (at exactly K dt the last node is still the plan)
+        if np.any(past):
+            Xn[past] = X[K]
+            Xn[past, NXB + n :] = 0.0
+            Un[past[:K]] = 0.0
+        Xn[:, NXB : NXB + n] = np.clip(Xn[:, NXB : NXB + n], self.q_lower_mpc, self.q_upper_mpc)
+        return self._join(Xn, Un)
+
+    # -- state ----------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget the previous plan (the next ``step`` starts from a resting guess)."""
+        self._w_prev: np.ndarray | None = None
+        self._t_prev: float | None = None
+        self._target_prev: np.ndarray | None = None
+
+    def time_grid(self, t: float) -> np.ndarray:
+        """Absolute times (K+1,) at which ``step(..., t)`` expects the target trajectory."""
+        return t + self.t_grid
+
+    def warm_start(self, base_pose: np.ndarray, q: np.ndarray, q_goal: np.ndarray) -> None:
+        """Seed the next solve with a rest-to-rest minimum-jerk joint path from ``q`` to
+        ``q_goal`` (e.g. the IK solution of the target, ``lab.control.ik``)."""
+        b = np.asarray(base_pose, dtype=float).ravel()
+        q = np.asarray(q, dtype=float).ravel()
+        q_goal = np.asarray(q_goal, dtype=float).ravel()
+        if b.shape != (NB,) or q.shape != (self.n,) or q_goal.shape != (self.n,):
+            return
+        if not (np.all(np.isfinite(b)) and np.all(np.isfinite(q)) and np.all(np.isfinite(q_goal))):
+            return
+        dq = np.clip(q_goal, self.q_lower_mpc, self.q_upper_mpc) - q
+        T = self.t_grid[-1]
+        s = (self.t_grid / T)[:, None]
+        X, U = self._split(self._resting(b, q))
+        X[:, NXB : NXB + self.n] = q + (10 * s**3 - 15 * s**4 + 6 * s**5) * dq
+        X[:, NXB + self.n :] = (30 * s**2 - 60 * s**3 + 30 * s**4) / T * dq
+        acc = (60 * s - 180 * s**2 + 120 * s**3) / T**2 * dq
+        U[:, NB_U : NB_U + self.n] = np.clip(
+            acc[:-1], -self.config.alpha_max, self.config.alpha_max
+        )
+        self._w_prev, self._t_prev = self._join(X, U), None
+
+    # -- per tick -------------------------------------------------------------------------
+    def step(
+        self,
+        base_pose: np.ndarray,
+        q: np.ndarray,
+        qd: np.ndarray,
+        target_w: np.ndarray,
+        t: float | None = None,
+        base_twist: np.ndarray | None = None,
+        command: np.ndarray | None = None,
+    ) -> MpcResult:
+        """One MPC tick (see the class doc). ``t`` is the absolute time (s); when None the
+        tick is one node after the previous one. ``base_twist`` (3,): the measured base
+        velocity ``(v_x, v_y, w_z)`` in the heading frame (None: the previous plan's
+        prediction). ``command`` (3,): the base command the policy is following now, when
+        it is not this MPC's (a manual override); None continues the previous plan's
+        command, so the command is continuous from tick to tick."""
+        t_start = (time.perf_counter(), time.thread_time())
+        try:
+            return self._step(base_pose, q, qd, target_w, t, t_start, base_twist, command)
+        except Exception as e:  # never raise into the control loop
+            return self._fallback(t, t_start, MpcStatus.FALLBACK, f"internal error: {e!r}")
+
+    def _time(self, t: float | None) -> float:
+        try:
+            if t is not None and math.isfinite(float(t)):
+                return float(t)
+        except (TypeError, ValueError):
+            pass
+        return (self._t_prev + self.dt) if self._t_prev is not None else 0.0
+
+    def _clamp_state(self, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Joint state inside the constraint set: positions into the (shrunk) limits,
+        velocities to ``|omega| <= omega_max`` and to those from which full braking
+        (``alpha_max``) stops before a limit, ``omega^2 <= 2 alpha_max d``."""
+        cfg = self.config
+        q_c = np.clip(q, self.q_lower_mpc, self.q_upper_mpc)
+        a = cfg.alpha_max
+        up = np.minimum(cfg.omega_max, np.sqrt(2.0 * a * (self.q_upper_mpc - q_c)))
+        dn = np.minimum(cfg.omega_max, np.sqrt(2.0 * a * (q_c - self.q_lower_mpc)))
+        return q_c, np.clip(qd, -dn, up)
+
+    def _step(
+        self,
+        base_pose: Any,
+        q: Any,
+        qd: Any,
+        target_w: Any,
+        t: float | None,
+        t_start: tuple[float, float],
+        base_twist: Any = None,
+        command: Any = None,
+    ) -> MpcResult:
+        n = self.n
+        t_now = self._time(t)
+        try:
+            b = np.array(base_pose, dtype=float).reshape(NB)
+            q = np.asarray(q, dtype=float).reshape(n)
+            qd = np.asarray(qd, dtype=float).reshape(n)
+        except (ValueError, TypeError) as e:
+            return self._fallback(t_now, t_start, MpcStatus.INVALID_STATE, f"bad state: {e}")
+        if not (np.isfinite(b).all() and np.isfinite(q).all() and np.isfinite(qd).all()):
+            return self._fallback(t_now, t_start, MpcStatus.INVALID_STATE, "non-finite state")
+        # Unwrap the measured yaw next to the previous plan's, so the warm start stays close.
+        if self._w_prev is not None:
+            b[5] = self._w_prev[5] + math.remainder(b[5] - self._w_prev[5], 2.0 * math.pi)
+        q_c, qd_c = self._clamp_state(q, qd)
+        status, notes = MpcStatus.OK, []
+        target, target_err, adjusted = self._prepare_target(b, q_c, target_w)
+        if adjusted:
+            status = MpcStatus.TARGET_ADJUSTED
+            notes.append(f"target adjusted by {target_err:.3f} m at t0")
+        if not (np.array_equal(q_c, q) and np.array_equal(qd_c, qd)):
+            status = MpcStatus.STATE_CLAMPED
+            notes.append("joint state clamped into the constraint set")
+
+        nx = self.nx
+        mobile = bool(self.mobile_base)
+        lbw, ubw = self._bounds[mobile]
+        pvec = self._pvec
+        pvec[0:NB] = b
+        pvec[I_V:I_C], pvec[I_C:NXB] = self._base_motion(t_now, base_twist, command)
+        pvec[NXB : NXB + n] = q_c
+        pvec[NXB + n : nx] = qd_c
+        pvec[nx : nx + target.size] = target.ravel()
+        pvec[nx + target.size : nx + target.size + n] = self.q_nominal
+        pvec[-6:] = self.base_params.as_array()
+        # Initial guess: the previous plan shifted by the elapsed time (by the solver for
+        # less than a node, the usual case).
+        shift = 0.0
+        if self._w_prev is None:
+            w_prev = self._resting(b, q_c)
+        elif self._t_prev is None:
+            w_prev = self._w_prev
+        else:
+            shift = max(0.0, t_now - self._t_prev)
+            w_prev = self._w_prev
+            if shift >= self.dt:
+                w_prev, shift = self._shifted(w_prev, shift), 0.0
+        try:
+            w = self.solver.call(w_prev, shift, pvec, mobile)
+        except Exception as e:  # CasADi raises RuntimeError on internal failures
+            return self._fallback(t_now, t_start, MpcStatus.FALLBACK, f"solver raised: {e}")
+        lo_tol, hi_tol = self._bounds_tol[mobile]
+        if not (np.isfinite(w).all() and (w >= lo_tol).all() and (w <= hi_tol).all()):
+            return self._fallback(t_now, t_start, MpcStatus.FALLBACK, "solve not finite/feasible")
+        np.clip(w, lbw, ubw, out=w)
+        if self.n_slack and w[nx + self.nu - 1] > 1e-2:  # the first interval's slack
+            notes.append(f"torque bound exceeded by {w[nx + self.nu - 1]:.2f} Nm")
+        self._w_prev, self._t_prev, self._target_prev = w, t_now, target
+        res = self._result(w, t_now, target, target_err, t_start, status, "; ".join(notes))
+        return res
+
+    def _vector3(self, v: Any) -> np.ndarray | None:
+        try:
+            a = np.asarray(v, dtype=float).reshape(3)
+        except (ValueError, TypeError):
+            return None
+        return a if np.all(np.isfinite(a)) else None
+
+    def _base_motion(self, t_now: float, base_twist: Any, command: Any) -> tuple[np.ndarray, ...]:
+        """The base velocity and command at ``t_now`` (the MPC's initial state): the
+        measured twist, or the previous plan's prediction; the caller's command, or the
+        previous plan's command at ``t_now`` (so it is continuous), or, with no plan yet,
+        the measured velocity. The command is clamped into its bounds."""
+        cfg = self.config
+        v_pred = c_prev = None
+        if self._w_prev is not None and self._t_prev is not None:
+            X, U = self._split(self._w_prev)
+            s = min(max(t_now - self._t_prev, 0.0), self.K * self.dt)
+            k = min(int(s / self.dt), self.K - 1)
+            f = s / self.dt - k
+            v_pred = X[k, I_V:I_C] + f * (X[k + 1, I_V:I_C] - X[k, I_V:I_C])
+            c_prev = X[k, I_C:NXB] + (s - k * self.dt) * U[k, 0:NB_U]
+        elif self._w_prev is not None:  # a warm start: its command
+            v_pred = c_prev = self._split(self._w_prev)[0][0, I_C:NXB]
+        v0 = self._vector3(base_twist)
+        if v0 is None:
+            v0 = v_pred if v_pred is not None else np.zeros(3)
+        c0 = self._vector3(command)
+        if c0 is None:
+            c0 = c_prev if c_prev is not None else v0
+        c0 = np.array(c0, dtype=float)
+        speed = math.hypot(c0[0], c0[1])
+        if speed > cfg.v_max:
+            c0[0:2] *= cfg.v_max / speed
+        c0[2] = min(max(c0[2], -cfg.w_z_max), cfg.w_z_max)
+        return v0, c0
+
+    def _prepare_target(
+        self, b: np.ndarray, q: np.ndarray, target_w: Any
+    ) -> tuple[np.ndarray, float, bool]:
+        """(K+1, 3) world target: non-finite rows replaced, lifted above the ground, then
+        clamped into the workspace around the *current* base. Returns it, the distance
+        asked -> used at ``t0`` (0 when the asked point was not finite) and whether
+        anything changed."""
+        K = self.K
+        try:
+            tg = np.array(target_w, dtype=float)
+            if tg.shape == (3,):
+                tg = np.repeat(tg[None, :], K + 1, axis=0)
+            elif tg.shape != (K + 1, 3):
+                tg = np.full((K + 1, 3), np.nan)
+        except (ValueError, TypeError):
+            tg = np.full((K + 1, 3), np.nan)
+        asked0 = tg[0].copy()
+        finite = np.isfinite(tg).all(axis=1)
+        adjusted = not bool(finite.all())
+        if adjusted:
+            if self._target_prev is not None:
+                fill = self._target_prev
+            else:
+                fill = np.repeat(np.asarray(self.ee_world(b, q)).reshape(1, 3), K + 1, axis=0)
+            tg[~finite] = fill[~finite]
+        # Above the ground (flat-ground estimate from the base height), then the shell and
+        # the trunk: both move points towards the shoulder or up, never below the floor.
+        lifted = tg.copy()
+        floor_z = b[2] - self.base_params.h_des + self.config.ground_clearance
+        lifted[:, 2] = np.maximum(lifted[:, 2], floor_z)
+        R = rpy_to_matrix(b[3:6])
+        p_b = (lifted - b[0:3]) @ R
+        extra = self.config.v_max * self.config.horizon_s if self.mobile_base else 0.0
+        out = b[0:3] + self.workspace.clamp_base(p_b, extra) @ R.T
+        moved = float(np.abs(out - tg).max())
+        adjusted = adjusted or moved > 1e-9
+        err = float(np.linalg.norm(out[0] - asked0)) if np.isfinite(asked0).all() else 0.0
+        return out, err, adjusted
+
+    def _ee_of_plan(self, base_pose: np.ndarray, q: np.ndarray) -> np.ndarray:
+        return np.asarray(self._ee_plan(base_pose, q))
+
+    def _tau_of_plan(self, res: MpcResult) -> np.ndarray:
+        bp = res.base_pose[:-1, 3:5]
+        return np.asarray(self._tau_plan(bp, res.q[:-1], res.qd[:-1], res.qdd))
+
+    def _result(
+        self,
+        w: np.ndarray,
+        t_now: float,
+        target: np.ndarray,
+        target_err: float,
+        t_start: tuple[float, float],
+        status: MpcStatus,
+        message: str,
+    ) -> MpcResult:
+        n, cfg = self.n, self.config
+        X, U = self._split(w)
+        cmd = X[0, I_C:NXB].copy()
+        speed = math.hypot(cmd[0], cmd[1])
+        if speed > cfg.v_max:  # the linearised disc constraint can overshoot for one tick
+            cmd[0:2] *= cfg.v_max / speed
+        cmd[2] = min(max(cmd[2], -cfg.w_z_max), cfg.w_z_max)
+        return MpcResult(
+            t0=t_now,
+            t=self.t_grid.copy(),
+            q=X[:, NXB : NXB + n].copy(),
+            qd=X[:, NXB + n :].copy(),
+            qdd=U[:, NB_U : NB_U + n].copy(),
+            base_pose=X[:, 0:NB].copy(),
+            base_cmd=cmd,
+            base_vel=X[:, I_V:I_C].copy(),
+            base_cmd_plan=X[:, I_C:NXB].copy(),
+            base_cmd_rate=U[:, 0:NB_U].copy(),
+            target_w=target.copy(),
+            target_error_m=target_err,
+            solve_time_s=time.perf_counter() - t_start[0],
+            cpu_time_s=time.thread_time() - t_start[1],
+            status=status,
+            message=message,
+            ee_fn=self._ee_of_plan,
+            tau_fn=self._tau_of_plan,
+        )
+
+    def _fallback(
+        self, t: float | None, t_start: tuple[float, float], status: MpcStatus, msg: str
+    ) -> MpcResult:
+        """The previous plan shifted to ``t`` with the base at rest (or, before any plan, a
+        hold at the nominal posture)."""
+        t_now = self._time(t)
+        if self._w_prev is not None:
+            shift = t_now - self._t_prev if self._t_prev is not None else 0.0
+            w = self._shifted(self._w_prev, shift)
+        else:
+            b = np.array([0.0, 0.0, self.base_params.h_des, 0.0, 0.0, 0.0])
+            w = self._resting(b, self.q_nominal)
+        X, U = self._split(w)
+        U[:, 0:NB_U] = 0.0  # a fallback plan never drives the base
+        X[:, I_V:NXB] = 0.0
+        w = self._join(X, U)
+        self._w_prev, self._t_prev = w, t_now
+        target = self._target_prev
+        if target is None:
+            target = self._ee_of_plan(X[:, 0:NB], X[:, NXB : NXB + self.n])
+        res = self._result(w, t_now, target, 0.0, t_start, status, msg)
+        return res

@@ -1,0 +1,274 @@
+"""Solvers of the arm MPC's OCP (``ocp.Ocp``) and the code generation they use.
+
+Solver (compared with converged IPOPT by ``python -m lab.bench.mpc``): real-time iteration,
+one Gauss-Newton SQP step per control tick, warm-started from the previous plan shifted by
+the elapsed time. Per tick one CasADi MX Function, evaluated through a ``FunctionBuffer``
+on preallocated numpy arrays, does everything (``RtiSolver``): shift the previous plan,
+build the QP at it (SX: Gauss-Newton Hessian ``J_r^T J_r``, gradient ``J_r^T r``,
+constraint Jacobian; the torque rows' RNEA and its Jacobian per node from a small function
+compiled to C, ``compile_torque``), solve it with HPIPM (stage structure ``[x_0, u_0, x_1,
+...]``, ``g = [gap_0, con_0, gap_1, ...]``; ``mode='speed_abs'``, ``mu0 = qp_mu0``, exit at
+complementarity ``qp_tol``, at most ``qp_iter_max`` iterations, which bounds the ticks
+after a target jump) and add the step. The QP's variables leave out what no input moves:
+the base height, roll and pitch follow from ``x_0`` in closed form, and with a welded base
+(``mobile_base`` False) the whole base pose is constant and there is no base command; so
+two QP variants are built (mobile or not), ``mobile_base`` picks one per tick. The plan
+keeps the full layout above. Everything is built once per arm configuration; a tick changes
+only numbers (guess, parameters).
+
+``IpoptSolver`` solves the same OCPs to convergence, for comparisons.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from lab.control.mpc.ocp import ArmProblem, Ocp, shift_expr
+from lab.paths import jit_cache
+
+_CC_FLAGS = "-O2 -fPIC -shared"
+
+
+def compiled(fn: ca.Function) -> ca.Function | None:
+    """``fn`` compiled to C with the system compiler (``cc -O2``) and loaded back, cached
+    by a hash of the generated code (``lab.paths.jit_cache``). None when no compiler is
+    found or anything fails: the caller keeps CasADi's virtual machine."""
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        return None
+    try:
+        gen = ca.CodeGenerator(fn.name() + ".c", {"with_header": False})
+        gen.add(fn)
+        code = gen.dump()
+        key = hashlib.sha256((code + _CC_FLAGS).encode()).hexdigest()[:20]
+        cache = jit_cache()
+        lib = cache / f"{fn.name()}_{key}.so"
+        if not lib.exists():
+            cache.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryDirectory(dir=cache) as tmp:
+                src = Path(tmp) / f"{fn.name()}.c"
+                src.write_text(code)
+                out = Path(tmp) / lib.name
+                cmd = [cc, *_CC_FLAGS.split(), "-o", str(out), str(src)]
+                subprocess.run(cmd, check=True, capture_output=True, timeout=120)
+                os.replace(out, lib)  # atomic: concurrent builders agree
+        compiled = ca.external(fn.name(), str(lib))
+        if compiled.n_in() != fn.n_in() or compiled.n_out() != fn.n_out():
+            return None
+        return compiled
+    except (OSError, RuntimeError, subprocess.SubprocessError):
+        return None
+
+
+def bind(fn: ca.Function, args: list[np.ndarray]) -> tuple[Any, Callable[[], Any], list]:
+    """A ``FunctionBuffer`` of ``fn`` reading ``args`` and writing into new arrays, so a
+    call converts nothing (``Function.call`` converts every numpy argument to a DM and
+    every result back, element by element). Returns the buffer, its evaluation and
+    ``[*args, *outputs]`` (keep them alive with the buffer)."""
+    buf, run = fn.buffer()
+    outs = [np.zeros(max(1, fn.nnz_out(i))) for i in range(fn.n_out())]
+    set_arg: Any = buf.set_arg  # the SWIG signature is (i, buffer); its stub adds a size
+    set_res: Any = buf.set_res
+    for i, a in enumerate(args):
+        set_arg(i, a.data)
+    for i, a in enumerate(outs):
+        set_res(i, a.data)
+    return buf, run, [*args, *outs]
+
+
+@dataclass(frozen=True)
+class RtiParts:
+    """One RTI variant: ``z_lin(w_prev, shift_s, p)`` the shifted guess in the solver's
+    variables (``x_0`` the measured state); ``tau_args(z, p)`` the torque function's
+    inputs (None without a torque bound); ``qp(z, p[, tau, dtau]) -> (H, g, A, lba, uba,
+    lbx, ubx, w)`` the Gauss-Newton QP and the guess in the full layout; ``conic`` HPIPM;
+    ``sel`` the full-layout index of each solver variable."""
+
+    z_lin: ca.Function
+    tau_args: ca.Function | None
+    qp: ca.Function
+    conic: ca.Function
+    sel: np.ndarray
+
+
+class RtiSolver:
+    """One real-time iteration: ``call(w_prev, shift_s, p, mobile) -> w`` (numpy, the full
+    layout) shifts the previous plan by ``shift_s`` (in ``[0, dt)``), linearises there
+    (``x_0`` set to the measured state), solves the QP with HPIPM and applies the step:
+    one MX Function per variant, evaluated through a ``FunctionBuffer`` on preallocated
+    arrays.
+
+    CasADi 3.8 pitfalls met here: HPIPM segfaults when one of its inputs or outputs is
+    left unconnected (inside an MX Function or a buffer), so all are wired; and a buffer
+    on the conic itself carried state from one solve to the next (wrong steps after a
+    target jump), while the buffered MX Function matches ``conic.call`` (tested)."""
+
+    def __init__(
+        self, variants: dict[bool, RtiParts], tau_map: ca.Function | None, nw: int, n_p: int
+    ) -> None:
+        self.w_prev = np.zeros(nw)
+        self.shift = np.zeros(1)
+        self.p = np.zeros(n_p)
+        self.functions: dict[bool, ca.Function] = {}
+        self._run: dict[bool, tuple[Callable[[], Any], np.ndarray]] = {}
+        self._keep: list[Any] = []
+        for mobile, v in variants.items():
+            wp, sh, pp = ca.MX.sym("w_prev", nw), ca.MX.sym("shift_s"), ca.MX.sym("p", n_p)
+            z = v.z_lin(wp, sh, pp)
+            torque: list[Any] = []
+            if v.tau_args is not None and tau_map is not None:
+                torque = tau_map.call(v.tau_args.call([z, pp]))
+            qp = v.qp.call([z, pp, *torque])
+            nz = v.conic.nnz_in(7)
+            sol = v.conic(
+                h=qp[0],
+                g=qp[1],
+                a=qp[2],
+                lba=qp[3],
+                uba=qp[4],
+                lbx=qp[5],
+                ubx=qp[6],
+                x0=ca.DM.zeros(nz),
+                lam_x0=ca.DM.zeros(nz),
+                lam_a0=ca.DM.zeros(v.conic.nnz_in(9)),
+            )
+            scatter = ca.DM.triplet(v.sel.tolist(), list(range(nz)), ca.DM.ones(nz), nw, nz)
+            fn = ca.Function(
+                "arm_mpc_rti",
+                [wp, sh, pp],
+                [qp[7] + ca.mtimes(scatter, sol["x"]), sol["cost"], sol["lam_a"], sol["lam_x"]],
+                ["w_prev", "shift_s", "p"],
+                ["w", "cost", "lam_a", "lam_x"],
+            )
+            buf, run, arrays = bind(fn, [self.w_prev, self.shift, self.p])
+            self.functions[mobile] = fn
+            self._run[mobile] = (run, arrays[3])
+            self._keep.append((fn, buf, arrays))  # alive as long as the buffers
+
+    def call(self, w_prev: np.ndarray, shift_s: float, p: np.ndarray, mobile: bool) -> np.ndarray:
+        run, w = self._run[mobile]
+        self.w_prev[:] = w_prev
+        self.shift[0] = shift_s
+        self.p[:] = p
+        run()
+        return w.copy()
+
+
+class IpoptSolver:
+    """The same OCPs solved to convergence by IPOPT, with ``RtiSolver``'s call."""
+
+    def __init__(
+        self,
+        variants: dict[bool, tuple[Any, ca.Function, ca.Function, ca.Function]],
+        shift: ca.Function,
+    ) -> None:
+        self.variants, self.shift = variants, shift
+        self._last = variants[False][0]
+
+    def call(self, w_prev: np.ndarray, shift_s: float, p: np.ndarray, mobile: bool) -> np.ndarray:
+        nlp, guess, expand, bounds = self.variants[mobile]
+        w0 = self.shift(w_prev, shift_s)
+        lbz, ubz, lbg, ubg = bounds.call([p])
+        self._last = nlp
+        args = {"x0": guess(w0, p), "p": p, "lbx": lbz, "ubx": ubz, "lbg": lbg, "ubg": ubg}
+        return np.asarray(expand(nlp.call(args)["x"], p)).ravel()
+
+    def stats(self) -> dict[str, Any]:
+        return self._last.stats()
+
+
+def rti_parts(prob: ArmProblem, ocp: Ocp) -> RtiParts:
+    """The pieces of one real-time iteration on ``ocp`` (see ``RtiParts``)."""
+    cfg, K, nxq, z, p = prob.config, prob.K, ocp.nxq, ocp.z, ocp.p
+    Jr = ca.jacobian(ocp.r, z)
+    H = Jr.T @ Jr
+    grad = Jr.T @ ocp.r + ca.DM(ocp.lin)
+    lbx = ca.vertcat(ca.DM.zeros(nxq), ca.DM(ocp.lbz[nxq:]) - z[nxq:])
+    ubx = ca.vertcat(ca.DM.zeros(nxq), ca.DM(ocp.ubz[nxq:]) - z[nxq:])
+    lba, uba = ca.DM(ocp.lbg) - ocp.g, ca.DM(ocp.ubg) - ocp.g
+    qp_in = [z, p, *(ocp.torque_in or ())]
+    qp = ca.Function("arm_mpc_qp", qp_in, [H, grad, ocp.jac_g, lba, uba, lbx, ubx, ocp.w_full])
+    wp, sh = ca.SX.sym("w_prev", prob.nw), ca.SX.sym("shift_s")
+    wg = shift_expr(prob, wp, sh)
+    z_lin = ca.Function(
+        "arm_mpc_guess", [wp, sh, p], [ca.vertcat(ocp.x0_q, wg[ocp.sel[nxq:].tolist()])]
+    )
+    tau_args = None
+    if ocp.torque_args is not None:
+        tau_args = ca.Function("arm_mpc_tau_args", [z, p], ocp.torque_args)
+    conic = ca.conic(
+        "arm_mpc_hpipm",
+        "hpipm",
+        {"h": H.sparsity(), "a": ocp.jac_g.sparsity()},
+        {
+            "N": K,
+            "nx": [nxq] * (K + 1),
+            "nu": [ocp.nuq] * K + [0],
+            "ng": ocp.ncon,
+            "print_time": False,
+            "error_on_fail": False,
+            "hpipm": {
+                "mode": "speed_abs",
+                "iter_max": cfg.qp_iter_max,
+                "mu0": cfg.qp_mu0,
+                "res_m_max": cfg.qp_tol,
+            },
+        },
+    )
+    return RtiParts(z_lin, tau_args, qp, conic, ocp.sel)
+
+
+def tau_jac_map(prob: ArmProblem) -> tuple[ca.Function, bool]:
+    """``(roll/pitch (2, K), q, qd, qdd (n, K)) -> (tau (nt, K), [dtau_k/d(q, qd,
+    qdd)]_k (nt, 3 n K))`` for the bounded joints at every node: the torque rows of
+    the QP, and whether it is compiled to C (``config.compile_torque`` and a compiler
+    found; ``compiled``). ``python -m lab.bench.mpc`` times both."""
+    n, jt = prob.n, prob.tau_joints.tolist()
+    rp, q, qd, qdd = (
+        ca.SX.sym("rp", 2),
+        ca.SX.sym("q", n),
+        ca.SX.sym("qd", n),
+        ca.SX.sym("qdd", n),
+    )
+    tau = prob.arm_rnea(rp, q, qd, qdd)[jt]
+    jac = ca.densify(ca.jacobian(tau, ca.vertcat(q, qd, qdd)))
+    fn = ca.Function("alma_arm_tau_jac", [rp, q, qd, qdd], [tau, jac])
+    built = compiled(fn) if prob.config.compile_torque else None
+    return (built or fn).map(prob.K), built is not None
+
+
+def ipopt_parts(prob: ArmProblem, ocp: Ocp) -> tuple[Any, ca.Function, ca.Function, ca.Function]:
+    """IPOPT on ``ocp`` (converged, for comparisons), with the maps full -> solver
+    variables (``x_0`` from ``p``), solver variables -> full and the bounds."""
+    z, p, nxq = ocp.z, ocp.p, ocp.nxq
+    f = 0.5 * ca.sumsqr(ocp.r) + ca.dot(ca.DM(ocp.lin), z)
+    opts: dict[str, Any] = {
+        "print_time": False,
+        "error_on_fail": False,
+        "ipopt": {"print_level": 0, "sb": "yes", "tol": 1e-8, "max_iter": 200},
+    }
+    nlp = ca.nlpsol("arm_mpc_ipopt", "ipopt", {"x": z, "p": p, "f": f, "g": ocp.g}, opts)
+    wg = ca.SX.sym("w_guess", prob.nw)
+    guess = ca.Function("guess", [wg, p], [ca.vertcat(ocp.x0_q, wg[ocp.sel[nxq:].tolist()])])
+    bounds = ca.Function(
+        "bounds",
+        [p],
+        [
+            ca.vertcat(ocp.x0_q, ca.DM(ocp.lbz[nxq:])),
+            ca.vertcat(ocp.x0_q, ca.DM(ocp.ubz[nxq:])),
+            ca.DM(ocp.lbg),
+            ca.DM(ocp.ubg),
+        ],
+    )
+    return nlp, guess, ca.Function("expand", [z, p], [ocp.w_full]), bounds

@@ -1,0 +1,27 @@
+"""Where the repository keeps things: the one module that knows the layout on disk.
+
+REPO              the repository root (the directory holding ``lab/``)
+POLICIES_DIR      shipped policies and ``manifest.json``
+RUNS_DIR          training runs, one directory each (``config.json``, checkpoints, logs)
+SCENES_DIR        scene descriptions, ``*.toml``
+BASE_MODEL_PATH   the MPC's fitted base model (``lab.eval.fit_base_model`` writes it)
+jit_cache()       compiled CasADi functions, in the user's own cache directory
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+REPO: Path = Path(__file__).resolve().parents[1]
+POLICIES_DIR: Path = REPO / "policies"
+RUNS_DIR: Path = POLICIES_DIR / "runs"
+SCENES_DIR: Path = REPO / "scenes"
+BASE_MODEL_PATH: Path = POLICIES_DIR / "base_model.json"
+
+
+def jit_cache() -> Path:
+    """``$XDG_CACHE_HOME/alma_lab/casadi`` (default ``~/.cache/...``): a directory of the
+    user's own, not a shared temporary one whose libraries another user could plant."""
+    root = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(root) / "alma_lab" / "casadi"
