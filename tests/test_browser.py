@@ -7,7 +7,7 @@ must move the MPC target server-side, policy and arm switches through the dropdo
 ~3 s recording through the Record tab that is read back. A screenshot for humans lands in
 ``tests/artifacts/`` (git-ignored).
 
-Recipe (DESIGN.md "Browser tests"): never ``playwright install``; chromium comes from apt
+Recipe: never ``playwright install``; chromium comes from apt
 (``.ci/run`` installs it). Without it the tests skip, except under CI (``CI`` set), where
 a missing browser is a failure. With software WebGL on a busy 2-core machine the page draws
 2-4 frames/s, so every real click takes 1-3 s: timeouts here are generous on purpose.

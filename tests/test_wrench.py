@@ -531,7 +531,7 @@ def test_predictions_base_rotates_force_and_torque_separately() -> None:
 
 
 def test_long_run_spans_the_range_without_sticking_or_drift() -> None:
-    """256 envs x 5000 steps (100 s), beta = 0.15: the DESIGN.md failure mode (a one-sided
+    """256 envs x 5000 steps (100 s), beta = 0.15: the failure mode of a literal eq. 5 (a one-sided
     eq. 5 drifting to a bound and sticking there) must not occur in any dimension."""
     beta = 0.15
     n_envs, steps = 256, 5000

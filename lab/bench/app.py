@@ -8,7 +8,7 @@
    with the loop time broken down into physics / policy / MPC / wrench / the rest (arm
    controller, measured mount wrench, bookkeeping) and the IK of target changes. The
    end-effector target alternates between two reachable points every second, as if a
-   gizmo were dragged. The issue asks >= 3x real time here, so experiments can reuse it.
+   gizmo were dragged. The floor is 3x real time, so that experiments can reuse the loop.
 2. The same with the viewer's per-frame streaming to viser (30 frames/s of simulated
    time: batched body poses, wrench arrows, planned path inside ``server.atomic()``, plots
    every third frame), no client connected: the factor the app could reach unthrottled.
@@ -27,7 +27,6 @@ compare runs on the same machine and load.
 
 from __future__ import annotations
 
-import argparse
 import os
 import socket
 import threading
@@ -37,6 +36,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import tyro
 
 from lab.app.browser import CHROMIUM, CHROMIUM_ARGS
 
@@ -149,7 +149,7 @@ def headless(arm: str, policy: str | None, seconds: float) -> None:
     state = "diverged" if sim.diverged else ("fallen" if sim.fallen else "standing")
     print(
         f"1. headless, no streaming: {sim_s:.1f} s simulated in {wall:.2f} s wall = "
-        f"real-time factor {sim_s / wall:.2f} (issue: >= 3); robot {state} at the end"
+        f"real-time factor {sim_s / wall:.2f} (floor: 3); robot {state} at the end"
     )
     print_breakdown(bd, wall, sim_s)
 
@@ -259,14 +259,19 @@ def with_browsers(arm: str, policy: str | None, window: float) -> None:
         viewer.server.stop()
 
 
+@dataclass
+class AppBenchArgs:
+    """Benchmark: the app's live loop, headless and in the browser (prints figures)."""
+
+    arm: str = "heavy"  # arm configuration
+    policy: str = ""  # policy name ('': the newest snapshot)
+    seconds: float = 10.0  # simulated seconds, parts 1-2
+    window: float = 6.0  # CPU window per client count (s)
+    browser: bool = True  # run parts 3 and 4 (--no-browser skips them)
+
+
 def main() -> None:
-    p = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
-    p.add_argument("--arm", default="heavy", help="arm configuration")
-    p.add_argument("--policy", default="", help="policy name (default: newest snapshot)")
-    p.add_argument("--seconds", type=float, default=10.0, help="simulated seconds, parts 1-2")
-    p.add_argument("--window", type=float, default=6.0, help="CPU window per client count (s)")
-    p.add_argument("--no-browser", action="store_true", help="skip parts 3 and 4")
-    args = p.parse_args()
+    args = tyro.cli(AppBenchArgs)
     import torch
 
     torch.set_num_threads(1)  # as in training: the other core is busy
@@ -284,7 +289,7 @@ def main() -> None:
     try:
         headless(args.arm, policy, args.seconds)
         streamed(args.arm, policy, args.seconds)
-        if not args.no_browser:
+        if args.browser:
             with_browsers(args.arm, policy, args.window)
     except ValueError as e:  # an unknown --arm / --policy: say what is allowed
         raise SystemExit(f"error: {e}") from None

@@ -15,11 +15,12 @@ run it on an idle one.
 
 from __future__ import annotations
 
-import argparse
 import time
+from dataclasses import dataclass
 
 import numpy as np
 import torch
+import tyro
 
 
 def _env(n: int, threads: int, mode: str):
@@ -67,13 +68,18 @@ def time_to_criteria(run: str) -> None:
                   f"({float(last['train_wall_s']) / 3600:.2f} h)")  # fmt: skip
 
 
+@dataclass
+class EnvBenchArgs:
+    """Locomotion env + PPO benchmark."""
+
+    envs: int = 256
+    steps: int = 100  # timed policy steps per configuration
+    policy: str = ""  # a run directory or checkpoint
+    run: str = ""  # print when this run met the criteria
+
+
 def main() -> None:
-    p = argparse.ArgumentParser(description="locomotion env + PPO benchmark")
-    p.add_argument("--envs", type=int, default=256)
-    p.add_argument("--steps", type=int, default=100)
-    p.add_argument("--policy", type=str, default="", help="a run directory or checkpoint")
-    p.add_argument("--run", type=str, default="", help="print when this run met the criteria")
-    args = p.parse_args()
+    args = tyro.cli(EnvBenchArgs)
     if args.run:
         time_to_criteria(args.run)
     torch.set_num_threads(1)

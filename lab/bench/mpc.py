@@ -33,7 +33,6 @@ header prints the load average. Nothing here asserts a timing.
 
 from __future__ import annotations
 
-import argparse
 import math
 import os
 import time
@@ -42,6 +41,7 @@ from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
+import tyro
 
 from lab.control.arm_controller import ArmComputedTorque
 from lab.control.ik import build_welded_mujoco
@@ -287,19 +287,24 @@ def _row(arm: str, scenario: str, logs: list[RunLog], plan_err: float, cl_err: f
     )
 
 
+@dataclass
+class MpcBenchArgs:
+    """Benchmark: arm MPC solve time and end-effector tracking per arm configuration."""
+
+    quick: bool = False  # heavy arm only, short runs (CI)
+    arms: str = ",".join(ARMS)  # comma list out of light, heavy, long, wrist, brick
+    seconds: float = 6.0  # length of the exp2 runs
+    targets: int = 6  # random targets per configuration
+    ipopt: bool = True  # run the IPOPT comparison (--no-ipopt skips it)
+    seed: int = 0
+
+
 def main() -> None:
-    p = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
-    p.add_argument("--quick", action="store_true", help="heavy arm only, short runs (CI)")
-    p.add_argument("--arms", default=",".join(ARMS), help=f"comma list out of {ARMS}")
-    p.add_argument("--seconds", type=float, default=6.0, help="length of the exp2 runs")
-    p.add_argument("--targets", type=int, default=6, help="random targets per configuration")
-    p.add_argument("--no-ipopt", action="store_true", help="skip the IPOPT comparison")
-    p.add_argument("--seed", type=int, default=0)
-    args = p.parse_args()
+    args = tyro.cli(MpcBenchArgs)
     arms = [a.strip() for a in args.arms.split(",") if a.strip()]
     bad = [a for a in arms if a not in ARMS]
     if bad:
-        p.error(f"unknown arm configuration(s) {bad}; choose from {list(ARMS)}")
+        raise SystemExit(f"--arms: unknown arm configuration(s) {bad}; choose from {list(ARMS)}")
     seconds, n_targets = args.seconds, args.targets
     if args.quick:
         arms, seconds, n_targets = ["heavy"], 3.0, 3
@@ -359,7 +364,7 @@ def main() -> None:
             ends = 5.0 * (np.arange(n_walk) + 1) - 1e-6
             print(_row(arm, "exp1 walk", [log], float(np.median(log.at(ends))), None))
             walks.append(command_figures(log))
-            if not args.no_ipopt:
+            if args.ipopt:
                 ipopt = ArmMpc(desc, MpcConfig(mobile_base=False, solver="ipopt"), params)
                 log = run_plan(ipopt, exp2_reference, seconds)
                 print(_row(arm, "exp2 IPOPT", [log], log.rms(1.5), None))

@@ -2,7 +2,7 @@
 
 Query batch: 1024 envs x 4 feet x 52 scan points (a 13 x 4 grid around each foot,
 like a legged_gym-style height scan) on the default curriculum `TerrainGrid`. Prints
-lookups per second; no timing is asserted anywhere (STYLE.md lesson 9).
+lookups per second; it asserts no timing.
 
 Run: ``python -m lab.bench.terrain``
 """

@@ -9,10 +9,11 @@ prints env-steps/s and generator calls/s. Pure numpy, one thread of the machine 
 
 from __future__ import annotations
 
-import argparse
 import time
+from dataclasses import dataclass
 
 import numpy as np
+import tyro
 
 from lab.wrench import WrenchGeneratorConfig, WrenchSequenceGenerator
 
@@ -57,12 +58,17 @@ def run(num_envs: int = 1024, steps: int = 2000, seed: int = 0) -> float:
     return calls_per_s
 
 
+@dataclass
+class WrenchBenchArgs:
+    """Wrench sequence generator throughput."""
+
+    num_envs: int = 1024
+    steps: int = 2000  # timed generator calls
+    seed: int = 0
+
+
 def main() -> None:
-    parser = argparse.ArgumentParser(description="Wrench sequence generator throughput.")
-    parser.add_argument("--num-envs", type=int, default=1024)
-    parser.add_argument("--steps", type=int, default=2000)
-    parser.add_argument("--seed", type=int, default=0)
-    args = parser.parse_args()
+    args = tyro.cli(WrenchBenchArgs)
     run(args.num_envs, args.steps, args.seed)
 
 

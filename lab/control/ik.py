@@ -1,5 +1,5 @@
 """Differential IK of the arm with mink: dragged target -> reachable target, posture and
-MPC warm start (shared/DESIGN.md "IK": for reachability and warm starts, not for control).
+MPC warm start (for reachability and warm starts; the MPC does the control).
 
 ``ArmIk.solve(target_w, base_pose, q_init)`` works on the MuJoCo model of ALMA with the
 base welded at the origin (``build_welded_mujoco``), in the base frame: the world target is

@@ -22,14 +22,15 @@ mean base height above the ground while it stands. ``--write`` stores the result
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import io
 import json
 import time
+from dataclasses import dataclass
 
 import numpy as np
 import torch
+import tyro
 
 from lab.envs.locomotion.config import make_env_config
 from lab.envs.locomotion.env import LocomotionEnv
@@ -175,11 +176,16 @@ def measure_velocity(policy: LoadedPolicy, seed: int = 0) -> dict:
     return out
 
 
+@dataclass
+class FitBaseModelArgs:
+    """Fit kappa_1..3 and h_des of the MPC base model."""
+
+    policy: str  # a training run directory, checkpoint or shipped policy directory
+    write: bool = False  # write policies/base_model.json (where the MPC reads it)
+
+
 def main() -> None:
-    p = argparse.ArgumentParser(description="fit kappa_1..3 and h_des of the MPC base model")
-    p.add_argument("--policy", required=True)
-    p.add_argument("--write", action="store_true", help=f"write {BASE_MODEL_PATH}")
-    args = p.parse_args()
+    args = tyro.cli(FitBaseModelArgs)
     torch.set_num_threads(1)
     try:
         policy = load_policy(args.policy)

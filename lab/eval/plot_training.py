@@ -11,10 +11,12 @@ draws the running mean over the last N iterations (1: raw).
 
 from __future__ import annotations
 
-import argparse
 import csv
 import re
+from dataclasses import dataclass
 from pathlib import Path
+
+import tyro
 
 from lab.learning.manifest import POLICIES_DIR
 
@@ -46,12 +48,19 @@ def running_mean(values: list[float], window: int) -> list[float]:
     return out
 
 
+@dataclass
+class PlotTrainingArgs:
+    """Plot training curves."""
+
+    runs: tyro.conf.Positional[list[str]]  # run names (directories under policies/runs/)
+    out: str = "training_curves.png"
+    smooth: int = 25  # running-mean window (iterations)
+
+
 def main() -> None:
-    p = argparse.ArgumentParser(description="plot training curves")
-    p.add_argument("runs", nargs="+")
-    p.add_argument("--out", default="training_curves.png")
-    p.add_argument("--smooth", type=int, default=25, help="running-mean window (iterations)")
-    a = p.parse_args()
+    a = tyro.cli(PlotTrainingArgs)
+    if not a.runs:
+        raise SystemExit("give at least one run name (a directory under policies/runs/)")
     if a.smooth < 1:
         raise SystemExit(f"--smooth must be >= 1 iteration; got {a.smooth}")
     import matplotlib

@@ -11,10 +11,11 @@ displacement from the pre-announcement position.
 
 from __future__ import annotations
 
-import argparse
+from dataclasses import dataclass
 
 import numpy as np
 import torch
+import tyro
 
 from lab.eval.teacher import ANNOUNCE_S, PUSH_OFF_S, PUSH_ON_S, push_env
 from lab.learning.policy import LoadedPolicy, load_policy
@@ -62,12 +63,17 @@ def summary(resp: dict[str, dict[str, np.ndarray]]) -> dict[str, dict[str, float
     return res
 
 
+@dataclass
+class PushResponseArgs:
+    """One lateral push, three observation modes."""
+
+    policy: str  # a training run directory, checkpoint or shipped policy directory
+    force: float = 200.0  # N, world +y, 0-1000
+    out: str = "push_response.png"
+
+
 def main() -> None:
-    p = argparse.ArgumentParser(description="one lateral push, three observation modes")
-    p.add_argument("--policy", required=True)
-    p.add_argument("--force", type=float, default=200.0, help="N, world +y, 0-1000")
-    p.add_argument("--out", default="push_response.png")
-    a = p.parse_args()
+    a = tyro.cli(PushResponseArgs)
     if not (np.isfinite(a.force) and 0.0 <= a.force <= 1000.0):
         raise SystemExit(f"--force must be in [0, 1000] N; got {a.force}")
     torch.set_num_threads(1)

@@ -37,15 +37,16 @@ steps, cumulative training wall-clock, the figures, which criteria hold), so
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import csv
 import io
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
+import tyro
 
 from lab.envs.locomotion.config import make_env_config
 from lab.envs.locomotion.env import LocomotionEnv
@@ -431,15 +432,20 @@ def _push_line(mode: str, r: dict) -> str:
     return f"push {mode}: withstands {ref:.0f} N (from the onset: {onset:.0f} N)"
 
 
+@dataclass
+class TeacherEvalArgs:
+    """Teacher success criteria."""
+
+    policy: str  # a training run directory, checkpoint or shipped policy directory
+    out: str = ""  # also write the report as JSON to this file
+    episodes: int = 100  # rough-terrain episodes
+    seed: int = 0  # seed of the rough-terrain episodes
+    log: bool = True  # append to the run's evals.csv
+    push_only: bool = False  # only the push test (not logged)
+
+
 def main() -> None:
-    p = argparse.ArgumentParser(description="teacher success criteria")
-    p.add_argument("--policy", required=True)
-    p.add_argument("--out", default="")
-    p.add_argument("--episodes", type=int, default=100)
-    p.add_argument("--seed", type=int, default=0, help="seed of the rough-terrain episodes")
-    p.add_argument("--no-log", action="store_true", help="do not append to the run's evals.csv")
-    p.add_argument("--push-only", action="store_true", help="only the push test (not logged)")
-    args = p.parse_args()
+    args = tyro.cli(TeacherEvalArgs)
     torch.set_num_threads(1)
     try:
         policy = load_policy(args.policy)
@@ -469,7 +475,7 @@ def main() -> None:
         Path(args.out).write_text(json.dumps(report, indent=1))
     if args.seed != 0:
         print("not appended to evals.csv: its rows are for the default seed 0")
-    elif not args.no_log:
+    elif args.log:
         logged = log_evaluation(report, policy)
         if logged is not None:
             print(f"appended to {logged}")

@@ -10,11 +10,12 @@ the run's ``evals.csv`` row for that iteration when there is one), and adds ``NA
 
 from __future__ import annotations
 
-import argparse
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
+import tyro
 
 from lab.learning.manifest import POLICIES_DIR
 from lab.learning.policy import load_policy
@@ -70,13 +71,18 @@ def ship(
     return dst
 
 
+@dataclass
+class ShipArgs:
+    """Ship a training run's policy into policies/."""
+
+    run: str  # a directory under policies/runs/
+    name: str  # the policy's name in the manifest
+    description: str = ""  # shown in the app's Policy panel
+    checkpoint: str = "latest.pt"  # a file in the run's directory
+
+
 def main() -> None:
-    p = argparse.ArgumentParser(description="ship a training run's policy into policies/")
-    p.add_argument("--run", required=True, help="a directory under policies/runs/")
-    p.add_argument("--name", required=True, help="the policy's name in the manifest")
-    p.add_argument("--description", default="")
-    p.add_argument("--checkpoint", default="latest.pt", help="a file in the run's directory")
-    a = p.parse_args()
+    a = tyro.cli(ShipArgs)
     try:
         print(f"shipped to {ship(a.run, a.name, a.description, checkpoint=a.checkpoint)}")
     except ValueError as e:

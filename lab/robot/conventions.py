@@ -34,11 +34,6 @@ def quat_wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
     return np.concatenate([q[..., 1:4], q[..., 0:1]], axis=-1)
 
 
-def quat_xyzw_to_wxyz(q: np.ndarray) -> np.ndarray:
-    q = np.asarray(q)
-    return np.concatenate([q[..., 3:4], q[..., 0:3]], axis=-1)
-
-
 def base_rotation(qpos_mj: np.ndarray) -> np.ndarray:
     """R_world_base (3, 3) from a MuJoCo qpos."""
     return quat_to_matrix(np.asarray(qpos_mj)[3:7])
@@ -47,12 +42,6 @@ def base_rotation(qpos_mj: np.ndarray) -> np.ndarray:
 def qpos_mj_to_pin(qpos_mj: np.ndarray) -> np.ndarray:
     q = np.array(qpos_mj, dtype=float, copy=True)
     q[3:7] = quat_wxyz_to_xyzw(q[3:7])
-    return q
-
-
-def qpos_pin_to_mj(q_pin: np.ndarray) -> np.ndarray:
-    q = np.array(q_pin, dtype=float, copy=True)
-    q[3:7] = quat_xyzw_to_wxyz(q[3:7])
     return q
 
 
@@ -66,12 +55,6 @@ def velocity_map(qpos_mj: np.ndarray, nv: int) -> np.ndarray:
 def qvel_mj_to_pin(qpos_mj: np.ndarray, qvel_mj: np.ndarray) -> np.ndarray:
     v = np.array(qvel_mj, dtype=float, copy=True)
     v[0:3] = base_rotation(qpos_mj).T @ v[0:3]
-    return v
-
-
-def qvel_pin_to_mj(qpos_mj: np.ndarray, v_pin: np.ndarray) -> np.ndarray:
-    v = np.array(v_pin, dtype=float, copy=True)
-    v[0:3] = base_rotation(qpos_mj) @ v[0:3]
     return v
 
 

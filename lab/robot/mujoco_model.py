@@ -1,11 +1,11 @@
 """MuJoCo model of ALMA, emitted as MJCF from the ``RobotDescription``.
 
-Simulation choices (see shared/DESIGN.md, "Pitfalls"): explicit inertias
-(``inertiafromgeom=false``), a free joint on the base, elliptic friction cones with
-``impratio=10`` (pyramidal cones let the feet creep), 100 solver / 50 line-search
-iterations (fewer gave NaNs on rough ground), ``implicitfast`` integration so the leg PD's
-damping is implicit. Legs: position actuators (kp 80, kd 2, +-80 Nm) whose ``ctrl`` is the
-joint target. Arm: torque motors (+-40 Nm) driven by a controller in Python.
+Simulation choices: explicit inertias (``inertiafromgeom=false``), a free joint on the
+base, elliptic friction cones with ``impratio=10`` (pyramidal cones let the feet creep),
+100 solver / 50 line-search iterations (fewer gave NaNs on rough ground),
+``implicitfast`` integration so the leg PD's damping is implicit. Legs: position
+actuators (kp 80, kd 2, +-80 Nm) whose ``ctrl`` is the joint target.
+Arm: torque motors (+-40 Nm) driven by a controller in Python.
 
 Robot geoms collide with the ground only (contype 1 / conaffinity 0 on the robot, the
 reverse on the ground), so there is no self-collision.

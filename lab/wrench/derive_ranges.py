@@ -10,9 +10,10 @@ and |qdd| <= 10 rad/s^2.
 
 from __future__ import annotations
 
-import argparse
+from dataclasses import dataclass
 
 import numpy as np
+import tyro
 
 ARMS = ("light", "heavy", "long", "wrist", "brick")
 
@@ -67,11 +68,16 @@ def envelope(samples: int = 4000, seed: int = 0) -> dict[str, tuple[np.ndarray, 
     return res
 
 
+@dataclass
+class RangesArgs:
+    """Envelope of the wrench ALMA's arm configurations exert on the base (for ``ranges.py``)."""
+
+    samples: int = 4000  # poses sampled per arm configuration
+    seed: int = 0
+
+
 def main() -> None:
-    p = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
-    p.add_argument("--samples", type=int, default=4000)
-    p.add_argument("--seed", type=int, default=0)
-    args = p.parse_args()
+    args = tyro.cli(RangesArgs)
     names = ("Fx", "Fy", "Fz", "Tx", "Ty", "Tz")
     print(f"{'config':>8} " + " ".join(f"{n:>17}" for n in names))
     for arm, (lo, hi) in envelope(args.samples, args.seed).items():

@@ -29,10 +29,9 @@ single point ``[w + 9, w + 9]`` and ``Fz in [-150, 30]`` the reversed interval
 positive and the knot runs into ``w_max``. A reading with ``|w_min|`` as the lower scale,
 ``U(w - beta |w_min|, w + beta w_max)``, still has the mean increment
 ``beta (w_max + w_min) / 2``, non-zero for any asymmetric range, and random-walks the last
-knot into a bound, where the clip holds it: an independent
-re-implementation saw Fz stuck at -60 N in 95 % of envs after 19 s (DESIGN.md, "Wrench
-generator ambiguity"). We keep what the paper evidently intends, an increment whose size
-scales with beta and with the range, but make it zero-mean and symmetric:
+knot into a bound, where the clip holds it: an independent re-implementation saw Fz
+stuck at -60 N in 95 % of envs after 19 s. We keep what the paper evidently intends, an
+increment whose size scales with beta and with the range, but make it zero-mean and symmetric:
 ``u ~ U(-beta h, +beta h)``. The clipped last knot then performs a symmetric bounded
 random walk whose long-run distribution spans ``[w_min, w_max]`` (tested).
 

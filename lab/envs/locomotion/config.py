@@ -50,7 +50,6 @@ class RandomizationConfig:
     payload_kg: tuple[float, float] = (-3.0, 5.0)
     com_offset: float = 0.05  # m, uniform in a cube on the base COM
     motor_strength: tuple[float, float] = (0.9, 1.1)  # scales leg kp and kd
-    push_interval: float = 0.0  # s, 0 disables random velocity kicks (the wrench covers it)
     # observation noise (uniform, +-) for the proprioceptive group
     noise_lin_vel: float = 0.05
     noise_ang_vel: float = 0.1

@@ -150,7 +150,7 @@ class GaitConfig:
     # out of the trot within ~5 s: 33 of 64 noisy zero-mean episodes fell in 10 s, vs 14
     # at 0.1 (flat, no wrench); 0.2 keeps a +-0.8 Hz range at the action clip.
     frequency_scale: float = 0.2
-    apex_height: float = 0.12  # m swing apex (DESIGN: ~0.2 m clearance in Lee 2020)
+    apex_height: float = 0.12  # m swing apex (Lee 2020 clears ~0.2 m)
     residual_scale: float = 0.2  # rad per unit action
     action_clip: float = 4.0
     # m, foot plane below the base origin; the PD sags ~0.1 m under trot, settling near 0.45
@@ -192,6 +192,3 @@ class TrajectoryGenerator:
         self.phase = wrap_phase(self.phase + TWO_PI * self.frequency * dt)
         q_tg = leg_ik(self.geo, self.foot_targets())
         return q_tg + self.cfg.residual_scale * a[:, 4:16]
-
-    def in_swing(self) -> np.ndarray:
-        return self.phase > 0.0
