@@ -19,7 +19,7 @@ from pathlib import Path
 
 from lab.app.recording import SignalLog
 from lab.app.sim import AlmaSim
-from lab.dynamics.wrench_prediction import HORIZON_OFFSETS_S
+from lab.wrench import HORIZONS_S
 
 
 class Recorder:
@@ -62,7 +62,7 @@ class Recorder:
         self.signals.write(
             "/target", t, ee_target_world=sim.target_w, asked=sim.target_asked_w, ee_world=sim.ee_w
         )
-        self.signals.write("/wrench/predicted", t, horizons=list(HORIZON_OFFSETS_S),
+        self.signals.write("/wrench/predicted", t, horizons=list(HORIZONS_S),
                            wrench_base=sim.wrench_pred_b)  # fmt: skip
         self.signals.write("/wrench/measured", t, wrench_base=sim.wrench_meas_b)
         plan: list = []

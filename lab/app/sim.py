@@ -30,7 +30,7 @@ from lab.control.hold import ArmHold
 from lab.control.ik import ArmIk
 from lab.control.locomotion import LocomotionController, LocomotionInputs
 from lab.control.mpc import ArmMpc, MpcResult
-from lab.dynamics.wrench_prediction import HORIZON_OFFSETS_S, WrenchPredictor, mount_wrench_mujoco
+from lab.dynamics.wrench_prediction import WrenchPredictor, mount_wrench_mujoco
 from lab.learning.manifest import available_policies
 from lab.learning.policy import LoadedPolicy, load_policy
 from lab.robot import ARMED_CONFIG_NAMES, build_alma
@@ -40,7 +40,7 @@ from lab.robot.description import RobotDescription
 from lab.robot.mujoco_model import build_mujoco
 from lab.robot.spatial import base_pose_from
 from lab.terrain import available_scenes, load_scene
-from lab.wrench import wrench_to_com, wrench_world_to_base
+from lab.wrench import HORIZONS_S, N_HORIZONS, wrench_to_com, wrench_world_to_base
 
 _UNSTABLE = (
     mujoco.mjtWarning.mjWARN_BADQPOS,
@@ -118,7 +118,7 @@ class AlmaSim:
         self.stats = SimStats()
         self._stacks: dict[str, _ArmStack] = {}
         self.plan: MpcResult | None = None
-        self.wrench_pred_b = np.zeros((5, 6))
+        self.wrench_pred_b = np.zeros((N_HORIZONS, 6))
         self.wrench_meas_b = np.zeros(6)
         self.command = np.zeros(3)
         self.falls: list[float] = []  # sim times of the falls since the last reset
@@ -338,9 +338,9 @@ class AlmaSim:
         if self.plan is not None:
             pred = self.stack.predictor.predict(self.plan, R_wb, self.time)
         else:
-            pred = np.zeros((5, 6))
+            pred = np.zeros((N_HORIZONS, 6))
         if self.push is not None:
-            for k, h in enumerate(HORIZON_OFFSETS_S):
+            for k, h in enumerate(HORIZONS_S):
                 f_w = self.push.announced_at(self.time, self.time + h)
                 pred[k, 0:3] += R_wb.T @ f_w
         self.wrench_pred_b = pred

@@ -25,10 +25,10 @@ from lab.app.drawing import ARROW_SCALE, draw_wrench, terrain_mesh
 from lab.app.plots import LivePlots
 from lab.app.recorder import Recorder
 from lab.app.sim import AlmaSim
-from lab.dynamics.wrench_prediction import HORIZON_OFFSETS_S
 from lab.robot import ARM_CONFIGS, ARMED_CONFIG_NAMES
 from lab.robot.meshes import body_meshes
 from lab.terrain import available_scenes
+from lab.wrench import HORIZONS_S
 
 
 @dataclass
@@ -152,7 +152,7 @@ class LabViewer:
         )
         self.f_scale = gui.add_slider("force scale (m/N)", 0.001, 0.02, 0.001, ARROW_SCALE)
         self.t_scale = gui.add_slider("torque scale (m/Nm)", 0.001, 0.02, 0.001, ARROW_SCALE)
-        self.occ = [gui.add_checkbox(f"occlude t+{h:.1f} s", False) for h in HORIZON_OFFSETS_S]
+        self.occ = [gui.add_checkbox(f"occlude t+{h:.1f} s", False) for h in HORIZONS_S]
         for h in self.occ:
             h.on_update(lambda _: self._enqueue(self._apply_occlusion))
         self.show_contacts = gui.add_checkbox("show contact forces", False)

@@ -19,7 +19,6 @@ targets keep the current end-effector position.
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass
 
 import mink
@@ -34,33 +33,31 @@ from lab.robot.mujoco_model import SimOptions, stand_qpos, to_mjcf
 from lab.robot.spatial import matrix_to_quat, rpy_to_matrix
 
 
-def welded_mjcf(
+def welded_spec(
     desc: RobotDescription,
     base_pos: tuple[float, float, float] | np.ndarray = (0.0, 0.0, 0.0),
     base_rpy: tuple[float, float, float] | np.ndarray = (0.0, 0.0, 0.0),
     options: SimOptions | None = None,
-) -> str:
-    """ALMA's MJCF with the free joint removed: the base is welded to the world at
-    ``base_pos`` (m) with orientation ``R = Rz Ry Rx (base_rpy)``. ``qpos`` then holds only
-    the revolute joints (index them by name: ``model.joint(name).qposadr``); the ``stand``
-    keyframe keeps the nominal leg and arm posture."""
-    xml = to_mjcf(desc, None, options).replace('<freejoint name="root"/>', "")
-    pos = " ".join(f"{float(v):.12g}" for v in np.asarray(base_pos, dtype=float).ravel())
-    quat = " ".join(f"{v:.12g}" for v in matrix_to_quat(rpy_to_matrix(base_rpy)))
-    name = desc.root.name
-    xml, n = re.subn(
-        rf'<body name="{name}" pos="[^"]*" quat="[^"]*">',
-        f'<body name="{name}" pos="{pos}" quat="{quat}">',
-        xml,
-        count=1,
-    )
-    if n != 1:
-        raise RuntimeError(f"root body {name!r} not found in the MJCF")
-    q = " ".join(f"{v:.12g}" for v in stand_qpos(desc)[7:])
-    xml, n = re.subn(r'<key name="stand" qpos="[^"]*"', f'<key name="stand" qpos="{q}"', xml)
-    if n != 1:
+) -> mujoco.MjSpec:
+    """ALMA's model (``mujoco.MjSpec``) with the free joint removed: the base is welded to
+    the world at ``base_pos`` (m) with orientation ``R = Rz Ry Rx (base_rpy)``. ``qpos``
+    then holds only the revolute joints (index them by name:
+    ``model.joint(name).qposadr``); the ``stand`` keyframe keeps the nominal leg and arm
+    posture."""
+    spec = mujoco.MjSpec.from_string(to_mjcf(desc, None, options))
+    root = spec.body(desc.root.name)
+    if root is None:
+        raise RuntimeError(f"root body {desc.root.name!r} not found in the MJCF")
+    for joint in list(root.joints):
+        if joint.type == mujoco.mjtJoint.mjJNT_FREE:
+            spec.delete(joint)
+    root.pos = np.asarray(base_pos, dtype=float).reshape(3)
+    root.quat = matrix_to_quat(rpy_to_matrix(base_rpy))
+    key = spec.key("stand")
+    if key is None:
         raise RuntimeError("keyframe 'stand' not found in the MJCF")
-    return xml
+    key.qpos = stand_qpos(desc)[7:]
+    return spec
 
 
 def build_welded_mujoco(
@@ -69,8 +66,9 @@ def build_welded_mujoco(
     base_rpy: tuple[float, float, float] | np.ndarray = (0.0, 0.0, 0.0),
     options: SimOptions | None = None,
 ) -> mujoco.MjModel:
-    """Compiled ``welded_mjcf`` (tests, benchmarks, IK)."""
-    return mujoco.MjModel.from_xml_string(welded_mjcf(desc, base_pos, base_rpy, options))
+    """Compiled ``welded_spec`` (tests, benchmarks, IK). Compiled from the spec itself: its
+    XML export rounds numbers to 6 digits."""
+    return welded_spec(desc, base_pos, base_rpy, options).compile()
 
 
 @dataclass(frozen=True)

@@ -28,7 +28,7 @@ from lab.envs.locomotion.observations import (
 from lab.envs.locomotion.state import LocoState, ModelIndex, state_from_arrays
 from lab.robot.conventions import JointLayout
 from lab.robot.description import RobotDescription
-from lab.wrench import wrench_world_to_base
+from lab.wrench import N_HORIZONS, wrench_world_to_base
 
 
 @dataclass
@@ -98,7 +98,7 @@ class LocomotionController:
 
     def term_inputs(self, data: mujoco.MjData, inp: LocomotionInputs) -> TermInputs:
         s = self.state(data)
-        pred = np.asarray(inp.wrench_pred_b, dtype=float).reshape(1, 5, 6).copy()
+        pred = np.asarray(inp.wrench_pred_b, dtype=float).reshape(1, N_HORIZONS, 6).copy()
         pred = np.where(np.isfinite(pred), pred, 0.0)
         if inp.external_wrench_b is not None:
             ext_b = np.asarray(inp.external_wrench_b, dtype=float).reshape(1, 6)

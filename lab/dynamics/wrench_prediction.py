@@ -46,8 +46,9 @@ from lab.robot.conventions import JointLayout
 from lab.robot.description import RobotDescription
 from lab.robot.mujoco_model import MOUNT_SENSOR_SITE
 from lab.robot.pinocchio_model import build_pinocchio
+from lab.wrench.generator import HORIZONS_S
 
-HORIZON_OFFSETS_S = (0.0, 0.2, 0.4, 0.6, 0.8)  # paper Sec. III-C / eq. 6
+HORIZON_OFFSETS_S = HORIZONS_S  # paper Sec. III-C / eq. 6 (``lab.wrench.HORIZONS_S``)
 GRAVITY = 9.81
 
 

@@ -20,7 +20,9 @@ from lab.wrench.frames import (
     wrench_world_to_base,
 )
 from lab.wrench.generator import (
+    HORIZONS_S,
     KNOT_TIMES,
+    N_HORIZONS,
     WINDOW_S,
     WRENCH_DIM_NAMES,
     WrenchGeneratorConfig,
@@ -34,7 +36,9 @@ __all__ = [
     "DEFAULT_BETA_RANGE",
     "DEFAULT_W_MAX",
     "DEFAULT_W_MIN",
+    "HORIZONS_S",
     "KNOT_TIMES",
+    "N_HORIZONS",
     "WINDOW_S",
     "WRENCH_DIM_NAMES",
     "WrenchGeneratorConfig",

@@ -92,7 +92,9 @@ from lab.wrench.ranges import (
 )
 
 __all__ = [
+    "HORIZONS_S",
     "KNOT_TIMES",
+    "N_HORIZONS",
     "WINDOW_S",
     "WRENCH_DIM_NAMES",
     "WrenchGeneratorConfig",
@@ -105,6 +107,12 @@ __all__ = [
 KNOT_TIMES: tuple[float, float, float] = (0.0, 1.0, 2.0)
 #: Length (s) of the window the quadratic describes; horizons must lie in [0, WINDOW_S].
 WINDOW_S: float = 2.0
+#: Relative times (s) at which the policy observes the wrench sequence (eq. 6): the one
+#: definition of the horizons, used by the generator, the wrench prediction, the
+#: observation and the app.
+HORIZONS_S: tuple[float, ...] = (0.0, 0.2, 0.4, 0.6, 0.8)
+#: Number of horizons, ``len(HORIZONS_S)``.
+N_HORIZONS: int = len(HORIZONS_S)
 #: Names of the six wrench dimensions, in order.
 WRENCH_DIM_NAMES: tuple[str, ...] = ("Fx", "Fy", "Fz", "Tx", "Ty", "Tz")
 
@@ -200,7 +208,7 @@ class WrenchGeneratorConfig:
     w_max: tuple[float, ...] = DEFAULT_W_MAX
     beta_range: tuple[float, float] = DEFAULT_BETA_RANGE
     dt: float = 0.02
-    horizons: tuple[float, ...] = (0.0, 0.2, 0.4, 0.6, 0.8)
+    horizons: tuple[float, ...] = HORIZONS_S
     force_coeff_radius: float = DEFAULT_FORCE_COEFF_RADIUS
     torque_coeff_radius: float = DEFAULT_TORQUE_COEFF_RADIUS
     force_noise_std: float = DEFAULT_FORCE_NOISE_STD
