@@ -439,8 +439,12 @@ def test_bundled_scenes_load_and_build() -> None:
     rough = load_scene("rough")
     assert (rough.kind, rough.seed, rough.difficulty, rough.size) == ("rough", 0, 0.5, (8.0, 8.0))
     hf = rough.build()
-    assert hf is not None and hf.heights.shape == (161, 161)
-    np.testing.assert_array_equal(hf.heights, make_tile("rough", 0, 0.5))
+    # built at the training terrains' resolution, so the policy meets the contacts it knows
+    from lab.envs.locomotion.config import TerrainConfig
+
+    assert rough.resolution == TerrainConfig().resolution == 0.1
+    assert hf is not None and hf.heights.shape == (81, 81)
+    np.testing.assert_array_equal(hf.heights, make_tile("rough", 0, 0.5, resolution=0.1))
     for name in ("steps", "stairs"):
         built = load_scene(name).build()
         assert built is not None and built.z_max > 0.1
