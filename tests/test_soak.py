@@ -77,7 +77,9 @@ def test_soak_rows_go_to_the_runs_evals(tmp_path):
         rows = list(csv.DictReader(f))
     assert list(rows[0]) == list(EVAL_FIELDS)
     assert len(rows) == len(before) + 1
-    assert all(r["kind"] == "criteria" for r in rows[:-1])
+    # older rows keep their kind; rows from before the kind column become "criteria"
+    assert [r["kind"] for r in rows[:-1]] == [b.get("kind") or "criteria" for b in before]
+    assert "criteria" in {r["kind"] for r in rows[:-1]}
     assert [r["rough_no_fall"] for r in rows[:-1]] == [r["rough_no_fall"] for r in before]
     last = rows[-1]
     assert last["kind"] == "soak" and last["soak_arm"] == "light"
