@@ -17,6 +17,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from lab.app.recording import SignalLog
 from lab.app.sim import AlmaSim
 from lab.wrench import HORIZONS_S
@@ -65,10 +67,8 @@ class Recorder:
         self.signals.write("/wrench/predicted", t, horizons=list(HORIZONS_S),
                            wrench_base=sim.wrench_pred_b)  # fmt: skip
         self.signals.write("/wrench/measured", t, wrench_base=sim.wrench_meas_b)
-        plan: list = []
-        if sim.plan is not None:
-            ee = sim.plan.ee_w
-            plan = ee.tolist() if ee.size and bool((ee == ee).all()) else []
+        ee = sim.plan.ee_w if sim.plan is not None else None
+        plan = ee.tolist() if ee is not None and np.isfinite(ee).all() else []
         self.signals.write("/mpc", t, solve_ms=sim.stats.mpc_ms, status=sim.stats.mpc_status,
                            ee_plan_world=plan)  # fmt: skip
         for te, kind, detail in sim.stats.events[self._events_seen :]:
