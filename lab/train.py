@@ -57,14 +57,20 @@ class TeacherArgs:
     log_dir: Path = REPO / "runs"
 
 
-def _git_commit() -> str:
+def _git_commit(short: bool = False) -> str:
+    """The commit the code runs from (10 hex digits when ``short``), with ``-dirty`` when
+    tracked files of the working tree differ from it; "unknown" outside a git checkout."""
     try:
-        out = subprocess.run(
+        rev = subprocess.run(
             ["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True, check=True
-        )
-        return out.stdout.strip()
+        ).stdout.strip()
+        status = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=REPO, capture_output=True, text=True, check=True,
+        ).stdout  # fmt: skip
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
+    return (rev[:10] if short else rev) + ("-dirty" if status.strip() else "")
 
 
 def _trim_progress(path: Path, last_iteration: int) -> None:
@@ -144,15 +150,10 @@ def _restore_env(env, infos: dict) -> None:
         env.wrench_level[:] = wl
 
 
-def train_student(args: StudentArgs) -> Path:
-    import torch
-    from rsl_rl.runners import DistillationRunner
-
-    from lab.envs.locomotion.config import make_env_config
-    from lab.envs.locomotion.env import LocomotionEnv
-    from lab.learning.models import EncodedMLPModel
+def _student_teacher(args: StudentArgs):
+    """The teacher of a student run, after checking the run's numbers (SystemExit on bad
+    flags or a checkpoint that is not a PPO teacher)."""
     from lab.learning.policy import PolicyLoadError, load_policy
-    from lab.learning.student import TwoStreamStudent, student_train_cfg
 
     if args.num_envs < 1 or args.iterations < 1 or args.save_interval < 1:
         raise SystemExit("--num-envs, --iterations and --save-interval must be >= 1")
@@ -162,38 +163,55 @@ def train_student(args: StudentArgs) -> Path:
         raise SystemExit(f"--teacher: {e}") from None
     if teacher.config.get("kind") != "teacher":
         raise SystemExit(f"--teacher: {teacher.path} is not a PPO teacher checkpoint")
+    return teacher
+
+
+def build_student(args: StudentArgs, start_it: int, saved: dict | None, log_dir: str):
+    """The env and rsl-rl ``DistillationRunner`` of a student run (``_train``'s ``build``):
+    the student ``args.variant`` distilled from ``args.teacher``, weights restored from
+    ``saved`` when resuming, else the head and proprioceptive normaliser from the teacher."""
+    import torch
+    from rsl_rl.runners import DistillationRunner
+
+    from lab.envs.locomotion.config import make_env_config
+    from lab.envs.locomotion.env import LocomotionEnv
+    from lab.learning.models import EncodedMLPModel
+    from lab.learning.student import TwoStreamStudent, student_train_cfg
+
+    teacher = _student_teacher(args)
     teacher_state = torch.load(teacher.path, weights_only=False, map_location="cpu")
     t_wrench = (teacher.config.get("env") or {}).get("wrench") or {}
+    env_cfg = make_env_config(num_envs=args.num_envs, seed=args.seed + start_it)
+    env_cfg.num_threads = args.threads
+    env_cfg.terrain.mode = args.terrain
+    env_cfg.wrench.step_pushes = float(t_wrench.get("step_pushes", 0.0))
+    if args.variant == "no_unobserved":
+        env_cfg.wrench.unobserved = False
+    torch.manual_seed(args.seed + start_it)
+    env = LocomotionEnv(env_cfg)
+    cfg = student_train_cfg(
+        args.variant, teacher.config["runner"], args.steps_per_env, args.save_interval
+    )
+    runner = DistillationRunner(env, cfg, log_dir=log_dir, device="cpu")
+    if saved is not None:
+        runner.alg.load(saved, None, strict=True)
+        runner.current_learning_iteration = start_it
+        _restore_env(env, saved.get("infos") or {})
+    else:
+        runner.alg.load({"actor_state_dict": teacher_state["actor_state_dict"]}, None, True)
+        student = cast(TwoStreamStudent, runner.alg.student)
+        student.init_from_teacher(cast(EncodedMLPModel, runner.alg.teacher))
+        levels = (teacher_state.get("infos") or {}).get("env_levels")
+        if levels is not None and len(levels) == env.num_envs:
+            env.level[:] = levels  # start on the terrain the teacher mastered
+        env.wrench_level[:] = 1.0
+    extra = {"teacher": str(teacher.path), "teacher_iteration": teacher.iteration}
+    return env, env_cfg, cfg, runner, extra
 
-    def build(start_it: int, saved: dict | None, log_dir: str):
-        env_cfg = make_env_config(num_envs=args.num_envs, seed=args.seed + start_it)
-        env_cfg.num_threads = args.threads
-        env_cfg.terrain.mode = args.terrain
-        env_cfg.wrench.step_pushes = float(t_wrench.get("step_pushes", 0.0))
-        if args.variant == "no_unobserved":
-            env_cfg.wrench.unobserved = False
-        torch.manual_seed(args.seed + start_it)
-        env = LocomotionEnv(env_cfg)
-        cfg = student_train_cfg(
-            args.variant, teacher.config["runner"], args.steps_per_env, args.save_interval
-        )
-        runner = DistillationRunner(env, cfg, log_dir=log_dir, device="cpu")
-        if saved is not None:
-            runner.alg.load(saved, None, strict=True)
-            runner.current_learning_iteration = start_it
-            _restore_env(env, saved.get("infos") or {})
-        else:
-            runner.alg.load({"actor_state_dict": teacher_state["actor_state_dict"]}, None, True)
-            student = cast(TwoStreamStudent, runner.alg.student)
-            student.init_from_teacher(cast(EncodedMLPModel, runner.alg.teacher))
-            levels = (teacher_state.get("infos") or {}).get("env_levels")
-            if levels is not None and len(levels) == env.num_envs:
-                env.level[:] = levels  # start on the terrain the teacher mastered
-            env.wrench_level[:] = 1.0
-        extra = {"teacher": str(teacher.path), "teacher_iteration": teacher.iteration}
-        return env, env_cfg, cfg, runner, extra
 
-    return _train(args, "student", build)
+def train_student(args: StudentArgs) -> Path:
+    _student_teacher(args)  # bad flags fail before the run's directories are made
+    return _train(args, "student", lambda *a: build_student(args, *a))
 
 
 def train_teacher(args: TeacherArgs) -> Path:

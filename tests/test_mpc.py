@@ -301,10 +301,13 @@ def test_walking_command_on_target_jumps_is_smooth():
 @pytest.mark.slow
 def test_walking_command_on_the_exp1_reference():
     """Paper Experiment 1 targets (3 x 3 m square, 0.6-1.1 m high, 5 s holds) walked to by
-    the lagged stand-in: the EE error at the end of each hold stays that of the undamped
-    command (median < 0.02 m) while the command reverses at most 2.5 times per hold in all
-    (measured: 10.5/min, i.e. 0.9 per hold) and never changes by more than its rate bound
-    per 0.1 s; the undamped command changes by > 0.4 m/s in 0.1 s."""
+    the lagged stand-in: the EE error at the end of each hold stays near that of the
+    undamped command (median < 0.03 m, within 15 mm of it; measured 25 mm against 13 mm:
+    with the torque bound at 0.7 x effort a slowly walking base leaves some stretched
+    postures out of the arm's reach for longer; at 0.95 both were 13 mm) while the command
+    reverses at most 2.5 times per hold in all (measured: 1.5 per hold) and never changes
+    by more than its rate bound per 0.1 s; the undamped command changes by > 0.4 m/s in
+    0.1 s and reverses ~10 times per hold."""
     from lab.bench.mpc import piecewise_reference, walk_targets
 
     n = 8
@@ -312,8 +315,8 @@ def test_walking_command_on_the_exp1_reference():
     ends = 5.0 * (np.arange(n) + 1) - 1e-6
     log, (rev, lin, yaw) = _walk_figures(MpcConfig(), ref, 5.0 * n)
     log_old, (_, lin_old, _) = _walk_figures(UNDAMPED, ref, 5.0 * n)
-    assert np.median(log.at(ends)) < 0.02
-    assert np.median(log.at(ends)) < np.median(log_old.at(ends)) + 0.005
+    assert np.median(log.at(ends)) < 0.03
+    assert np.median(log.at(ends)) < np.median(log_old.at(ends)) + 0.015
     assert rev * (5.0 / 60.0) <= 2.5
     assert lin <= 0.8 * 0.1 * math.sqrt(2.0) * 1.05 and yaw <= 1.5 * 0.1 * 1.05
     assert lin_old > 0.4
@@ -347,15 +350,22 @@ def test_casadi_rnea_matches_pinocchio(arm):
 
 
 def _jump_run(mpc: ArmMpc, seconds: float = 3.0, hold: float = 0.5):
-    """Plan-only loop over random reachable targets held ``hold`` s each (a jump each)."""
+    """Plan-only loop over random reachable targets held ``hold`` s each (a jump each),
+    each reached by a posture the drives can hold within the bound (holding torque at
+    most 0.8 of it), so the bound can be met at rest."""
     assert mpc.desc.arm is not None
     rng = np.random.default_rng(5)
     q, qd = np.array(mpc.desc.arm.rest_q), np.zeros(4)
     target, out = LEVEL[0:3], []
+    zero = np.zeros(4)
     for k in range(round(seconds / 0.01)):
         t = 0.01 * k
         if k % round(hold / 0.01) == 0:
-            q_goal = rng.uniform(mpc.q_lower_mpc, mpc.q_upper_mpc) * [1.0, 0.5, 0.8, 1.0]
+            while True:
+                q_goal = rng.uniform(mpc.q_lower_mpc, mpc.q_upper_mpc) * [1.0, 0.5, 0.8, 1.0]
+                hold_tau = np.asarray(mpc.arm_rnea(np.zeros(2), q_goal, zero, zero)).ravel()
+                if np.all(np.abs(hold_tau) <= 0.8 * mpc.tau_max):
+                    break
             target = LEVEL[0:3] + np.asarray(mpc.arm_fk(q_goal)[0]).ravel()
         res = mpc.step(LEVEL, q, qd, target, t=t)
         out.append(res)
@@ -365,24 +375,28 @@ def _jump_run(mpc: ArmMpc, seconds: float = 3.0, hold: float = 0.5):
 
 def test_torque_bound_holds_on_target_jumps(heavy):
     """Heavy arm, a sudden target jump every 0.5 s: the torque every plan asks over its
-    first interval (what the controller executes) stays within the bound (0.95 x 40 Nm).
-    Later nodes are linearised once a tick, so right after a jump and near postures whose
-    holding torque is at the bound they exceed it somewhat (measured: median of the plans'
-    maxima 38.0 Nm, 95th percentile 51 Nm); without the bound the same jumps ask for
-    99 Nm in the first interval (95th percentile of the plans' maxima 98 Nm)."""
+    first interval (what the controller executes) stays within the bound (0.7 x 40 Nm).
+    Later nodes are linearised once a tick, so right after a jump they exceed it by some
+    Nm (measured: median of the plans' maxima at the bound, 95th percentile 43.6 Nm; with
+    a 38 Nm bound it was 51 Nm); without the bound the same jumps ask for more than twice
+    the drives' 40 Nm in the first interval."""
     desc, mpc = heavy
     mpc.reset()
     bound = mpc.tau_max
-    np.testing.assert_allclose(bound, 0.95 * C.ARM_EFFORT_NM)
+    np.testing.assert_allclose(bound, 0.7 * C.ARM_EFFORT_NM)
     assert list(mpc.tau_joints) == [0, 1, 2]  # FA_ROT never gets near it (< 2 Nm)
     plans = _jump_run(mpc)
     assert all(r.ok for r in plans)
     first = np.array([r.tau[0] for r in plans])
-    assert np.all(np.abs(first) <= bound + 1e-3)
+    # from a state moving too fast to brake within the bound the slack lets the plan
+    # exceed it, and says so (measured once in 300 plans here: by 0.07 Nm)
+    soft = np.array(["torque bound exceeded" in r.message for r in plans])
+    assert np.all(np.abs(first[~soft]) <= bound + 1e-3)
+    assert soft.mean() < 0.02 and np.all(np.abs(first[soft]) <= bound + 1.0)
     assert np.abs(first).max() > 0.99 * bound.max()  # the bound is active on the jumps
     whole = np.array([np.abs(r.tau).max() for r in plans])
     assert np.median(whole) <= bound.max() + 0.5
-    assert np.percentile(whole, 95) <= 1.4 * bound.max()
+    assert np.percentile(whole, 95) <= bound.max() + 16.0
     free = ArmMpc(desc, MpcConfig(mobile_base=False, torque_limit=False), PARAMS)
     assert free.nu == 3 + 4  # no slack input without the bound
     unbounded = [r.tau for r in _jump_run(free)]
@@ -594,7 +608,7 @@ def test_computed_torque_on_the_floating_model_is_clipped_and_finite():
     data = mujoco.MjData(model)
     mujoco.mj_resetDataKeyframe(model, data, model.key("stand").id)
     mujoco.mj_forward(model, data)
-    ctrl = ArmComputedTorque(desc, model)
+    ctrl = ArmComputedTorque(desc, model, ComputedTorqueGains())
     q = data.qpos[ctrl.arm_qpos].copy()
     hold = ctrl.torque(data, q, np.zeros(4), np.zeros(4))
     # At rest the torque is gravity compensation: MuJoCo's bias on the arm joints.

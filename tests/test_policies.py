@@ -255,3 +255,93 @@ def test_push_response_traces_are_consistent():
     assert s["max_displacement_m"] > 0.01
     # the bare trajectory generator falls under it: the trace ends at the fall
     assert s["fell"] and a["t"][-1] < 5.5 and len(a["y"]) == len(a["roll"]) == len(a["t"])
+
+
+def test_env_config_round_trips_through_json():
+    import dataclasses
+
+    from lab.envs.locomotion.config import env_config_from_dict, make_env_config
+
+    cfg = make_env_config(num_envs=3, seed=5)
+    cfg.gait = dataclasses.replace(cfg.gait, apex_height=0.09)
+    cfg.observations.scan_points = (6, 12)
+    back, unknown = env_config_from_dict(json.loads(json.dumps(cfg.to_dict())), play=False)
+    assert back == cfg and unknown == []
+    assert isinstance(back.observations.groups["proprio"], tuple)
+    old = cfg.to_dict()
+    old["randomization"]["push_interval"] = 8.0  # a field the code no longer has
+    del old["gait"]["apex_height"]  # recorded before the field existed
+    back, unknown = env_config_from_dict(old)
+    assert unknown == ["randomization.push_interval"]
+    assert back.gait.apex_height == make_env_config().gait.apex_height
+    assert not back.randomization.enabled  # the evaluation variant by default
+    with pytest.raises(ValueError, match="JSON object"):
+        env_config_from_dict([1, 2])  # type: ignore[arg-type]
+
+
+def _tampered(tmp_path: Path, edit) -> Path:
+    run = make_tiny_policy(tmp_path)
+    cfg_path = run / "config.json"
+    cfg = json.loads(cfg_path.read_text())
+    edit(cfg)
+    cfg_path.write_text(json.dumps(cfg))
+    return run
+
+
+def test_the_controller_runs_a_policy_under_its_recorded_config(tmp_path):
+    """The deployment controller takes gait and scan pattern from the checkpoint's record,
+    not from today's defaults, and checks the recorded layout term by term."""
+    from lab.control.locomotion import LocomotionController
+    from lab.robot import build_alma
+    from lab.robot.mujoco_model import build_mujoco
+
+    def slower_gait(cfg):
+        cfg["env"]["gait"]["base_frequency"] = 1.1
+
+    desc = build_alma("heavy")
+    model = build_mujoco(desc, None)
+    policy = load_policy(_tampered(tmp_path / "a", slower_gait))
+    ctrl = LocomotionController(model, desc, policy)
+    assert ctrl.cfg.gait.base_frequency == 1.1
+    assert ctrl.tg.frequency[0, 0] == pytest.approx(1.1)
+
+    def wider(cfg):  # a scan pattern the layout does not match any more
+        cfg["env"]["observations"]["scan_points"] = [8, 12]
+
+    bad = load_policy(_tampered(tmp_path / "b", wider))
+    with pytest.raises(PolicyLoadError, match=r"config.json|latest.pt") as e:
+        ctrl.set_policy(bad)
+    msg = str(e.value)
+    assert "'height_scan'" in msg and "'foot_scan'" in msg and "width" in msg
+    assert ctrl.policy is policy and ctrl.cfg.gait.base_frequency == 1.1  # unchanged
+
+    def renamed(cfg):  # a term this code does not have
+        cfg["env"]["observations"]["groups"]["proprio"][0] = "joystick"
+
+    with pytest.raises(PolicyLoadError, match="'joystick' is not one this code can produce"):
+        ctrl.set_policy(load_policy(_tampered(tmp_path / "c", renamed)))
+
+
+def test_the_sim_keeps_its_policy_when_a_checkpoint_breaks_the_contract(tmp_path):
+    from lab.app.sim import AlmaSim
+
+    sim = AlmaSim(arm="heavy", scene="flat")
+    good = load_policy(make_tiny_policy(tmp_path / "ok"))
+    sim.use_policy(good, "tiny")
+
+    def narrower(cfg):  # the layout no longer fits the weights: the loader refuses it
+        layout = cfg["observation_layout"]["proprio"]
+        layout[-1][1] = int(layout[-1][1]) + 1
+
+    with pytest.raises(PolicyLoadError, match=r"latest\.pt: weights do not match"):
+        load_policy(_tampered(tmp_path / "narrow", narrower))
+
+    def wider_scan(cfg):  # loads, but this code cannot produce its observations
+        cfg["env"]["observations"]["scan_points"] = [8, 12]
+
+    bad = load_policy(_tampered(tmp_path / "scan", wider_scan))
+    with pytest.raises(PolicyLoadError, match=r"'height_scan', term 0"):
+        sim.use_policy(bad, "bad")
+    assert sim.policy is good and sim.policy_name == "tiny"
+    sim.step(8)
+    assert not sim.diverged

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 
+import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
@@ -139,3 +140,45 @@ def test_distillation_reduces_the_losses(tmp_path):
     assert pol.groups == student_groups("ours")
     a = pol(_obs(1))
     assert a.shape == (1, 16) and torch.isfinite(a).all()
+    # the occlusion statistics come from the student's own per-group normaliser
+    stats = pol.group_stats("wrench_noisy")
+    assert stats is not None
+    mean, std = stats
+    assert isinstance(pol.actor, TwoStreamStudent)
+    norm_mean = pol.actor.norms["wrench_noisy"]._mean
+    assert isinstance(norm_mean, torch.Tensor)
+    torch.testing.assert_close(mean, norm_mean[0])
+    assert mean.shape == (WIDTHS["wrench_noisy"],) and torch.all(std > 0)
+    assert pol.group_stats("wrench") is None  # the teacher's group: not the student's
+    # the student drives the app's loop under its recorded config: a moving target, no NaN
+    from lab.app.sim import AlmaSim
+
+    sim = AlmaSim(arm="heavy", scene="flat")
+    sim.use_policy(pol, "student")
+    sim.set_occlusion(np.array([False, True, False, False, True]))
+    for k in range(4):
+        sim.set_target(sim.ee_w + np.array([0.05 * (-1) ** k, 0.05, 0.0]))
+        sim.step(40)
+    assert not sim.diverged and np.all(np.isfinite(sim.command))
+    assert np.all(np.isfinite(sim.data.qpos))
+
+
+@pytest.mark.slow
+def test_the_student_benchmark_splits_an_iteration_into_its_parts():
+    import re
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-m", "lab.bench.student", "--num-envs", "4", "--steps-per-env", "4",
+         "--iterations", "1", "--inference-calls", "5"],
+        capture_output=True, text=True, timeout=600, check=True,
+    ).stdout  # fmt: skip
+    shares = {
+        m.group(1).strip(): float(m.group(3))
+        for m in re.finditer(r"^  (.+?)\s+(-?[\d.]+) s\s+(-?[\d.]+) %$", out, re.M)
+    }
+    assert set(shares) == {"env", "teacher labels", "student acting", "update (TBPTT)", "other"}
+    assert sum(shares.values()) == pytest.approx(100.0, abs=0.5)
+    assert all(v > 0 for k, v in shares.items() if k != "other"), shares
+    assert re.search(r"inference, one robot: median [\d.]+ ms", out)

@@ -225,10 +225,14 @@ class AlmaSim:
         self.use_policy(policy, name)
 
     def use_policy(self, policy: LoadedPolicy | None, name: str) -> None:
-        """Drive the legs with an already loaded ``policy`` (None: stand), shown as ``name``."""
+        """Drive the legs with an already loaded ``policy`` (None: stand), shown as ``name``,
+        under the env configuration recorded with it; a checkpoint whose observation
+        contract this code cannot meet raises ``PolicyLoadError`` and the previous policy
+        keeps running."""
+        self.loco.set_policy(policy)  # checks the contract first, changes nothing on failure
         old = self.policy_name
         self.policy, self.policy_name = policy, name
-        self.loco.set_policy(policy)
+        self.decimation = self.loco.cfg.decimation
         self._event("policy", {"from": old, "to": name})
         self.set_target(self.target_asked_w)  # whether the base walks decides what is reachable
 

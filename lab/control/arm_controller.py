@@ -14,6 +14,13 @@ wrench prediction does (with the base welded this is exact). ``h`` holds gravity
 Coriolis/centrifugal terms, including those from the base's measured velocity. Pinocchio's
 ``model.armature`` makes ``M`` include the drives' reflected inertia, like MuJoCo's.
 
+The arm's torques depend on the base's acceleration (the legs are other branches of the
+tree), but MuJoCo's measured base acceleration (the last step's ``qacc``) is no signal to
+feed forward: it cuts the arm's error on a base shaken in free fall, but on the trotting
+robot its contact impulses make the arm's tracking worse, not better. What the trot adds
+to the gravity load is left to the torque headroom the MPC keeps
+(``MpcConfig.torque_margin``).
+
 The plan is interpolated at the current time (``MpcResult.joint_reference``, exact for
 its piecewise-constant accelerations). Works for the free-floating model
 (``build_mujoco``) and the welded one (``lab.control.ik.build_welded_mujoco``, no free

@@ -5,6 +5,12 @@ training env (``lab.envs.locomotion.observations``), from a ``LocoState`` of the
 simulation, with the wrench prediction supplied by the caller (the MPC's, or zeros), and
 writes the leg PD targets produced by the trajectory generator + residuals. Privileged
 groups are filled from what the simulator knows (the teacher needs them).
+
+A policy brings its own contract: the env configuration recorded with its checkpoint
+(``config.json``'s ``"env"``: gait, observation groups and scan pattern, rates) configures
+the controller, not today's defaults, and the observation layout recorded beside it (group
+-> [(term, width)]) must be what this code produces from that configuration, term by term
+(``check_contract``); a policy without a record (a bare callable) runs under the defaults.
 """
 
 from __future__ import annotations
@@ -16,16 +22,23 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
-from lab.envs.locomotion.config import LocomotionEnvConfig, make_env_config
+from lab.envs.locomotion.config import (
+    LocomotionEnvConfig,
+    env_config_from_dict,
+    make_env_config,
+)
 from lab.envs.locomotion.gait import NOMINAL_Q, TrajectoryGenerator, swing_height
 from lab.envs.locomotion.observations import (
+    TERMS,
     FlatGround,
     HeightLookup,
     TermInputs,
     compute_group,
+    group_layout,
     scan_offsets,
 )
 from lab.envs.locomotion.state import LocoState, ModelIndex, state_from_arrays
+from lab.learning.policy import PolicyLoadError
 from lab.robot.conventions import JointLayout
 from lab.robot.description import RobotDescription
 from lab.wrench import N_HORIZONS, wrench_world_to_base
@@ -60,16 +73,73 @@ class LocomotionController:
         terrain: HeightLookup | None = None,
         env_cfg: LocomotionEnvConfig | None = None,
     ):
-        self.cfg = env_cfg or make_env_config(play=True)
-        self.model, self.policy = model, policy
+        self.model = model
         self.idx = ModelIndex.of(model, JointLayout.of(desc))
-        self.tg = TrajectoryGenerator(self.cfg.gait, self.idx.geometry, 1)
         self.terrain = terrain if terrain is not None else FlatGround()
-        self.scan = scan_offsets(
-            self.cfg.observations.scan_radii, self.cfg.observations.scan_points
-        )
         self.rng = np.random.default_rng(0)
-        self.dt = self.cfg.policy_dt
+        self.action = np.zeros((1, 16))
+        self.prev_action = np.zeros((1, 16))
+        self.prev_prev_action = np.zeros((1, 16))
+        self._default_cfg = env_cfg
+        self._configure(policy, self.config_for(policy))
+
+    def config_for(self, policy) -> LocomotionEnvConfig:
+        """The configuration ``policy`` runs under: the one recorded with its checkpoint
+        (evaluation variant), else the controller's default. Raises ``PolicyLoadError``
+        when the record cannot be read or its layout is not what this code produces."""
+        record = getattr(policy, "config", None)
+        env = record.get("env") if isinstance(record, dict) else None
+        if env is None:
+            return self._default_cfg or make_env_config(play=True)
+        where = getattr(policy, "path", "the policy")
+        try:
+            cfg, _ = env_config_from_dict(env)
+        except (TypeError, ValueError) as e:
+            raise PolicyLoadError(f"{where}: the recorded env config is unusable ({e})") from e
+        self.check_contract(policy, cfg)
+        return cfg
+
+    def check_contract(self, policy, cfg: LocomotionEnvConfig) -> None:
+        """The observation layout recorded with ``policy`` (``LoadedPolicy.layout``), for
+        every group it reads, equals what ``cfg``'s terms produce here, term by term and
+        width by width; otherwise ``PolicyLoadError`` names the checkpoint and the first
+        differing term."""
+        layout = getattr(policy, "layout", None)
+        if not isinstance(layout, dict):
+            return
+        where = getattr(policy, "path", "the policy")
+        probe = self._term_inputs(
+            mujoco.MjData(self.model),
+            cfg,
+            TrajectoryGenerator(cfg.gait, self.idx.geometry, 1),
+            scan_offsets(cfg.observations.scan_radii, cfg.observations.scan_points),
+            np.zeros(3),
+            np.zeros((N_HORIZONS, 6)),
+        )
+        for g in getattr(policy, "groups", layout):
+            want = [(str(t), int(w)) for t, w in layout.get(g, [])]
+            terms = tuple(cfg.observations.groups.get(g, ()))
+            unknown = [t for t in terms if t not in TERMS]
+            if g not in cfg.observations.groups or unknown:
+                what = f"term {unknown[0]!r}" if unknown else "the group"
+                raise PolicyLoadError(
+                    f"{where}: observation group {g!r}: {what} is not one this code can produce"
+                )
+            have = group_layout(probe, terms)
+            for i in range(max(len(want), len(have))):
+                w = want[i] if i < len(want) else ("(none)", 0)
+                h = have[i] if i < len(have) else ("(none)", 0)
+                if w != h:
+                    raise PolicyLoadError(
+                        f"{where}: observation group {g!r}, term {i}: the checkpoint has "
+                        f"{w[0]!r} of width {w[1]}, this code produces {h[0]!r} of width {h[1]}"
+                    )
+
+    def _configure(self, policy, cfg: LocomotionEnvConfig) -> None:
+        self.cfg, self.policy = cfg, policy
+        self.tg = TrajectoryGenerator(cfg.gait, self.idx.geometry, 1)
+        self.scan = scan_offsets(cfg.observations.scan_radii, cfg.observations.scan_points)
+        self.dt = cfg.policy_dt
         self.reset()
 
     def reset(self) -> None:
@@ -83,8 +153,9 @@ class LocomotionController:
             reset()
 
     def set_policy(self, policy) -> None:
-        self.policy = policy
-        self.reset()
+        """Drive the legs with ``policy`` under its own recorded configuration; on a
+        ``PolicyLoadError`` (module docstring) nothing changes."""
+        self._configure(policy, self.config_for(policy))
 
     def state(self, data: mujoco.MjData) -> LocoState:
         return state_from_arrays(
@@ -97,23 +168,36 @@ class LocomotionController:
         )
 
     def term_inputs(self, data: mujoco.MjData, inp: LocomotionInputs) -> TermInputs:
+        return self._term_inputs(data, self.cfg, self.tg, self.scan, inp.command,
+                                 inp.wrench_pred_b, inp.external_wrench_b)  # fmt: skip
+
+    def _term_inputs(
+        self,
+        data: mujoco.MjData,
+        cfg: LocomotionEnvConfig,
+        tg: TrajectoryGenerator,
+        scan: np.ndarray,
+        command: np.ndarray,
+        wrench_pred_b: np.ndarray,
+        external_wrench_b: np.ndarray | None = None,
+    ) -> TermInputs:
         s = self.state(data)
-        pred = np.asarray(inp.wrench_pred_b, dtype=float).reshape(1, N_HORIZONS, 6).copy()
+        pred = np.asarray(wrench_pred_b, dtype=float).reshape(1, N_HORIZONS, 6).copy()
         pred = np.where(np.isfinite(pred), pred, 0.0)
-        if inp.external_wrench_b is not None:
-            ext_b = np.asarray(inp.external_wrench_b, dtype=float).reshape(1, 6)
+        if external_wrench_b is not None:
+            ext_b = np.asarray(external_wrench_b, dtype=float).reshape(1, 6)
             ext_b = np.where(np.isfinite(ext_b), ext_b, 0.0)
         else:
             ext_b = wrench_world_to_base(s.R_wb, data.xfrc_applied[self.idx.base_body][None])
         return TermInputs(
             state=s,
-            command=np.asarray(inp.command, dtype=float).reshape(1, 3),
+            command=np.asarray(command, dtype=float).reshape(1, 3),
             action=self.action,
             prev_action=self.prev_action,
             prev_prev_action=self.prev_prev_action,
-            phase=self.tg.phase,
-            frequency=self.tg.frequency,
-            swing_height=swing_height(self.tg.phase, self.cfg.gait.apex_height),
+            phase=tg.phase,
+            frequency=tg.frequency,
+            swing_height=swing_height(tg.phase, cfg.gait.apex_height),
             wrench_pred_b=pred,
             wrench_pred_noisy_b=pred,
             external_wrench_b=ext_b,
@@ -122,7 +206,7 @@ class LocomotionController:
             payload=np.zeros((1, 4)),
             motor_strength=np.ones(1),
             terrain=self.terrain,
-            scan_offsets=self.scan,
+            scan_offsets=scan,
             rng=self.rng,
         )
 

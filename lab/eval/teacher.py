@@ -422,7 +422,7 @@ def log_soak(res, policy: LoadedPolicy) -> Path | None:
         "soak_reversals_per_min": round(res.reversals_per_min, 2),
         "soak_max_change_lin": round(res.max_change_01s_lin, 3),
         "soak_max_change_yaw": round(res.max_change_01s_yaw, 3),
-        "soak_commit": _git_commit()[:10],
+        "soak_commit": _git_commit(short=True),
     }
     return _append_row(run / "evals.csv", row)
 

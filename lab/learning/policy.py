@@ -44,9 +44,19 @@ class LoadedPolicy:
     def group_stats(self, group: str) -> tuple[torch.Tensor, torch.Tensor] | None:
         """Running (mean, std) of the actor's normaliser for ``group``'s columns, or None
         when the actor does not read the group or has no normaliser (paper Sec. IV-H:
-        occluded inputs are replaced by samples of these statistics)."""
+        occluded inputs are replaced by samples of these statistics). A teacher has one
+        normaliser over its concatenated groups, a student one per group (``norms``)."""
+        if group not in self.groups:
+            return None
+        per_group = getattr(self.actor, "norms", None)
+        if isinstance(per_group, torch.nn.ModuleDict):
+            n = per_group[group] if group in per_group else None
+            mean, std = getattr(n, "_mean", None), getattr(n, "_std", None)
+            if not (isinstance(mean, torch.Tensor) and isinstance(std, torch.Tensor)):
+                return None
+            return mean[0].clone(), std[0].clone()
         norm = getattr(self.actor, "obs_normalizer", None)
-        if group not in self.groups or norm is None or not hasattr(norm, "_mean"):
+        if norm is None or not hasattr(norm, "_mean"):
             return None
         start = 0
         for g in self.groups:

@@ -58,13 +58,11 @@ def _as_rotation(rotation: ArrayLike, name: str) -> NDArray[np.float64]:
 def rotate_wrench(R_a_b: ArrayLike, wrench_b: ArrayLike) -> NDArray[np.float64]:
     """Express a wrench given in frame b in frame a: ``f_a = R_a_b f_b``, ``t_a = R_a_b t_b``.
 
-    Args:
-        R_a_b: rotation matrices (*B, 3, 3) whose columns are b's axes in frame a.
-        wrench_b: wrenches (*B, *E, 6) in frame b; *B must equal the rotation's batch dims
-            (one rotation per env, shared by the trailing dims *E, e.g. the H horizons).
-
-    Returns:
-        wrench_a: (*B, *E, 6), same reference point, axes of frame a.
+    ``R_a_b`` ``(*B, 3, 3)`` are rotation matrices whose columns are b's axes in frame a;
+    ``wrench_b`` ``(*B, *E, 6)`` are wrenches in frame b, whose leading dims ``*B`` must equal
+    the rotation's batch dims (one rotation per env, shared by the trailing dims ``*E``, e.g.
+    the H horizons). Returns ``wrench_a``, ``(*B, *E, 6)``: same reference point, axes of
+    frame a.
     """
     R = _as_rotation(R_a_b, "R_a_b")
     w = _as_wrench(wrench_b, "wrench_b")
@@ -85,12 +83,9 @@ def rotate_wrench(R_a_b: ArrayLike, wrench_b: ArrayLike) -> NDArray[np.float64]:
 def wrench_world_to_base(R_world_base: ArrayLike, wrench_world: ArrayLike) -> NDArray[np.float64]:
     """World-frame wrench -> base frame: ``v_base = R_world_base^T v_world`` for f and t.
 
-    Args:
-        R_world_base: base orientation (*B, 3, 3), columns are the base axes in world.
-        wrench_world: (*B, *E, 6) world-frame wrenches, e.g. (N, 6) or (N, H, 6).
-
-    Returns:
-        wrench_base: (*B, *E, 6).
+    ``R_world_base`` ``(*B, 3, 3)`` is the base orientation (columns are the base axes in
+    world) and ``wrench_world`` ``(*B, *E, 6)`` the world-frame wrenches, e.g. ``(N, 6)`` or
+    ``(N, H, 6)``. Returns ``wrench_base``, ``(*B, *E, 6)``.
     """
     R = _as_rotation(R_world_base, "R_world_base")
     return rotate_wrench(np.swapaxes(R, -1, -2), wrench_world)
@@ -99,12 +94,9 @@ def wrench_world_to_base(R_world_base: ArrayLike, wrench_world: ArrayLike) -> ND
 def wrench_base_to_world(R_world_base: ArrayLike, wrench_base: ArrayLike) -> NDArray[np.float64]:
     """Base-frame wrench -> world frame: ``v_world = R_world_base v_base`` for f and t.
 
-    Args:
-        R_world_base: base orientation (*B, 3, 3), columns are the base axes in world.
-        wrench_base: (*B, *E, 6) base-frame wrenches.
-
-    Returns:
-        wrench_world: (*B, *E, 6).
+    ``R_world_base`` ``(*B, 3, 3)`` is the base orientation (columns are the base axes in
+    world) and ``wrench_base`` ``(*B, *E, 6)`` the base-frame wrenches. Returns
+    ``wrench_world``, ``(*B, *E, 6)``.
     """
     return rotate_wrench(R_world_base, wrench_base)
 
@@ -119,14 +111,11 @@ def wrench_to_com(
     COM ``data.xipos[body]``) to reproduce a wrench applied at ``p``, e.g. the base's
     geometric centre ``data.xpos[base]`` as in the paper.
 
-    Args:
-        wrench_world: (N, 6) ``[f, t_p]`` world frame, torque about ``point_world``, N / Nm.
-        point_world: (N, 3) application point in world (m).
-        com_world: (N, 3) the body's centre of mass in world (m).
-        (Leading dims broadcast; a single (6,), (3,), (3,) triple works as well.)
-
-    Returns:
-        wrench_com_world: (N, 6) ``[f, t_com]``, world frame.
+    ``wrench_world`` ``(N, 6)`` is ``[f, t_p]`` in the world frame, the torque about
+    ``point_world`` (N / Nm); ``point_world`` ``(N, 3)`` is the application point and
+    ``com_world`` ``(N, 3)`` the body's centre of mass, both in world (m). Leading dims
+    broadcast; a single ``(6,)``, ``(3,)``, ``(3,)`` triple works as well. Returns
+    ``wrench_com_world``, ``(N, 6)`` ``[f, t_com]`` in the world frame.
     """
     w = _as_wrench(wrench_world, "wrench_world")
     p = np.asarray(point_world, dtype=np.float64)

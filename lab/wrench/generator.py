@@ -123,13 +123,8 @@ def lagrange_basis(s: ArrayLike) -> NDArray[np.float64]:
     """Lagrange basis of the knots at ``s = 0, 1, 2``: ``q(s) = l(s) @ k``.
 
     ``l0 = (s-1)(s-2)/2``, ``l1 = -s(s-2)``, ``l2 = s(s-1)/2``; ``l_i(j) = [i == j]`` and
-    ``l0 + l1 + l2 = 1`` for every ``s``.
-
-    Args:
-        s: relative times (s), any shape (*S).
-
-    Returns:
-        basis: (*S, 3).
+    ``l0 + l1 + l2 = 1`` for every ``s``. ``s`` holds relative times (s) of any shape
+    ``(*S)``; returns the basis, ``(*S, 3)``.
     """
     s_arr = np.asarray(s, dtype=np.float64)
     return np.stack(
@@ -187,34 +182,26 @@ class WrenchGeneratorConfig:
     Vectors are normalised to tuples of floats and validated on construction; use
     ``dataclasses.replace(cfg, field=...)`` for variants (it validates again).
 
-    Attributes:
-        w_min: (6,) lower bounds ``[Fx, Fy, Fz, Tx, Ty, Tz]``, world frame, N / Nm (eq. 4).
-        w_max: (6,) upper bounds, same layout; ``w_min < w_max`` in every dimension.
-        beta_range: ``(beta_lo, beta_hi)`` with ``0 <= beta_lo <= beta_hi <= 1``; per
-            episode ``beta ~ U(beta_lo, beta_hi)``; the last knot moves by at most
-            ``beta (w_max - w_min) / 2`` per step (eq. 5, zero-mean reading).
-        dt: step of the sliding window (s), in (0, 1); the paper's 0.02 s (50 Hz policy).
-        horizons: relative times (s) of the predictions fed to the policy (eq. 6), each in
-            [0, 2] (the window of the quadratic), at least one.
-        force_coeff_radius: radius (kg) of the ball of ``v_force``.
-        torque_coeff_radius: radius (kg m^2) of the ball of ``v_torque``.
-        force_noise_std: std (N) of the Gaussian noise on the unobserved force.
-        torque_noise_std: std (Nm) of the Gaussian noise on the unobserved torque.
-        observed_enabled: if False the observed wrench and its predictions are zero.
-        unobserved_enabled: if False the unobserved disturbance is zero.
+    ``w_min`` and ``w_max`` (6,) are the lower and upper bounds ``[Fx, Fy, Fz, Tx, Ty, Tz]``
+    (world frame, N / Nm, eq. 4), with ``w_min < w_max`` in every dimension. ``beta_range``
+    is ``(beta_lo, beta_hi)`` with ``0 <= beta_lo <= beta_hi <= 1``: per episode
+    ``beta ~ U(beta_lo, beta_hi)``, and the last knot moves by at most
+    ``beta (w_max - w_min) / 2`` per step (eq. 5, zero-mean reading). ``horizons`` are the
+    relative times (s) of the predictions fed to the policy (eq. 6): at least one, each in
+    [0, 2] (the window of the quadratic).
     """
 
     w_min: tuple[float, ...] = DEFAULT_W_MIN
     w_max: tuple[float, ...] = DEFAULT_W_MAX
     beta_range: tuple[float, float] = DEFAULT_BETA_RANGE
-    dt: float = 0.02
+    dt: float = 0.02  # s, in (0, 1): step of the sliding window (paper: 0.02 s, 50 Hz policy)
     horizons: tuple[float, ...] = HORIZONS_S
-    force_coeff_radius: float = DEFAULT_FORCE_COEFF_RADIUS
-    torque_coeff_radius: float = DEFAULT_TORQUE_COEFF_RADIUS
-    force_noise_std: float = DEFAULT_FORCE_NOISE_STD
-    torque_noise_std: float = DEFAULT_TORQUE_NOISE_STD
-    observed_enabled: bool = True
-    unobserved_enabled: bool = True
+    force_coeff_radius: float = DEFAULT_FORCE_COEFF_RADIUS  # kg, radius of the v_force ball
+    torque_coeff_radius: float = DEFAULT_TORQUE_COEFF_RADIUS  # kg m^2, radius of the v_torque ball
+    force_noise_std: float = DEFAULT_FORCE_NOISE_STD  # N: Gaussian noise std, unobserved force
+    torque_noise_std: float = DEFAULT_TORQUE_NOISE_STD  # Nm: Gaussian noise std, unobserved torque
+    observed_enabled: bool = True  # False: the observed wrench and its predictions are zero
+    unobserved_enabled: bool = True  # False: the unobserved disturbance is zero
 
     def __post_init__(self) -> None:
         def put(name: str, value: Any) -> None:
@@ -305,11 +292,9 @@ class WrenchSequenceGenerator:
         gen.step()                                              # advance by dt
         gen.reset(done_env_ids)                                 # new episode for some envs
 
-    Args:
-        cfg: validated configuration.
-        num_envs: N >= 1.
-        rng: explicit seeded generator; two child streams are spawned from it (see module
-            docstring). All envs are reset on construction.
+    ``cfg`` is a validated configuration and ``num_envs`` is N >= 1. ``rng`` is an explicit
+    seeded generator; two child streams are spawned from it (see module docstring). All
+    envs are reset on construction.
     """
 
     def __init__(self, cfg: WrenchGeneratorConfig, num_envs: int, rng: np.random.Generator) -> None:
@@ -422,10 +407,8 @@ class WrenchSequenceGenerator:
         """Start a new episode for ``env_ids`` (all envs if None), eq. 4.
 
         Re-samples the knots ``~ U(w_min, w_max)``, beta ``~ U(beta_range)`` and the
-        unobserved coefficient vectors; other envs are untouched.
-
-        Args:
-            env_ids: (K,) integer indices or an (N,) boolean mask; None for all envs.
+        unobserved coefficient vectors; other envs are untouched. ``env_ids`` is a ``(K,)``
+        array of integer indices or an ``(N,)`` boolean mask.
         """
         ids = self._env_ids(env_ids)
         sel: slice | NDArray[np.intp] = slice(None) if ids is None else ids
@@ -472,11 +455,8 @@ class WrenchSequenceGenerator:
     def predictions_world(self, horizons: ArrayLike | None = None) -> NDArray[np.float64]:
         """Predicted observed wrench ``q(h)`` at the horizons, world frame (eq. 6).
 
-        Args:
-            horizons: (H,) relative times (s) in [0, 2]; None for ``cfg.horizons``.
-
-        Returns:
-            wrench_world_seq: (N, H, 6). Horizon 0 equals :attr:`observed_world`.
+        ``horizons`` ``(H,)`` are relative times (s) in [0, 2]; None uses ``cfg.horizons``.
+        Returns ``wrench_world_seq``, ``(N, H, 6)``; horizon 0 equals :attr:`observed_world`.
         """
         basis = self._basis_for(horizons)  # (H, 3)
         if not self._cfg.observed_enabled:
@@ -492,13 +472,9 @@ class WrenchSequenceGenerator:
 
         Every horizon is rotated with today's orientation (the paper: "expressed in the
         body frame at time 0"): ``f_base = R^T f_world``, ``t_base = R^T t_world``.
-
-        Args:
-            R_world_base: (N, 3, 3) base orientation, columns are base axes in world.
-            horizons: (H,) relative times (s) in [0, 2]; None for ``cfg.horizons``.
-
-        Returns:
-            wrench_base_seq: (N, H, 6).
+        ``R_world_base`` ``(N, 3, 3)`` is the base orientation (columns are base axes in
+        world); ``horizons`` ``(H,)`` are relative times (s) in [0, 2], None for
+        ``cfg.horizons``. Returns ``wrench_base_seq``, ``(N, H, 6)``.
         """
         R = self._check(R_world_base, (self._num_envs, 3, 3), "R_world_base")
         return wrench_world_to_base(R, self.predictions_world(horizons))
@@ -512,12 +488,9 @@ class WrenchSequenceGenerator:
         ``t = -v_torque * alpha_base + N(0, torque_noise_std^2)`` (elementwise). Draws
         fresh noise on every call (call once per simulation step).
 
-        Args:
-            lin_acc_base: (N, 3) base linear acceleration in the base frame (m/s^2).
-            ang_acc_base: (N, 3) base angular acceleration in the base frame (rad/s^2).
-
-        Returns:
-            wrench_base: (N, 6), N / Nm, acting at the same point as the observed wrench.
+        ``lin_acc_base`` ``(N, 3)`` (m/s^2) and ``ang_acc_base`` ``(N, 3)`` (rad/s^2) are the
+        base's linear and angular accelerations in the base frame. Returns ``wrench_base``,
+        ``(N, 6)`` in N / Nm, acting at the same point as the observed wrench.
         """
         a = self._check(lin_acc_base, (self._num_envs, 3), "lin_acc_base")
         alpha = self._check(ang_acc_base, (self._num_envs, 3), "ang_acc_base")
@@ -535,15 +508,10 @@ class WrenchSequenceGenerator:
         """:meth:`unobserved_base` with world-frame accelerations in and wrench out.
 
         ``a_base = R^T a_world``, ``alpha_base = R^T alpha_world``; the base-frame wrench is
-        rotated back with ``R``.
-
-        Args:
-            R_world_base: (N, 3, 3) base orientation.
-            lin_acc_world: (N, 3) base linear acceleration, world frame (m/s^2).
-            ang_acc_world: (N, 3) base angular acceleration, world frame (rad/s^2).
-
-        Returns:
-            wrench_world: (N, 6).
+        rotated back with ``R``. ``R_world_base`` ``(N, 3, 3)`` is the base orientation;
+        ``lin_acc_world`` ``(N, 3)`` (m/s^2) and ``ang_acc_world`` ``(N, 3)`` (rad/s^2) are
+        the base's linear and angular accelerations in the world frame. Returns
+        ``wrench_world``, ``(N, 6)``.
         """
         R = self._check(R_world_base, (self._num_envs, 3, 3), "R_world_base")
         a = self._check(lin_acc_world, (self._num_envs, 3), "lin_acc_world")
@@ -584,11 +552,10 @@ class WrenchSequenceGenerator:
     def load_state_dict(self, state: dict[str, Any], strict: bool = True) -> None:
         """Restore a :meth:`state_dict`; the next outputs match the saved run exactly.
 
-        Args:
-            state: a dict from :meth:`state_dict` of a generator with the same num_envs.
-            strict: if True (default) the saved config must equal this generator's config;
-                False allows e.g. a changed beta range or noise (curriculum), which is then
-                no longer an exact resume.
+        ``state`` is a dict from :meth:`state_dict` of a generator with the same
+        ``num_envs``. With ``strict`` (the default, True) the saved config must equal this
+        generator's config; False allows e.g. a changed beta range or noise (curriculum),
+        which is then no longer an exact resume.
         """
         missing = [
             key

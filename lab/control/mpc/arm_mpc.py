@@ -92,8 +92,8 @@ class ArmMpc:
         """Indices of the joints whose torque bound can matter: those whose largest
         inverse-dynamics torque over sampled extreme states (positions uniform in the
         limits, |omega| in [omega_max / 2, omega_max], |alpha| = alpha_max, roll and pitch
-        within +-0.4 rad) reaches half the bound. For the others (e.g. FA_ROT: < 2 Nm of
-        38 Nm) the bound is left out of the QP."""
+        within +-0.4 rad) reaches half the bound. For the others (e.g. FA_ROT, under 2 Nm) the
+        bound is left out of the QP."""
         cfg, n, m = self.config, self.n, 4000
         rng = np.random.default_rng(0)
         q = rng.uniform(self.q_lower, self.q_upper, (m, n))

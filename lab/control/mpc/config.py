@@ -164,7 +164,7 @@ class MpcConfig:
     qp_mu0: float = 100.0  # HPIPM initial barrier parameter
     qp_tol: float = 1e-6  # HPIPM exit tolerance on the complementarity (mode speed_abs)
     torque_limit: bool = True  # bound the planned inverse-dynamics torques (module doc)
-    torque_margin: float = 0.95  # fraction of each arm drive's effort limit the plan may use
+    torque_margin: float = 0.7  # fraction of each arm drive's effort limit the plan may use
     torque_penalty: float = 1e4  # 1/(Nm s): L1 weight of the torque-bound slack
     compile_torque: bool = True  # compile the torque rows' RNEA + Jacobian to C (cached)
 

@@ -66,9 +66,13 @@ Torque bound (``MpcConfig.torque_limit``, on by default): at every interval star
 
 with ``tau`` the arm's inverse dynamics, base fixed and gravity rotated by roll and pitch
 (``arm_inverse_dynamics_function``, a CasADi RNEA equal to ``pinocchio.rnea``; the wrench
-prediction's model), ``tau_max = torque_margin * effort`` (the heavy arm's holding torque
-stretched out horizontally comes close to it; the margin is what the joint controller keeps
-for its feedback before the drives saturate). The slack ``s_k`` (the last input) with the
+prediction's model), ``tau_max = torque_margin * effort`` (0.7 x 40 = 28 Nm). The margin
+is what the joint controller keeps beyond the plan: for its feedback, and for the load the
+model leaves out. The base is taken as fixed, but a trotting base accelerates vertically by
+several m/s^2, which scales the arm's gravity torque by (g + a_z) / g, and the heavy arm's
+holding torque stretched out horizontally comes close to the drives' limit. With a bound
+near the limit the drives saturate at every step in such postures and the arm shakes
+against its joint limits, which shakes the base. The slack ``s_k`` (the last input) with the
 exact L1 penalty ``rho = torque_penalty`` keeps the QP feasible from any measured state; it
 is zero whenever the bound can be met. ``x_0`` is fixed, so the first interval's torque is
 linear in ``alpha_0`` and the QP meets it exactly: the executed torques respect the bound

@@ -51,11 +51,8 @@ def _check(cfg: CommandConfig) -> None:
 class CommandStream:
     """Commands of ``num`` robots, advanced once per policy step of ``dt`` seconds.
 
-    Args:
-        cfg: the distribution (see the module docstring).
-        num: number of robots.
-        dt: policy step (s).
-        rng: random stream (the env hands its own).
+    ``cfg`` is the distribution (see the module docstring) and ``rng`` the random stream
+    (the env hands its own).
     """
 
     def __init__(self, cfg: CommandConfig, num: int, dt: float, rng: np.random.Generator):

@@ -3,12 +3,16 @@
 Reward weights are named like the reward terms in ``rewards.py``; observation groups list
 term names from ``observations.py``. ``make_env_config(play=False)`` is the training
 configuration; ``play=True`` turns off randomisation for evaluation.
+``env_config_from_dict`` rebuilds a configuration recorded with a checkpoint
+(``config.json``'s ``"env"``, written by ``LocomotionEnvConfig.to_dict``).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import typing
 from dataclasses import dataclass, field
+from typing import Any
 
 from lab.envs.locomotion.gait import GaitConfig
 
@@ -203,3 +207,50 @@ def make_env_config(play: bool = False, **overrides) -> LocomotionEnvConfig:
         cfg.terrain = dataclasses.replace(cfg.terrain, curriculum=False)
         cfg.wrench = dataclasses.replace(cfg.wrench, curriculum=False)
     return cfg
+
+
+def _as_recorded(default: Any, value: Any) -> Any:
+    """``value`` read from JSON in the type of ``default``: lists back to tuples (nested
+    too), a dict of term lists back to a dict of tuples."""
+    if isinstance(default, tuple) and isinstance(value, list):
+        return tuple(_as_recorded(default[0] if default else None, v) for v in value)
+    if isinstance(default, dict) and isinstance(value, dict):
+        inner = next(iter(default.values()), None)
+        return {k: _as_recorded(inner, v) for k, v in value.items()}
+    return value
+
+
+def _from_dict(cls: type, d: dict, prefix: str, unknown: list[str]) -> Any:
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown += [f"{prefix}{k}" for k in d if k not in names]
+    base = cls()
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        if f.name not in d:
+            continue  # recorded before the field existed: today's default
+        value, default = d[f.name], getattr(base, f.name)
+        hint = hints[f.name]
+        if dataclasses.is_dataclass(hint) and isinstance(value, dict):
+            kwargs[f.name] = _from_dict(
+                typing.cast(type, hint), value, f"{prefix}{f.name}.", unknown
+            )
+        else:
+            kwargs[f.name] = _as_recorded(default, value)
+    return cls(**kwargs)
+
+
+def env_config_from_dict(d: dict, play: bool = True) -> tuple[LocomotionEnvConfig, list[str]]:
+    """The configuration recorded as ``d`` (``LocomotionEnvConfig.to_dict``), as a
+    ``LocomotionEnvConfig`` (``play``: its evaluation variant, as ``make_env_config``), and
+    the dotted keys of ``d`` that the code no longer has (they are left out). Keys the
+    record lacks keep today's defaults."""
+    if not isinstance(d, dict):
+        raise ValueError(f"an env config is a JSON object, got {type(d).__name__}")
+    unknown: list[str] = []
+    cfg = _from_dict(LocomotionEnvConfig, d, "", unknown)
+    if play:
+        cfg.randomization = dataclasses.replace(cfg.randomization, enabled=False)
+        cfg.terrain = dataclasses.replace(cfg.terrain, curriculum=False)
+        cfg.wrench = dataclasses.replace(cfg.wrench, curriculum=False)
+    return cfg, unknown

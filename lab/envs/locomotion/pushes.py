@@ -33,13 +33,11 @@ def _range(value: tuple[float, float], name: str, lo: float) -> tuple[float, flo
 class StepPushes:
     """Scheduler of announced horizontal step forces for ``num`` robots.
 
-    Args:
-        num: number of robots.
-        rate: expected new pushes per second while none is pending (>= 0; 0 never pushes).
-        force_range: (low, high) magnitude (N) before ``scale``.
-        duration_range: (low, high) duration (s), low > 0.
-        lead_range: (low, high) time (s) from scheduling to onset.
-        rng: random stream (the env hands a child of its own).
+    ``rate`` is the expected number of new pushes per second while none is pending (>= 0;
+    0 never pushes). ``force_range``, ``duration_range`` and ``lead_range`` are
+    ``(low, high)`` bounds of the magnitude (N, before ``scale``), of the duration (s,
+    low > 0) and of the time (s) from scheduling to onset. ``rng`` is the random stream
+    (the env hands a child of its own).
     """
 
     def __init__(
