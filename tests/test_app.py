@@ -392,3 +392,41 @@ def test_scene_is_rebuilt_from_the_signal_log_of_a_killed_session(tmp_path):
     assert np.all(np.diff(times) >= 0)
     with pytest.raises(ValueError, match=r"no signals\.mcap"):
         reconstruct(tmp_path)
+
+
+def test_hidden_payload_is_felt_at_the_mount_but_not_predicted():
+    """2 kg at the end-effector, in MuJoCo only: the force measured at the arm mount grows
+    by about the payload's weight (time average over 1.5 s of stance, base nearly level;
+    the arm sags and the MPC keeps replanning, so within 25 %), while the prediction
+    for a given plan and base attitude is unchanged: it uses the arm's nominal model. The
+    setting survives a reset; bad values are refused and the payload stays."""
+    from lab.app.sim import AlmaSim
+
+    sim = AlmaSim(arm="heavy", scene="flat")
+    sim.step(300)  # settle in the stance, the arm holding its posture
+
+    def mean_mount_force(steps: int = 300) -> np.ndarray:
+        acc = np.zeros(3)
+        for _ in range(steps // 10):
+            sim.step(10)
+            acc += sim.wrench_meas_b[0:3]
+        return acc / (steps // 10)
+
+    before = mean_mount_force()
+    plan, R = sim.plan, sim.base_frame()[1]
+    assert plan is not None
+    pred_before = sim.stack.predictor.predict(plan, R, sim.time)
+    sim.set_payload(2.0)
+    np.testing.assert_array_equal(sim.stack.predictor.predict(plan, R, sim.time), pred_before)
+    sim.step(200)
+    after = mean_mount_force()
+    assert sim.tilt_deg < 10.0
+    dz = after[2] - before[2]  # base frame, the base within 10 deg of level
+    assert -1.25 * 2.0 * 9.81 < dz < -0.75 * 2.0 * 9.81, (before, after)
+    sim.reset()
+    assert sim.payload_kg == 2.0
+    assert sim.model.body_mass[sim.model.body("payload").id] == 2.0
+    for bad in (-1.0, 5.5, float("nan")):
+        with pytest.raises(ValueError, match=r"payload must be a number of kg in \[0, 5\]"):
+            sim.set_payload(bad)
+    assert sim.payload_kg == 2.0

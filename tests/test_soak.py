@@ -103,7 +103,10 @@ def test_short_soak_on_flat_has_no_fall():
     """The shipped teacher walks 2 simulated minutes of Experiment 1 targets on flat ground
     with the heavy arm without a fall; its command reverses at most ~3 times per 5 s hold
     (all components; the MPC before the command was a state: 180/min) and changes by at
-    most the MPC's rate bound per 0.1 s (0.113 m/s, 0.15 rad/s)."""
+    most the MPC's rate bound per 0.1 s (0.113 m/s, 0.15 rad/s). The EE error at the end
+    of a hold: median below 8 cm (measured 57 mm over 24 holds with the torque bound at
+    0.7 x effort, which leaves some stretched postures out of reach; 21 mm at 0.95, which
+    let the heavy arm saturate its drives and shake on rough ground)."""
     from lab.eval.soak import run_soak
 
     res = run_soak("teacher", arm="heavy", scene="flat", minutes=2.0, progress=False)
@@ -111,4 +114,4 @@ def test_short_soak_on_flat_has_no_fall():
     assert res.reversals_per_min < 36.0
     assert res.max_change_01s_lin <= 0.8 * 0.1 * np.sqrt(2.0) + 0.01
     assert res.max_change_01s_yaw <= 1.5 * 0.1 + 0.01
-    assert res.ee_error_median_m < 0.05
+    assert res.ee_error_median_m < 0.08

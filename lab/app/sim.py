@@ -37,7 +37,7 @@ from lab.robot import ARMED_CONFIG_NAMES, build_alma
 from lab.robot import constants as C
 from lab.robot.conventions import JointLayout, base_pose_mj, set_base_pose_mj
 from lab.robot.description import RobotDescription
-from lab.robot.mujoco_model import build_mujoco
+from lab.robot.mujoco_model import PAYLOAD_BODY, build_mujoco
 from lab.robot.spatial import base_pose_from
 from lab.terrain import available_scenes, load_scene
 from lab.wrench import HORIZONS_S, N_HORIZONS, wrench_to_com, wrench_world_to_base
@@ -122,6 +122,7 @@ class AlmaSim:
         self.wrench_meas_b = np.zeros(6)
         self.command = np.zeros(3)
         self.falls: list[float] = []  # sim times of the falls since the last reset
+        self.payload_kg = 0.0  # hidden payload at the end-effector (MuJoCo only)
         self.reset_time = 0.0  # sim time of the last reset (or respawn)
         self._down = False
         self._up_since: float | None = None
@@ -180,6 +181,7 @@ class AlmaSim:
         self.arm, self.scene = arm, scene
         self.base_body = model.body("base").id
         self.ee_site = model.site("ee").id
+        self._apply_payload()
         self.diverged = False
         self.loco = LocomotionController(model, desc, self.policy, terrain)
         self.decimation = self.loco.cfg.decimation
@@ -280,6 +282,32 @@ class AlmaSim:
         self.target_w = np.asarray(res.reachable_w, dtype=float)
         self.stats.target_distance_m = float(res.distance_m)
         return float(res.distance_m)
+
+    PAYLOAD_MAX_KG = 5.0
+
+    def set_payload(self, kg: float) -> None:
+        """A point mass of ``kg`` (0-5 kg) at the end-effector, in MuJoCo only: the MPC,
+        the wrench prediction and the IK keep the arm's nominal model, so the measured
+        mount wrench departs from the predicted one by the payload's weight and inertia
+        (the dynamics mismatch a decoder of the external wrench should pick up). Kept
+        across resets and arm switches."""
+        m = float(kg)
+        if not (math.isfinite(m) and 0.0 <= m <= self.PAYLOAD_MAX_KG):
+            raise ValueError(
+                f"payload must be a number of kg in [0, {self.PAYLOAD_MAX_KG:g}], got {kg!r}"
+            )
+        self.payload_kg = m
+        self._apply_payload()
+        self._event("payload", {"kg": m})
+
+    def _apply_payload(self) -> None:
+        bid = self.model.body(PAYLOAD_BODY).id
+        self.model.body_mass[bid] = self.payload_kg
+        self.model.body_inertia[bid] = 0.0  # a point mass at the end-effector
+        # subtree masses and the other constants; mj_setConst runs at qpos0 on the data it
+        # is given, so a scratch one keeps the simulation's state
+        mujoco.mj_setConst(self.model, mujoco.MjData(self.model))
+        mujoco.mj_forward(self.model, self.data)
 
     def set_occlusion(self, mask: np.ndarray) -> None:
         m = np.asarray(mask, dtype=bool).reshape(-1)

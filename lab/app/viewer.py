@@ -110,6 +110,12 @@ class LabViewer:
             )
             self.arm_text = gui.add_markdown(self._arm_text(self.cfg.arm))
             self.target_text = gui.add_markdown("drag the gizmo to move the end-effector target")
+            self.payload = gui.add_slider(
+                "hidden payload (kg)", 0.0, self.sim.PAYLOAD_MAX_KG, 0.5, self.sim.payload_kg,
+                hint="a mass at the end-effector in MuJoCo only: the MPC and the wrench "
+                "prediction do not know it, the measured arm wrench does",
+            )  # fmt: skip
+            self.payload.on_update(lambda _: self._enqueue(self._apply_payload))
 
             @self.arm_dd.on_update
             def _(_) -> None:
@@ -218,6 +224,13 @@ class LabViewer:
             self.sim.set_manual_command(np.array([self.v_x.value, self.v_y.value, self.w_z.value]))
         else:
             self.sim.set_manual_command(None)
+
+    def _apply_payload(self) -> None:
+        try:
+            self.sim.set_payload(self.payload.value)
+        except ValueError:
+            self.payload.value = self.sim.payload_kg  # the value in force
+            raise
 
     def _apply_occlusion(self) -> None:
         self.sim.set_occlusion(np.array([h.value for h in self.occ]))

@@ -29,6 +29,9 @@ TIMESTEP = 0.005  # s; the policy runs every 4 physics steps (50 Hz)
 # Named frames emitted as MuJoCo sites (the others stay in the description only).
 PUBLIC_SITES = (*C.FOOT_FRAMES, "imu_link", "arm_mount", "arm_flange", "ee")
 MOUNT_SENSOR_SITE = "arm_mount_sensor"
+# A massless body welded at the end-effector: the app's hidden payload sets its mass at run
+# time (``AlmaSim.set_payload``), in MuJoCo only, so that no model the controllers use knows it.
+PAYLOAD_BODY = "payload"
 
 
 class TerrainLike(Protocol):
@@ -103,6 +106,11 @@ def _body_xml(desc: RobotDescription, b: Body, indent: str) -> list[str]:
     for name, pose in b.sites.items():
         if name in PUBLIC_SITES:
             lines.append(f'{inner}<site name="{name}" {_pose_attrs(pose)} size="0.01"/>')
+    if desc.arm is not None and desc.arm.ee_site in b.sites:
+        ee = b.sites[desc.arm.ee_site]
+        lines.append(f'{inner}<body name="{PAYLOAD_BODY}" {_pose_attrs(ee)}>')
+        lines.append(f'{inner}  <inertial pos="0 0 0" mass="0" diaginertia="0 0 0"/>')
+        lines.append(f"{inner}</body>")
     if desc.arm is not None and b.joint is not None and b.joint.name == desc.arm.joints[0]:
         # Force/torque sensor between the arm and the trunk, at the SH_ROT joint origin.
         lines.append(f'{inner}<site name="{MOUNT_SENSOR_SITE}" pos="0 0 0" size="0.01"/>')
