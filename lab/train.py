@@ -166,10 +166,11 @@ def _student_teacher(args: StudentArgs):
     return teacher
 
 
-def build_student(args: StudentArgs, start_it: int, saved: dict | None, log_dir: str):
+def build_student(args: StudentArgs, start_it: int, saved: dict | None, log_dir: str, teacher=None):
     """The env and rsl-rl ``DistillationRunner`` of a student run (``_train``'s ``build``):
-    the student ``args.variant`` distilled from ``args.teacher``, weights restored from
-    ``saved`` when resuming, else the head and proprioceptive normaliser from the teacher."""
+    the student ``args.variant`` distilled from ``args.teacher`` (``teacher``: that policy
+    already loaded), weights restored from ``saved`` when resuming, else the head and
+    proprioceptive normaliser from the teacher."""
     import torch
     from rsl_rl.runners import DistillationRunner
 
@@ -178,7 +179,7 @@ def build_student(args: StudentArgs, start_it: int, saved: dict | None, log_dir:
     from lab.learning.models import EncodedMLPModel
     from lab.learning.student import TwoStreamStudent, student_train_cfg
 
-    teacher = _student_teacher(args)
+    teacher = teacher if teacher is not None else _student_teacher(args)
     teacher_state = torch.load(teacher.path, weights_only=False, map_location="cpu")
     t_wrench = (teacher.config.get("env") or {}).get("wrench") or {}
     env_cfg = make_env_config(num_envs=args.num_envs, seed=args.seed + start_it)
@@ -210,8 +211,8 @@ def build_student(args: StudentArgs, start_it: int, saved: dict | None, log_dir:
 
 
 def train_student(args: StudentArgs) -> Path:
-    _student_teacher(args)  # bad flags fail before the run's directories are made
-    return _train(args, "student", lambda *a: build_student(args, *a))
+    teacher = _student_teacher(args)  # bad flags fail before the run's directories are made
+    return _train(args, "student", lambda *a: build_student(args, *a, teacher=teacher))
 
 
 def train_teacher(args: TeacherArgs) -> Path:

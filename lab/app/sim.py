@@ -181,7 +181,8 @@ class AlmaSim:
         self.arm, self.scene = arm, scene
         self.base_body = model.body("base").id
         self.ee_site = model.site("ee").id
-        self._apply_payload()
+        if self.payload_kg > 0.0:  # a new model is built without it
+            self._apply_payload()
         self.diverged = False
         self.loco = LocomotionController(model, desc, self.policy, terrain)
         self.decimation = self.loco.cfg.decimation

@@ -16,6 +16,7 @@ the controller, not today's defaults, and the observation layout recorded beside
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from itertools import zip_longest
 
 import mujoco
 import numpy as np
@@ -126,9 +127,8 @@ class LocomotionController:
                     f"{where}: observation group {g!r}: {what} is not one this code can produce"
                 )
             have = group_layout(probe, terms)
-            for i in range(max(len(want), len(have))):
-                w = want[i] if i < len(want) else ("(none)", 0)
-                h = have[i] if i < len(have) else ("(none)", 0)
+            missing = ("(none)", 0)
+            for i, (w, h) in enumerate(zip_longest(want, have, fillvalue=missing)):
                 if w != h:
                     raise PolicyLoadError(
                         f"{where}: observation group {g!r}, term {i}: the checkpoint has "

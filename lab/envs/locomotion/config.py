@@ -202,10 +202,14 @@ def make_env_config(play: bool = False, **overrides) -> LocomotionEnvConfig:
     """The training configuration, or its evaluation variant (``play``: no randomisation
     or observation noise, no curriculum)."""
     cfg = LocomotionEnvConfig(**overrides)
-    if play:
-        cfg.randomization = dataclasses.replace(cfg.randomization, enabled=False)
-        cfg.terrain = dataclasses.replace(cfg.terrain, curriculum=False)
-        cfg.wrench = dataclasses.replace(cfg.wrench, curriculum=False)
+    return _play_variant(cfg) if play else cfg
+
+
+def _play_variant(cfg: LocomotionEnvConfig) -> LocomotionEnvConfig:
+    """``cfg`` without randomisation, terrain curriculum or wrench curriculum (in place)."""
+    cfg.randomization = dataclasses.replace(cfg.randomization, enabled=False)
+    cfg.terrain = dataclasses.replace(cfg.terrain, curriculum=False)
+    cfg.wrench = dataclasses.replace(cfg.wrench, curriculum=False)
     return cfg
 
 
@@ -249,8 +253,4 @@ def env_config_from_dict(d: dict, play: bool = True) -> tuple[LocomotionEnvConfi
         raise ValueError(f"an env config is a JSON object, got {type(d).__name__}")
     unknown: list[str] = []
     cfg = _from_dict(LocomotionEnvConfig, d, "", unknown)
-    if play:
-        cfg.randomization = dataclasses.replace(cfg.randomization, enabled=False)
-        cfg.terrain = dataclasses.replace(cfg.terrain, curriculum=False)
-        cfg.wrench = dataclasses.replace(cfg.wrench, curriculum=False)
-    return cfg, unknown
+    return (_play_variant(cfg) if play else cfg), unknown
