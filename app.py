@@ -17,7 +17,9 @@ class AppConfig:
     arm: str = "heavy"  # light | heavy | long | wrist | brick
     scene: str = "flat"  # a scene file in scenes/ (flat, rough, steps, stairs, curriculum)
     primitives: bool = False  # draw primitive shapes instead of ANYmal's meshes
-    policy: str | None = None  # a policy name from the Policy panel (default: stand)
+    # a policy name from the Policy panel; "" starts the manifest's first (the paper's
+    # student, "ours"), "stand" the joint PD without a policy
+    policy: str = ""
     record: Path | None = None  # record the session into this directory from the start
     replay: Path | None = None  # serve a recording directory for playback instead
 
@@ -32,7 +34,9 @@ def main(cfg: AppConfig) -> None:
             replay(cfg.replay, cfg.host, cfg.port)
             return
         from lab.app.viewer import ViewerConfig, run
+        from lab.learning.manifest import default_policy
 
+        policy = {"": default_policy(), "stand": None}.get(cfg.policy, cfg.policy)
         run(
             ViewerConfig(
                 cfg.host,
@@ -40,7 +44,7 @@ def main(cfg: AppConfig) -> None:
                 cfg.arm,
                 cfg.scene,
                 use_meshes=not cfg.primitives,
-                policy=cfg.policy,
+                policy=policy,
                 record=cfg.record,
             )
         )

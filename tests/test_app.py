@@ -430,3 +430,20 @@ def test_hidden_payload_is_felt_at_the_mount_but_not_predicted():
         with pytest.raises(ValueError, match=r"payload must be a number of kg in \[0, 5\]"):
             sim.set_payload(bad)
     assert sim.payload_kg == 2.0
+
+
+def test_live_plots_show_the_last_window_in_sim_seconds():
+    from types import SimpleNamespace
+
+    from lab.app.plots import LivePlots
+
+    plots = object.__new__(LivePlots)
+    plots.history = __import__("collections").deque(maxlen=1200)
+    plots.window = SimpleNamespace(value=10.0)  # type: ignore[assignment]
+    for t in np.arange(0.0, 30.0, 0.1):
+        plots.history.append(np.r_[t, np.zeros(22)])
+    shown = plots.shown()
+    assert shown.shape[1] == 23
+    assert shown[0, 0] == pytest.approx(19.9, abs=1e-6) and shown[-1, 0] == pytest.approx(29.9)
+    plots.window = SimpleNamespace(value=2.0)  # type: ignore[assignment]
+    assert plots.shown().shape[0] == 21

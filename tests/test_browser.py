@@ -161,6 +161,24 @@ def test_page_loads_and_renders_the_robot(lab: Lab):
         assert lab.page.get_by_role("tab", name=tab).count() == 1, tab
 
 
+def test_the_wrench_arrows_show_in_the_default_view(lab: Lab):
+    """In the default camera view (the sim paused), hiding the wrench arrows changes a
+    visible patch of the rendered frame: they are drawn above the trunk, not buried in
+    it."""
+    viewer, client = lab.viewer, lab.client
+    viewer.pause.value = True
+    time.sleep(1.0)
+    shown = client.get_render(480, 640, timeout=60).astype(int)
+    viewer.show_wrench.value = False
+    time.sleep(1.0)
+    hidden = client.get_render(480, 640, timeout=60).astype(int)
+    viewer.show_wrench.value = True
+    viewer.pause.value = False
+    changed = int((np.abs(shown - hidden).sum(axis=-1) > 60).sum())
+    print(f"wrench arrows: {changed} of {480 * 640} pixels in the default view")
+    assert changed > 200, changed  # measured ~107 at 320 x 240; the robot covers ~3000
+
+
 def test_dragging_the_gizmo_moves_the_mpc_target(lab: Lab):
     viewer, page, client = lab.viewer, lab.page, lab.client
     gizmo_w = np.array(viewer.gizmo.position, dtype=float)

@@ -111,8 +111,8 @@ def test_evaluations_log_the_cumulative_training_time(tmp_path):
     first = dict(zip(EVAL_FIELDS, lines[1].split(","), strict=True))
     assert (first["push_announced_N"], first["push_announced_onset_N"]) == ("", "160")
     assert dict(zip(EVAL_FIELDS, lines[2].split(","), strict=True)) == row
-    # a shipped policy (no progress.csv) is not logged
-    shipped = SimpleNamespace(path=tmp_path / "policy.pt", iteration=3)
+    # a shipped policy (no progress.csv) that records no training run is not logged
+    shipped = SimpleNamespace(path=tmp_path / "policy.pt", iteration=3, config={})
     assert log_evaluation(report, shipped) is None  # type: ignore[arg-type]
 
 
@@ -345,3 +345,13 @@ def test_the_sim_keeps_its_policy_when_a_checkpoint_breaks_the_contract(tmp_path
     assert sim.policy is good and sim.policy_name == "tiny"
     sim.step(8)
     assert not sim.diverged
+
+
+def test_push_ratios_are_ratios_of_the_means_with_the_seed_pair_range():
+    from lab.eval.students import push_ratios
+
+    lines = push_ratios({("ours", "0"): 200.0, ("ours", "1"): 160.0,
+                         ("instantaneous", "0"): 120.0, ("no_wrench", "0"): 0.0})  # fmt: skip
+    assert lines == ["announced push, ours : instantaneous = 180 N : 120 N = 150 % "
+                     "(seed pairs 133-167 %)"]  # fmt: skip
+    assert push_ratios({("ours", "0"): 200.0}) == []

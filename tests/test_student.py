@@ -181,4 +181,100 @@ def test_the_student_benchmark_splits_an_iteration_into_its_parts():
     assert set(shares) == {"env", "teacher labels", "student acting", "update (TBPTT)", "other"}
     assert sum(shares.values()) == pytest.approx(100.0, abs=0.5)
     assert all(v > 0 for k, v in shares.items() if k != "other"), shares
-    assert re.search(r"inference, one robot: median [\d.]+ ms", out)
+    assert re.search(
+        r"inference, one robot, deployed \(frozen TorchScript\): median [\d.]+ ms", out
+    )
+
+
+def _loaded(m: TwoStreamStudent):
+    from pathlib import Path
+
+    from lab.learning.policy import LoadedPolicy
+
+    return LoadedPolicy(m.eval(), list(m.obs_groups), TEACHER.layout, {}, Path("untrained.pt"))
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_the_torchscript_export_matches_the_training_module(variant, tmp_path):
+    """The saved export, loaded with torch alone, steps 30 times on 3 robots (robot 1's
+    state zeroed at step 15) with the training module's actions and decoded wrench."""
+    from lab.learning.export import load_export, save_export
+
+    m = _student(variant)
+    for p in m.parameters():  # not the init's small numbers: differences must show
+        p.data.add_(0.05 * torch.randn_like(p))
+    save_export(_loaded(m), tmp_path / "s.ts")
+    ts = torch.jit.load(str(tmp_path / "s.ts"))  # plain torch
+    _, meta = load_export(tmp_path / "s.ts")
+    assert meta["variant"] == variant and meta["h_belief"] == 128
+    h_b, h_w = torch.zeros(1, 3, meta["h_belief"]), torch.zeros(1, 3, meta["h_wrench"])
+    m.reset()
+    worst_a = worst_w = 0.0
+    for t in range(30):
+        obs = _obs(3, seed=t)
+        if t == 15:
+            m.reset(torch.tensor([0, 1, 0]))
+            h_b, h_w = h_b.clone(), h_w.clone()
+            h_b[:, 1], h_w[:, 1] = 0.0, 0.0
+        with torch.no_grad():
+            out, extras = m.core(obs)
+            a, w, h_b, h_w = ts(obs["proprio"], obs["height_scan_noisy"], obs["wrench_noisy"],
+                                h_b, h_w)  # fmt: skip
+        worst_a = max(worst_a, float((a - out).abs().max()))
+        worst_w = max(worst_w, float((w - m.decoded_wrench(extras["decoded"])).abs().max()))
+    assert worst_a < 1e-5 and worst_w < 1e-3, (worst_a, worst_w)
+    assert float(out.abs().mean()) > 0.05  # the comparison is not between zeros
+
+
+def test_loaded_students_act_through_the_frozen_export():
+    """``load_policy`` gives a student a frozen TorchScript step; it acts as the training
+    module does, batch and per-robot resets included."""
+    from lab.learning.policy import ScriptedStudent, load_policy
+
+    pol = load_policy("policies/ours")
+    assert isinstance(pol.scripted, ScriptedStudent) and pol.is_student
+    assert isinstance(pol.actor, TwoStreamStudent)
+    pol.reset()
+    for t in range(20):
+        obs = _obs(4, seed=t)
+        if t == 10:
+            pol.reset(torch.tensor([1, 0, 0, 1]))
+        a = pol(obs)
+        with torch.no_grad():
+            ref = pol.actor(obs)
+        torch.testing.assert_close(a, ref, atol=1e-4, rtol=1e-4)
+    w = pol.decoded_wrench()
+    assert w is not None and w.shape == (4, 6) and torch.isfinite(w).all()
+    assert not TEACHER.is_student and TEACHER.decoded_wrench() is None
+
+
+def test_the_decoder_target_and_its_read_out_are_the_env_wrench_in_newtons():
+    """A decoder output equal to its training target reads back as the env's external
+    wrench on the base (N, Nm), and the distillation's wrench loss of it is 0."""
+    from lab.envs.locomotion.config import make_env_config
+    from lab.envs.locomotion.env import LocomotionEnv
+    from lab.learning.distillation import StudentDistillation
+    from lab.wrench import wrench_world_to_base
+
+    cfg = make_env_config(num_envs=3, seed=1)
+    cfg.terrain.mode = "plane"
+    env = LocomotionEnv(cfg)
+    for _ in range(40):
+        obs, *_ = env.step(torch.zeros(3, 16))
+    ext_b = wrench_world_to_base(env._state().R_wb, env.external_wrench_w)
+    assert np.abs(ext_b[:, 0:3]).max() > 5.0  # a wrench is on (the generator's)
+    m = _student("ours")
+    n_priv, n_scan = WIDTHS["privileged"], WIDTHS["height_scan"]
+    dec = torch.zeros(3, m.decoder_wrench_offset + obs["decoder_targets"].shape[-1])
+    assert m.decoder_wrench_offset == n_priv + n_scan
+    dec[:, m.decoder_wrench_offset :] = obs["decoder_targets"]
+    np.testing.assert_allclose(m.decoded_wrench(dec).numpy(), ext_b, rtol=1e-5, atol=1e-3)
+    alg = object.__new__(StudentDistillation)  # only _losses is used
+    alg.__dict__.update(student=m, teacher=TEACHER.actor)
+    tobs = obs.clone()
+    dec[:, :n_priv] = alg._teacher_parts(tobs)["privileged"]
+    dec[:, n_priv : n_priv + n_scan] = alg._teacher_parts(tobs)["height_scan"]
+    extras = {"e_scan": torch.zeros(3, 24), "e_w": torch.zeros(3, 16),
+              "e_priv": torch.zeros(3, 16), "decoded": dec}  # fmt: skip
+    terms = alg._losses(tobs, torch.zeros(3, 16), extras, torch.zeros(3, 16))
+    assert float(terms["decoder"]) < 1e-10

@@ -14,6 +14,7 @@ TORQUE_COLORS = np.array(
     [[40, 60, 200], [70, 100, 215], [100, 140, 230], [140, 175, 240], [180, 205, 250]]
 )
 MEASURED_COLOR = np.array([20, 160, 60])
+DECODED_COLOR = np.array([170, 60, 200])  # a student's decoded external force
 ARROW_SCALE = 0.004  # default arrow length per N (forces) and per Nm (torques), m
 
 
@@ -35,18 +36,25 @@ def terrain_mesh(hf) -> trimesh.Trimesh:
     return mesh
 
 
+FORCE_ANCHOR_B = np.array([-0.15, 0.0, 0.5])  # m, base frame: above the rear of the trunk
+TORQUE_ANCHOR_B = np.array([-0.55, 0.0, 0.5])  # m, base frame: behind the force anchor
+SIDE_OFFSET_M = 0.06  # measured (left) and decoded (right) forces beside the predicted
+
+
 def wrench_arrows(
     origin: np.ndarray, R: np.ndarray, wrench_b: np.ndarray, f_scale: float, t_scale: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Arrow segments (2H, 2, 3) and colours for H predicted wrenches (H, 6) (base frame):
-    forces from the base origin, torques (right-hand axis) from a point 0.25 m above it."""
+    """Arrow segments (2H, 2, 3) and colours for H predicted wrenches (H, 6) (base frame),
+    drawn where the eye finds them rather than inside the trunk: forces from
+    ``FORCE_ANCHOR_B``, torques (right-hand axis) from ``TORQUE_ANCHOR_B``, both half a
+    metre above the base origin (a 100 N weight at the default scale ends on the trunk)."""
     H = wrench_b.shape[0]
     f_w = wrench_b[:, 0:3] @ R.T * f_scale
     t_w = wrench_b[:, 3:6] @ R.T * t_scale
-    top = origin + R[:, 2] * 0.25
+    a_f, a_t = origin + R @ FORCE_ANCHOR_B, origin + R @ TORQUE_ANCHOR_B
     pts = np.zeros((2 * H, 2, 3))
-    pts[:H, 0], pts[:H, 1] = origin, origin + f_w
-    pts[H:, 0], pts[H:, 1] = top, top + t_w
+    pts[:H, 0], pts[:H, 1] = a_f, a_f + f_w
+    pts[H:, 0], pts[H:, 1] = a_t, a_t + t_w
     cols = np.concatenate([HORIZON_COLORS[:H], TORQUE_COLORS[:H]])
     # viser needs non-degenerate arrows
     short = np.linalg.norm(pts[:, 1] - pts[:, 0], axis=-1) < 1e-4
@@ -62,13 +70,21 @@ def draw_wrench(
     meas_b: np.ndarray | None,
     f_scale: float,
     t_scale: float,
-) -> None:
-    """Draw the predicted wrenches (H, 6) and the measured one (6,) or None, base frame,
-    as the arrows ``/wrench`` of ``scene`` (the live viewer and recording replays)."""
+    decoded_b: np.ndarray | None = None,
+    visible: bool = True,
+):
+    """Draw the predicted wrenches (H, 6), the measured one (6,) and a student's decoded
+    one (6,) (either None: not drawn), base frame, as the arrows ``/wrench`` of ``scene``
+    (the live viewer and recording replays; ``visible``: drawn, or kept hidden); returns
+    the arrows' scene handle. The measured and decoded forces start
+    ``SIDE_OFFSET_M`` to the left and right of the predicted ones, so none hides another."""
     pts, cols = wrench_arrows(origin, R, pred_b, f_scale, t_scale)
-    if meas_b is not None:
-        meas = meas_b[0:3] @ R.T * f_scale
-        off = origin + R[:, 1] * 0.05
-        pts = np.concatenate([pts, np.array([[off, off + meas + 1e-4]])])
-        cols = np.concatenate([cols, MEASURED_COLOR[None]])
-    scene.add_arrows("/wrench", pts, cols, shaft_radius=0.008, head_radius=0.02, head_length=0.04)
+    for w, side, color in ((meas_b, 1.0, MEASURED_COLOR), (decoded_b, -1.0, DECODED_COLOR)):
+        if w is None or not np.all(np.isfinite(w[0:3])):
+            continue
+        f = w[0:3] @ R.T * f_scale
+        off = origin + R @ FORCE_ANCHOR_B + R[:, 1] * SIDE_OFFSET_M * side
+        pts = np.concatenate([pts, np.array([[off, off + f + 1e-4]])])
+        cols = np.concatenate([cols, color[None]])
+    return scene.add_arrows("/wrench", pts, cols, shaft_radius=0.016, head_radius=0.04,
+                            head_length=0.08, visible=visible)  # fmt: skip

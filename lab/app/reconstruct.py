@@ -36,6 +36,7 @@ class Frame:
     target: dict | None = None
     predicted: dict | None = None
     measured: dict | None = None
+    decoded: dict | None = None
     mpc: dict | None = None
     events: list[dict] = field(default_factory=list)
 
@@ -62,6 +63,8 @@ def frames_of(path: Path) -> Iterator[Frame]:
             frame.predicted = m
         elif frame is not None and topic == "/wrench/measured":
             frame.measured = m
+        elif frame is not None and topic == "/wrench/decoded":
+            frame.decoded = m
         elif frame is not None and topic == "/mpc":
             frame.mpc = m
     if frame is not None:
@@ -155,7 +158,10 @@ class _Drawer:
                 meas = None
                 if f.measured is not None:
                     meas = np.asarray(f.measured["wrench_base"], dtype=float)
-                draw_wrench(sc, origin, R, pred, meas, f_scale, t_scale)
+                dec = None
+                if f.decoded is not None and f.decoded.get("wrench_base") is not None:
+                    dec = np.asarray(f.decoded["wrench_base"], dtype=float)
+                draw_wrench(sc, origin, R, pred, meas, f_scale, t_scale, dec)
             plan = np.asarray((f.mpc or {}).get("ee_plan_world") or [], dtype=float)
             if plan.ndim == 2 and plan.shape[0] > 1 and plan.shape[1] == 3:
                 seg = np.stack([plan[:-1], plan[1:]], axis=1)

@@ -67,6 +67,7 @@ class Recorder:
         self.signals.write("/wrench/predicted", t, horizons=list(HORIZONS_S),
                            wrench_base=sim.wrench_pred_b)  # fmt: skip
         self.signals.write("/wrench/measured", t, wrench_base=sim.wrench_meas_b)
+        self.signals.write("/wrench/decoded", t, wrench_base=sim.wrench_decoded_b)
         ee = sim.plan.ee_w if sim.plan is not None else None
         plan = ee.tolist() if ee is not None and np.isfinite(ee).all() else []
         self.signals.write("/mpc", t, solve_ms=sim.stats.mpc_ms, status=sim.stats.mpc_status,

@@ -11,9 +11,10 @@ A recording ``PATH`` (a directory) holds:
     FA_ROT),
     ``/command`` (t, v_x, v_y, w_z, source), ``/target`` (t, ee_target_world, asked, ee_world),
     ``/wrench/predicted`` (t, horizons, wrench_base 5x6), ``/wrench/measured`` (t,
-    wrench_base 6), ``/mpc`` (t, solve_ms, status, ee_plan_world: the plan's end-effector
-    path, (K+1) x 3 or empty), ``/event`` (t, kind, detail: policy and
-    arm changes, pushes, resets). Why MCAP: it is self-describing (each channel carries a
+    wrench_base 6), ``/wrench/decoded`` (t, wrench_base 6: a student's decoded external
+    wrench, null while no student drives), ``/mpc`` (t, solve_ms, status, ee_plan_world:
+    the plan's end-effector path, (K+1) x 3 or empty), ``/event`` (t, kind, detail:
+    policy and arm changes, pushes, resets). Why MCAP: it is self-describing (each channel carries a
     JSON schema), indexed for seeking, and written in chunks, so a crash loses only the
     chunk in progress: we close a chunk every second, and ``read_signals`` reads a
     truncated file up to its last complete chunk.
@@ -45,6 +46,7 @@ TOPICS = (
     "/target",
     "/wrench/predicted",
     "/wrench/measured",
+    "/wrench/decoded",
     "/mpc",
     "/event",
 )

@@ -32,7 +32,7 @@ from lab.control.locomotion import LocomotionController, LocomotionInputs
 from lab.control.mpc import ArmMpc, MpcResult
 from lab.dynamics.wrench_prediction import WrenchPredictor, mount_wrench_mujoco
 from lab.learning.manifest import available_policies
-from lab.learning.policy import LoadedPolicy, load_policy
+from lab.learning.policy import LoadedPolicy
 from lab.robot import ARMED_CONFIG_NAMES, build_alma
 from lab.robot import constants as C
 from lab.robot.conventions import JointLayout, base_pose_mj, set_base_pose_mj
@@ -120,6 +120,8 @@ class AlmaSim:
         self.plan: MpcResult | None = None
         self.wrench_pred_b = np.zeros((N_HORIZONS, 6))
         self.wrench_meas_b = np.zeros(6)
+        # a student's decoded current external wrench on the base (base frame), else None
+        self.wrench_decoded_b: np.ndarray | None = None
         self.command = np.zeros(3)
         self.falls: list[float] = []  # sim times of the falls since the last reset
         self.payload_kg = 0.0  # hidden payload at the end-effector (MuJoCo only)
@@ -185,6 +187,7 @@ class AlmaSim:
             self._apply_payload()
         self.diverged = False
         self.loco = LocomotionController(model, desc, self.policy, terrain)
+        self.wrench_decoded_b = None
         self.decimation = self.loco.cfg.decimation
         self._substep = 0
         # the target starts where the end-effector is
@@ -224,7 +227,7 @@ class AlmaSim:
             entries = available_policies()
             if name not in entries:
                 raise ValueError(f"unknown policy {name!r}; available: {self.policy_names()}")
-            policy = load_policy(entries[name].path)  # raises PolicyLoadError (ValueError)
+            policy = entries[name].load()  # raises PolicyLoadError (a ValueError)
         self.use_policy(policy, name)
 
     def use_policy(self, policy: LoadedPolicy | None, name: str) -> None:
@@ -233,6 +236,7 @@ class AlmaSim:
         contract this code cannot meet raises ``PolicyLoadError`` and the previous policy
         keeps running."""
         self.loco.set_policy(policy)  # checks the contract first, changes nothing on failure
+        self.wrench_decoded_b = None
         old = self.policy_name
         self.policy, self.policy_name = policy, name
         self.decimation = self.loco.cfg.decimation
@@ -402,6 +406,7 @@ class AlmaSim:
                     cmd, shown, occlusion=self.occlusion.copy(), external_wrench_b=ext
                 ),
             )
+        self.wrench_decoded_b = None if self.policy is None else self.loco.decoded_wrench_b
         self.stats.policy_ms = 1e3 * (time.perf_counter() - t0)
 
     def step(self, n: int = 1) -> None:

@@ -25,6 +25,7 @@ from lab.app.drawing import ARROW_SCALE, draw_wrench, terrain_mesh
 from lab.app.plots import LivePlots
 from lab.app.recorder import Recorder
 from lab.app.sim import AlmaSim
+from lab.learning.manifest import available_policies
 from lab.robot import ARM_CONFIGS, ARMED_CONFIG_NAMES
 from lab.robot.meshes import body_meshes
 from lab.terrain import available_scenes
@@ -97,7 +98,7 @@ class LabViewer:
             self.policy_dd = gui.add_dropdown(
                 "variant", self.sim.policy_names(), initial_value=self.sim.policy_name
             )
-            self.policy_text = gui.add_markdown("")
+            self.policy_text = gui.add_markdown(self._policy_blurb())
 
             @self.policy_dd.on_update
             def _(_) -> None:
@@ -152,10 +153,14 @@ class LabViewer:
     def _wrench_tab(self, gui: viser.GuiApi) -> None:
         """Arrow scales, per-horizon occlusion of the wrench observation, contacts."""
         gui.add_markdown(
-            "Arrows at the base: predicted force at t+0 ... t+0.8 s (red, dark to light), "
-            "predicted torque (blue, right-hand axis, above the base), measured arm "
-            "force (green)."
+            "Arrows above the base (half a metre over its origin):\n\n"
+            "- 🟥 predicted force at t+0 ... t+0.8 s (dark to light)\n"
+            "- 🟦 predicted torque (right-hand axis; behind the forces)\n"
+            "- 🟩 measured arm force at the mount (MuJoCo)\n"
+            "- 🟪 a student's decoded external force: what it estimates from "
+            "proprioception and the scan alone"
         )
+        self.show_wrench = gui.add_checkbox("show wrench arrows", True)
         self.f_scale = gui.add_slider("force scale (m/N)", 0.001, 0.02, 0.001, ARROW_SCALE)
         self.t_scale = gui.add_slider("torque scale (m/Nm)", 0.001, 0.02, 0.001, ARROW_SCALE)
         self.occ = [gui.add_checkbox(f"occlude t+{h:.1f} s", False) for h in HORIZONS_S]
@@ -201,7 +206,16 @@ class LabViewer:
         except ValueError as e:
             self.policy_dd.value = self.sim.policy_name  # the previous one keeps running
             raise ValueError(f"policy not switched, {self.sim.policy_name!r} kept: {e}") from e
-        self.policy_text.content = "" if self.sim.policy is None else str(self.sim.policy.path)
+        self.policy_text.content = self._policy_blurb()
+
+    def _policy_blurb(self) -> str:
+        """The Policy panel's line under the dropdown: the running policy's description
+        and checkpoint."""
+        if self.sim.policy is None:
+            return "No policy: the legs hold the stance under the joint PD."
+        entry = available_policies().get(self.sim.policy_name)
+        what = entry.description if entry is not None else ""
+        return f"{what} ({self.sim.policy.path.parent.name}/{self.sim.policy.path.name})"
 
     def _set_arm(self, name: str) -> None:
         self.sim.set_arm(name)
@@ -292,8 +306,8 @@ class LabViewer:
     def _draw_overlays(self) -> None:
         sc, sim = self.server.scene, self.sim
         origin, R = sim.base_frame()
-        draw_wrench(sc, origin, R, sim.wrench_pred_b, sim.wrench_meas_b,
-                    self.f_scale.value, self.t_scale.value)  # fmt: skip
+        draw_wrench(sc, origin, R, sim.wrench_pred_b, sim.wrench_meas_b, self.f_scale.value,
+                    self.t_scale.value, sim.wrench_decoded_b, self.show_wrench.value)  # fmt: skip
         if sim.plan is not None:
             ee = sim.plan.ee_w
             if np.all(np.isfinite(ee)):

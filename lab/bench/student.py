@@ -15,22 +15,26 @@ through time. The parts, timed inside rsl-rl's own loop on the run's own env and
 - ``other``: what is left (storage, bookkeeping).
 
 Inference: one forward pass of the student for one robot, as the app's controller calls
-it at 50 Hz (median of ``--inference-calls``), with one torch thread.
+it at 50 Hz (median of ``--inference-calls``), with one torch thread: through the training
+module, and through the frozen TorchScript step that ``load_policy`` deploys.
 """
 
 from __future__ import annotations
 
 import contextlib
+import copy
 import io
 import tempfile
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
 import torch
 import tyro
 
+from lab.learning.policy import LoadedPolicy, script_student
 from lab.train import StudentArgs, build_student
 
 
@@ -98,20 +102,28 @@ def main() -> None:
     for k, v in parts.items():
         print(f"  {k:16s} {v:6.2f} s  {100 * v / total:5.1f} %")
 
-    student = alg.student
-    obs = env.get_observations()
-    one = obs[0:1].clone()
-    student.reset()
+    student = copy.deepcopy(alg.student).eval()
+    one = env.get_observations()[0:1].clone()
+    layout = {str(g): [(str(g), int(one[str(g)].shape[-1]))] for g in one.keys()}
+    policy = LoadedPolicy(student, list(student.obs_groups), layout, {}, Path("bench"))
+    deployed = script_student(policy)  # what load_policy gives the app
+    for label, fn in (("training module", student), ("deployed (frozen TorchScript)", deployed)):
+        ts = _time_calls(fn, one, args.inference_calls)
+        print(f"inference, one robot, {label}: median {1e3 * np.median(ts):.3f} ms, "
+              f"p99 {1e3 * np.percentile(ts, 99):.3f} ms per control step")  # fmt: skip
+
+
+def _time_calls(fn, obs, n: int) -> np.ndarray:
+    """Seconds per call of ``fn(obs)`` after 20 warm-up calls (its recurrent state runs on)."""
     with torch.inference_mode():
         for _ in range(20):
-            student(one)
-        ts = np.empty(args.inference_calls)
-        for i in range(args.inference_calls):
+            fn(obs)
+        ts = np.empty(n)
+        for i in range(n):
             t0 = time.perf_counter()
-            student(one)
+            fn(obs)
             ts[i] = time.perf_counter() - t0
-    print(f"inference, one robot: median {1e3 * np.median(ts):.3f} ms, "
-          f"p99 {1e3 * np.percentile(ts, 99):.3f} ms per control step")  # fmt: skip
+    return ts
 
 
 if __name__ == "__main__":

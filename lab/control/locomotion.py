@@ -144,6 +144,7 @@ class LocomotionController:
 
     def reset(self) -> None:
         """Forget the action history and restart the gait (and any recurrent state)."""
+        self.decoded_wrench_b: np.ndarray | None = None
         self.action = np.zeros((1, 16))
         self.prev_action = np.zeros((1, 16))
         self.prev_prev_action = np.zeros((1, 16))
@@ -229,12 +230,29 @@ class LocomotionController:
                 groups[g][0, cols] = mean[cols] + std[cols] * noise
         return TensorDict(groups, batch_size=[1])
 
+    @property
+    def wrench_input(self) -> str:
+        """What fills the policy's wrench observation: ``"prediction"`` (the caller's, the
+        MPC's) or ``"decoded"`` (the student's own decoded current external wrench of the
+        previous step, at all five horizons)."""
+        return str(getattr(self.policy, "wrench_input", "prediction"))
+
     def step(self, data: mujoco.MjData, inp: LocomotionInputs) -> np.ndarray:
         """One policy step: observe, act, advance the gait, write leg targets into
-        ``data.ctrl``; returns the action (16,)."""
+        ``data.ctrl``; returns the action (16,). After it, ``decoded_wrench_b`` is a
+        student's decoded current external wrench on the base (6,), else None."""
+        if self.wrench_input == "decoded":
+            w = self.decoded_wrench_b if self.decoded_wrench_b is not None else np.zeros(6)
+            pred = np.where(np.isnan(inp.wrench_pred_b), np.nan, np.tile(w, (N_HORIZONS, 1)))
+            inp = LocomotionInputs(inp.command, pred, inp.occlusion, inp.external_wrench_b)
         obs = self.observations(data, inp)
         with torch.no_grad():
             a = self.policy(obs).detach().cpu().numpy().astype(np.float64)
+        decoded = getattr(self.policy, "decoded_wrench", None)
+        w_dec = decoded() if callable(decoded) else None
+        self.decoded_wrench_b = None
+        if isinstance(w_dec, torch.Tensor) and bool(torch.isfinite(w_dec).all()):
+            self.decoded_wrench_b = w_dec[0].numpy().astype(np.float64)
         if a.shape != (1, 16) or not np.all(np.isfinite(a)):
             a = np.zeros((1, 16))  # a broken policy output never reaches the motors
         self.prev_prev_action[:] = self.prev_action

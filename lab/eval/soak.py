@@ -108,8 +108,8 @@ def run_soak(
         raise ValueError(f"hold_s must be > 0; got {hold_s!r}")
     sim = AlmaSim(arm=arm, scene=scene)
     if isinstance(policy, LoadedPolicy):
-        sim.use_policy(policy, str(policy.path))
-        name = str(policy.path)
+        name = str(policy.path) + ("" if policy.wrench_input == "prediction" else " (decoded)")
+        sim.use_policy(policy, name)
     else:
         sim.set_policy(policy)
         name = policy
@@ -187,7 +187,7 @@ def run_soak(
 class SoakArgs:
     """Run the Experiment 1 reference in the app's loop and count falls."""
 
-    policy: str = "teacher"  # a name from the Policy panel or a checkpoint directory
+    policy: str = "ours"  # a name from the Policy panel or a checkpoint directory
     arm: str = "heavy"
     scene: str = "rough"
     minutes: float = 30.0  # simulated
@@ -206,8 +206,8 @@ def main() -> None:
     entries = available_policies()
     try:
         if args.policy in entries:
-            pol: str | LoadedPolicy = args.policy
-            loaded = load_policy(entries[args.policy].path)
+            loaded = entries[args.policy].load()
+            pol: str | LoadedPolicy = loaded
         elif Path(args.policy).exists():
             pol = loaded = load_policy(args.policy)
         else:

@@ -294,6 +294,7 @@ EVAL_FIELDS = (
     *("kind", "soak_arm", "soak_scene", "soak_reference", "soak_minutes", "soak_falls"),
     *("soak_falls_per_hour", "soak_ee_err_median_m", "soak_ee_err_p90_m", "soak_tilt_deg"),
     *("soak_reversals_per_min", "soak_max_change_lin", "soak_max_change_yaw", "soak_commit"),
+    "soak_wrench_input",  # what filled the wrench observation: "prediction" or "decoded"
 )
 _PUSH_COLS = ("push_announced_N", "push_reactive_N", "push_hidden_N")
 
@@ -323,12 +324,13 @@ def _upgrade_evals(path: Path) -> None:
 
 
 def log_evaluation(report: dict, policy: LoadedPolicy) -> Path | None:
-    """Append ``report`` to ``evals.csv`` next to a training checkpoint (``latest.pt`` of
-    a run with ``progress.csv``); None for other checkpoints."""
-    progress = policy.path.parent / "progress.csv"
-    if not progress.is_file() or policy.iteration is None:
+    """Append ``report`` to the ``evals.csv`` of the run the policy comes from
+    (``run_dir_of``); None when it has none."""
+    found = run_dir_of(policy)
+    if found is None:
         return None
-    it = policy.iteration
+    run, it = found
+    progress = run / "progress.csv"
     with open(progress, newline="") as f:
         rows = list(csv.DictReader(f))
     walls = cumulative_wall_s(rows)
@@ -360,7 +362,7 @@ def log_evaluation(report: dict, policy: LoadedPolicy) -> Path | None:
         row["changing_no_fall"] = round(ch["no_fall_fraction"], 4)
         row["changing_track_err"] = round(ch["mean_tracking_error"], 4)
         row["changing_track_err_held"] = round(ch["mean_tracking_error_held"], 4)
-    return _append_row(policy.path.parent / "evals.csv", row)
+    return _append_row(run / "evals.csv", row)
 
 
 def _append_row(out: Path, row: dict) -> Path:
@@ -423,6 +425,7 @@ def log_soak(res, policy: LoadedPolicy) -> Path | None:
         "soak_max_change_lin": round(res.max_change_01s_lin, 3),
         "soak_max_change_yaw": round(res.max_change_01s_yaw, 3),
         "soak_commit": _git_commit(short=True),
+        "soak_wrench_input": policy.wrench_input,
     }
     return _append_row(run / "evals.csv", row)
 

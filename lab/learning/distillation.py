@@ -8,9 +8,10 @@ stored beside them); ``update`` replaces the action-only loss by
     L_embedding = |[e_scan, e_w, e_priv] - teacher encodings|^2
     L_decoder   = L_privileged + L_scan + L_w1 + L_w2
 
-with the decoder's privileged and scan targets in the teacher's normalised units, the
-external-wrench target (L_w1) scaled by ``wrench_scale`` per component (N, N, N, Nm, Nm,
-Nm) and the unobserved-disturbance magnitudes (L_w2) raw. The loss is summed over
+with the decoder's privileged and scan targets in the teacher's normalised units and the
+external-wrench (L_w1) and unobserved-disturbance magnitude (L_w2) targets in the env's
+observation scaling (``decoder_targets``: the wrench over 100 N / 50 Nm per component,
+|v_force| / 10 N, |v_torque| / 2 Nm), all of order 1. The loss is summed over
 ``gradient_length`` steps of truncated back-propagation through time, as rsl-rl does,
 and divided by it. ``update`` returns each term for the log.
 """
@@ -25,8 +26,6 @@ from rsl_rl.algorithms import Distillation
 from lab.learning.models import EncodedMLPModel
 from lab.learning.student import TwoStreamStudent
 
-_WRENCH_SCALE = (100.0, 100.0, 100.0, 30.0, 30.0, 30.0)
-
 
 class StudentDistillation(Distillation):
     """``Distillation`` with the embedding and decoder losses (module docstring)."""
@@ -36,12 +35,10 @@ class StudentDistillation(Distillation):
         *args,
         embedding_coef: float = 1.0,
         decoder_coef: float = 1.0,
-        wrench_scale: tuple[float, ...] = _WRENCH_SCALE,
         **kwargs,
     ) -> None:
         super().__init__(*args, **kwargs)
         self.embedding_coef, self.decoder_coef = embedding_coef, decoder_coef
-        self.wrench_scale = torch.tensor(wrench_scale, dtype=torch.float32)
 
     # -- targets -----------------------------------------------------------------------
     def _teacher_parts(self, obs) -> dict[str, torch.Tensor]:
@@ -75,8 +72,7 @@ class StudentDistillation(Distillation):
         n_priv = tp["privileged"].shape[-1]
         n_scan = tp["height_scan"].shape[-1]
         targets = obs["decoder_targets"]
-        ext = targets[..., 0:6] / self.wrench_scale.to(targets.device)
-        unobs = targets[..., 6:]
+        ext, unobs = targets[..., 0:6], targets[..., 6:]
         o = 0
         parts = {}
         for name, tgt in (("privileged", tp["privileged"]), ("scan", tp["height_scan"]),

@@ -29,6 +29,11 @@ class LoadedPolicy:
     config: dict
     path: Path
     iteration: int | None = None  # PPO iterations done when saved (training checkpoints)
+    # a student's acting goes through its TorchScript step (``ScriptedStudent``)
+    scripted: ScriptedStudent | None = None
+    # the wrench observation a deployment feeds: "prediction" (the MPC's) or "decoded"
+    # (a student's own decoded current external wrench at every horizon)
+    wrench_input: str = "prediction"
 
     @torch.no_grad()
     def __call__(self, obs: TensorDict) -> torch.Tensor:
@@ -39,7 +44,18 @@ class LoadedPolicy:
                 raise PolicyLoadError(
                     f"observation group {g!r} has width {got}, policy expects {want}"
                 )
+        if self.scripted is not None:
+            return self.scripted(obs)
         return self.actor(obs)
+
+    @property
+    def is_student(self) -> bool:
+        return self.scripted is not None
+
+    def decoded_wrench(self) -> torch.Tensor | None:
+        """A student's decoded current external wrench on the base at its last step
+        (N, 6; N, Nm; base frame), None for a teacher or before the first step."""
+        return None if self.scripted is None else self.scripted.wrench
 
     def group_stats(self, group: str) -> tuple[torch.Tensor, torch.Tensor] | None:
         """Running (mean, std) of the actor's normaliser for ``group``'s columns, or None
@@ -68,13 +84,66 @@ class LoadedPolicy:
         return None
 
     def reset(self, dones: torch.Tensor | None = None) -> None:
+        """Zero the recurrent state (of the robots where ``dones`` is set, or all)."""
+        if self.scripted is not None:
+            self.scripted.reset(dones)
         reset = getattr(self.actor, "reset", None)
         if callable(reset):
             reset(dones)
 
 
-def load_policy(path: str | Path) -> LoadedPolicy:
-    """Load ``path`` (a ``.pt`` file or a directory containing one) for inference."""
+class ScriptedStudent:
+    """A student acting through its frozen TorchScript step (``lab.learning.export``),
+    with the recurrent state kept here per robot: 2-4x faster per call than the training
+    module, and the same numbers."""
+
+    def __init__(self, step: torch.jit.ScriptModule, hidden: tuple[int, int]) -> None:
+        self.step = step
+        self.hidden = hidden
+        self.h: tuple[torch.Tensor, torch.Tensor] | None = None
+        self.wrench: torch.Tensor | None = None
+
+    def __call__(self, obs: TensorDict) -> torch.Tensor:
+        p = obs["proprio"]
+        n = p.shape[0]
+        if self.h is None or self.h[0].shape[1] != n:
+            self.h = (p.new_zeros(1, n, self.hidden[0]), p.new_zeros(1, n, self.hidden[1]))
+        w = obs["wrench_noisy"] if "wrench_noisy" in obs.keys() else p
+        action, self.wrench, hb, hw = self.step(p, obs["height_scan_noisy"], w, *self.h)
+        self.h = (hb, hw)
+        return action
+
+    def reset(self, dones: torch.Tensor | None = None) -> None:
+        if dones is None or self.h is None:
+            self.h, self.wrench = None, None
+            return
+        d = dones.bool().view(-1)
+        self.h = (self.h[0].clone(), self.h[1].clone())
+        for h in self.h:
+            h[:, d] = 0.0
+
+
+WRENCH_INPUTS = ("prediction", "decoded")
+
+
+def script_student(policy: LoadedPolicy) -> ScriptedStudent:
+    """The student of ``policy`` traced, frozen and optimised for inference."""
+    import warnings
+
+    from lab.learning.export import export_student, hidden_sizes
+
+    with warnings.catch_warnings():  # freeze is deprecated in favour of torch.compile
+        warnings.simplefilter("ignore", DeprecationWarning)
+        step = torch.jit.optimize_for_inference(torch.jit.freeze(export_student(policy)))
+    return ScriptedStudent(step, hidden_sizes(policy.actor))  # pyright: ignore[reportArgumentType]
+
+
+def load_policy(path: str | Path, wrench_input: str = "prediction") -> LoadedPolicy:
+    """Load ``path`` (a ``.pt`` file or a directory containing one) for inference, to be
+    deployed with ``wrench_input`` (``LoadedPolicy.wrench_input``; ``"decoded"`` needs a
+    student with a wrench stream)."""
+    if wrench_input not in WRENCH_INPUTS:
+        raise PolicyLoadError(f"wrench input {wrench_input!r}; valid: {list(WRENCH_INPUTS)}")
     p = Path(path)
     if p.is_dir():
         cands = [p / "policy.pt", p / "latest.pt"]
@@ -116,4 +185,12 @@ def load_policy(path: str | Path) -> LoadedPolicy:
     actor.eval()
     it = state.get("iter") if isinstance(state, dict) else None
     iteration = int(it) + 1 if isinstance(it, int) else None
-    return LoadedPolicy(actor, list(runner_cfg["obs_groups"][role]), layout, config, p, iteration)
+    policy = LoadedPolicy(actor, list(runner_cfg["obs_groups"][role]), layout, config, p, iteration)
+    if role == "student":
+        policy.scripted = script_student(policy)
+    if wrench_input == "decoded" and "wrench_noisy" not in policy.groups:
+        raise PolicyLoadError(
+            f"{p}: the decoded-wrench deployment needs a student that reads wrench_noisy"
+        )
+    policy.wrench_input = wrench_input
+    return policy

@@ -6,6 +6,7 @@ needs the actor), writes ``policies/<NAME>/config.json`` (the run's resolved con
 observation layout, plus the iteration, env steps, the training command and commit, and
 the run's ``evals.csv`` row for that iteration when there is one), and adds ``NAME`` to
 ``policies/manifest.json`` with its description, where the app's Policy panel finds it.
+A student also gets ``policy.ts``, its TorchScript export (``lab.learning.export``).
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ def ship(
     description: str,
     root: Path = POLICIES_DIR,
     checkpoint: str = "latest.pt",
+    first: bool = False,
 ) -> Path:
     src = root / "runs" / run
     if not checkpoint.endswith(".pt") or Path(checkpoint).name != checkpoint:
@@ -39,10 +41,14 @@ def ship(
     config = json.loads((src / "config.json").read_text())
     infos = ckpt.get("infos") or {}
     config["shipped"] = {
+        "name": name,
         "run": run,
         "checkpoint": checkpoint,
+        "variant": (config.get("args") or {}).get("variant", config.get("kind")),
+        "seed": (config.get("args") or {}).get("seed"),
         "iteration": int(ckpt.get("iter", 0)),
         "env_steps": int(infos.get("env_steps", 0)),
+        "train_wall_s": _wall_s(src / "progress.csv", int(ckpt.get("iter", 0)) + 1),
     }
     evals = src / "evals.csv"
     if evals.is_file():
@@ -63,12 +69,31 @@ def ship(
     actor_only = {key: ckpt[key], "iter": ckpt.get("iter", 0)}
     torch.save(actor_only, dst / "policy.pt")
     (dst / "config.json").write_text(json.dumps(config, indent=1, default=str))
-    load_policy(dst)  # refuse to list something that does not load
+    loaded = load_policy(dst)  # refuse to list something that does not load
+    if loaded.is_student:  # the torch-only export beside it
+        from lab.learning.export import save_export
+
+        save_export(loaded, dst / "policy.ts")
     manifest_path = root / "manifest.json"
     manifest = json.loads(manifest_path.read_text()) if manifest_path.is_file() else {}
-    manifest[name] = {"path": name, "description": description}
+    entry = {"path": name, "description": description}
+    if first:  # the manifest's first entry is the app's default policy
+        manifest = {name: entry, **{k: v for k, v in manifest.items() if k != name}}
+    else:
+        manifest[name] = entry
     manifest_path.write_text(json.dumps(manifest, indent=1) + "\n")
     return dst
+
+
+def _wall_s(progress: Path, iteration: int) -> float | None:
+    """Training wall-clock (s) at ``iteration`` in a run's ``progress.csv``, if logged."""
+    if not progress.is_file():
+        return None
+    import csv
+
+    with open(progress, newline="") as f:
+        rows = [r for r in csv.DictReader(f) if int(r["iteration"]) <= iteration]
+    return float(rows[-1]["wall_s"]) if rows else None
 
 
 @dataclass
@@ -79,12 +104,14 @@ class ShipArgs:
     name: str  # the policy's name in the manifest
     description: str = ""  # shown in the app's Policy panel
     checkpoint: str = "latest.pt"  # a file in the run's directory
+    first: bool = False  # list it first: the app's default policy
 
 
 def main() -> None:
     a = tyro.cli(ShipArgs)
     try:
-        print(f"shipped to {ship(a.run, a.name, a.description, checkpoint=a.checkpoint)}")
+        dst = ship(a.run, a.name, a.description, checkpoint=a.checkpoint, first=a.first)
+        print(f"shipped to {dst}")
     except ValueError as e:
         raise SystemExit(f"error: {e}") from None
 

@@ -26,12 +26,14 @@ induced unobserved wrench: an env setting, not a model one).
 from __future__ import annotations
 
 import copy
+from typing import cast
 
 import torch
 from rsl_rl.modules import MLP, EmpiricalNormalization
 from rsl_rl.utils import resolve_callable
 from tensordict import TensorDict
 
+from lab.envs.locomotion.observations import WRENCH_SCALE
 from lab.learning.models import EncodedMLPModel
 
 VARIANTS = ("ours", "current_prediction", "instantaneous", "no_wrench", "no_unobserved")
@@ -56,11 +58,20 @@ class _Gru(torch.nn.Module):
         self.hidden_dim = hidden
         self.h: torch.Tensor | None = None  # (1, N, hidden)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def state(self, x: torch.Tensor) -> torch.Tensor:
+        """The kept hidden state, zeros when there is none for a batch of ``x``'s size."""
         if self.h is None or self.h.shape[1] != x.shape[0]:
-            self.h = x.new_zeros(1, x.shape[0], self.hidden_dim)
-        out, self.h = self.gru(x.unsqueeze(0), self.h)
-        return out[0]
+            return x.new_zeros(1, x.shape[0], self.hidden_dim)
+        return self.h
+
+    def step(self, x: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """One step from hidden state ``h`` (1, N, hidden): (output (N, hidden), new state)."""
+        out, h = self.gru(x.unsqueeze(0), h)
+        return out[0], h
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        out, self.h = self.step(x, self.state(x))
+        return out
 
 
 class TwoStreamStudent(torch.nn.Module):
@@ -102,10 +113,15 @@ class TwoStreamStudent(torch.nn.Module):
         self.belief = _Gru(p + s, belief_hidden)
         belief_out = E_SCAN + E_PRIV + (0 if self.has_wrench else E_WRENCH)
         self.belief_head = MLP(belief_hidden, belief_out, [64], activation)
+        # decoder output: [privileged, clean scan, external wrench / scale, |v_f|, |v_t|]
+        self.decoder_wrench_offset = int(obs["privileged"].shape[-1] + obs["height_scan"].shape[-1])
         if decoder_width <= 0:
-            decoder_width = int(obs["decoder_targets"].shape[-1]) + int(
-                obs["privileged"].shape[-1] + obs["height_scan"].shape[-1]
-            )
+            decoder_width = int(obs["decoder_targets"].shape[-1]) + self.decoder_wrench_offset
+        self.register_buffer(
+            "_wrench_scale",
+            torch.tensor(WRENCH_SCALE, dtype=torch.float32),
+            persistent=False,
+        )
         self.decoder = MLP(belief_hidden, decoder_width, list(decoder_dims), activation)
         self.wrench: torch.nn.Module | None = None
         if self.has_wrench:
@@ -129,24 +145,53 @@ class TwoStreamStudent(torch.nn.Module):
         self.last: dict[str, torch.Tensor] = {}  # embeddings and decoder output of the last step
 
     # -- one step ---------------------------------------------------------------------
-    def core(self, obs: TensorDict) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        """One recurrent step: the head's output and the extras ``e_scan``, ``e_w``,
-        ``e_priv`` (embeddings) and ``decoded`` (decoder output)."""
-        x = {g: self.norms[g](obs[g]) for g in self.obs_groups}
-        hb = self.belief(torch.cat([x["proprio"], x["height_scan_noisy"]], dim=-1))
+    def step(
+        self,
+        groups: dict[str, torch.Tensor],
+        h_belief: torch.Tensor,
+        h_wrench: torch.Tensor | None,
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor], torch.Tensor, torch.Tensor | None]:
+        """One recurrent step from explicit hidden states (``h_wrench`` None when stream
+        (b) is not recurrent): the head's output, the extras ``e_scan``, ``e_w``,
+        ``e_priv`` (embeddings) and ``decoded`` (decoder output), and the new states."""
+        x = {g: self.norms[g](groups[g]) for g in self.obs_groups}
+        hb, h_belief = self.belief.step(
+            torch.cat([x["proprio"], x["height_scan_noisy"]], dim=-1), h_belief
+        )
         b = self.belief_head(hb)
         e_scan, e_priv = b[..., :E_SCAN], b[..., E_SCAN : E_SCAN + E_PRIV]
         if self.wrench is not None:
             w_in = torch.cat([x["wrench_noisy"][..., self._wrench_cols], x["proprio"]], dim=-1)
             if isinstance(self.wrench, _Gru):
-                e_w = self.wrench_head(self.wrench(w_in))
+                assert h_wrench is not None
+                hw, h_wrench = self.wrench.step(w_in, h_wrench)
+                e_w = self.wrench_head(hw)
             else:
                 e_w = self.wrench(w_in)
         else:
             e_w = b[..., E_SCAN + E_PRIV :]
         out = self.mlp(torch.cat([x["proprio"], e_scan, e_w, e_priv], dim=-1))
         extras = {"e_scan": e_scan, "e_w": e_w, "e_priv": e_priv, "decoded": self.decoder(hb)}
+        return out, extras, h_belief, h_wrench
+
+    def core(self, obs: TensorDict) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """``step`` from the kept hidden states, which it advances."""
+        x = obs[self.obs_groups[0]]
+        h_w = self.wrench.state(x) if isinstance(self.wrench, _Gru) else None
+        groups = {g: obs[g] for g in self.obs_groups}
+        out, extras, self.belief.h, h_w = self.step(groups, self.belief.state(x), h_w)
+        if isinstance(self.wrench, _Gru):
+            self.wrench.h = h_w
         return out, extras
+
+    def decoded_wrench(self, decoded: torch.Tensor) -> torch.Tensor:
+        """The current external wrench on the base (N, N, N, Nm, Nm, Nm; base frame) in
+        the decoder output ``decoded`` (..., decoder width): its slice after the
+        privileged state and the scan (the ``external_wrench`` term: the wrench over
+        ``WRENCH_SCALE``, 100 N and 50 Nm), times ``WRENCH_SCALE``."""
+        o = self.decoder_wrench_offset
+        scale = cast(torch.Tensor, self._wrench_scale)
+        return decoded[..., o : o + 6] * scale
 
     def forward(
         self,

@@ -1,0 +1,91 @@
+"""The shipped student variants in the app's loop: one loader, the decoded-wrench
+deployment, recurrent state resets, and a few seconds of each variant walking."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from lab.app.sim import AlmaSim
+from lab.learning.manifest import available_policies, default_policy
+
+ENTRIES = available_policies()
+STUDENTS = [
+    n for n, e in ENTRIES.items()
+    if not n.endswith("(training snapshot)") and e.load().is_student
+]  # fmt: skip
+
+
+def test_the_default_policy_is_the_papers_student():
+    assert default_policy() == "ours"
+    assert ENTRIES["ours"].load().config["args"]["variant"] == "ours"
+    assert ENTRIES["decoded"].wrench_input == "decoded"
+    assert ENTRIES["decoded"].path == ENTRIES["ours"].path
+
+
+def test_the_decoded_deployment_ignores_the_mpc_prediction():
+    """Deployed ``decoded``, the policy's action does not depend on the wrench
+    prediction it is given (its own decoded wrench takes its place); deployed as
+    ``ours``, the same checkpoint answers to it."""
+    from lab.control.locomotion import LocomotionInputs
+
+    actions = {}
+    for name in ("ours", "decoded"):
+        for f in (0.0, 150.0):
+            sim = AlmaSim("heavy", "flat", policy=name)
+            sim.step(40)
+            pred = np.zeros((5, 6))
+            pred[:, 1] = f
+            actions[name, f] = [sim.loco.step(sim.data, LocomotionInputs(np.zeros(3), pred))
+                                for _ in range(3)]  # fmt: skip
+    np.testing.assert_allclose(actions["decoded", 0.0], actions["decoded", 150.0], atol=1e-6)
+    assert np.abs(np.array(actions["ours", 0.0]) - actions["ours", 150.0]).max() > 1e-2
+
+
+def test_recurrent_state_restarts_on_reset_policy_and_arm_switch():
+    sim = AlmaSim("heavy", "flat", policy="ours")
+
+    def fresh() -> bool:
+        pol = sim.policy
+        assert pol is not None and pol.scripted is not None
+        return pol.scripted.h is None and sim.wrench_decoded_b is None
+
+    assert fresh()
+    sim.step(8)
+    assert not fresh()
+    sim.set_arm("light")
+    assert fresh()
+    sim.step(8)
+    sim.reset()
+    assert fresh()
+    sim.step(8)
+    sim.set_policy("decoded")
+    assert fresh()
+    sim.step(8)
+    assert sim.wrench_decoded_b is not None and np.all(np.isfinite(sim.wrench_decoded_b))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", STUDENTS)
+def test_each_student_variant_walks_the_heavy_arm_to_moving_targets(name):
+    """4 s in the app's loop, heavy arm, the target moved every second (the base has to
+    step): no NaN, no fall, and the decoder's vertical force 50-150 % of the measured arm
+    mount force (means over the last 2 s; the heavy arm weighs on the base with ~100 N;
+    measured: ours 78 %, instantaneous 59 %)."""
+    torch.manual_seed(0)
+    sim = AlmaSim("heavy", "flat", policy=name)
+    ee0 = sim.ee_w
+    dec, meas = [], []
+    for k in range(200):
+        if k % 50 == 0:
+            sim.set_target(ee0 + np.array([0.25 * (k // 50), 0.1 * (-1) ** (k // 50), 0.0]))
+        sim.step(4)
+        assert np.all(np.isfinite(sim.data.qpos)) and np.all(np.isfinite(sim.command))
+        if k >= 100 and sim.wrench_decoded_b is not None:
+            dec.append(sim.wrench_decoded_b[2])
+            meas.append(sim.wrench_meas_b[2])
+    assert not sim.diverged and sim.falls == [], sim.falls
+    assert len(dec) == 100
+    assert np.mean(meas) < -80.0
+    assert 0.5 < np.mean(dec) / np.mean(meas) < 1.5, (np.mean(dec), np.mean(meas))
