@@ -20,12 +20,12 @@ import pytest
 import lab.app.sim as sim_module
 from lab.app.recording import TOPICS, read_signals
 from lab.app.sim import AlmaSim
-from lab.learning.manifest import available_policies
+from lab.learning.manifest import available_policies, snapshot_name
 from lab.robot import ARM_CONFIG_NAMES
 
 REPO = Path(__file__).resolve().parent.parent
 ARMS = tuple(a for a in ARM_CONFIG_NAMES if a != "none")
-TINY = "tiny (training snapshot)"
+TINY = snapshot_name("tiny")
 
 
 def make_tiny_policy(root: Path, run: str = "tiny") -> Path:
@@ -181,7 +181,7 @@ def test_a_broken_checkpoint_keeps_the_previous_policy(tiny_policies, run, reaso
     sim.set_policy(TINY)
     running = sim.policy
     with pytest.raises(ValueError, match=reason):
-        sim.set_policy(f"{run} (training snapshot)")
+        sim.set_policy(snapshot_name(run))
     assert sim.policy is running and sim.loco.policy is running and sim.policy_name == TINY
     sim.step(40)
     _assert_finite(sim)

@@ -27,12 +27,13 @@ import numpy as np
 import pytest
 
 from lab.app.browser import CHROMIUM, CHROMIUM_ARGS
+from lab.learning.manifest import snapshot_name
 
 pytestmark = pytest.mark.slow
 
 VIEWPORT = {"width": 1024, "height": 640}
 ARTIFACTS = Path(__file__).resolve().parent / "artifacts"
-TINY = "tiny (training snapshot)"
+TINY = snapshot_name("tiny")
 
 
 def require_browser() -> None:

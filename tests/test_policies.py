@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from lab.learning.manifest import available_policies
+from lab.learning.manifest import available_policies, snapshot_name
 from lab.learning.policy import PolicyLoadError, load_policy
 from lab.learning.ship import ship
 from tests.test_app import make_tiny_policy
@@ -33,7 +33,7 @@ def test_ship_then_load_gives_the_same_actions(tmp_path):
     assert set(torch.load(dst / "policy.pt", weights_only=False)) == {"actor_state_dict", "iter"}
     entries = available_policies(tmp_path)
     assert entries["teacher"].description == "a test teacher"
-    assert "tiny (training snapshot)" in entries
+    assert snapshot_name("tiny") in entries and entries[snapshot_name("tiny")].snapshot
 
 
 def test_ship_and_load_reject_bad_input(tmp_path):

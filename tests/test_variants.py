@@ -11,10 +11,7 @@ from lab.app.sim import AlmaSim
 from lab.learning.manifest import available_policies, default_policy
 
 ENTRIES = available_policies()
-STUDENTS = [
-    n for n, e in ENTRIES.items()
-    if not n.endswith("(training snapshot)") and e.load().is_student
-]  # fmt: skip
+STUDENTS = [n for n, e in ENTRIES.items() if not e.snapshot and e.is_student]
 
 
 def test_the_default_policy_is_the_papers_student():

@@ -46,12 +46,12 @@ TARGET_OFFSETS_W = np.array([[0.10, 0.15, -0.15], [0.05, -0.15, 0.05]])  # m, fr
 
 def newest_policy() -> str | None:
     """The app's name of the newest training snapshot, or None (then: stand)."""
-    from lab.learning.manifest import POLICIES_DIR, available_policies
+    from lab.learning.manifest import POLICIES_DIR, available_policies, snapshot_name
 
     ckpts = sorted(POLICIES_DIR.glob("runs/*/latest.pt"), key=lambda p: p.stat().st_mtime)
     if not ckpts:
         return None
-    name = f"{ckpts[-1].parent.name} (training snapshot)"
+    name = snapshot_name(ckpts[-1].parent.name)
     return name if name in available_policies() else None
 
 

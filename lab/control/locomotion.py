@@ -137,6 +137,7 @@ class LocomotionController:
 
     def _configure(self, policy, cfg: LocomotionEnvConfig) -> None:
         self.cfg, self.policy = cfg, policy
+        self._wrench_input = str(getattr(policy, "wrench_input", "prediction"))
         self.tg = TrajectoryGenerator(cfg.gait, self.idx.geometry, 1)
         self.scan = scan_offsets(cfg.observations.scan_radii, cfg.observations.scan_points)
         self.dt = cfg.policy_dt
@@ -235,7 +236,7 @@ class LocomotionController:
         """What fills the policy's wrench observation: ``"prediction"`` (the caller's, the
         MPC's) or ``"decoded"`` (the student's own decoded current external wrench of the
         previous step, at all five horizons)."""
-        return str(getattr(self.policy, "wrench_input", "prediction"))
+        return self._wrench_input
 
     def step(self, data: mujoco.MjData, inp: LocomotionInputs) -> np.ndarray:
         """One policy step: observe, act, advance the gait, write leg targets into

@@ -75,13 +75,13 @@ def soak_row(policy: LoadedPolicy, minutes: float) -> dict | None:
 
 def students(names: list[str] | None = None) -> dict[str, PolicyEntry]:
     """The shipped student entries (``names``: these, in this order)."""
-    entries = {n: e for n, e in available_policies().items() if not n.endswith("snapshot)")}
+    entries = {n: e for n, e in available_policies().items() if not e.snapshot}
     if names:
         unknown = [n for n in names if n not in entries]
         if unknown:
             raise SystemExit(f"--names: {unknown} are not shipped; shipped: {sorted(entries)}")
         entries = {n: entries[n] for n in names}
-    return {n: e for n, e in entries.items() if e.load().is_student}
+    return {n: e for n, e in entries.items() if e.is_student}
 
 
 def _f(r: dict | None, key: str, fmt: str = "{:.2f}") -> str:
@@ -188,7 +188,7 @@ def main() -> None:
                 log_evaluation(evaluate(pol, args.episodes), pol)
             if soak_row(pol, args.soak_minutes) is None:
                 print(f"{name}: soak {args.soak_minutes:g} min heavy/rough ...", flush=True)
-                res = run_soak(e.load(), "heavy", "rough", args.soak_minutes, progress=False)
+                res = run_soak(pol, "heavy", "rough", args.soak_minutes, progress=False)
                 print(res.summary(), flush=True)
                 log_soak(res, pol)
     out = table(entries, args.soak_minutes)

@@ -84,9 +84,11 @@ class LoadedPolicy:
         return None
 
     def reset(self, dones: torch.Tensor | None = None) -> None:
-        """Zero the recurrent state (of the robots where ``dones`` is set, or all)."""
+        """Zero the recurrent state (of the robots where ``dones`` is set, or all): the
+        scripted step's when a student acts through it, else the module's."""
         if self.scripted is not None:
             self.scripted.reset(dones)
+            return
         reset = getattr(self.actor, "reset", None)
         if callable(reset):
             reset(dones)
