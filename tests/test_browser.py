@@ -286,3 +286,58 @@ def test_record_tab_records_a_session_that_reads_back(lab: Lab, tmp_path):
     # the policy trotted: the legs moved and the state stayed finite
     q_legs = np.array([m["q_legs"] for m in by_topic["/state"]])
     assert np.all(np.isfinite(q_legs)) and np.ptp(q_legs, axis=0).max() > 0.01
+
+
+def test_a_bad_value_in_a_number_box_leaves_the_value_in_force_in_sight(lab: Lab):
+    """Text the push-force box cannot parse ("abc", "NaN", "") leaves the box blank and
+    never reaches the server; the Push folder's "in force" line keeps saying what the sim
+    uses, and a push then uses it. "1e9" arrives as 19 (the box drops the "e") and "-5"
+    as 0 (clamped to the slider's range), and the line follows."""
+    import re
+
+    from playwright.sync_api import expect
+
+    viewer, page = lab.viewer, lab.page
+    page.get_by_role("tab", name="Control").click()
+    box = page.locator(
+        "xpath=//label[text()='force (N)']/ancestor::div[contains(@class,'mantine-Flex-root')]"
+        "[1]//input[not(@type='hidden')]"
+    )
+    line = page.get_by_text(re.compile(r"in force: \d+ N toward"))
+    for text, want in (("abc", 100), ("NaN", 100), ("", 100), ("1e9", 19), ("-5", 0)):
+        # a blank box keeps its text until the value it holds changes: 100 again after a
+        # blank would not refill it, 90 and then 100 does
+        viewer.push_force.value = 90.0
+        expect(box).to_have_value("90")
+        viewer.push_force.value = 100.0
+        expect(box).to_have_value("100")
+        expect(line).to_contain_text("100 N toward")
+        box.click()
+        box.press("Control+a")
+        box.press("Backspace")
+        if text:
+            box.type(text)
+        box.press("Tab")
+        if want == 100:
+            time.sleep(1.5)  # what could arrive, would have
+            assert box.input_value() == "", (text, box.input_value())
+        else:
+            wait_for(lambda w=want: viewer.push_force.value == w, 30, f"{text!r} -> {want}")
+        expect(line).to_contain_text(f"{want} N toward")
+        assert viewer.push_force.value == want, (text, viewer.push_force.value)
+    # a blank box, and the push is the one in force
+    viewer.push_force.value, viewer.push_dur.value = 40.0, 0.5  # a gentle push
+    expect(box).to_have_value("40")
+    box.click()
+    box.press("Control+a")
+    box.type("abc")
+    box.press("Tab")
+    time.sleep(1.0)
+    assert box.input_value() == ""
+    expect(line).to_contain_text("40 N toward")
+    page.get_by_role("button", name="Push", exact=True).click()
+    wait_for(lambda: viewer.sim.push is not None, 30, "the push")
+    push = viewer.sim.push
+    assert push is not None
+    assert np.linalg.norm(push.force_world) == pytest.approx(40.0, abs=1e-6)
+    assert push.duration == pytest.approx(0.5)

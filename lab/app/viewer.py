@@ -116,6 +116,7 @@ class LabViewer:
                 hint="a mass at the end-effector in MuJoCo only: the MPC and the wrench "
                 "prediction do not know it, the measured arm wrench does",
             )  # fmt: skip
+            self.payload_text = gui.add_markdown(self._payload_text())
             self.payload.on_update(lambda _: self._enqueue(self._apply_payload))
 
             @self.arm_dd.on_update
@@ -128,6 +129,7 @@ class LabViewer:
             self.v_x = gui.add_slider("v_x (m/s)", -0.5, 0.5, 0.05, 0.0)
             self.v_y = gui.add_slider("v_y (m/s)", -0.5, 0.5, 0.05, 0.0)
             self.w_z = gui.add_slider("w_z (rad/s)", -0.5, 0.5, 0.05, 0.0)
+            self.command_text = gui.add_markdown(self._command_text())
             for h in (self.manual, self.v_x, self.v_y, self.w_z):
                 h.on_update(lambda _: self._enqueue(self._apply_command))
             self.scene_dd = gui.add_dropdown(
@@ -147,6 +149,9 @@ class LabViewer:
             self.push_dir = gui.add_slider("direction (deg, base frame)", -180.0, 180.0, 5.0, 90.0)
             self.push_dur = gui.add_slider("duration (s)", 0.1, 3.0, 0.1, 1.0)
             self.push_ann = gui.add_slider("announced ahead (s)", 0.0, 1.0, 0.1, 1.0)
+            self.push_text = gui.add_markdown(self._push_text())
+            for h in (self.push_force, self.push_dir, self.push_dur, self.push_ann):
+                h.on_update(lambda _: self._enqueue(self._echo_push))
             btn = gui.add_button("Push")
             btn.on_click(lambda _: self._enqueue(self._push))
 
@@ -194,6 +199,38 @@ class LabViewer:
         def _(_) -> None:
             self._enqueue(self._toggle_recording)
 
+    # A number box given text it cannot parse ("abc", "NaN", "") is left blank by the
+    # browser and sends nothing, so the server never learns of it; "1e9" arrives as "19"
+    # (the box drops the "e") and "-5" or "400" arrive, then clamped to the slider's range.
+    # Each folder therefore says, under its sliders, the values in force: what the sim
+    # uses, whatever a box shows.
+    @staticmethod
+    def _in_range(h) -> float:
+        """``h.value`` clamped to the slider's [min, max] (the server can see a typed value
+        before the browser clamps it)."""
+        v = float(h.value)
+        return float(np.clip(v, h.min, h.max)) if np.isfinite(v) else float(h.min)
+
+    def _push_text(self) -> str:
+        f, d = self._in_range(self.push_force), self._in_range(self.push_dir)
+        dur, ann = self._in_range(self.push_dur), self._in_range(self.push_ann)
+        return (
+            f"in force: **{f:.0f} N** toward **{d:.0f}°** for **{dur:.1f} s**, "
+            f"announced **{ann:.1f} s** ahead"
+        )
+
+    def _echo_push(self) -> None:
+        self.push_text.content = self._push_text()
+
+    def _command_text(self) -> str:
+        if not self.manual.value:
+            return "in force: the MPC's base command"
+        v = [self._in_range(h) for h in (self.v_x, self.v_y, self.w_z)]
+        return f"in force: v_x **{v[0]:.2f}** m/s, v_y **{v[1]:.2f}** m/s, w_z **{v[2]:.2f}** rad/s"
+
+    def _payload_text(self) -> str:
+        return f"in force: **{self.sim.payload_kg:.1f} kg**"
+
     @staticmethod
     def _arm_text(name: str) -> str:
         cfg = ARM_CONFIGS.get(name)
@@ -235,9 +272,11 @@ class LabViewer:
 
     def _apply_command(self) -> None:
         if self.manual.value:
-            self.sim.set_manual_command(np.array([self.v_x.value, self.v_y.value, self.w_z.value]))
+            v = [self._in_range(h) for h in (self.v_x, self.v_y, self.w_z)]
+            self.sim.set_manual_command(np.array(v))
         else:
             self.sim.set_manual_command(None)
+        self.command_text.content = self._command_text()
 
     def _apply_payload(self) -> None:
         try:
@@ -245,20 +284,18 @@ class LabViewer:
         except ValueError:
             self.payload.value = self.sim.payload_kg  # the value in force
             raise
+        finally:
+            self.payload_text.content = self._payload_text()
 
     def _apply_occlusion(self) -> None:
         self.sim.set_occlusion(np.array([h.value for h in self.occ]))
 
     def _push(self) -> None:
         _, R = self.sim.base_frame()
-        a = np.radians(self.push_dir.value)
-        f_b = np.array([np.cos(a), np.sin(a), 0.0]) * self.push_force.value
-        self.sim.start_push(
-            R @ f_b,
-            self.push_dur.value,
-            announce_s=self.push_ann.value,
-            delay_s=self.push_ann.value,
-        )
+        a = np.radians(self._in_range(self.push_dir))
+        f_b = np.array([np.cos(a), np.sin(a), 0.0]) * self._in_range(self.push_force)
+        ann = self._in_range(self.push_ann)
+        self.sim.start_push(R @ f_b, self._in_range(self.push_dur), announce_s=ann, delay_s=ann)
 
     def _set_target(self, p: np.ndarray) -> None:
         d = self.sim.set_target(p)
