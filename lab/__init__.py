@@ -14,6 +14,7 @@ Subpackages, in dependency order (each imports only those above it):
     lab.control   the arm MPC, workspace, IK, arm controllers, the policy as deployed
     lab.app       the simulation loop (AlmaSim), the viser viewer, recording and replay
     lab.eval      evaluations: teacher criteria, soaks, base-model fit, training curves
+    lab.experiments  the paper's experiments, their result files and REPORT.md
     lab.bench     benchmarks that print figures
     lab.train     the training CLI (teacher, student)
 """

@@ -5,12 +5,15 @@ POLICIES_DIR      shipped policies and ``manifest.json``
 RUNS_DIR          training runs, one directory each (``config.json``, checkpoints, logs)
 SCENES_DIR        scene descriptions, ``*.toml``
 BASE_MODEL_PATH   the MPC's fitted base model (``lab.eval.fit_base_model`` writes it)
+RESULTS_DIR       the experiments' results and ``REPORT.md``
 jit_cache()       compiled CasADi functions, in the user's own cache directory
+git_commit()      the commit the code runs from
 """
 
 from __future__ import annotations
 
 import os
+import subprocess
 from pathlib import Path
 
 REPO: Path = Path(__file__).resolve().parents[1]
@@ -18,6 +21,7 @@ POLICIES_DIR: Path = REPO / "policies"
 RUNS_DIR: Path = POLICIES_DIR / "runs"
 SCENES_DIR: Path = REPO / "scenes"
 BASE_MODEL_PATH: Path = POLICIES_DIR / "base_model.json"
+RESULTS_DIR: Path = REPO / "results"
 
 
 def jit_cache() -> Path:
@@ -25,3 +29,19 @@ def jit_cache() -> Path:
     user's own, not a shared temporary one whose libraries another user could plant."""
     root = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
     return Path(root) / "alma_lab" / "casadi"
+
+
+def git_commit(short: bool = False) -> str:
+    """The commit the code runs from (10 hex digits when ``short``), with ``-dirty`` when
+    tracked files of the working tree differ from it; "unknown" outside a git checkout."""
+    try:
+        rev = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True, check=True
+        ).stdout.strip()
+        status = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=REPO, capture_output=True, text=True, check=True,
+        ).stdout  # fmt: skip
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return (rev[:10] if short else rev) + ("-dirty" if status.strip() else "")

@@ -20,7 +20,6 @@ import os
 import shlex
 import shutil
 import signal
-import subprocess
 import sys
 import time
 from dataclasses import dataclass
@@ -30,7 +29,7 @@ from typing import Literal, cast
 import numpy as np
 import tyro
 
-from lab.paths import REPO, RUNS_DIR
+from lab.paths import REPO, RUNS_DIR, git_commit
 
 
 @dataclass
@@ -55,22 +54,6 @@ class TeacherArgs:
     max_minutes: float = 0.0  # stop cleanly after this wall time (0: no limit)
     policies_dir: Path = RUNS_DIR
     log_dir: Path = REPO / "runs"
-
-
-def _git_commit(short: bool = False) -> str:
-    """The commit the code runs from (10 hex digits when ``short``), with ``-dirty`` when
-    tracked files of the working tree differ from it; "unknown" outside a git checkout."""
-    try:
-        rev = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True, check=True
-        ).stdout.strip()
-        status = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
-            cwd=REPO, capture_output=True, text=True, check=True,
-        ).stdout  # fmt: skip
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-    return (rev[:10] if short else rev) + ("-dirty" if status.strip() else "")
 
 
 def _trim_progress(path: Path, last_iteration: int) -> None:
@@ -289,7 +272,7 @@ def _train(args, kind: str, build) -> Path:
         "runner": train_cfg,
         "observation_layout": env.observation_layout(),
         "command": f"python -m lab.train {kind} " + shlex.join(sys.argv[2:]),
-        "commit": _git_commit(),
+        "commit": git_commit(),
     }
     (ckpt_dir / "config.json").write_text(json.dumps(config, indent=1, default=str))
 

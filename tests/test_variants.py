@@ -21,6 +21,25 @@ def test_the_default_policy_is_the_papers_student():
     assert ENTRIES["decoded"].path == ENTRIES["ours"].path
 
 
+PAPER_VARIANTS = ("ours", "current_prediction", "instantaneous", "no_wrench", "no_unobserved")
+
+
+def test_all_six_variants_are_in_the_policy_panel_under_their_names():
+    """The five trained variants (seed 0 under the variant's own name) and ``decoded``,
+    each a student of that variant with a one-line description; the app lists them."""
+    names = AlmaSim("heavy", "flat").policy_names()  # the Policy dropdown's options
+    for v in PAPER_VARIANTS:
+        e = ENTRIES[v]
+        assert v in names and e.is_student and e.description, v
+        shipped = e.load().config["shipped"]
+        assert (shipped["variant"], int(shipped["seed"])) == (v, 0), (v, shipped)
+    assert "decoded" in names and ENTRIES["decoded"].wrench_input == "decoded"
+    for n, e in ENTRIES.items():  # further seeds: "<variant>_s<seed>"
+        if e.is_student and not e.snapshot and n not in (*PAPER_VARIANTS, "decoded"):
+            shipped = e.load().config["shipped"]
+            assert n == f"{shipped['variant']}_s{shipped['seed']}", (n, shipped)
+
+
 def test_the_decoded_deployment_ignores_the_mpc_prediction():
     """Deployed ``decoded``, the policy's action does not depend on the wrench
     prediction it is given (its own decoded wrench takes its place); deployed as

@@ -29,7 +29,7 @@ from lab.control.arm_controller import ArmComputedTorque
 from lab.control.hold import ArmHold
 from lab.control.ik import ArmIk
 from lab.control.locomotion import LocomotionController, LocomotionInputs
-from lab.control.mpc import ArmMpc, MpcResult
+from lab.control.mpc import ArmMpc, MpcConfig, MpcResult
 from lab.dynamics.wrench_prediction import WrenchPredictor, mount_wrench_mujoco
 from lab.learning.manifest import available_policies
 from lab.learning.policy import LoadedPolicy
@@ -105,7 +105,9 @@ class AlmaSim:
         scene: str = "flat",
         policy: str | None = None,
         mpc_every: int = 2,
+        mpc_config: MpcConfig | None = None,
     ):
+        self.mpc_config = mpc_config  # None: the MPC's defaults (the app's)
         self.push: Push | None = None
         self.time = 0.0
         self.diverged = False
@@ -137,7 +139,7 @@ class AlmaSim:
     def _stack(self, desc: RobotDescription) -> _ArmStack:
         if desc.arm_config not in self._stacks:  # ~1.5 s to build: keep one per config
             self._stacks[desc.arm_config] = _ArmStack(
-                ArmMpc(desc), ArmIk(desc), WrenchPredictor(desc)
+                ArmMpc(desc, self.mpc_config), ArmIk(desc), WrenchPredictor(desc)
             )
         return self._stacks[desc.arm_config]
 

@@ -39,6 +39,7 @@ from lab.envs.locomotion.observations import (
     scan_offsets,
 )
 from lab.envs.locomotion.state import LocoState, ModelIndex, state_from_arrays
+from lab.learning.occlusion import occlude_wrench
 from lab.learning.policy import PolicyLoadError
 from lab.robot.conventions import JointLayout
 from lab.robot.description import RobotDescription
@@ -219,16 +220,7 @@ class LocomotionController:
             for g, terms in self.cfg.observations.groups.items()
         }
         occluded = np.flatnonzero(np.asarray(inp.occlusion, dtype=bool).reshape(-1)[:5])
-        stats_of = getattr(self.policy, "group_stats", None)
-        if occluded.size and callable(stats_of):
-            for g in ("wrench", "wrench_noisy"):
-                stats = stats_of(g)
-                if not isinstance(stats, tuple):
-                    continue
-                mean, std = stats
-                cols = np.concatenate([np.arange(6 * k, 6 * k + 6) for k in occluded])
-                noise = torch.from_numpy(self.rng.standard_normal(cols.size).astype(np.float32))
-                groups[g][0, cols] = mean[cols] + std[cols] * noise
+        occlude_wrench(groups, self.policy, occluded.tolist(), self.rng)
         return TensorDict(groups, batch_size=[1])
 
     @property

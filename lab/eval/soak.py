@@ -10,6 +10,10 @@ References (``--reference``):
 - ``drag``: the target is swept back and forth across the square (y from -1.5 to +1.5 m
   and back, 1 s per sweep, 0.3 m ahead of the spawn point at 0.8 m), as a user dragging
   the gizmo to and fro.
+- ``sine`` (paper Experiment 2): p = [0.5, 0.5 sin(t / 0.6), 1.1] m from the spawn point
+  (the height above the ground under it), the arm swinging the end-effector from one side
+  of the robot to the other; the base stays near the spawn point, as the target is in the
+  arm's reach from there.
 
 A **fall** is a base tilt above 60 degrees, a base lower than 0.25 m over the ground
 under it (the training env's terminations) or a diverged simulation; the robot is then
@@ -19,6 +23,10 @@ reset to the spawn point and the soak goes on. Figures (``SoakResult``):
 - end-effector error at the end of each hold, |p_ee - p_target| against the asked
   target (median and 90th percentile; ``exp1`` only);
 - mean |base tilt| (angle between the base z axis and the world z axis, degrees);
+- mean roll / pitch rate magnitude |(w_x, w_y)| of the base (base frame, rad/s);
+- mean base velocity tracking error |c_xy - v_xy| between the command the policy receives
+  and the measured horizontal base velocity (heading frame, m/s), and the mean horizontal
+  distance of the base from the spawn point (m);
 - command reversals per minute: a component of the base command the policy receives
   counts a reversal each time it crosses from above +0.05 to below -0.05 (m/s or rad/s)
   or back; and the largest change of the command over 0.1 s (norm of (v_x, v_y), and
@@ -35,6 +43,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
+import mujoco
 import numpy as np
 import torch
 import tyro
@@ -43,7 +52,7 @@ from lab.app.sim import AlmaSim
 from lab.eval.command_stats import count_reversals, max_change
 from lab.learning.policy import LoadedPolicy
 
-REFERENCES = ("exp1", "drag")
+REFERENCES = ("exp1", "drag", "sine")
 SQUARE_HALF_M = 1.5
 HEIGHT_RANGE_M = (0.6, 1.1)
 
@@ -63,6 +72,9 @@ class SoakResult:
     ee_error_median_m: float
     ee_error_p90_m: float
     mean_tilt_deg: float
+    mean_rollpitch_rate: float  # rad/s
+    mean_vel_error: float  # m/s
+    mean_base_drift_m: float
     reversals_per_min: float
     reversals_per_min_xyz: list[float]
     max_change_01s_lin: float  # m/s over 0.1 s
@@ -79,7 +91,8 @@ class SoakResult:
         return (
             f"{self.policy} / {self.arm} / {self.scene} / {self.reference}, "
             f"{self.minutes:g} min: {self.falls} falls ({self.falls_per_hour:.1f}/h); "
-            f"{ee}; mean tilt {self.mean_tilt_deg:.1f} deg; "
+            f"{ee}; mean tilt {self.mean_tilt_deg:.1f} deg, roll/pitch rate "
+            f"{self.mean_rollpitch_rate:.3f} rad/s, velocity error {self.mean_vel_error:.3f} m/s; "
             f"command reversals {self.reversals_per_min:.1f}/min; largest change per 0.1 s "
             f"{self.max_change_01s_lin:.2f} m/s, {self.max_change_01s_yaw:.2f} rad/s"
         )
@@ -98,8 +111,10 @@ def run_soak(
     seed: int = 0,
     hold_s: float = 5.0,
     progress: bool = True,
+    payload_kg: float = 0.0,
 ) -> SoakResult:
-    """Run a soak (module docstring) and return its figures."""
+    """Run a soak (module docstring) and return its figures; ``payload_kg`` is a hidden
+    payload at the end-effector (``AlmaSim.set_payload``)."""
     if reference not in REFERENCES:
         raise ValueError(f"unknown reference {reference!r}; valid: {list(REFERENCES)}")
     if not (minutes > 0.0 and math.isfinite(minutes)):
@@ -113,12 +128,17 @@ def run_soak(
     else:
         sim.set_policy(policy)
         name = policy
+    if payload_kg:
+        sim.set_payload(payload_kg)
+    spawn_xy = sim.base_frame()[0][:2].copy()
     rng = np.random.default_rng(seed)
     policy_dt = sim.model.opt.timestep * sim.decimation
     n_steps = round(60.0 * minutes / policy_dt)
     hold_steps = round(hold_s / policy_dt)
     commands = np.zeros((n_steps, 3))
     tilt = np.zeros(n_steps)
+    rate_rp, vel_err, drift = np.zeros(n_steps), np.zeros(n_steps), np.zeros(n_steps)
+    twist = np.zeros(6)
     fall_times: list[float] = []
     ee_err: list[float] = []
     target = None
@@ -142,9 +162,18 @@ def run_soak(
             xy = np.array([0.3, y])
             target = np.array([*xy, _ground(sim, xy) + 0.8])
             sim.set_target(target)
+        elif reference == "sine":
+            xy = spawn_xy + np.array([0.5, 0.5 * math.sin(t / 0.6)])
+            target = np.array([*xy, _ground(sim, xy) + 1.1])
+            sim.set_target(target)
         sim.step(sim.decimation)
         commands[k] = sim.command
         tilt[k] = sim.tilt_deg
+        mujoco.mj_objectVelocity(sim.model, sim.data, mujoco.mjtObj.mjOBJ_BODY,
+                                 sim.base_body, twist, 1)  # fmt: skip
+        rate_rp[k] = math.hypot(twist[0], twist[1])  # (angular, linear), base frame
+        vel_err[k] = float(np.linalg.norm(sim.command[:2] - sim.base_twist_heading()[:2]))
+        drift[k] = float(np.linalg.norm(sim.base_frame()[0][:2] - spawn_xy))
         if sim.falls:  # counted by the sim (its Sim tab shows the same)
             fall_times.append(round(t, 2))
             sim.reset()
@@ -173,6 +202,9 @@ def run_soak(
         ee_error_median_m=float(np.median(err)),
         ee_error_p90_m=float(np.percentile(err, 90)),
         mean_tilt_deg=float(tilt.mean()),
+        mean_rollpitch_rate=float(rate_rp.mean()),
+        mean_vel_error=float(vel_err.mean()),
+        mean_base_drift_m=float(drift.mean()),
         reversals_per_min=float(rev.sum() / minutes),
         reversals_per_min_xyz=(rev / minutes).round(2).tolist(),
         max_change_01s_lin=lin,
@@ -191,7 +223,7 @@ class SoakArgs:
     arm: str = "heavy"
     scene: str = "rough"
     minutes: float = 30.0  # simulated
-    reference: Literal["exp1", "drag"] = "exp1"
+    reference: Literal["exp1", "drag", "sine"] = "exp1"
     seed: int = 0
     log: bool = True  # append the row to the policy's run's evals.csv
 

@@ -172,25 +172,43 @@ ANNOUNCE_S = 1.0  # s, how far ahead the announced push shows (the longest horiz
 PUSH_ON_S, PUSH_OFF_S = 3.0, 4.0  # episode times the lateral push acts between
 
 
-def push_env(forces: np.ndarray, mode: str, seed: int = 0) -> LocomotionEnv:
-    """One standing robot per force (N, world +y) on a plane, pushed from ``PUSH_ON_S`` to
-    ``PUSH_OFF_S`` and observing it as ``mode`` says (``set_scripted_wrench``)."""
+# where a push comes from: (world axis, sign) of its force; the robot spawns facing +x
+PUSH_DIRECTIONS = {"side": (1, 1.0), "front": (0, -1.0), "behind": (0, 1.0)}
+
+
+def push_env(
+    forces: np.ndarray, mode: str, seed: int = 0, direction: str = "side"
+) -> LocomotionEnv:
+    """One standing robot per force (N) on a plane, pushed from ``PUSH_ON_S`` to
+    ``PUSH_OFF_S`` along ``PUSH_DIRECTIONS[direction]`` (``side``: world +y, the paper's
+    lateral push; ``front``: -x, against the robot's front; ``behind``: +x) and observing
+    it as ``mode`` says (``set_scripted_wrench``)."""
+    if direction not in PUSH_DIRECTIONS:
+        raise ValueError(f"push direction {direction!r}; valid: {list(PUSH_DIRECTIONS)}")
+    axis, sign = PUSH_DIRECTIONS[direction]
     env = _make_env(num_envs=forces.size, seed=seed, play=True, deterministic_spawn=True,
                     terrain={"mode": "plane"}, no_unobserved=True)  # fmt: skip
     env.command[:] = 0.0
 
     def script(t: np.ndarray) -> np.ndarray:
         w = np.zeros((t.shape[0], 6))
-        w[:, 1] = np.where((t >= PUSH_ON_S) & (t < PUSH_OFF_S), forces, 0.0)
+        w[:, axis] = np.where((t >= PUSH_ON_S) & (t < PUSH_OFF_S), sign * forces, 0.0)
         return w
 
     env.set_scripted_wrench(script, mode)
     return env
 
 
-def announced_push(policy: LoadedPolicy, mode: str, forces: np.ndarray, seed: int = 0) -> dict:
+def announced_push(
+    policy: LoadedPolicy, mode: str, forces: np.ndarray, seed: int = 0, direction: str = "side"
+) -> dict:
+    """Each force of ``forces`` on its own robot (``push_env``); a force is withstood when
+    the robot neither falls nor moves more than 0.15 m along the push from where it stood
+    before the push showed in any horizon (``..._from_onset``: from where it stood at the
+    push's onset)."""
     n = forces.size
-    env = push_env(forces, mode, seed)
+    axis = PUSH_DIRECTIONS[direction][0] if direction in PUSH_DIRECTIONS else 1
+    env = push_env(forces, mode, seed, direction)
     t0, t1 = PUSH_ON_S, PUSH_OFF_S
     obs = env.get_observations()
     t_ref = t0 - ANNOUNCE_S  # before the push shows in any prediction horizon
@@ -201,7 +219,7 @@ def announced_push(policy: LoadedPolicy, mode: str, forces: np.ndarray, seed: in
         t = env.time.copy()  # the state after this step is at t + dt
         obs, _, dones, extras = env.step(policy(obs))
         fell |= dones.numpy() & ~extras["time_outs"].numpy()
-        y = env._last_inputs.state.base_pos_w[:, 1]
+        y = env._last_inputs.state.base_pos_w[:, axis]
         if np.all(np.abs(t + env.dt - t_ref) < 1e-9):
             y_ref = y.copy()
         if np.all(np.abs(t + env.dt - t0) < 1e-9):
@@ -212,6 +230,7 @@ def announced_push(policy: LoadedPolicy, mode: str, forces: np.ndarray, seed: in
             dev_on = np.maximum(dev_on, np.abs(y - y_on))
     return {
         "mode": mode,
+        "direction": direction,
         "max_force_withstood_N": _withstood(forces, ~fell & (dev < 0.15)),
         "max_force_withstood_from_onset_N": _withstood(forces, ~fell & (dev_on < 0.15)),
         "forces": forces.tolist(),
@@ -405,7 +424,7 @@ def log_soak(res, policy: LoadedPolicy) -> Path | None:
     walls = cumulative_wall_s(rows)
     match = [k for k, r in enumerate(rows) if int(r["iteration"]) == it]
     k = match[-1] if match else len(rows) - 1
-    from lab.train import _git_commit
+    from lab.paths import git_commit
 
     row = {
         "iteration": it,
@@ -424,7 +443,7 @@ def log_soak(res, policy: LoadedPolicy) -> Path | None:
         "soak_reversals_per_min": round(res.reversals_per_min, 2),
         "soak_max_change_lin": round(res.max_change_01s_lin, 3),
         "soak_max_change_yaw": round(res.max_change_01s_yaw, 3),
-        "soak_commit": _git_commit(short=True),
+        "soak_commit": git_commit(short=True),
         "soak_wrench_input": policy.wrench_input,
     }
     return _append_row(run / "evals.csv", row)

@@ -1,0 +1,72 @@
+"""``python -m lab.experiments NAME|all [--quick] [--seeds ...] [--policies ...]``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import torch
+import tyro
+
+from lab.experiments import EXPERIMENTS
+from lab.experiments.common import ExperimentContext, Timer, write_result
+from lab.experiments.report import write_report
+from lab.paths import RESULTS_DIR
+
+Name = Literal[
+    "all",
+    "teacher_curves",
+    "ee_random",
+    "ee_sine",
+    "arm_configs",
+    "push",
+    "decoded",
+    "mismatch",
+    "occlusion",
+    "ee_disturbance",
+]
+
+
+@dataclass
+class ExperimentsArgs:
+    """Run one of the paper's experiments (or all) and regenerate results/REPORT.md."""
+
+    name: tyro.conf.Positional[Name]
+    quick: bool = False  # the short version: seed 0 only, fewer minutes and steps
+    seeds: list[int] = field(default_factory=list)  # policy seeds (default: every shipped)
+    policies: list[str] = field(default_factory=list)  # narrow to these variants
+    workers: int = 2  # parallel processes
+    out: Path = RESULTS_DIR
+
+
+def main() -> None:
+    args = tyro.cli(ExperimentsArgs)
+    torch.set_num_threads(1)
+    if args.workers < 1:
+        raise SystemExit(f"--workers must be >= 1; got {args.workers}")
+    ctx = ExperimentContext(
+        args.quick, list(args.seeds), list(args.policies), args.workers, args.out
+    )
+    names = list(EXPERIMENTS) if args.name == "all" else [args.name]
+    assert set(names) <= set(EXPERIMENTS), "Name and EXPERIMENTS disagree"
+    for name in names:
+        exp = EXPERIMENTS[name]
+        print(f"{name}: {exp.title} ...", flush=True)
+        t = Timer()
+        try:
+            res = exp.run(ctx)
+        except ValueError as e:
+            raise SystemExit(f"{name}: {e}") from None
+        pols = sorted({r["policy"] for r in res.get("rows", []) if "policy" in r})
+        path = write_result(name, ctx, pols, res, t.s)
+        exp.plot(res, path.parent / "plot.png")
+        for f in exp.findings(res):
+            print(f"  {f.verdict:>10}: {f.claim}: {f.ours} (paper: {f.paper or '-'})")
+        print(f"  -> {path} ({t.s / 60:.1f} min)", flush=True)
+        write_report(args.out)
+    print(f"report: {args.out / 'REPORT.md'}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,145 @@
+"""Teacher training with and without the wrench observation (paper Sec. IV-A, Fig. 8).
+
+Reads the ``progress.csv`` of the teacher runs of ``PAIRS`` (the same seed with and without
+``o_w``, 1300 PPO iterations each, 7.99M env steps) and reports, per group, the iterations
+each run needs to reach each criterion of ``CRITERIA`` on the running mean over
+``SMOOTH`` iterations (mean and range over seeds; a run that never gets there counts as
+not reaching it), and the final smoothed values at the budget. Training is not part of the
+experiment: a missing run is named with the command that trains it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from lab.experiments.common import ExperimentContext
+
+BUDGET = 1300  # PPO iterations per run
+SMOOTH = 25
+PAIRS = {
+    1: ("teacher_wrench_s1", "teacher_nowrench_s1"),
+    2: ("teacher_wrench_s2", "teacher_nowrench_s2"),
+}
+GROUPS = ("with o_w", "without o_w")
+CRITERIA = {"level": 4.0, "wrench_level": 0.6, "mean_reward": 35.0}
+LABELS = {
+    "level": "terrain level",
+    "wrench_level": "wrench curriculum level",
+    "mean_reward": "mean episode reward",
+}
+
+
+def train_command(run: str) -> str:
+    seed = run.rsplit("_s", 1)[1]
+    flag = " --no-wrench-obs" if "nowrench" in run else ""
+    return f"python -m lab.train teacher --run-name {run}{flag} --seed {seed} --iterations {BUDGET}"
+
+
+def _curve(run: str, key: str) -> np.ndarray:
+    from lab.eval.plot_training import read_progress, running_mean
+
+    p = read_progress(run)
+    return np.asarray(running_mean(p[key][:BUDGET], SMOOTH), dtype=float)
+
+
+def run(ctx: ExperimentContext) -> dict:
+    from lab.paths import RUNS_DIR
+
+    missing = [
+        r for pair in PAIRS.values() for r in pair if not (RUNS_DIR / r / "progress.csv").is_file()
+    ]
+    if missing:
+        raise ValueError(
+            "missing teacher runs; train them with: " + "; ".join(train_command(r) for r in missing)
+        )
+    rows = []
+    curves: dict[str, dict[str, list[list[float]]]] = {g: {k: [] for k in CRITERIA} for g in GROUPS}
+    for seed, pair in PAIRS.items():
+        for group, run_name in zip(GROUPS, pair, strict=True):
+            row: dict = {"run": run_name, "group": group, "seed": seed}
+            for key, thr in CRITERIA.items():
+                c = _curve(run_name, key)
+                hit = np.flatnonzero(c >= thr)
+                row[f"iters_to_{key}"] = int(hit[0]) + 1 if hit.size else None
+                row[f"final_{key}"] = float(c[-1])
+                curves[group][key].append(c[::10].round(3).tolist())
+            rows.append(row)
+    summary = {}
+    for group in GROUPS:
+        mine = [r for r in rows if r["group"] == group]
+        s = {}
+        for key in CRITERIA:
+            its = [r[f"iters_to_{key}"] for r in mine]
+            got = [i for i in its if i is not None]
+            fin = np.array([r[f"final_{key}"] for r in mine])
+            s[key] = {
+                "reached": len(got),
+                "runs": len(its),
+                "iters_mean": float(np.mean(got)) if got else None,
+                "iters_min": min(got) if got else None,
+                "iters_max": max(got) if got else None,
+                "final_mean": float(fin.mean()),
+                "final_min": float(fin.min()),
+                "final_max": float(fin.max()),
+            }
+        summary[group] = s
+    return {
+        "budget": BUDGET,
+        "smooth": SMOOTH,
+        "criteria": CRITERIA,
+        "rows": rows,
+        "summary": summary,
+        "curves_every_10": curves,
+    }
+
+
+def findings(res: dict) -> list:
+    from lab.experiments.findings import Finding, verdict_of
+
+    s = res["summary"]
+    w, n = s[GROUPS[0]], s[GROUPS[1]]
+    out = []
+    for key in CRITERIA:
+        a, b = w[key], n[key]
+        overlap = a["final_min"] <= b["final_max"] and b["final_min"] <= a["final_max"]
+        its = (
+            f"reached by {a['reached']}/{a['runs']} vs {b['reached']}/{b['runs']} runs, "
+            f"mean {a['iters_mean'] or '-'} vs {b['iters_mean'] or '-'} iterations"
+        )
+        out.append(
+            Finding(
+                f"with o_w the teacher learns faster and ends higher: {LABELS[key]}",
+                "",
+                f"final {a['final_mean']:.2f} ({a['final_min']:.2f}-{a['final_max']:.2f}) vs "
+                f"{b['final_mean']:.2f} ({b['final_min']:.2f}-{b['final_max']:.2f}); {its}",
+                verdict_of([a["final_mean"] > b["final_mean"]]),
+                None,
+                overlap,
+            )
+        )
+    return out
+
+
+def plot(res: dict, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(CRITERIA), figsize=(4 * len(CRITERIA), 3.2))
+    for ax, key in zip(axes, CRITERIA, strict=True):
+        for group in GROUPS:
+            c = np.array(res["curves_every_10"][group][key])
+            it = np.arange(c.shape[1]) * 10 + 1
+            line = ax.plot(it, c.mean(axis=0), label=group)[0]
+            ax.fill_between(it, c.min(axis=0), c.max(axis=0), alpha=0.2, color=line.get_color())
+        ax.axhline(CRITERIA[key], color="k", ls=":", lw=1)
+        ax.set_xlabel("PPO iteration")
+        ax.set_title(LABELS[key], fontsize=10)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)

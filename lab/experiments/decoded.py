@@ -1,0 +1,173 @@
+"""Explicit wrench compensation (paper Sec. IV-F, Table I): the MPC's wrench prediction
+against the student's own decoded wrench.
+
+On flat ground with the heavy arm (3 kg end-effector), the MPC drops its end-effector cost
+and instead tracks a commanded shoulder rotation theta_SH_ROT = pi/2 sin(omega t), the
+other joints held at their rest posture (``MpcWeights.ee = 0``, the posture weight
+``Q_DEV``; the commanded angle is the nominal posture ``ArmMpc.q_nominal`` at each tick).
+The base has nothing to track, so the MPC commands it to stand still. Each seed of
+``ours`` runs deployed as trained (``prediction``: the MPC's wrench prediction) and as
+``decoded`` (its own decoded current external wrench at all five horizons), for omega in
+{0, 2, 4, 5} rad/s, 60 s each (``--quick``: 10 s).
+
+Figures: the mean base angular-velocity error |w - (0, 0, c_wz)| (base frame, rad/s) over
+the time standing, the falls, and the mean time before a fall (the time run divided by
+the falls; the run's length when it does not fall).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from lab.experiments.common import ExperimentContext, pick, run_jobs
+
+OMEGAS = (0.0, 2.0, 4.0, 5.0)  # rad/s
+MODES = ("prediction", "decoded")
+Q_DEV = 200.0  # 1/(rad^2 s): the posture weight that makes the joints follow the command
+
+
+def shoulder_job(policy: str, mode: str, omega: float, seconds: float) -> dict:
+    import mujoco
+
+    from lab.app.sim import AlmaSim
+    from lab.control.mpc import MpcConfig, MpcWeights
+    from lab.learning.manifest import available_policies
+    from lab.learning.policy import load_policy
+
+    cfg = MpcConfig(weights=MpcWeights(ee=0.0, ee_terminal=0.0, q_dev=Q_DEV))
+    sim = AlmaSim("heavy", "flat", mpc_config=cfg)
+    entry = available_policies()[policy]
+    sim.use_policy(load_policy(entry.path, mode), f"{policy} ({mode})")
+    rest = sim.stack.mpc.q_nominal.copy()
+    dt = sim.model.opt.timestep * sim.decimation
+    twist = np.zeros(6)
+    err, falls, t_fall = [], 0, []
+    since = 0.0
+    for k in range(round(seconds / dt)):
+        t = k * dt
+        q = rest.copy()
+        q[0] = 0.5 * math.pi * math.sin(omega * t)
+        sim.stack.mpc.q_nominal = q
+        sim.step(sim.decimation)
+        since += dt
+        mujoco.mj_objectVelocity(
+            sim.model, sim.data, mujoco.mjtObj.mjOBJ_BODY, sim.base_body, twist, 1
+        )
+        w = twist[0:3] - np.array([0.0, 0.0, sim.command[2]])
+        err.append(float(np.linalg.norm(w)))
+        if sim.falls:
+            falls += 1
+            t_fall.append(since)
+            since = 0.0
+            sim.reset()
+            sim.stack.mpc.q_nominal = rest.copy()
+    mean_time = seconds / falls if falls else seconds
+    return {
+        "ang_vel_error": float(np.mean(err)),
+        "falls": falls,
+        "mean_time_before_fall_s": mean_time,
+        "seconds": seconds,
+    }
+
+
+def run(ctx: ExperimentContext) -> dict:
+    pols = pick(ctx, ("ours",))
+    seconds = 10.0 if ctx.quick else 60.0
+    jobs = [(p.name, m, w, seconds) for p in pols for w in OMEGAS for m in MODES]
+    rows = []
+    for (name, m, w, _), res in zip(
+        jobs, run_jobs(shoulder_job, jobs, ctx, "decoded"), strict=True
+    ):
+        p = next(q for q in pols if q.name == name)
+        rows.append({"policy": name, "variant": m, "seed": p.seed, "omega": w, **res})
+    summary = {}
+    for w in OMEGAS:
+        for m in MODES:
+            sel = [r for r in rows if r["omega"] == w and r["variant"] == m]
+            e = np.array([r["ang_vel_error"] for r in sel])
+            summary[f"{w:g}:{m}"] = {
+                "ang_vel_error": {
+                    "mean": float(e.mean()),
+                    "min": float(e.min()),
+                    "max": float(e.max()),
+                    "n": int(e.size),
+                },
+                "falls": int(sum(r["falls"] for r in sel)),
+                "mean_time_before_fall_s": float(
+                    np.mean([r["mean_time_before_fall_s"] for r in sel])
+                ),
+            }
+    return {"omegas": list(OMEGAS), "seconds": seconds, "rows": rows, "summary": summary}
+
+
+def findings(res: dict) -> list:
+    from lab.experiments.findings import Finding, ranges_overlap, verdict_of
+
+    s = res["summary"]
+    slow = [w for w in res["omegas"] if w <= 2.0]
+    fast = [w for w in res["omegas"] if w > 2.0]
+
+    def err(w: float, m: str) -> dict:
+        return s[f"{w:g}:{m}"]["ang_vel_error"]
+
+    close = [
+        abs(err(w, "decoded")["mean"] / err(w, "prediction")["mean"] - 1.0) < 0.2 for w in slow
+    ]
+    better = [err(w, "prediction")["mean"] < err(w, "decoded")["mean"] for w in fast]
+    fewer = [s[f"{w:g}:prediction"]["falls"] <= s[f"{w:g}:decoded"]["falls"] for w in fast]
+
+    def line(ws: list[float]) -> str:
+        return "; ".join(
+            f"omega {w:g}: prediction {err(w, 'prediction')['mean']:.3f}, "
+            f"decoded {err(w, 'decoded')['mean']:.3f} rad/s"
+            for w in ws
+        )
+
+    falls = "; ".join(
+        f"omega {w:g}: {s[f'{w:g}:prediction']['falls']} vs {s[f'{w:g}:decoded']['falls']} falls"
+        for w in fast
+    )
+    return [
+        Finding(
+            "omega <= 2 rad/s: the decoded wrench tracks angular velocity about as well "
+            "(within 20 %)",
+            "",
+            line(slow),
+            verdict_of(close),
+        ),
+        Finding(
+            "omega > 2 rad/s: the prediction gives a smaller angular-velocity error",
+            "",
+            line(fast),
+            verdict_of(better),
+            None,
+            any(ranges_overlap(err(w, "prediction"), err(w, "decoded")) for w in fast),
+        ),
+        Finding(
+            "omega > 2 rad/s: the prediction falls no more often", "", falls, verdict_of(fewer)
+        ),
+    ]
+
+
+def plot(res: dict, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    s = res["summary"]
+    fig, ax = plt.subplots(figsize=(5, 3.2))
+    for m in MODES:
+        ws = res["omegas"]
+        mean = [s[f"{w:g}:{m}"]["ang_vel_error"]["mean"] for w in ws]
+        ax.plot(ws, mean, "o-", label=m)
+    ax.set_xlabel("shoulder frequency omega (rad/s)")
+    ax.set_ylabel("mean base angular-velocity error (rad/s)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)

@@ -1,0 +1,139 @@
+"""Dependency on the wrench observation (paper Sec. IV-H, Fig. 12).
+
+For each horizon of the wrench observation (0.0, 0.2, ..., 0.8 s ahead) the policy runs in
+the training environment (its terrains, the generator's full wrench distribution, held
+commands) with that horizon occluded (``lab.learning.occlusion.occlude_wrench``, the code
+path of the app's sliders), and once without occlusion; every run has the same env seed
+and the same robots. The figure is the mean step reward over all robots and steps, and its
+drop against the unoccluded run (in % of it). One hour of robot time per run: 60 robots x
+60 s (``--quick``: 8 robots x 5 s). The paper's ordering: occluding 0.0 s and 0.2 s costs
+the most, and 0.8 s more than 0.4 s and 0.6 s.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from lab.experiments.common import ExperimentContext, pick, run_jobs
+from lab.wrench import HORIZONS_S
+
+CONDITIONS = (-1, 0, 1, 2, 3, 4)  # -1: nothing occluded, else the occluded horizon
+
+
+def size(quick: bool) -> tuple[int, float]:
+    """Robots and seconds per run."""
+    return (8, 5.0) if quick else (60, 60.0)
+
+
+def occlusion_job(policy: str, horizon: int, quick: bool) -> dict:
+    """Mean step reward of shipped ``policy`` with ``horizon`` occluded (-1: none)."""
+    import torch
+
+    from lab.eval.teacher import _make_env
+    from lab.learning.manifest import available_policies
+    from lab.learning.occlusion import occlude_wrench
+
+    pol = available_policies()[policy].load()
+    n, seconds = size(quick)
+    env = _make_env(num_envs=n, seed=0)
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    occluded = [] if horizon < 0 else [horizon]
+    obs = env.get_observations()
+    total, count, falls = 0.0, 0, 0
+    for _ in range(round(seconds / env.dt)):
+        occlude_wrench(obs, pol, occluded, rng)
+        obs, rew, dones, extras = env.step(pol(obs))
+        total += float(rew.sum())
+        count += rew.numel()
+        falls += int((dones & ~extras["time_outs"]).sum())
+        if bool(dones.any()):
+            pol.reset(dones)
+    return {"mean_step_reward": total / count, "falls": falls, "robot_seconds": n * seconds}
+
+
+def run(ctx: ExperimentContext) -> dict:
+    pols = pick(ctx, ("ours",))
+    jobs = [(p.name, h, ctx.quick) for p in pols for h in CONDITIONS]
+    rows = []
+    for (name, h, _), res in zip(
+        jobs, run_jobs(occlusion_job, jobs, ctx, "occlusion"), strict=True
+    ):
+        p = next(q for q in pols if q.name == name)
+        label = "none" if h < 0 else f"{HORIZONS_S[h]:.1f}"
+        rows.append({"policy": name, "seed": p.seed, "occluded_s": label, **res})
+    drops: dict[str, list[float]] = {}
+    for p in pols:
+        mine = {r["occluded_s"]: r["mean_step_reward"] for r in rows if r["policy"] == p.name}
+        base = mine["none"]
+        for k, v in mine.items():
+            if k != "none":
+                drops.setdefault(k, []).append(100.0 * (base - v) / abs(base))
+    summary = {
+        k: {
+            "mean": float(np.mean(v)),
+            "min": float(np.min(v)),
+            "max": float(np.max(v)),
+            "n": len(v),
+        }
+        for k, v in drops.items()
+    }
+    order = sorted(summary, key=lambda k: -summary[k]["mean"])
+    d = {k: summary[k]["mean"] for k in summary}
+    checks = {
+        "0.0_and_0.2_cost_most": set(order[:2]) == {"0.0", "0.2"},
+        "0.8_above_0.4_and_0.6": d["0.8"] > max(d["0.4"], d["0.6"]),
+    }
+    return {
+        "robots_seconds": size(ctx.quick),
+        "rows": rows,
+        "drop_percent": summary,
+        "order": order,
+        "paper_checks": checks,
+    }
+
+
+def plot(res: dict, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    s = res["drop_percent"]
+    keys = [f"{h:.1f}" for h in HORIZONS_S]
+    mean = [s[k]["mean"] for k in keys]
+    lo = [s[k]["mean"] - s[k]["min"] for k in keys]
+    hi = [s[k]["max"] - s[k]["mean"] for k in keys]
+    fig, ax = plt.subplots(figsize=(5, 3.2))
+    ax.bar(keys, mean, yerr=[lo, hi], capsize=3, color="tab:red")
+    ax.set_xlabel("occluded horizon (s ahead)")
+    ax.set_ylabel("mean step-reward drop (%)")
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+
+
+def findings(res: dict) -> list:
+    from lab.experiments.findings import Finding, verdict_of
+
+    d = res["drop_percent"]
+    ours = ", ".join(f"{k} s {d[k]['mean']:.1f} %" for k in sorted(d))
+    c = res["paper_checks"]
+    return [
+        Finding(
+            "occluding 0.0 s and 0.2 s ahead costs the most reward",
+            "",
+            ours,
+            verdict_of([c["0.0_and_0.2_cost_most"]]),
+        ),
+        Finding(
+            "occluding 0.8 s costs more than 0.4 s and 0.6 s",
+            "",
+            f"0.8 s {d['0.8']['mean']:.1f} %, 0.4 s {d['0.4']['mean']:.1f} %, "
+            f"0.6 s {d['0.6']['mean']:.1f} %",
+            verdict_of([c["0.8_above_0.4_and_0.6"]]),
+        ),
+    ]

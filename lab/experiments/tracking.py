@@ -1,0 +1,288 @@
+"""End-effector tracking in the app's loop (paper Sec. IV-B, IV-C, IV-G).
+
+Every run is ``lab.eval.soak.run_soak``: ``AlmaSim`` with the MPC, the wrench prediction,
+the policy and the simulated arm, as in the app. The metrics (paper Fig. 9-11) are the mean
+|base tilt| (deg), the mean roll / pitch rate magnitude (rad/s) and the mean base velocity
+tracking error (m/s); falls per hour and the mean distance of the base from its spawn point
+are logged beside them. The reference's random targets come from reference seed 0 for every
+policy, so policies and seeds face the same targets.
+
+- ``ee_random`` (Experiment 1): rough terrain, heavy arm, a random target every 5 s in a
+  3 x 3 m square at U(0.6, 1.1) m; 30 simulated minutes (``--quick``: 2) per policy.
+- ``ee_sine`` (Experiment 2): flat ground, heavy arm, p = [0.5, 0.5 sin(t/0.6), 1.1] m;
+  5 minutes (``--quick``: 1).
+- ``arm_configs``: Experiment 2 with the light, long and heavy arms, ``ours`` against
+  ``no_wrench``, zero-shot.
+- ``mismatch``: Experiment 1 with a 1 kg payload at the end-effector that neither the
+  MPC nor the wrench prediction knows, ``ours`` against ``no_unobserved``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from lab.experiments.common import ExperimentContext, Shipped, by_variant, pick, run_jobs
+
+METRICS = {
+    "mean_tilt_deg": "mean |tilt| (deg)",
+    "mean_rollpitch_rate": "mean roll/pitch rate (rad/s)",
+    "mean_vel_error": "mean velocity error (m/s)",
+}
+LOGGED = (*METRICS, "falls_per_hour", "mean_base_drift_m", "ee_error_median_m", "wall_s")
+STUDENTS = ("ours", "current_prediction", "instantaneous", "no_wrench")
+
+
+def soak_job(
+    policy: str, arm: str, scene: str, minutes: float, reference: str, payload_kg: float
+) -> dict:
+    """One soak of shipped policy ``policy``: the figures of ``LOGGED``."""
+    from lab.eval.soak import run_soak
+    from lab.learning.manifest import available_policies
+
+    pol = available_policies()[policy].load()
+    res = run_soak(
+        pol, arm, scene, minutes, reference, seed=0, progress=False, payload_kg=payload_kg
+    )
+    return {k: float(getattr(res, k)) for k in LOGGED}
+
+
+def _run(
+    ctx: ExperimentContext,
+    desc: str,
+    policies: list[Shipped],
+    settings: list[dict],
+) -> list[dict]:
+    """Every policy under every setting (``arm``, ``scene``, ``minutes``, ``reference``,
+    ``payload_kg``): one row each, with the setting and the policy's variant and seed."""
+    jobs, rows = [], []
+    for s in settings:
+        for p in policies:
+            jobs.append(
+                (
+                    p.name,
+                    s["arm"],
+                    s["scene"],
+                    s["minutes"],
+                    s["reference"],
+                    s.get("payload_kg", 0.0),
+                )
+            )
+            rows.append({"policy": p.name, "variant": p.variant, "seed": p.seed, **s})
+    for row, res in zip(rows, run_jobs(soak_job, jobs, ctx, desc), strict=True):
+        row.update(res)
+    return rows
+
+
+def _summary(rows: list[dict]) -> dict:
+    return {k: by_variant(rows, k) for k in (*METRICS, "falls_per_hour")}
+
+
+def ee_random(ctx: ExperimentContext) -> dict:
+    pols = pick(ctx, STUDENTS)
+    minutes = 2.0 if ctx.quick else 30.0
+    setting = {"arm": "heavy", "scene": "rough", "minutes": minutes, "reference": "exp1"}
+    rows = _run(ctx, "ee_random", pols, [setting])
+    return {"setting": setting, "rows": rows, "summary": _summary(rows)}
+
+
+def ee_sine(ctx: ExperimentContext) -> dict:
+    pols = pick(ctx, STUDENTS)
+    minutes = 1.0 if ctx.quick else 5.0
+    setting = {"arm": "heavy", "scene": "flat", "minutes": minutes, "reference": "sine"}
+    rows = _run(ctx, "ee_sine", pols, [setting])
+    return {"setting": setting, "rows": rows, "summary": _summary(rows)}
+
+
+ARMS = ("light", "long", "heavy")
+
+
+def arm_configs(ctx: ExperimentContext) -> dict:
+    pols = pick(ctx, ("ours", "no_wrench"))
+    minutes = 1.0 if ctx.quick else 5.0
+    settings = [{"arm": a, "scene": "flat", "minutes": minutes, "reference": "sine"} for a in ARMS]
+    rows = _run(ctx, "arm_configs", pols, settings)
+    summary = {a: _summary([r for r in rows if r["arm"] == a]) for a in ARMS}
+    return {"settings": settings, "rows": rows, "summary": summary}
+
+
+def mismatch(ctx: ExperimentContext) -> dict:
+    pols = pick(ctx, ("ours", "no_unobserved"))
+    minutes = 2.0 if ctx.quick else 30.0
+    setting = {
+        "arm": "heavy",
+        "scene": "rough",
+        "minutes": minutes,
+        "reference": "exp1",
+        "payload_kg": 1.0,
+    }
+    rows = _run(ctx, "mismatch", pols, [setting])
+    return {"setting": setting, "rows": rows, "summary": _summary(rows)}
+
+
+def plot_bars(summary: dict, title: str, out: Path, groups: dict[str, dict] | None = None) -> None:
+    """One panel per metric: a bar per variant (mean over seeds, whiskers min-max); with
+    ``groups`` ({group label: summary}), bars side by side per group."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = groups or {"": summary}
+    fig, axes = plt.subplots(1, len(METRICS), figsize=(3.6 * len(METRICS), 3.2))
+    for ax, (key, label) in zip(axes, METRICS.items(), strict=True):
+        variants = list(next(iter(groups.values()))[key])
+        width = 0.8 / len(variants)
+        for j, v in enumerate(variants):
+            xs, mean, lo, hi = [], [], [], []
+            for i, g in enumerate(groups.values()):
+                s = g[key][v]
+                xs.append(i + (j - (len(variants) - 1) / 2) * width)
+                mean.append(s["mean"])
+                lo.append(s["mean"] - s["min"])
+                hi.append(s["max"] - s["mean"])
+            ax.bar(xs, mean, width * 0.9, yerr=[lo, hi], capsize=3, label=v)
+        ax.set_xticks(range(len(groups)), list(groups) if len(groups) > 1 else [""])
+        ax.set_title(label, fontsize=10)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+
+
+def lower_is_better(summary: dict, better: str, worse: str) -> dict[str, float]:
+    """``summary``'s metric means of ``better`` as a fraction of ``worse``'s, per metric."""
+    return {
+        k: float(np.float64(summary[k][better]["mean"]) / summary[k][worse]["mean"])
+        for k in METRICS
+        if summary[k][worse]["mean"] > 0
+    }
+
+
+WITH_WRENCH = ["ours", "current_prediction", "instantaneous"]
+
+
+def ee_random_findings(res: dict) -> list:
+    from lab.experiments.findings import below
+
+    s = res["summary"]
+    return [
+        below(
+            s,
+            WITH_WRENCH,
+            "no_wrench",
+            "mean_tilt_deg",
+            "mean |tilt|",
+            "deg",
+            "Exp. 1: the policies that observe the wrench tilt less than no_wrench",
+        ),
+        below(
+            s,
+            WITH_WRENCH,
+            "no_wrench",
+            "mean_rollpitch_rate",
+            "roll/pitch rate",
+            "rad/s",
+            "Exp. 1: ... and rock less in roll and pitch",
+        ),
+        below(
+            s,
+            WITH_WRENCH,
+            "no_wrench",
+            "mean_vel_error",
+            "velocity error",
+            "m/s",
+            "Exp. 1: no_wrench tracks the base velocity worse (it walks more tilted)",
+        ),
+    ]
+
+
+def ee_sine_findings(res: dict) -> list:
+    from lab.experiments.findings import below
+
+    s = res["summary"]
+    seq = ["ours", "current_prediction"]
+    out = [
+        below(
+            s,
+            [v],
+            "instantaneous",
+            k,
+            label,
+            unit,
+            f"Exp. 2: {v} (a prediction of the wrench ahead) {what} than instantaneous",
+        )
+        for v in seq
+        for k, label, unit, what in (
+            ("mean_tilt_deg", "mean |tilt|", "deg", "tilts less"),
+            ("mean_rollpitch_rate", "roll/pitch rate", "rad/s", "rocks less"),
+        )
+    ]
+    out.append(
+        below(
+            s,
+            WITH_WRENCH,
+            "no_wrench",
+            "mean_tilt_deg",
+            "mean |tilt|",
+            "deg",
+            "Exp. 2: the policies that observe the wrench tilt less than no_wrench",
+        )
+    )
+    return out
+
+
+def arm_configs_findings(res: dict) -> list:
+    from lab.experiments.findings import Finding, below, verdict_of
+
+    s = res["summary"]
+    out = [
+        below(
+            s[a],
+            ["ours"],
+            "no_wrench",
+            "mean_tilt_deg",
+            f"mean |tilt|, {a} arm",
+            "deg",
+            f"Exp. 2, {a} arm: ours tilts less than no_wrench",
+        )
+        for a in ARMS
+    ]
+    rise = {
+        v: s["heavy"]["mean_tilt_deg"][v]["mean"] - s["light"]["mean_tilt_deg"][v]["mean"]
+        for v in ("ours", "no_wrench")
+    }
+    out.append(
+        Finding(
+            "from the light to the heavy arm, ours' tilt rises less than no_wrench's",
+            "",
+            f"rise ours {rise['ours']:+.2f} deg, no_wrench {rise['no_wrench']:+.2f} deg",
+            verdict_of([rise["ours"] < rise["no_wrench"]]),
+        )
+    )
+    return out
+
+
+def mismatch_findings(res: dict) -> list:
+    from lab.experiments.findings import below
+
+    s = res["summary"]
+    return [
+        below(
+            s,
+            ["ours"],
+            "no_unobserved",
+            k,
+            label,
+            unit,
+            f"1 kg unknown payload: ours lower {label} than no_unobserved",
+        )
+        for k, (label, unit) in {
+            "mean_tilt_deg": ("mean |tilt|", "deg"),
+            "mean_rollpitch_rate": ("roll/pitch rate", "rad/s"),
+            "mean_vel_error": ("velocity error", "m/s"),
+        }.items()
+    ]

@@ -1,0 +1,117 @@
+"""The experiments: the report comes from the result files, the shared occlusion code path,
+a reduced push comparison, and ``all --quick`` end to end."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from lab.experiments import EXPERIMENTS
+from lab.experiments.findings import below, verdict_of
+from lab.experiments.report import write_report
+
+
+def _disturbance_result(reduction: float) -> dict:
+    return {
+        "experiment": "ee_disturbance", "command": "python -m lab.experiments ee_disturbance",
+        "commit": "0123456789abcdef", "quick": True, "seeds": [], "policies": {},
+        "wall_s": 12.0,
+        "results": {"force_N": 60.0, "seconds": 6.0, "base_rms_x_m": 0.1,
+                    "ee_rms_x_m": 0.1 * (1 - reduction), "reduction": reduction,
+                    "falls": 0, "base_x": [0.0], "ee_x": [0.0], "trace_dt_s": 0.1,
+                    "paper_reduction": 0.57},
+    }  # fmt: skip
+
+
+def test_the_report_is_regenerated_from_the_result_files(tmp_path):
+    d = tmp_path / "ee_disturbance"
+    d.mkdir()
+    (d / "result.json").write_text(json.dumps(_disturbance_result(0.67)))
+    first = write_report(tmp_path).read_text()
+    assert "67 %" in first and "| 1.18 |" in first and "reproduced" in first
+    assert "Not run yet: " in first and "ee_random" in first
+    doc = json.loads((d / "result.json").read_text())
+    doc["results"]["reduction"], doc["results"]["ee_rms_x_m"] = -0.20, 0.12
+    (d / "result.json").write_text(json.dumps(doc))
+    second = write_report(tmp_path).read_text()
+    assert second != first
+    assert "-20 %" in second and "| -0.35 |" in second and "| not |" in second
+    (d / "notes.md").write_text("The base was pushed by hand on hardware.")
+    assert "pushed by hand" in write_report(tmp_path).read_text()
+
+
+def test_a_claim_of_direction_is_judged_by_the_means_and_the_spread_flagged():
+    def s(mean, lo, hi):
+        return {"mean": mean, "min": lo, "max": hi, "n": 2}
+
+    summary = {"tilt": {"ours": s(2.0, 1.9, 2.1), "inst": s(3.5, 3.2, 3.8),
+                        "none": s(3.0, 2.0, 4.0)}}  # fmt: skip
+    f = below(summary, ["ours", "inst"], "none", "tilt", "tilt", "deg", "claim")
+    assert f.verdict == "partly" and f.overlap  # ours below, inst above; ranges overlap
+    f = below(summary, ["ours"], "inst", "tilt", "tilt", "deg", "claim")
+    assert f.verdict == "reproduced" and not f.overlap
+    assert verdict_of([]) == "not" and verdict_of([False, False]) == "not"
+
+
+def test_the_occlusion_path_replaces_only_the_occluded_horizons_with_normaliser_samples():
+    from lab.learning.occlusion import occlude_wrench, occlusion_columns
+
+    mean, std = torch.arange(30.0), torch.full((30,), 0.5)
+
+    class Pol:
+        def group_stats(self, g):
+            return (mean, std) if g == "wrench_noisy" else None
+
+    x = torch.full((4000, 30), -100.0)
+    groups = {"wrench_noisy": x, "proprio": torch.zeros(4000, 3)}
+    occlude_wrench(groups, Pol(), [1, 4], np.random.default_rng(0))
+    cols = occlusion_columns([1, 4])
+    assert cols.tolist() == [*range(6, 12), *range(24, 30)]
+    rest = np.setdiff1d(np.arange(30), cols)
+    assert torch.all(x[:, rest] == -100.0) and torch.all(groups["proprio"] == 0.0)
+    torch.testing.assert_close(x[:, cols].mean(0), mean[cols], atol=0.05, rtol=0)
+    torch.testing.assert_close(x[:, cols].std(0), std[cols], atol=0.03, rtol=0)
+    with pytest.raises(ValueError, match="0-4"):
+        occlusion_columns([5])
+
+
+def test_every_experiment_is_a_cli_choice():
+    from typing import get_args
+
+    from lab.experiments.__main__ import Name
+
+    assert set(get_args(Name)) == {"all", *EXPERIMENTS}
+
+
+@pytest.mark.slow
+def test_a_reduced_push_comparison_is_deterministic_and_ours_holds_at_least_no_wrench():
+    from lab.experiments.push import push_job
+
+    ours = push_job("ours", "side", True)
+    again = push_job("ours", "side", True)
+    naive = push_job("no_wrench", "side", True)
+    assert ours == again
+    print(f"side push withstood: ours {ours['withstood_N']} N, no_wrench {naive['withstood_N']} N")
+    assert ours["withstood_N"] >= naive["withstood_N"] > 0.0
+
+
+@pytest.mark.slow
+def test_all_experiments_run_quick_and_write_their_results(tmp_path):
+    out = tmp_path / "results"
+    r = subprocess.run(
+        [sys.executable, "-m", "lab.experiments", "all", "--quick", "--out", str(out)],
+        capture_output=True, text=True, timeout=1500,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    report = (out / "REPORT.md").read_text()
+    for name in EXPERIMENTS:
+        doc = json.loads((out / name / "result.json").read_text())
+        assert doc["quick"] and doc["experiment"] == name and doc["commit"]
+        assert (out / name / "plot.png").stat().st_size > 5000, name
+        assert f"## {name}:" in report, name
+    assert "Not run yet" not in report
