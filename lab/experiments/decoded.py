@@ -165,7 +165,8 @@ def plot(res: dict, out: Path) -> None:
         mean = [s[f"{w:g}:{m}"]["ang_vel_error"]["mean"] for w in ws]
         ax.plot(ws, mean, "o-", label=m)
     ax.set_xlabel("shoulder frequency omega (rad/s)")
-    ax.set_ylabel("mean base angular-velocity error (rad/s)")
+    ax.set_ylabel("base ang. velocity error (rad/s)")
+    ax.set_ylim(bottom=0.0)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()

@@ -17,7 +17,7 @@ import numpy as np
 
 from lab.experiments.common import ExperimentContext, run_jobs
 
-FORCE_N = 60.0
+FORCE_N = 60.0  # N: the standing robot's base then swings ~200 mm to each side
 PAPER_REDUCTION = 0.57
 
 
