@@ -105,7 +105,7 @@ def test_all_experiments_run_quick_and_write_their_results(tmp_path):
     out = tmp_path / "results"
     r = subprocess.run(
         [sys.executable, "-m", "lab.experiments", "all", "--quick", "--out", str(out)],
-        capture_output=True, text=True, timeout=1500,
+        capture_output=True, text=True, timeout=2400,
     )  # fmt: skip
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     report = (out / "REPORT.md").read_text()

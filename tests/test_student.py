@@ -235,10 +235,13 @@ def test_loaded_students_act_through_the_frozen_export():
     assert isinstance(pol.scripted, ScriptedStudent) and pol.is_student
     assert isinstance(pol.actor, TwoStreamStudent)
     pol.reset()
+    pol.actor.reset()  # the training module, the reference, keeps its own state
     for t in range(20):
         obs = _obs(4, seed=t)
         if t == 10:
-            pol.reset(torch.tensor([1, 0, 0, 1]))
+            dones = torch.tensor([1, 0, 0, 1])
+            pol.reset(dones)
+            pol.actor.reset(dones)
         a = pol(obs)
         with torch.no_grad():
             ref = pol.actor(obs)

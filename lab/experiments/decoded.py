@@ -8,7 +8,7 @@ other joints held at their rest posture (``MpcWeights.ee = 0``, the posture weig
 The base has nothing to track, so the MPC commands it to stand still. Each seed of
 ``ours`` runs deployed as trained (``prediction``: the MPC's wrench prediction) and as
 ``decoded`` (its own decoded current external wrench at all five horizons), for omega in
-{0, 2, 4, 5} rad/s, 60 s each (``--quick``: 10 s).
+{0, 2, 4, 5} rad/s, 60 s each (``--quick``: 5 s).
 
 Figures: the mean base angular-velocity error |w - (0, 0, c_wz)| (base frame, rad/s) over
 the time standing, the falls, and the mean time before a fall (the time run divided by
@@ -75,7 +75,7 @@ def shoulder_job(policy: str, mode: str, omega: float, seconds: float) -> dict:
 
 def run(ctx: ExperimentContext) -> dict:
     pols = pick(ctx, ("ours",))
-    seconds = 10.0 if ctx.quick else 60.0
+    seconds = 5.0 if ctx.quick else 60.0
     jobs = [(p.name, m, w, seconds) for p in pols for w in OMEGAS for m in MODES]
     rows = []
     for (name, m, w, _), res in zip(

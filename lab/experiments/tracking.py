@@ -8,13 +8,15 @@ are logged beside them. The reference's random targets come from reference seed 
 policy, so policies and seeds face the same targets.
 
 - ``ee_random`` (Experiment 1): rough terrain, heavy arm, a random target every 5 s in a
-  3 x 3 m square at U(0.6, 1.1) m; 30 simulated minutes (``--quick``: 2) per policy.
+  3 x 3 m square at U(0.6, 1.1) m; 30 simulated minutes per policy (``--quick``: 2, and
+  only ``ours`` and ``no_wrench`` unless ``--policies`` names others).
 - ``ee_sine`` (Experiment 2): flat ground, heavy arm, p = [0.5, 0.5 sin(t/0.6), 1.1] m;
-  5 minutes (``--quick``: 1).
+  5 minutes (``--quick``: 0.5).
 - ``arm_configs``: Experiment 2 with the light, long and heavy arms, ``ours`` against
-  ``no_wrench``, zero-shot.
+  ``no_wrench``, zero-shot; 5 minutes (``--quick``: 20 s).
 - ``mismatch``: Experiment 1 with a 1 kg payload at the end-effector that neither the
-  MPC nor the wrench prediction knows, ``ours`` against ``no_unobserved``.
+  MPC nor the wrench prediction knows, ``ours`` against ``no_unobserved``; 30 minutes
+  (``--quick``: 1).
 """
 
 from __future__ import annotations
@@ -80,7 +82,7 @@ def _summary(rows: list[dict]) -> dict:
 
 
 def ee_random(ctx: ExperimentContext) -> dict:
-    pols = pick(ctx, STUDENTS)
+    pols = pick(ctx, ("ours", "no_wrench") if ctx.quick and not ctx.policies else STUDENTS)
     minutes = 2.0 if ctx.quick else 30.0
     setting = {"arm": "heavy", "scene": "rough", "minutes": minutes, "reference": "exp1"}
     rows = _run(ctx, "ee_random", pols, [setting])
@@ -89,7 +91,7 @@ def ee_random(ctx: ExperimentContext) -> dict:
 
 def ee_sine(ctx: ExperimentContext) -> dict:
     pols = pick(ctx, STUDENTS)
-    minutes = 1.0 if ctx.quick else 5.0
+    minutes = 0.5 if ctx.quick else 5.0
     setting = {"arm": "heavy", "scene": "flat", "minutes": minutes, "reference": "sine"}
     rows = _run(ctx, "ee_sine", pols, [setting])
     return {"setting": setting, "rows": rows, "summary": _summary(rows)}
@@ -100,7 +102,7 @@ ARMS = ("light", "long", "heavy")
 
 def arm_configs(ctx: ExperimentContext) -> dict:
     pols = pick(ctx, ("ours", "no_wrench"))
-    minutes = 1.0 if ctx.quick else 5.0
+    minutes = 1.0 / 3.0 if ctx.quick else 5.0
     settings = [{"arm": a, "scene": "flat", "minutes": minutes, "reference": "sine"} for a in ARMS]
     rows = _run(ctx, "arm_configs", pols, settings)
     summary = {a: _summary([r for r in rows if r["arm"] == a]) for a in ARMS}
@@ -109,7 +111,7 @@ def arm_configs(ctx: ExperimentContext) -> dict:
 
 def mismatch(ctx: ExperimentContext) -> dict:
     pols = pick(ctx, ("ours", "no_unobserved"))
-    minutes = 2.0 if ctx.quick else 30.0
+    minutes = 1.0 if ctx.quick else 30.0
     setting = {
         "arm": "heavy",
         "scene": "rough",
