@@ -87,8 +87,7 @@ def test_recurrent_state_restarts_on_reset_policy_and_arm_switch():
 def test_each_student_variant_walks_the_heavy_arm_to_moving_targets(name):
     """4 s in the app's loop, heavy arm, the target moved every second (the base has to
     step): no NaN, no fall, and the decoder's vertical force 50-150 % of the measured arm
-    mount force (means over the last 2 s; the heavy arm weighs on the base with ~100 N;
-    measured: ours 78 %, instantaneous 59 %)."""
+    mount force (means over the last 2 s; the heavy arm weighs on the base with ~100 N)."""
     torch.manual_seed(0)
     sim = AlmaSim("heavy", "flat", policy=name)
     ee0 = sim.ee_w

@@ -102,6 +102,70 @@ def _ground(sim: AlmaSim, xy: np.ndarray) -> float:
     return 0.0 if sim.terrain is None else float(sim.terrain.height_at(xy[None])[0])
 
 
+def base_angular_velocity_b(sim: AlmaSim) -> np.ndarray:
+    """The base's angular velocity (rad/s, base frame)."""
+    twist = np.zeros(6)  # (angular, linear)
+    mujoco.mj_objectVelocity(sim.model, sim.data, mujoco.mjtObj.mjOBJ_BODY,
+                             sim.base_body, twist, 1)  # fmt: skip
+    return twist[:3]
+
+
+def _moving_target(sim: AlmaSim, reference: str, t: float, spawn_xy: np.ndarray) -> np.ndarray:
+    """The target of the ``drag`` or ``sine`` reference at time ``t`` (module docstring)."""
+    if reference == "drag":
+        phase = (t % 2.0) / 1.0  # 0..2: out and back, 1 s each
+        y = -SQUARE_HALF_M + 2.0 * SQUARE_HALF_M * (phase if phase <= 1.0 else 2.0 - phase)
+        xy, height = np.array([0.3, y]), 0.8
+    else:
+        xy, height = spawn_xy + np.array([0.5, 0.5 * math.sin(t / 0.6)]), 1.1
+    return np.array([*xy, _ground(sim, xy) + height])
+
+
+class _Trace:
+    """What a soak records at every policy step (``SoakResult``'s per-step figures)."""
+
+    def __init__(self, n_steps: int, spawn_xy: np.ndarray) -> None:
+        self.spawn_xy = spawn_xy
+        self.commands = np.zeros((n_steps, 3))
+        self.tilt = np.zeros(n_steps)
+        self.rate_rp, self.vel_err = np.zeros(n_steps), np.zeros(n_steps)
+        self.drift = np.zeros(n_steps)
+
+    def record(self, k: int, sim: AlmaSim) -> None:
+        self.commands[k] = sim.command
+        self.tilt[k] = sim.tilt_deg
+        w = base_angular_velocity_b(sim)
+        self.rate_rp[k] = math.hypot(w[0], w[1])
+        self.vel_err[k] = float(np.linalg.norm(sim.command[:2] - sim.base_twist_heading()[:2]))
+        self.drift[k] = float(np.linalg.norm(sim.base_frame()[0][:2] - self.spawn_xy))
+
+    def figures(self, minutes: float, policy_dt: float) -> dict:
+        """``SoakResult``'s fields that come from the trace."""
+        rev = count_reversals(self.commands)
+        lin, yaw = max_change(self.commands, policy_dt)
+        return {
+            "mean_tilt_deg": float(self.tilt.mean()),
+            "mean_rollpitch_rate": float(self.rate_rp.mean()),
+            "mean_vel_error": float(self.vel_err.mean()),
+            "mean_base_drift_m": float(self.drift.mean()),
+            "reversals_per_min": float(rev.sum() / minutes),
+            "reversals_per_min_xyz": (rev / minutes).round(2).tolist(),
+            "max_change_01s_lin": lin,
+            "max_change_01s_yaw": yaw,
+            "commands": self.commands,
+        }
+
+
+def _deploy(sim: AlmaSim, policy: str | LoadedPolicy) -> str:
+    """Put ``policy`` (a Policy panel name or a loaded one) on ``sim``; its name."""
+    if isinstance(policy, LoadedPolicy):
+        name = str(policy.path) + ("" if policy.wrench_input == "prediction" else " (decoded)")
+        sim.use_policy(policy, name)
+        return name
+    sim.set_policy(policy)
+    return policy
+
+
 def run_soak(
     policy: str | LoadedPolicy,
     arm: str = "heavy",
@@ -115,19 +179,11 @@ def run_soak(
 ) -> SoakResult:
     """Run a soak (module docstring) and return its figures; ``payload_kg`` is a hidden
     payload at the end-effector (``AlmaSim.set_payload``)."""
-    if reference not in REFERENCES:
-        raise ValueError(f"unknown reference {reference!r}; valid: {list(REFERENCES)}")
-    if not (minutes > 0.0 and math.isfinite(minutes)):
-        raise ValueError(f"minutes must be a positive number; got {minutes!r}")
-    if not hold_s > 0.0:
-        raise ValueError(f"hold_s must be > 0; got {hold_s!r}")
+    _check(reference, minutes, hold_s)
+    from tqdm import tqdm
+
     sim = AlmaSim(arm=arm, scene=scene)
-    if isinstance(policy, LoadedPolicy):
-        name = str(policy.path) + ("" if policy.wrench_input == "prediction" else " (decoded)")
-        sim.use_policy(policy, name)
-    else:
-        sim.set_policy(policy)
-        name = policy
+    name = _deploy(sim, policy)
     if payload_kg:
         sim.set_payload(payload_kg)
     spawn_xy = sim.base_frame()[0][:2].copy()
@@ -135,60 +191,37 @@ def run_soak(
     policy_dt = sim.model.opt.timestep * sim.decimation
     n_steps = round(60.0 * minutes / policy_dt)
     hold_steps = round(hold_s / policy_dt)
-    commands = np.zeros((n_steps, 3))
-    tilt = np.zeros(n_steps)
-    rate_rp, vel_err, drift = np.zeros(n_steps), np.zeros(n_steps), np.zeros(n_steps)
-    twist = np.zeros(6)
+    trace = _Trace(n_steps, spawn_xy)
     fall_times: list[float] = []
     ee_err: list[float] = []
     target = None
     t0 = time.perf_counter()
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=n_steps, desc=f"soak {arm}/{scene}", unit="step", mininterval=2.0)
+    bar = tqdm(total=n_steps, desc=f"soak {arm}/{scene}", unit="step", mininterval=2.0,
+               disable=not progress)  # fmt: skip
     for k in range(n_steps):
         t = k * policy_dt
-        if reference == "exp1" and k % hold_steps == 0:
+        if reference != "exp1":
+            target = _moving_target(sim, reference, t, spawn_xy)
+            sim.set_target(target)
+        elif k % hold_steps == 0:
             if target is not None and k > 0:
                 ee_err.append(float(np.linalg.norm(sim.ee_w - target)))
             xy = rng.uniform(-SQUARE_HALF_M, SQUARE_HALF_M, 2)
             target = np.array([*xy, _ground(sim, xy) + rng.uniform(*HEIGHT_RANGE_M)])
             sim.set_target(target)
-        elif reference == "drag":
-            phase = (t % 2.0) / 1.0  # 0..2: out and back, 1 s each
-            y = -SQUARE_HALF_M + 2.0 * SQUARE_HALF_M * (phase if phase <= 1.0 else 2.0 - phase)
-            xy = np.array([0.3, y])
-            target = np.array([*xy, _ground(sim, xy) + 0.8])
-            sim.set_target(target)
-        elif reference == "sine":
-            xy = spawn_xy + np.array([0.5, 0.5 * math.sin(t / 0.6)])
-            target = np.array([*xy, _ground(sim, xy) + 1.1])
-            sim.set_target(target)
         sim.step(sim.decimation)
-        commands[k] = sim.command
-        tilt[k] = sim.tilt_deg
-        mujoco.mj_objectVelocity(sim.model, sim.data, mujoco.mjtObj.mjOBJ_BODY,
-                                 sim.base_body, twist, 1)  # fmt: skip
-        rate_rp[k] = math.hypot(twist[0], twist[1])  # (angular, linear), base frame
-        vel_err[k] = float(np.linalg.norm(sim.command[:2] - sim.base_twist_heading()[:2]))
-        drift[k] = float(np.linalg.norm(sim.base_frame()[0][:2] - spawn_xy))
+        trace.record(k, sim)
         if sim.falls:  # counted by the sim (its Sim tab shows the same)
             fall_times.append(round(t, 2))
             sim.reset()
             if target is not None:
                 sim.set_target(target)
-        if bar is not None:
-            bar.update(1)
-            if k % 500 == 0:
-                bar.set_postfix(falls=len(fall_times))
-    if bar is not None:
-        bar.close()
+        bar.update(1)
+        if k % 500 == 0:
+            bar.set_postfix(falls=len(fall_times))
+    bar.close()
     if reference == "exp1" and target is not None:
         ee_err.append(float(np.linalg.norm(sim.ee_w - target)))
-    rev = count_reversals(commands)
-    lin, yaw = max_change(commands, policy_dt)
     err = np.asarray(ee_err) if ee_err else np.full(1, np.nan)
     return SoakResult(
         policy=name,
@@ -201,23 +234,24 @@ def run_soak(
         falls_per_hour=len(fall_times) * 60.0 / minutes,
         ee_error_median_m=float(np.median(err)),
         ee_error_p90_m=float(np.percentile(err, 90)),
-        mean_tilt_deg=float(tilt.mean()),
-        mean_rollpitch_rate=float(rate_rp.mean()),
-        mean_vel_error=float(vel_err.mean()),
-        mean_base_drift_m=float(drift.mean()),
-        reversals_per_min=float(rev.sum() / minutes),
-        reversals_per_min_xyz=(rev / minutes).round(2).tolist(),
-        max_change_01s_lin=lin,
-        max_change_01s_yaw=yaw,
         holds=len(ee_err),
         wall_s=time.perf_counter() - t0,
-        commands=commands,
+        **trace.figures(minutes, policy_dt),
     )
+
+
+def _check(reference: str, minutes: float, hold_s: float) -> None:
+    if reference not in REFERENCES:
+        raise ValueError(f"unknown reference {reference!r}; valid: {list(REFERENCES)}")
+    if not (minutes > 0.0 and math.isfinite(minutes)):
+        raise ValueError(f"minutes must be a positive number; got {minutes!r}")
+    if not hold_s > 0.0:
+        raise ValueError(f"hold_s must be > 0; got {hold_s!r}")
 
 
 @dataclass
 class SoakArgs:
-    """Run the Experiment 1 reference in the app's loop and count falls."""
+    """Run a reference (by default Experiment 1's) in the app's loop and count falls."""
 
     policy: str = "ours"  # a name from the Policy panel or a checkpoint directory
     arm: str = "heavy"

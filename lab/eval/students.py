@@ -107,34 +107,10 @@ def table(entries: dict[str, PolicyEntry], soak_minutes: float) -> str:
         # the criteria run in the training env, which feeds the generator's prediction:
         # a decoded-wrench deployment has only its soak
         c = criteria_row(pol) if e.wrench_input == "prediction" else None
-        s = soak_row(pol, soak_minutes)
-        ok = "-"
         if c is not None:
-            rough = float(c["rough_no_fall"])
-            close = rough >= t_rough - ROUGH_MARGIN - 1e-9
-            rest = all(c[k] == "1" for k in ("ok_tracking", "ok_trot"))
-            ok = "yes" if close and rest else "no"
-            if e.wrench_input == "prediction":
-                announced[(str(shipped.get("variant")), str(shipped.get("seed")))] = float(
-                    c["push_announced_N"]
-                )
-        delta = f"{100 * (float(c['rough_no_fall']) - t_rough):+.0f} pt" if c else "-"
-        ee = "-"
-        if s is not None:
-            ee = f"{1e3 * float(s['soak_ee_err_median_m']):.0f} / "
-            ee += f"{1e3 * float(s['soak_ee_err_p90_m']):.0f}"
-        wall = shipped.get("train_wall_s")
-        wall_min = f"{wall / 60:.0f}" if wall else "-"
-        modes = ("announced", "reactive", "hidden")
-        push = " / ".join(_f(c, f"push_{m}_N", "{:.0f}") for m in modes)
-        lines.append(
-            f"| {name} | {shipped.get('variant', '-')} | {shipped.get('seed', '-')} "
-            f"| {shipped.get('iteration', -1) + 1} | {shipped.get('env_steps', '-')} "
-            f"| {wall_min} "
-            f"| {_f(c, 'rough_no_fall')} ({(c or {}).get('rough_episodes', '-')}) | {delta} "
-            f"| {_f(c, 'track_err_max', '{:.3f}')} | {_f(c, 'diag')} / {_f(c, 'lateral')} "
-            f"| {push} | {_f(s, 'soak_falls_per_hour', '{:.1f}')} | {ee} | {ok} |"
-        )
+            key = (str(shipped.get("variant")), str(shipped.get("seed")))
+            announced[key] = float(c["push_announced_N"])
+        lines.append(_table_row(name, shipped, c, soak_row(pol, soak_minutes), t_rough))
     lines.append("")
     margin = 100 * ROUGH_MARGIN
     lines.append(
@@ -142,6 +118,37 @@ def table(entries: dict[str, PolicyEntry], soak_minutes: float) -> str:
     )
     lines += push_ratios(announced)
     return "\n".join(lines)
+
+
+def _passes(c: dict | None, t_rough: float) -> str:
+    """Whether criteria row ``c`` passes ("yes" / "no"; "-" without one): rough survival
+    at most ``ROUGH_MARGIN`` below the teacher's ``t_rough``, tracking and trot."""
+    if c is None:
+        return "-"
+    close = float(c["rough_no_fall"]) >= t_rough - ROUGH_MARGIN - 1e-9
+    rest = all(c[k] == "1" for k in ("ok_tracking", "ok_trot"))
+    return "yes" if close and rest else "no"
+
+
+def _table_row(name: str, shipped: dict, c: dict | None, s: dict | None, t_rough: float) -> str:
+    """One line of ``table``: the shipped record, criteria row ``c`` and soak row ``s``."""
+    delta = f"{100 * (float(c['rough_no_fall']) - t_rough):+.0f} pt" if c else "-"
+    ee = "-"
+    if s is not None:
+        ee = f"{1e3 * float(s['soak_ee_err_median_m']):.0f} / "
+        ee += f"{1e3 * float(s['soak_ee_err_p90_m']):.0f}"
+    wall = shipped.get("train_wall_s")
+    wall_min = f"{wall / 60:.0f}" if wall else "-"
+    modes = ("announced", "reactive", "hidden")
+    push = " / ".join(_f(c, f"push_{m}_N", "{:.0f}") for m in modes)
+    return (
+        f"| {name} | {shipped.get('variant', '-')} | {shipped.get('seed', '-')} "
+        f"| {shipped.get('iteration', -1) + 1} | {shipped.get('env_steps', '-')} "
+        f"| {wall_min} "
+        f"| {_f(c, 'rough_no_fall')} ({(c or {}).get('rough_episodes', '-')}) | {delta} "
+        f"| {_f(c, 'track_err_max', '{:.3f}')} | {_f(c, 'diag')} / {_f(c, 'lateral')} "
+        f"| {push} | {_f(s, 'soak_falls_per_hour', '{:.1f}')} | {ee} | {_passes(c, t_rough)} |"
+    )
 
 
 def push_ratios(announced: dict[tuple[str, str], float]) -> list[str]:

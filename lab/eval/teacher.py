@@ -62,9 +62,11 @@ def training_pushes(policy: LoadedPolicy) -> dict:
     return {k: w[k] for k in PUSH_KEYS if k in w} if w.get("step_pushes") else {}
 
 
-def _make_env(
+def make_env(
     terrain: dict | None = None, no_unobserved: bool = False, wrench: dict | None = None, **kw
 ) -> LocomotionEnv:
+    """The evaluations' training env (``make_env_config(**kw)``): the full training wrench
+    distribution and held commands; ``terrain`` and ``wrench`` override config fields."""
     cfg = make_env_config(**kw)
     for k, v in (terrain or {}).items():
         setattr(cfg.terrain, k, v)
@@ -93,7 +95,7 @@ def rough_survival(
     mean velocity tracking error |c_xy - v_xy| over the robots' time standing. Commands
     are held 4-8 s (the rough criterion) or, with ``changing``, all changing as the MPC
     sends them (``CommandConfig.changing_prob = 1``)."""
-    env = _make_env(
+    env = make_env(
         num_envs=n,
         seed=seed,
         terrain={
@@ -138,7 +140,7 @@ def flat_tracking(policy: LoadedPolicy, seed: int = 0) -> dict:
     dirs = np.linspace(0.0, 2.0 * np.pi, 10, endpoint=False)
     sp, dr = np.meshgrid(speeds, dirs, indexing="ij")
     n = sp.size
-    env = _make_env(num_envs=n, seed=seed, play=True, deterministic_spawn=True,
+    env = make_env(num_envs=n, seed=seed, play=True, deterministic_spawn=True,
                     terrain={"mode": "plane"}, no_unobserved=True)  # fmt: skip
     env.set_scripted_wrench(lambda t: np.zeros((t.shape[0], 6)), "hidden")
     cmd = np.zeros((n, 3))
@@ -186,7 +188,7 @@ def push_env(
     if direction not in PUSH_DIRECTIONS:
         raise ValueError(f"push direction {direction!r}; valid: {list(PUSH_DIRECTIONS)}")
     axis, sign = PUSH_DIRECTIONS[direction]
-    env = _make_env(num_envs=forces.size, seed=seed, play=True, deterministic_spawn=True,
+    env = make_env(num_envs=forces.size, seed=seed, play=True, deterministic_spawn=True,
                     terrain={"mode": "plane"}, no_unobserved=True)  # fmt: skip
     env.command[:] = 0.0
 
@@ -207,8 +209,8 @@ def announced_push(
     before the push showed in any horizon (``..._from_onset``: from where it stood at the
     push's onset)."""
     n = forces.size
-    axis = PUSH_DIRECTIONS[direction][0] if direction in PUSH_DIRECTIONS else 1
-    env = push_env(forces, mode, seed, direction)
+    env = push_env(forces, mode, seed, direction)  # raises on an unknown direction
+    axis = PUSH_DIRECTIONS[direction][0]
     t0, t1 = PUSH_ON_S, PUSH_OFF_S
     obs = env.get_observations()
     t_ref = t0 - ANNOUNCE_S  # before the push shows in any prediction horizon

@@ -30,12 +30,11 @@ class Experiment:
 
 
 def _bars(title: str) -> Callable[[dict, Path], None]:
-    return lambda res, out: tracking.plot_bars(res["summary"], title, out)
+    return lambda res, out: tracking.plot_bars({"": res["summary"]}, title, out)
 
 
 def _arm_bars(res: dict, out: Path) -> None:
-    first = res["summary"][tracking.ARMS[0]]
-    tracking.plot_bars(first, "Exp. 2 per arm configuration", out, groups=res["summary"])
+    tracking.plot_bars(res["summary"], "Exp. 2 per arm configuration", out)
 
 
 EXPERIMENTS: dict[str, Experiment] = {

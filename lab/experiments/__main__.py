@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -10,8 +11,9 @@ import torch
 import tyro
 
 from lab.experiments import EXPERIMENTS
-from lab.experiments.common import ExperimentContext, Timer, write_result
+from lab.experiments.common import ExperimentContext
 from lab.experiments.report import write_report
+from lab.experiments.results import write_result
 from lab.paths import RESULTS_DIR
 
 Name = Literal[
@@ -53,17 +55,18 @@ def main() -> None:
     for name in names:
         exp = EXPERIMENTS[name]
         print(f"{name}: {exp.title} ...", flush=True)
-        t = Timer()
+        t0 = time.perf_counter()
         try:
             res = exp.run(ctx)
         except ValueError as e:
             raise SystemExit(f"{name}: {e}") from None
         pols = sorted({r["policy"] for r in res.get("rows", []) if "policy" in r})
-        path = write_result(name, ctx, pols, res, t.s)
+        wall_s = time.perf_counter() - t0
+        path = write_result(name, ctx, pols, res, wall_s)
         exp.plot(res, path.parent / "plot.png")
         for f in exp.findings(res):
             print(f"  {f.verdict:>10}: {f.claim}: {f.ours} (paper: {f.paper or '-'})")
-        print(f"  -> {path} ({t.s / 60:.1f} min)", flush=True)
+        print(f"  -> {path} ({wall_s / 60:.1f} min)", flush=True)
         write_report(args.out)
     print(f"report: {args.out / 'REPORT.md'}")
 

@@ -1,26 +1,22 @@
-"""What every experiment shares: its settings, parallel jobs, and its result file.
+"""What every experiment shares: its settings, parallel jobs, the shipped policies it
+picks, and the seed statistics of its figures.
 
-An experiment is a function ``run(ctx) -> dict`` of an ``ExperimentContext``. Its
-``results/NAME/result.json`` holds ``{"experiment", "command", "commit", "quick", "seeds",
-"policies" (each policy's manifest entry and ``shipped`` record), "results", "wall_s"}``;
-its plots go beside it. Jobs (one policy / seed / setting each) run in worker processes of
-one torch thread each, every job seeded by its own arguments, so a result depends only on
-the seeds and not on how many workers ran it.
+An experiment is a function ``run(ctx) -> dict`` of an ``ExperimentContext``; the dict
+goes into its result file (``lab.experiments.results``). Jobs (one policy / seed /
+setting each) run in worker processes of one torch thread each, every job seeded by its
+own arguments, so a result depends only on the seeds and not on how many workers ran it.
 """
 
 from __future__ import annotations
 
-import json
 import multiprocessing as mp
-import sys
-import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from lab.paths import POLICIES_DIR, RESULTS_DIR, git_commit
+from lab.paths import POLICIES_DIR, RESULTS_DIR
 
 
 @dataclass
@@ -67,69 +63,6 @@ def run_jobs(
     return results
 
 
-def manifest_entries(names: Sequence[str]) -> dict[str, dict]:
-    """The manifest entry of each policy name, with its ``shipped`` record."""
-    manifest = json.loads((POLICIES_DIR / "manifest.json").read_text())
-    out = {}
-    for n in names:
-        if n not in manifest:
-            raise ValueError(f"policy {n!r} is not shipped; shipped: {sorted(manifest)}")
-        entry = dict(manifest[n])
-        cfg = POLICIES_DIR / entry["path"] / "config.json"
-        shipped = json.loads(cfg.read_text()).get("shipped", {}) if cfg.is_file() else {}
-        entry["shipped"] = {k: v for k, v in shipped.items() if k != "evaluation"}
-        out[n] = entry
-    return out
-
-
-def _finite(x: Any) -> Any:
-    """``x`` with every non-finite float (NaN, inf) as None: plain JSON."""
-    import math
-
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_finite(v) for v in x]
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
-
-
-def write_result(
-    name: str, ctx: ExperimentContext, policies: Sequence[str], results: dict, wall_s: float
-) -> Path:
-    """Write ``results/NAME/result.json`` (module docstring); returns its path."""
-    d = ctx.out / name
-    d.mkdir(parents=True, exist_ok=True)
-    doc = {
-        "experiment": name,
-        "command": "python -m lab.experiments " + " ".join(sys.argv[1:]),
-        "commit": git_commit(),
-        "quick": ctx.quick,
-        "seeds": ctx.seeds,
-        "policies": manifest_entries(policies),
-        "results": _finite(results),
-        "wall_s": round(wall_s, 1),
-    }
-    path = d / "result.json"
-    path.write_text(json.dumps(doc, indent=1, default=float, allow_nan=False) + "\n")
-    return path
-
-
-def read_result(name: str, root: Path = RESULTS_DIR) -> dict | None:
-    path = root / name / "result.json"
-    return json.loads(path.read_text()) if path.is_file() else None
-
-
-class Timer:
-    def __init__(self) -> None:
-        self.t0 = time.perf_counter()
-
-    @property
-    def s(self) -> float:
-        return time.perf_counter() - self.t0
-
-
 @dataclass(frozen=True)
 class Shipped:
     """A shipped policy as the experiments pick it."""
@@ -141,18 +74,18 @@ class Shipped:
 
 
 def shipped_policies(root: Path = POLICIES_DIR) -> list[Shipped]:
-    """Every manifest entry, with the variant and seed its run recorded."""
-    manifest = json.loads((root / "manifest.json").read_text())
+    """Every shipped manifest entry, with the variant and seed its run recorded."""
+    from lab.learning.manifest import available_policies
+
     out = []
-    for name, e in manifest.items():
-        cfg = root / e["path"] / "config.json"
-        if not cfg.is_file():
+    for name, e in available_policies(root).items():
+        c = {} if e.snapshot else e.read_config()
+        if not c:
             continue
-        c = json.loads(cfg.read_text())
         s = c.get("shipped") or {}
         variant = str(s.get("variant") or (c.get("args") or {}).get("variant") or c.get("kind"))
         seed = s.get("seed", (c.get("args") or {}).get("seed", 0))
-        out.append(Shipped(name, variant, int(seed or 0), e.get("wrench_input", "prediction")))
+        out.append(Shipped(name, variant, int(seed or 0), e.wrench_input))
     return out
 
 
@@ -164,9 +97,10 @@ def pick(
     ``variants`` then seed."""
     want = [v for v in variants if not ctx.policies or v in ctx.policies]
     seeds = ctx.seeds or ([0] if ctx.quick else None)
+    shipped = shipped_policies()
     got = [
         p
-        for p in shipped_policies()
+        for p in shipped
         if p.variant in want
         and p.wrench_input == wrench_input
         and (seeds is None or p.seed in seeds)
@@ -175,22 +109,23 @@ def pick(
     if missing:
         raise ValueError(
             f"no shipped policy of variant(s) {missing} at seeds {seeds or 'any'}; "
-            f"shipped: {sorted((p.variant, p.seed) for p in shipped_policies())}"
+            f"shipped: {sorted((p.variant, p.seed) for p in shipped)}"
         )
     return sorted(got, key=lambda p: (want.index(p.variant), p.seed))
 
 
-def by_variant(rows: Sequence[dict], key: str) -> dict[str, dict[str, float]]:
-    """Mean, min, max and count of ``key`` over the rows of each ``row["variant"]``."""
+def spread(values: Sequence[float]) -> dict[str, float]:
+    """Mean, min, max and count of ``values`` (over seeds): what the findings compare
+    and the plots draw as a bar with whiskers."""
     import numpy as np
 
-    out: dict[str, dict[str, float]] = {}
-    for v in dict.fromkeys(r["variant"] for r in rows):
-        x = np.array([r[key] for r in rows if r["variant"] == v], dtype=float)
-        out[v] = {
-            "mean": float(x.mean()),
-            "min": float(x.min()),
-            "max": float(x.max()),
-            "n": int(x.size),
-        }
-    return out
+    x = np.asarray(values, dtype=float)
+    return {"mean": float(x.mean()), "min": float(x.min()), "max": float(x.max()), "n": int(x.size)}
+
+
+def by_variant(rows: Sequence[dict], key: str) -> dict[str, dict[str, float]]:
+    """The ``spread`` of ``key`` over the rows of each ``row["variant"]``."""
+    return {
+        v: spread([r[key] for r in rows if r["variant"] == v])
+        for v in dict.fromkeys(r["variant"] for r in rows)
+    }

@@ -1,7 +1,7 @@
 """Teacher training with and without the wrench observation (paper Sec. IV-A, Fig. 8).
 
 Reads the ``progress.csv`` of the teacher runs of ``PAIRS`` (the same seed with and without
-``o_w``, 1300 PPO iterations each, 7.99M env steps) and reports, per group, the iterations
+``o_w``, ``BUDGET`` PPO iterations each) and reports, per group, the iterations
 each run needs to reach each criterion of ``CRITERIA`` on the running mean over
 ``SMOOTH`` iterations (mean and range over seeds; a run that never gets there counts as
 not reaching it), and the final smoothed values at the budget. Training is not part of the
@@ -15,6 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from lab.experiments.common import ExperimentContext
+from lab.experiments.findings import Finding, ranges_overlap, verdict_of
+from lab.experiments.plotting import pyplot, save
 
 BUDGET = 1300  # PPO iterations per run
 SMOOTH = 25
@@ -66,44 +68,44 @@ def run(ctx: ExperimentContext) -> dict:
                 row[f"final_{key}"] = float(c[-1])
                 curves[group][key].append(c[::10].round(3).tolist())
             rows.append(row)
-    summary = {}
-    for group in GROUPS:
-        mine = [r for r in rows if r["group"] == group]
-        s = {}
-        for key in CRITERIA:
-            its = [r[f"iters_to_{key}"] for r in mine]
-            got = [i for i in its if i is not None]
-            fin = np.array([r[f"final_{key}"] for r in mine])
-            s[key] = {
-                "reached": len(got),
-                "runs": len(its),
-                "iters_mean": float(np.mean(got)) if got else None,
-                "iters_min": min(got) if got else None,
-                "iters_max": max(got) if got else None,
-                "final_mean": float(fin.mean()),
-                "final_min": float(fin.min()),
-                "final_max": float(fin.max()),
-            }
-        summary[group] = s
     return {
         "budget": BUDGET,
         "smooth": SMOOTH,
         "criteria": CRITERIA,
         "rows": rows,
-        "summary": summary,
+        "summary": {g: _group_summary([r for r in rows if r["group"] == g]) for g in GROUPS},
         "curves_every_10": curves,
     }
 
 
-def findings(res: dict) -> list:
-    from lab.experiments.findings import Finding, verdict_of
+def _group_summary(rows: list[dict]) -> dict[str, dict]:
+    """Per criterion, over a group's runs: how many reach it, the iterations they need
+    and the final smoothed values (mean, min, max)."""
+    s = {}
+    for key in CRITERIA:
+        its = [r[f"iters_to_{key}"] for r in rows]
+        got = [i for i in its if i is not None]
+        fin = np.array([r[f"final_{key}"] for r in rows])
+        s[key] = {
+            "reached": len(got),
+            "runs": len(its),
+            "iters_mean": float(np.mean(got)) if got else None,
+            "iters_min": min(got) if got else None,
+            "iters_max": max(got) if got else None,
+            "final_mean": float(fin.mean()),
+            "final_min": float(fin.min()),
+            "final_max": float(fin.max()),
+        }
+    return s
 
+
+def findings(res: dict) -> list[Finding]:
     s = res["summary"]
     w, n = s[GROUPS[0]], s[GROUPS[1]]
     out = []
     for key in CRITERIA:
         a, b = w[key], n[key]
-        overlap = a["final_min"] <= b["final_max"] and b["final_min"] <= a["final_max"]
+        final = [{"min": x["final_min"], "max": x["final_max"]} for x in (a, b)]
         its = (
             f"reached by {a['reached']}/{a['runs']} vs {b['reached']}/{b['runs']} runs, "
             f"mean {a['iters_mean'] or '-'} vs {b['iters_mean'] or '-'} iterations"
@@ -116,18 +118,14 @@ def findings(res: dict) -> list:
                 f"{b['final_mean']:.2f} ({b['final_min']:.2f}-{b['final_max']:.2f}); {its}",
                 verdict_of([a["final_mean"] > b["final_mean"]]),
                 None,
-                overlap,
+                ranges_overlap(*final),
             )
         )
     return out
 
 
 def plot(res: dict, out: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     fig, axes = plt.subplots(1, len(CRITERIA), figsize=(4 * len(CRITERIA), 3.2))
     for ax, key in zip(axes, CRITERIA, strict=True):
         for group in GROUPS:
@@ -140,6 +138,4 @@ def plot(res: dict, out: Path) -> None:
         ax.set_title(LABELS[key], fontsize=10)
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
+    save(fig, out)

@@ -22,7 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
-from lab.experiments.common import ExperimentContext, pick, run_jobs
+from lab.experiments.common import ExperimentContext, pick, run_jobs, spread
+from lab.experiments.findings import Finding, ranges_overlap, verdict_of
+from lab.experiments.plotting import pyplot, save
 
 OMEGAS = (0.0, 2.0, 4.0, 5.0)  # rad/s
 MODES = ("prediction", "decoded")
@@ -30,45 +32,38 @@ Q_DEV = 200.0  # 1/(rad^2 s): the posture weight that makes the joints follow th
 
 
 def shoulder_job(policy: str, mode: str, omega: float, seconds: float) -> dict:
-    import mujoco
+    """Shipped ``policy`` deployed with wrench input ``mode`` under the shoulder rotation
+    of frequency ``omega`` for ``seconds`` (module docstring)."""
+    import dataclasses
 
     from lab.app.sim import AlmaSim
     from lab.control.mpc import MpcConfig, MpcWeights
+    from lab.eval.soak import base_angular_velocity_b
     from lab.learning.manifest import available_policies
-    from lab.learning.policy import load_policy
 
     cfg = MpcConfig(weights=MpcWeights(ee=0.0, ee_terminal=0.0, q_dev=Q_DEV))
     sim = AlmaSim("heavy", "flat", mpc_config=cfg)
-    entry = available_policies()[policy]
-    sim.use_policy(load_policy(entry.path, mode), f"{policy} ({mode})")
+    entry = dataclasses.replace(available_policies()[policy], wrench_input=mode)
+    sim.use_policy(entry.load(), f"{policy} ({mode})")
     rest = sim.stack.mpc.q_nominal.copy()
     dt = sim.model.opt.timestep * sim.decimation
-    twist = np.zeros(6)
-    err, falls, t_fall = [], 0, []
-    since = 0.0
+    err, falls = [], 0
     for k in range(round(seconds / dt)):
         t = k * dt
         q = rest.copy()
         q[0] = 0.5 * math.pi * math.sin(omega * t)
         sim.stack.mpc.q_nominal = q
         sim.step(sim.decimation)
-        since += dt
-        mujoco.mj_objectVelocity(
-            sim.model, sim.data, mujoco.mjtObj.mjOBJ_BODY, sim.base_body, twist, 1
-        )
-        w = twist[0:3] - np.array([0.0, 0.0, sim.command[2]])
+        w = base_angular_velocity_b(sim) - np.array([0.0, 0.0, sim.command[2]])
         err.append(float(np.linalg.norm(w)))
         if sim.falls:
             falls += 1
-            t_fall.append(since)
-            since = 0.0
             sim.reset()
             sim.stack.mpc.q_nominal = rest.copy()
-    mean_time = seconds / falls if falls else seconds
     return {
         "ang_vel_error": float(np.mean(err)),
         "falls": falls,
-        "mean_time_before_fall_s": mean_time,
+        "mean_time_before_fall_s": seconds / falls if falls else seconds,
         "seconds": seconds,
     }
 
@@ -77,24 +72,19 @@ def run(ctx: ExperimentContext) -> dict:
     pols = pick(ctx, ("ours",))
     seconds = 5.0 if ctx.quick else 60.0
     jobs = [(p.name, m, w, seconds) for p in pols for w in OMEGAS for m in MODES]
-    rows = []
-    for (name, m, w, _), res in zip(
-        jobs, run_jobs(shoulder_job, jobs, ctx, "decoded"), strict=True
-    ):
-        p = next(q for q in pols if q.name == name)
-        rows.append({"policy": name, "variant": m, "seed": p.seed, "omega": w, **res})
+    seed_of = {p.name: p.seed for p in pols}
+    rows = [
+        {"policy": name, "variant": m, "seed": seed_of[name], "omega": w, **res}
+        for (name, m, w, _), res in zip(
+            jobs, run_jobs(shoulder_job, jobs, ctx, "decoded"), strict=True
+        )
+    ]
     summary = {}
     for w in OMEGAS:
         for m in MODES:
             sel = [r for r in rows if r["omega"] == w and r["variant"] == m]
-            e = np.array([r["ang_vel_error"] for r in sel])
             summary[f"{w:g}:{m}"] = {
-                "ang_vel_error": {
-                    "mean": float(e.mean()),
-                    "min": float(e.min()),
-                    "max": float(e.max()),
-                    "n": int(e.size),
-                },
+                "ang_vel_error": spread([r["ang_vel_error"] for r in sel]),
                 "falls": int(sum(r["falls"] for r in sel)),
                 "mean_time_before_fall_s": float(
                     np.mean([r["mean_time_before_fall_s"] for r in sel])
@@ -103,9 +93,7 @@ def run(ctx: ExperimentContext) -> dict:
     return {"omegas": list(OMEGAS), "seconds": seconds, "rows": rows, "summary": summary}
 
 
-def findings(res: dict) -> list:
-    from lab.experiments.findings import Finding, ranges_overlap, verdict_of
-
+def findings(res: dict) -> list[Finding]:
     s = res["summary"]
     slow = [w for w in res["omegas"] if w <= 2.0]
     fast = [w for w in res["omegas"] if w > 2.0]
@@ -153,11 +141,7 @@ def findings(res: dict) -> list:
 
 
 def plot(res: dict, out: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     s = res["summary"]
     fig, ax = plt.subplots(figsize=(5, 3.2))
     for m in MODES:
@@ -169,6 +153,4 @@ def plot(res: dict, out: Path) -> None:
     ax.set_ylim(bottom=0.0)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
+    save(fig, out)

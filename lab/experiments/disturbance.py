@@ -16,8 +16,10 @@ from pathlib import Path
 import numpy as np
 
 from lab.experiments.common import ExperimentContext, run_jobs
+from lab.experiments.findings import Finding, verdict_of
+from lab.experiments.plotting import pyplot, save
 
-FORCE_N = 60.0  # N: the standing robot's base then swings ~200 mm to each side
+FORCE_N = 60.0  # N, the square wave's amplitude
 PAPER_REDUCTION = 0.57
 
 
@@ -38,8 +40,7 @@ def disturbance_job(seconds: float) -> dict:
             base_x.append(float(sim.base_frame()[0][0]))
             ee_x.append(float(sim.ee_w[0]))
     b, e = np.asarray(base_x), np.asarray(ee_x)
-    rms_b = float(np.sqrt(np.mean((b - b.mean()) ** 2)))
-    rms_e = float(np.sqrt(np.mean((e - e.mean()) ** 2)))
+    rms_b, rms_e = _rms_deviation(b), _rms_deviation(e)
     return {
         "base_rms_x_m": rms_b,
         "ee_rms_x_m": rms_e,
@@ -51,6 +52,11 @@ def disturbance_job(seconds: float) -> dict:
     }
 
 
+def _rms_deviation(x: np.ndarray) -> float:
+    """RMS deviation of ``x`` from its mean."""
+    return float(np.sqrt(np.mean((x - x.mean()) ** 2)))
+
+
 def run(ctx: ExperimentContext) -> dict:
     seconds = 6.0 if ctx.quick else 20.0
     (res,) = run_jobs(disturbance_job, [(seconds,)], ctx, "ee_disturbance")
@@ -58,11 +64,7 @@ def run(ctx: ExperimentContext) -> dict:
 
 
 def plot(res: dict, out: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     b, e = np.asarray(res["base_x"]), np.asarray(res["ee_x"])
     t = np.arange(b.size) * res["trace_dt_s"]
     fig, ax = plt.subplots(figsize=(6, 3))
@@ -73,14 +75,10 @@ def plot(res: dict, out: Path) -> None:
     ax.set_title(f"EE deviation {100 * res['reduction']:.0f} % below the base's", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
+    save(fig, out)
 
 
-def findings(res: dict) -> list:
-    from lab.experiments.findings import Finding, verdict_of
-
+def findings(res: dict) -> list[Finding]:
     r = res["reduction"]
     return [
         Finding(

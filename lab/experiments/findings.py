@@ -9,7 +9,7 @@ seed-to-seed spread.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 
 @dataclass
@@ -21,18 +21,16 @@ class Finding:
     ratio: float | None = None  # ours / paper, where the paper gives a number
     overlap: bool = False  # the compared seed ranges overlap
 
-    def as_dict(self) -> dict:
-        return asdict(self)
-
 
 def verdict_of(holds: list[bool]) -> str:
+    """The verdict (module docstring) of a claim whose comparisons came out ``holds``."""
     if holds and all(holds):
         return "reproduced"
     return "partly" if any(holds) else "not"
 
 
 def ranges_overlap(a: dict, b: dict) -> bool:
-    """Whether the [min, max] ranges of two ``by_variant`` entries overlap."""
+    """Whether the [min, max] ranges of two ``common.spread`` entries overlap."""
     return a["min"] <= b["max"] and b["min"] <= a["max"]
 
 

@@ -16,7 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from lab.experiments.common import ExperimentContext, pick, run_jobs
+from lab.experiments.common import ExperimentContext, pick, run_jobs, spread
+from lab.experiments.findings import Finding, verdict_of
+from lab.experiments.plotting import pyplot, save, whiskers
 from lab.wrench import HORIZONS_S
 
 CONDITIONS = (-1, 0, 1, 2, 3, 4)  # -1: nothing occluded, else the occluded horizon
@@ -31,13 +33,13 @@ def occlusion_job(policy: str, horizon: int, quick: bool) -> dict:
     """Mean step reward of shipped ``policy`` with ``horizon`` occluded (-1: none)."""
     import torch
 
-    from lab.eval.teacher import _make_env
+    from lab.eval.teacher import make_env
     from lab.learning.manifest import available_policies
     from lab.learning.occlusion import occlude_wrench
 
     pol = available_policies()[policy].load()
     n, seconds = size(quick)
-    env = _make_env(num_envs=n, seed=0)
+    env = make_env(num_envs=n, seed=0)
     torch.manual_seed(0)
     rng = np.random.default_rng(0)
     occluded = [] if horizon < 0 else [horizon]
@@ -57,29 +59,19 @@ def occlusion_job(policy: str, horizon: int, quick: bool) -> dict:
 def run(ctx: ExperimentContext) -> dict:
     pols = pick(ctx, ("ours",))
     jobs = [(p.name, h, ctx.quick) for p in pols for h in CONDITIONS]
-    rows = []
-    for (name, h, _), res in zip(
-        jobs, run_jobs(occlusion_job, jobs, ctx, "occlusion"), strict=True
-    ):
-        p = next(q for q in pols if q.name == name)
-        label = "none" if h < 0 else f"{HORIZONS_S[h]:.1f}"
-        rows.append({"policy": name, "seed": p.seed, "occluded_s": label, **res})
-    drops: dict[str, list[float]] = {}
-    for p in pols:
-        mine = {r["occluded_s"]: r["mean_step_reward"] for r in rows if r["policy"] == p.name}
-        base = mine["none"]
-        for k, v in mine.items():
-            if k != "none":
-                drops.setdefault(k, []).append(100.0 * (base - v) / abs(base))
-    summary = {
-        k: {
-            "mean": float(np.mean(v)),
-            "min": float(np.min(v)),
-            "max": float(np.max(v)),
-            "n": len(v),
+    seed_of = {p.name: p.seed for p in pols}
+    rows = [
+        {
+            "policy": name,
+            "seed": seed_of[name],
+            "occluded_s": "none" if h < 0 else f"{HORIZONS_S[h]:.1f}",
+            **res,
         }
-        for k, v in drops.items()
-    }
+        for (name, h, _), res in zip(
+            jobs, run_jobs(occlusion_job, jobs, ctx, "occlusion"), strict=True
+        )
+    ]
+    summary = {k: spread(v) for k, v in _drops(rows, [p.name for p in pols]).items()}
     order = sorted(summary, key=lambda k: -summary[k]["mean"])
     d = {k: summary[k]["mean"] for k in summary}
     checks = {
@@ -95,30 +87,33 @@ def run(ctx: ExperimentContext) -> dict:
     }
 
 
+def _drops(rows: list[dict], policies: list[str]) -> dict[str, list[float]]:
+    """Per occluded horizon, each policy's mean-step-reward drop against its unoccluded
+    run, in % of it."""
+    drops: dict[str, list[float]] = {}
+    for name in policies:
+        mine = {r["occluded_s"]: r["mean_step_reward"] for r in rows if r["policy"] == name}
+        base = mine["none"]
+        for k, v in mine.items():
+            if k != "none":
+                drops.setdefault(k, []).append(100.0 * (base - v) / abs(base))
+    return drops
+
+
 def plot(res: dict, out: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     s = res["drop_percent"]
     keys = [f"{h:.1f}" for h in HORIZONS_S]
     mean = [s[k]["mean"] for k in keys]
-    lo = [s[k]["mean"] - s[k]["min"] for k in keys]
-    hi = [s[k]["max"] - s[k]["mean"] for k in keys]
     fig, ax = plt.subplots(figsize=(5, 3.2))
-    ax.bar(keys, mean, yerr=[lo, hi], capsize=3, color="tab:red")
+    ax.bar(keys, mean, yerr=whiskers([s[k] for k in keys]), capsize=3, color="tab:red")
     ax.set_xlabel("occluded horizon (s ahead)")
     ax.set_ylabel("mean step-reward drop (%)")
     ax.grid(axis="y", alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
+    save(fig, out)
 
 
-def findings(res: dict) -> list:
-    from lab.experiments.findings import Finding, verdict_of
-
+def findings(res: dict) -> list[Finding]:
     d = res["drop_percent"]
     ours = ", ".join(f"{k} s {d[k]['mean']:.1f} %" for k in sorted(d))
     c = res["paper_checks"]

@@ -16,6 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from lab.experiments.common import ExperimentContext, by_variant, pick, run_jobs
+from lab.experiments.findings import Finding, ranges_overlap, verdict_of
+from lab.experiments.plotting import grouped_bars, pyplot, save
 
 VARIANTS = ("ours", "instantaneous", "no_wrench")
 DIRECTIONS = ("side", "front", "behind")
@@ -44,10 +46,11 @@ def push_job(policy: str, direction: str, quick: bool) -> dict:
 def run(ctx: ExperimentContext) -> dict:
     pols = pick(ctx, VARIANTS)
     jobs = [(p.name, d, ctx.quick) for d in DIRECTIONS for p in pols]
-    rows = []
-    for (name, d, _), res in zip(jobs, run_jobs(push_job, jobs, ctx, "push"), strict=True):
-        p = next(q for q in pols if q.name == name)
-        rows.append({"policy": name, "variant": p.variant, "seed": p.seed, "direction": d, **res})
+    of = {p.name: p for p in pols}
+    rows = [
+        {"policy": name, "variant": of[name].variant, "seed": of[name].seed, "direction": d, **res}
+        for (name, d, _), res in zip(jobs, run_jobs(push_job, jobs, ctx, "push"), strict=True)
+    ]
     summary = {
         d: by_variant([r for r in rows if r["direction"] == d], "withstood_N") for d in DIRECTIONS
     }
@@ -67,37 +70,18 @@ def run(ctx: ExperimentContext) -> dict:
 
 
 def plot(res: dict, out: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 3.4))
-    width = 0.8 / len(VARIANTS)
-    for j, v in enumerate(VARIANTS):
-        xs, mean, lo, hi = [], [], [], []
-        for i, d in enumerate(DIRECTIONS):
-            s = res["summary"][d].get(v)
-            if s is None:
-                continue
-            xs.append(i + (j - 1) * width)
-            mean.append(s["mean"])
-            lo.append(s["mean"] - s["min"])
-            hi.append(s["max"] - s["mean"])
-        ax.bar(xs, mean, width * 0.9, yerr=[lo, hi], capsize=3, label=v)
+    grouped_bars(ax, {d: res["summary"][d] for d in DIRECTIONS}, VARIANTS)
     ax.axhline(PAPER["ours_N"], color="k", ls=":", lw=1, label="paper: ours, side")
     ax.set_xticks(range(len(DIRECTIONS)), [FROM[d] for d in DIRECTIONS])
     ax.set_ylabel("largest announced push withstood (N)")
     ax.grid(axis="y", alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
+    save(fig, out)
 
 
-def findings(res: dict) -> list:
-    from lab.experiments.findings import Finding, ranges_overlap, verdict_of
-
+def findings(res: dict) -> list[Finding]:
     s, r = res["summary"]["side"], res["ratios"]
     out = []
     if "ours" in s:

@@ -12,13 +12,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from lab.experiments.common import read_result
+from lab.experiments import EXPERIMENTS
+from lab.experiments.results import read_result
 from lab.paths import RESULTS_DIR
 
 
 def section(name: str, res: dict, root: Path) -> list[str]:
-    from lab.experiments import EXPERIMENTS
-
     exp = EXPERIMENTS[name]
     found = exp.findings(res["results"])
     mode = "quick" if res.get("quick") else "full"
@@ -53,8 +52,6 @@ def section(name: str, res: dict, root: Path) -> list[str]:
 
 
 def write_report(root: Path = RESULTS_DIR) -> Path:
-    from lab.experiments import EXPERIMENTS
-
     lines = [
         "# Our numbers beside the paper's",
         "",

@@ -23,17 +23,20 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 from lab.experiments.common import ExperimentContext, Shipped, by_variant, pick, run_jobs
+from lab.experiments.findings import Finding, below, verdict_of
+from lab.experiments.plotting import grouped_bars, pyplot, save
 
+# metric: (plot title, its name in a finding, unit)
 METRICS = {
-    "mean_tilt_deg": "mean |tilt| (deg)",
-    "mean_rollpitch_rate": "mean roll/pitch rate (rad/s)",
-    "mean_vel_error": "mean velocity error (m/s)",
+    "mean_tilt_deg": ("mean |tilt| (deg)", "mean |tilt|", "deg"),
+    "mean_rollpitch_rate": ("mean roll/pitch rate (rad/s)", "roll/pitch rate", "rad/s"),
+    "mean_vel_error": ("mean velocity error (m/s)", "velocity error", "m/s"),
 }
 LOGGED = (*METRICS, "falls_per_hour", "mean_base_drift_m", "ee_error_median_m", "wall_s")
 STUDENTS = ("ours", "current_prediction", "instantaneous", "no_wrench")
+WITH_WRENCH = ["ours", "current_prediction", "instantaneous"]
+ARMS = ("light", "long", "heavy")
 
 
 def soak_job(
@@ -61,16 +64,8 @@ def _run(
     jobs, rows = [], []
     for s in settings:
         for p in policies:
-            jobs.append(
-                (
-                    p.name,
-                    s["arm"],
-                    s["scene"],
-                    s["minutes"],
-                    s["reference"],
-                    s.get("payload_kg", 0.0),
-                )
-            )
+            setting = (s["arm"], s["scene"], s["minutes"], s["reference"])
+            jobs.append((p.name, *setting, s.get("payload_kg", 0.0)))
             rows.append({"policy": p.name, "variant": p.variant, "seed": p.seed, **s})
     for row, res in zip(rows, run_jobs(soak_job, jobs, ctx, desc), strict=True):
         row.update(res)
@@ -81,23 +76,23 @@ def _summary(rows: list[dict]) -> dict:
     return {k: by_variant(rows, k) for k in (*METRICS, "falls_per_hour")}
 
 
+def _one_setting(ctx: ExperimentContext, name: str, pols: list[Shipped], setting: dict) -> dict:
+    rows = _run(ctx, name, pols, [setting])
+    return {"setting": setting, "rows": rows, "summary": _summary(rows)}
+
+
 def ee_random(ctx: ExperimentContext) -> dict:
     pols = pick(ctx, ("ours", "no_wrench") if ctx.quick and not ctx.policies else STUDENTS)
     minutes = 2.0 if ctx.quick else 30.0
     setting = {"arm": "heavy", "scene": "rough", "minutes": minutes, "reference": "exp1"}
-    rows = _run(ctx, "ee_random", pols, [setting])
-    return {"setting": setting, "rows": rows, "summary": _summary(rows)}
+    return _one_setting(ctx, "ee_random", pols, setting)
 
 
 def ee_sine(ctx: ExperimentContext) -> dict:
     pols = pick(ctx, STUDENTS)
     minutes = 0.5 if ctx.quick else 5.0
     setting = {"arm": "heavy", "scene": "flat", "minutes": minutes, "reference": "sine"}
-    rows = _run(ctx, "ee_sine", pols, [setting])
-    return {"setting": setting, "rows": rows, "summary": _summary(rows)}
-
-
-ARMS = ("light", "long", "heavy")
+    return _one_setting(ctx, "ee_sine", pols, setting)
 
 
 def arm_configs(ctx: ExperimentContext) -> dict:
@@ -119,127 +114,75 @@ def mismatch(ctx: ExperimentContext) -> dict:
         "reference": "exp1",
         "payload_kg": 1.0,
     }
-    rows = _run(ctx, "mismatch", pols, [setting])
-    return {"setting": setting, "rows": rows, "summary": _summary(rows)}
+    return _one_setting(ctx, "mismatch", pols, setting)
 
 
-def plot_bars(summary: dict, title: str, out: Path, groups: dict[str, dict] | None = None) -> None:
-    """One panel per metric: a bar per variant (mean over seeds, whiskers min-max); with
-    ``groups`` ({group label: summary}), bars side by side per group."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    groups = groups or {"": summary}
+def plot_bars(groups: dict[str, dict], title: str, out: Path) -> None:
+    """One panel per metric: a bar per variant (mean over seeds, whiskers min-max), side
+    by side per group of ``groups`` ({group label: summary}; one group: no label)."""
+    plt = pyplot()
     fig, axes = plt.subplots(1, len(METRICS), figsize=(3.6 * len(METRICS), 3.2))
-    for ax, (key, label) in zip(axes, METRICS.items(), strict=True):
+    for ax, (key, (label, _, _)) in zip(axes, METRICS.items(), strict=True):
         variants = list(next(iter(groups.values()))[key])
-        width = 0.8 / len(variants)
-        for j, v in enumerate(variants):
-            xs, mean, lo, hi = [], [], [], []
-            for i, g in enumerate(groups.values()):
-                s = g[key][v]
-                xs.append(i + (j - (len(variants) - 1) / 2) * width)
-                mean.append(s["mean"])
-                lo.append(s["mean"] - s["min"])
-                hi.append(s["max"] - s["mean"])
-            ax.bar(xs, mean, width * 0.9, yerr=[lo, hi], capsize=3, label=v)
+        grouped_bars(ax, {g: summary[key] for g, summary in groups.items()}, variants)
         ax.set_xticks(range(len(groups)), list(groups) if len(groups) > 1 else [""])
         ax.set_title(label, fontsize=10)
         ax.grid(axis="y", alpha=0.3)
     axes[0].legend(fontsize=8)
     fig.suptitle(title, fontsize=11)
-    fig.tight_layout()
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
+    save(fig, out)
 
 
-def lower_is_better(summary: dict, better: str, worse: str) -> dict[str, float]:
-    """``summary``'s metric means of ``better`` as a fraction of ``worse``'s, per metric."""
-    return {
-        k: float(np.float64(summary[k][better]["mean"]) / summary[k][worse]["mean"])
-        for k in METRICS
-        if summary[k][worse]["mean"] > 0
-    }
+def _below(summary: dict, low: list[str], high: str, key: str, claim: str) -> Finding:
+    """``findings.below`` of metric ``key``, named and in the unit of ``METRICS``."""
+    _, label, unit = METRICS[key]
+    return below(summary, low, high, key, label, unit, claim)
 
 
-WITH_WRENCH = ["ours", "current_prediction", "instantaneous"]
-
-
-def ee_random_findings(res: dict) -> list:
-    from lab.experiments.findings import below
-
+def ee_random_findings(res: dict) -> list[Finding]:
     s = res["summary"]
     return [
-        below(
-            s,
-            WITH_WRENCH,
-            "no_wrench",
-            "mean_tilt_deg",
-            "mean |tilt|",
-            "deg",
-            "Exp. 1: the policies that observe the wrench tilt less than no_wrench",
-        ),
-        below(
-            s,
-            WITH_WRENCH,
-            "no_wrench",
-            "mean_rollpitch_rate",
-            "roll/pitch rate",
-            "rad/s",
-            "Exp. 1: ... and rock less in roll and pitch",
-        ),
-        below(
-            s,
-            WITH_WRENCH,
-            "no_wrench",
-            "mean_vel_error",
-            "velocity error",
-            "m/s",
-            "Exp. 1: no_wrench tracks the base velocity worse (it walks more tilted)",
-        ),
+        _below(s, WITH_WRENCH, "no_wrench", key, claim)
+        for key, claim in (
+            (
+                "mean_tilt_deg",
+                "Exp. 1: the policies that observe the wrench tilt less than no_wrench",
+            ),
+            ("mean_rollpitch_rate", "Exp. 1: ... and rock less in roll and pitch"),
+            (
+                "mean_vel_error",
+                "Exp. 1: no_wrench tracks the base velocity worse (it walks more tilted)",
+            ),
+        )
     ]
 
 
-def ee_sine_findings(res: dict) -> list:
-    from lab.experiments.findings import below
-
+def ee_sine_findings(res: dict) -> list[Finding]:
     s = res["summary"]
-    seq = ["ours", "current_prediction"]
     out = [
-        below(
+        _below(
             s,
             [v],
             "instantaneous",
-            k,
-            label,
-            unit,
+            key,
             f"Exp. 2: {v} (a prediction of the wrench ahead) {what} than instantaneous",
         )
-        for v in seq
-        for k, label, unit, what in (
-            ("mean_tilt_deg", "mean |tilt|", "deg", "tilts less"),
-            ("mean_rollpitch_rate", "roll/pitch rate", "rad/s", "rocks less"),
-        )
+        for v in ("ours", "current_prediction")
+        for key, what in (("mean_tilt_deg", "tilts less"), ("mean_rollpitch_rate", "rocks less"))
     ]
     out.append(
-        below(
+        _below(
             s,
             WITH_WRENCH,
             "no_wrench",
             "mean_tilt_deg",
-            "mean |tilt|",
-            "deg",
             "Exp. 2: the policies that observe the wrench tilt less than no_wrench",
         )
     )
     return out
 
 
-def arm_configs_findings(res: dict) -> list:
-    from lab.experiments.findings import Finding, below, verdict_of
-
+def arm_configs_findings(res: dict) -> list[Finding]:
     s = res["summary"]
     out = [
         below(
@@ -268,23 +211,15 @@ def arm_configs_findings(res: dict) -> list:
     return out
 
 
-def mismatch_findings(res: dict) -> list:
-    from lab.experiments.findings import below
-
+def mismatch_findings(res: dict) -> list[Finding]:
     s = res["summary"]
     return [
-        below(
+        _below(
             s,
             ["ours"],
             "no_unobserved",
-            k,
-            label,
-            unit,
+            key,
             f"1 kg unknown payload: ours lower {label} than no_unobserved",
         )
-        for k, (label, unit) in {
-            "mean_tilt_deg": ("mean |tilt|", "deg"),
-            "mean_rollpitch_rate": ("roll/pitch rate", "rad/s"),
-            "mean_vel_error": ("velocity error", "m/s"),
-        }.items()
+        for key, (_, label, _) in METRICS.items()
     ]

@@ -71,13 +71,19 @@ def hidden_sizes(student: TwoStreamStudent) -> tuple[int, int]:
     return student.belief.hidden_dim, w
 
 
+def input_widths(policy: LoadedPolicy) -> dict[str, int]:
+    """The width of each input of ``INPUTS`` in the policy's layout (1: a group the
+    policy does not read, a placeholder)."""
+    widths = {g: sum(w for _, w in terms) for g, terms in policy.layout.items()}
+    return {g: widths.get(g, 1) for g in INPUTS}
+
+
 def example_inputs(policy: LoadedPolicy, n: int = 1) -> tuple[torch.Tensor, ...]:
     """Zero inputs of the policy's widths for ``n`` robots, hidden states included."""
     student = policy.actor
     assert isinstance(student, TwoStreamStudent)
-    widths = {g: sum(w for _, w in terms) for g, terms in policy.layout.items()}
     hb, hw = hidden_sizes(student)
-    obs = [torch.zeros(n, widths.get(g, 1)) for g in INPUTS]
+    obs = [torch.zeros(n, w) for w in input_widths(policy).values()]
     return (*obs, torch.zeros(1, n, hb), torch.zeros(1, n, hw))
 
 
@@ -90,10 +96,9 @@ def export_student(policy: LoadedPolicy) -> torch.jit.ScriptModule:
     with torch.no_grad():
         traced = torch.jit.trace(step, example_inputs(policy), check_trace=False)
     hb, hw = hidden_sizes(student)
-    widths = {g: sum(w for _, w in terms) for g, terms in policy.layout.items()}
     meta = {
         "variant": student.variant,
-        "inputs": {g: widths.get(g, 1) for g in INPUTS},
+        "inputs": input_widths(policy),
         "h_belief": hb,
         "h_wrench": hw,
         "source": str(policy.path),
@@ -105,6 +110,7 @@ def export_student(policy: LoadedPolicy) -> torch.jit.ScriptModule:
 
 
 def save_export(policy: LoadedPolicy, out: Path) -> Path:
+    """Export ``policy`` (``export_student``) to ``out``, its ``meta`` as ``meta.json``."""
     traced = export_student(policy)
     meta = traced.meta  # pyright: ignore[reportAttributeAccessIssue]
     torch.jit.save(traced, str(out), _extra_files={"meta.json": meta})

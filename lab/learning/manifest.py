@@ -38,13 +38,18 @@ class PolicyEntry:
         """The policy, deployed as the entry says (raises ``PolicyLoadError``)."""
         return load_policy(self.path, self.wrench_input)
 
+    def read_config(self) -> dict:
+        """The entry's ``config.json``, read without loading the checkpoint; {} when
+        there is none."""
+        cfg = (self.path if self.path.is_dir() else self.path.parent) / "config.json"
+        return json.loads(cfg.read_text()) if cfg.is_file() else {}
+
     @property
     def is_student(self) -> bool:
-        """Whether the entry's run distilled a student (read from its ``config.json``
-        without loading the checkpoint; False when the config is unreadable)."""
-        cfg = (self.path if self.path.is_dir() else self.path.parent) / "config.json"
+        """Whether the entry's run distilled a student (``read_config``; False when the
+        config is unreadable)."""
         try:
-            return "student" in json.loads(cfg.read_text())["runner"]
+            return "student" in self.read_config()["runner"]
         except (OSError, ValueError, KeyError, TypeError):
             return False
 
@@ -55,23 +60,29 @@ def default_policy(root: Path = POLICIES_DIR) -> str | None:
     return shipped[0] if shipped else None
 
 
+def read_manifest(root: Path = POLICIES_DIR) -> dict[str, dict]:
+    """The entries of ``root / "manifest.json"`` as written ({} when there is none)."""
+    manifest = root / "manifest.json"
+    if not manifest.is_file():
+        return {}
+    try:
+        return json.loads(manifest.read_text())
+    except ValueError as e:
+        raise ValueError(f"{manifest}: not valid JSON ({e})") from e
+
+
 def available_policies(root: Path = POLICIES_DIR) -> dict[str, PolicyEntry]:
     out: dict[str, PolicyEntry] = {}
-    manifest = root / "manifest.json"
-    if manifest.is_file():
-        try:
-            entries = json.loads(manifest.read_text())
-        except ValueError as e:
-            raise ValueError(f"{manifest}: not valid JSON ({e})") from e
-        for name, e in entries.items():
-            path = root / e["path"]
-            if path.exists():
-                mode = e.get("wrench_input", "prediction")
-                if mode not in WRENCH_INPUTS:
-                    raise ValueError(
-                        f"{manifest}: {name!r} has wrench_input {mode!r}; valid: {WRENCH_INPUTS}"
-                    )
-                out[name] = PolicyEntry(name, path, e.get("description", ""), mode)
+    for name, e in read_manifest(root).items():
+        path = root / e["path"]
+        if path.exists():
+            mode = e.get("wrench_input", "prediction")
+            if mode not in WRENCH_INPUTS:
+                raise ValueError(
+                    f"{root / 'manifest.json'}: {name!r} has wrench_input {mode!r}; "
+                    f"valid: {WRENCH_INPUTS}"
+                )
+            out[name] = PolicyEntry(name, path, e.get("description", ""), mode)
     for ckpt in sorted((root / "runs").glob("*/latest.pt")):
         name = snapshot_name(ckpt.parent.name)
         about = "latest checkpoint of a training run"

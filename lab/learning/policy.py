@@ -96,8 +96,8 @@ class LoadedPolicy:
 
 class ScriptedStudent:
     """A student acting through its frozen TorchScript step (``lab.learning.export``),
-    with the recurrent state kept here per robot: 2-4x faster per call than the training
-    module, and the same numbers."""
+    with the recurrent state kept here per robot: faster per call than the training
+    module, and the same numbers (``lab.bench.student`` times both)."""
 
     def __init__(self, step: torch.jit.ScriptModule, hidden: tuple[int, int]) -> None:
         self.step = step

@@ -18,7 +18,7 @@ from pathlib import Path
 import torch
 import tyro
 
-from lab.learning.manifest import POLICIES_DIR
+from lab.learning.manifest import POLICIES_DIR, read_manifest
 from lab.learning.policy import load_policy
 
 
@@ -75,7 +75,7 @@ def ship(
 
         save_export(loaded, dst / "policy.ts")
     manifest_path = root / "manifest.json"
-    manifest = json.loads(manifest_path.read_text()) if manifest_path.is_file() else {}
+    manifest = read_manifest(root)
     entry = {"path": name, "description": description}
     if first:  # the manifest's first entry is the app's default policy
         manifest = {name: entry, **{k: v for k, v in manifest.items() if k != name}}
