@@ -8,6 +8,13 @@ command line, commit) and ``progress.csv`` (one row per iteration). Rerunning th
 command resumes from ``latest.pt``; the env's curriculum levels travel in the checkpoint.
 A resumed run continues the optimisation exactly, but not the env's random streams, which
 restart from ``seed + iteration``.
+
+Started by ``torchrun --nproc-per-node N -m lab.train ...`` the run is data-parallel
+(``lab.learning.distributed``): every process steps ``--num-envs`` envs of its own seed,
+the ranks' gradients and normaliser statistics are pooled, and rank 0 alone writes the
+checkpoint, ``config.json``, ``progress.csv`` (env steps summed over the ranks) and the
+logs. Each checkpoint records the world size and the ranks' weight spread, which is 0 when
+they are in step. Resuming is the same command.
 """
 
 from __future__ import annotations
@@ -52,6 +59,7 @@ class TeacherArgs:
     # levels, iteration count, progress and evaluation rows); ignored once the run has its own
     init_from: Path | None = None
     max_minutes: float = 0.0  # stop cleanly after this wall time (0: no limit)
+    device: Literal["cpu", "cuda"] = "cpu"  # of the policy (the env steps on the CPU)
     policies_dir: Path = RUNS_DIR
     log_dir: Path = REPO / "runs"
 
@@ -74,9 +82,9 @@ def _trim_progress(path: Path, last_iteration: int) -> None:
         os.replace(tmp, path)
 
 
-def _branch(source: Path, progress: Path) -> dict:
-    """Load the checkpoint a branched run starts from and copy its run's progress and
-    evaluation rows up to that checkpoint into the new run's directory."""
+def _branch(source: Path, progress: Path, copy_rows: bool = True) -> dict:
+    """Load the checkpoint a branched run starts from and (``copy_rows``) copy its run's
+    progress and evaluation rows up to that checkpoint into the new run's directory."""
     import torch
 
     if source.is_dir():
@@ -88,6 +96,8 @@ def _branch(source: Path, progress: Path) -> dict:
         it = int(saved["iter"])
     except Exception as exc:
         raise SystemExit(f"--init-from: {source} is not a training checkpoint ({exc})") from exc
+    if not copy_rows:
+        return saved
     rows = source.parent / "progress.csv"
     if rows.exists():  # trimmed to the checkpoint like any resumed run's, below
         shutil.copyfile(rows, progress)
@@ -119,6 +129,7 @@ class StudentArgs:
     terrain: Literal["grid", "plane"] = "grid"
     resume: bool = True
     max_minutes: float = 0.0
+    device: Literal["cpu", "cuda"] = "cpu"  # of the student and teacher (env on the CPU)
     policies_dir: Path = RUNS_DIR
     log_dir: Path = REPO / "runs"
 
@@ -159,24 +170,29 @@ def build_student(args: StudentArgs, start_it: int, saved: dict | None, log_dir:
 
     from lab.envs.locomotion.config import make_env_config
     from lab.envs.locomotion.env import LocomotionEnv
+    from lab.learning.distributed import World, distributed_runner
     from lab.learning.models import EncodedMLPModel
     from lab.learning.student import TwoStreamStudent, student_train_cfg
 
+    world = World.from_env()
     teacher = teacher if teacher is not None else _student_teacher(args)
     teacher_state = torch.load(teacher.path, weights_only=False, map_location="cpu")
     t_wrench = (teacher.config.get("env") or {}).get("wrench") or {}
-    env_cfg = make_env_config(num_envs=args.num_envs, seed=args.seed + start_it)
+    seed = world.seed_of(args.seed + start_it)
+    env_cfg = make_env_config(num_envs=args.num_envs, seed=seed)
     env_cfg.num_threads = args.threads
     env_cfg.terrain.mode = args.terrain
     env_cfg.wrench.step_pushes = float(t_wrench.get("step_pushes", 0.0))
     if args.variant == "no_unobserved":
         env_cfg.wrench.unobserved = False
-    torch.manual_seed(args.seed + start_it)
+    torch.manual_seed(seed)
     env = LocomotionEnv(env_cfg)
     cfg = student_train_cfg(
         args.variant, teacher.config["runner"], args.steps_per_env, args.save_interval
     )
-    runner = DistillationRunner(env, cfg, log_dir=log_dir, device="cpu")
+    runner = distributed_runner(DistillationRunner)(
+        env, cfg, log_dir=log_dir, device=world.device(args.device)
+    )
     if saved is not None:
         runner.alg.load(saved, None, strict=True)
         runner.current_learning_iteration = start_it
@@ -204,22 +220,27 @@ def train_teacher(args: TeacherArgs) -> Path:
 
     from lab.envs.locomotion.config import make_env_config
     from lab.envs.locomotion.env import LocomotionEnv
+    from lab.learning.distributed import World, distributed_runner
     from lab.learning.teacher import teacher_train_cfg
 
+    world = World.from_env()
     if args.num_envs < 1 or args.iterations < 1 or args.save_interval < 1:
         raise SystemExit("--num-envs, --iterations and --save-interval must be >= 1")
     if args.step_pushes < 0:
         raise SystemExit(f"--step-pushes must be >= 0 (pushes per second); got {args.step_pushes}")
 
     def build(start_it: int, saved: dict | None, log_dir: str):
-        env_cfg = make_env_config(num_envs=args.num_envs, seed=args.seed + start_it)
+        seed = world.seed_of(args.seed + start_it)
+        env_cfg = make_env_config(num_envs=args.num_envs, seed=seed)
         env_cfg.num_threads = args.threads
         env_cfg.terrain.mode = args.terrain
         env_cfg.wrench.step_pushes = args.step_pushes
-        torch.manual_seed(args.seed + start_it)
+        torch.manual_seed(seed)
         env = LocomotionEnv(env_cfg)
         train_cfg = teacher_train_cfg(args.wrench_obs, args.steps_per_env, args.save_interval)
-        runner = OnPolicyRunner(env, train_cfg, log_dir=log_dir, device="cpu")
+        runner = distributed_runner(OnPolicyRunner)(
+            env, train_cfg, log_dir=log_dir, device=world.device(args.device)
+        )
         if saved is not None:
             runner.alg.load(saved, None, strict=True)
             runner.current_learning_iteration = start_it
@@ -234,16 +255,22 @@ def _train(args, kind: str, build) -> Path:
     progress bar and ``progress.csv``, TensorBoard, checkpoints every ``save_interval``
     and on SIGTERM / Ctrl-C. ``build(start_it, saved, log_dir) -> (env, env_cfg,
     runner_cfg, runner, extra_config)`` makes the env and the rsl-rl runner (weights restored from
-    ``saved`` when resuming)."""
+    ``saved`` when resuming). Under torchrun every rank runs this loop in step; rank 0
+    alone writes files."""
     import torch
     from tqdm import tqdm
 
+    from lab.learning import distributed as dist
+
     torch.set_num_threads(1)
+    world = dist.World.from_env()
+    main_rank = world.is_main
     ckpt_dir = args.policies_dir / args.run_name
-    ckpt_dir.mkdir(parents=True, exist_ok=True)
     latest = ckpt_dir / "latest.pt"
     log_dir = args.log_dir / args.run_name
-    log_dir.mkdir(parents=True, exist_ok=True)
+    if main_rank:
+        ckpt_dir.mkdir(parents=True, exist_ok=True)
+        log_dir.mkdir(parents=True, exist_ok=True)
 
     start_it = 0
     saved = None
@@ -252,10 +279,11 @@ def _train(args, kind: str, build) -> Path:
         saved = torch.load(latest, weights_only=False, map_location="cpu")
         start_it = int(saved["iter"]) + 1
     elif getattr(args, "init_from", None) is not None:
-        saved = _branch(args.init_from, progress)
+        saved = _branch(args.init_from, progress, copy_rows=main_rank)
         start_it = int(saved["iter"]) + 1
     if start_it >= args.iterations:
-        print(f"{args.run_name}: already at iteration {start_it} >= {args.iterations}")
+        if main_rank:
+            print(f"{args.run_name}: already at iteration {start_it} >= {args.iterations}")
         return latest
 
     env, env_cfg, train_cfg, runner, extra = build(start_it, saved, str(log_dir))
@@ -263,21 +291,25 @@ def _train(args, kind: str, build) -> Path:
         infos = saved.get("infos") or {}
         runner.logger.rewbuffer.extend(infos.get("reward_buffer", []))
         runner.logger.lenbuffer.extend(infos.get("length_buffer", []))
+    steps_per_it = world.size * args.num_envs * args.steps_per_env  # over all ranks
 
-    config = {
-        "kind": kind,
-        **extra,
-        "args": {k: str(v) for k, v in dataclasses.asdict(args).items()},
-        "env": env_cfg.to_dict(),
-        "runner": train_cfg,
-        "observation_layout": env.observation_layout(),
-        "command": f"python -m lab.train {kind} " + shlex.join(sys.argv[2:]),
-        "commit": git_commit(),
-    }
-    (ckpt_dir / "config.json").write_text(json.dumps(config, indent=1, default=str))
+    if main_rank:
+        config = {
+            "kind": kind,
+            **extra,
+            "args": {k: str(v) for k, v in dataclasses.asdict(args).items()},
+            "world_size": world.size,
+            "env": env_cfg.to_dict(),
+            "runner": train_cfg,
+            "observation_layout": env.observation_layout(),
+            "command": _command_line(kind, world),
+            "commit": git_commit(),
+        }
+        (ckpt_dir / "config.json").write_text(json.dumps(config, indent=1, default=str))
 
-    # One TensorBoard writer for the whole run; rsl-rl's per-call init/stop become no-ops.
-    logfile = open(log_dir / "train.log", "a")
+    # One TensorBoard writer for the whole run (rank 0's; rsl-rl gives the others none);
+    # rsl-rl's per-call init/stop become no-ops.
+    logfile = open(log_dir / "train.log" if main_rank else os.devnull, "a")
     with contextlib.redirect_stdout(logfile):
         runner.logger.init_logging_writer()
     runner.logger.init_logging_writer = lambda: None  # type: ignore[method-assign]
@@ -285,34 +317,28 @@ def _train(args, kind: str, build) -> Path:
     runner.logger.stop_logging_writer = lambda: None  # type: ignore[method-assign]
     runner.save = lambda path, infos=None: None  # type: ignore[method-assign]  # we save below
 
-    if start_it > 0 and progress.exists():
-        _trim_progress(progress, start_it)  # rows past the checkpoint (a hard kill) go
-    new_file = not progress.exists() or start_it == 0
-    csv_file = open(progress, "w" if start_it == 0 else "a", newline="")
-    writer = csv.writer(csv_file)
-    if new_file:
-        writer.writerow(
-            [
-                "iteration",
-                "env_steps",
-                "wall_s",
-                "mean_reward",
-                "mean_episode_len_s",
-                "level",
-                "wrench_level",
-                "fps",
-            ]
-        )
+    progress_rows = _ProgressWriter(progress, start_it) if main_rank else None
     t0 = time.time()
-    wall0 = 0.0  # training wall-clock before this process (progress.csv's wall_s continues)
-    if start_it > 0 and not new_file:
-        with open(progress, newline="") as f:
-            last = list(csv.DictReader(f))
-        wall0 = float(last[-1]["wall_s"]) if last else 0.0
-    env_steps = start_it * args.num_envs * args.steps_per_env
-    bar = tqdm(total=args.iterations, initial=start_it, desc=args.run_name, file=sys.stderr)
+    wall0 = progress_rows.wall0 if progress_rows is not None else 0.0
+    env_steps = start_it * steps_per_it
+    bar = tqdm(
+        total=args.iterations, initial=start_it, desc=args.run_name, file=sys.stderr,
+        disable=not main_rank,
+    )  # fmt: skip
+    ranks: dict = {"world_size": world.size}
+
+    def check_ranks() -> None:
+        """The ranks' weight spread, and each rank's sum of the last rollout's rewards,
+        which differ when the ranks step different envs (collective: all ranks call it)."""
+        if world.distributed:
+            ranks["weight_spread"] = dist.weight_spread(dist.modules_of(runner.alg))
+            rewards = getattr(runner.alg.storage, "rewards", None)
+            total = float(rewards.sum()) if rewards is not None else float("nan")
+            ranks["rollout_reward_sum"] = dist.gather_floats(total)
 
     def save(it: int) -> None:
+        if not main_rank:
+            return
         d = runner.alg.save()
         d["iter"] = it
         d["infos"] = {
@@ -323,6 +349,7 @@ def _train(args, kind: str, build) -> Path:
             # dip while the buffers refill with the first (short, fallen) episodes
             "reward_buffer": list(runner.logger.rewbuffer),
             "length_buffer": list(runner.logger.lenbuffer),
+            "ranks": dict(ranks),
         }
         tmp = latest.with_suffix(".tmp")
         torch.save(d, tmp)
@@ -340,35 +367,88 @@ def _train(args, kind: str, build) -> Path:
                 runner.learn(num_learning_iterations=1)
             it = runner.current_learning_iteration + 1
             runner.current_learning_iteration = it
-            env_steps += args.num_envs * args.steps_per_env
-            lb = runner.logger
-            rew = float(sum(lb.rewbuffer) / len(lb.rewbuffer)) if lb.rewbuffer else float("nan")
-            ep_len = float(sum(lb.lenbuffer) / len(lb.lenbuffer)) * env.dt if lb.lenbuffer else 0.0
-            fps = args.num_envs * args.steps_per_env / max(time.time() - t_it, 1e-9)
-            writer.writerow(
-                [it, env_steps, round(wall0 + time.time() - t0, 2), round(rew, 4), round(ep_len, 3),
-                 round(float(env.level.mean()), 3), round(float(env.wrench_level.mean()), 3),
-             round(fps)]
-            )  # fmt: skip
-            bar.set_postfix(rew=f"{rew:.2f}", ep_s=f"{ep_len:.1f}", lvl=f"{env.level.mean():.2f}",
-                            wl=f"{env.wrench_level.mean():.2f}", fps=f"{fps:.0f}")  # fmt: skip
-            bar.update(1)
-            if it % args.save_interval == 0 or it >= args.iterations:
+            env_steps += steps_per_it
+            fps = steps_per_it / max(time.time() - t_it, 1e-9)
+            if progress_rows is not None:
+                progress_rows.row(it, env_steps, wall0 + time.time() - t0, runner, env, fps, bar)
+            last = it >= args.iterations
+            out_of_time = args.max_minutes > 0 and time.time() - t0 > 60.0 * args.max_minutes
+            stop = dist.agree(out_of_time)  # rank 0's clock decides for all
+            if it % args.save_interval == 0 or last or stop:
+                check_ranks()
+                if ranks.get("weight_spread", 0.0) != 0.0:
+                    raise RuntimeError(
+                        f"ranks out of step at iteration {it}: weights differ by up to "
+                        f"{ranks['weight_spread']:.3g}"
+                    )
                 save(it - 1)
-                csv_file.flush()
+                if progress_rows is not None:
+                    progress_rows.flush()
                 logfile.flush()
-            if args.max_minutes > 0 and time.time() - t0 > 60.0 * args.max_minutes:
+            if stop:
                 break
     except KeyboardInterrupt:
-        print("\ninterrupted: saving", file=sys.stderr)
+        if main_rank:
+            print("\ninterrupted: saving", file=sys.stderr)
     finally:
         signal.signal(signal.SIGTERM, signal.SIG_IGN)  # a second kill must not cut the save
         save(it - 1)
-        csv_file.close()
+        if progress_rows is not None:
+            progress_rows.close()
         bar.close()
         stop_writer()
         logfile.close()
+        dist.shutdown()
     return latest
+
+
+def _command_line(kind: str, world) -> str:
+    """The command that started (and resumes) the run, torchrun's launcher included."""
+    launcher = f"torchrun --nproc-per-node {world.size}" if world.distributed else "python"
+    return f"{launcher} -m lab.train {kind} " + shlex.join(sys.argv[2:])
+
+
+class _ProgressWriter:
+    """``progress.csv``: one row per iteration (trimmed back to the checkpoint on resume),
+    and the wall-clock of the run before this process (``wall0``, which the rows continue)."""
+
+    HEADER = (
+        "iteration", "env_steps", "wall_s", "mean_reward", "mean_episode_len_s", "level",
+        "wrench_level", "fps",
+    )  # fmt: skip
+
+    def __init__(self, path: Path, start_it: int) -> None:
+        if start_it > 0 and path.exists():
+            _trim_progress(path, start_it)  # rows past the checkpoint (a hard kill) go
+        new_file = not path.exists() or start_it == 0
+        self.wall0 = 0.0
+        if start_it > 0 and not new_file:
+            with open(path, newline="") as f:
+                last = list(csv.DictReader(f))
+            self.wall0 = float(last[-1]["wall_s"]) if last else 0.0
+        self._file = open(path, "w" if start_it == 0 else "a", newline="")
+        self._writer = csv.writer(self._file)
+        if new_file:
+            self._writer.writerow(self.HEADER)
+
+    def row(self, it: int, env_steps: int, wall_s: float, runner, env, fps: float, bar) -> None:
+        lb = runner.logger
+        rew = float(sum(lb.rewbuffer) / len(lb.rewbuffer)) if lb.rewbuffer else float("nan")
+        ep_len = float(sum(lb.lenbuffer) / len(lb.lenbuffer)) * env.dt if lb.lenbuffer else 0.0
+        self._writer.writerow(
+            [it, env_steps, round(wall_s, 2), round(rew, 4), round(ep_len, 3),
+             round(float(env.level.mean()), 3), round(float(env.wrench_level.mean()), 3),
+             round(fps)]
+        )  # fmt: skip
+        bar.set_postfix(rew=f"{rew:.2f}", ep_s=f"{ep_len:.1f}", lvl=f"{env.level.mean():.2f}",
+                        wl=f"{env.wrench_level.mean():.2f}", fps=f"{fps:.0f}")  # fmt: skip
+        bar.update(1)
+
+    def flush(self) -> None:
+        self._file.flush()
+
+    def close(self) -> None:
+        self._file.close()
 
 
 def main() -> None:
