@@ -115,3 +115,32 @@ def test_short_soak_on_flat_has_no_fall():
     assert res.max_change_01s_lin <= 0.8 * 0.1 * np.sqrt(2.0) + 0.01
     assert res.max_change_01s_yaw <= 1.5 * 0.1 + 0.01
     assert res.ee_error_median_m < 0.08
+
+
+def test_a_rough_only_rerun_is_logged_and_outranks_fewer_episodes(tmp_path):
+    """``log_rough`` appends a row of kind "rough" (survival and episodes only), which the
+    students table's ``rough_row`` prefers over a criteria row with fewer episodes, while
+    ``criteria_row`` still returns the criteria row."""
+    from lab.eval.students import criteria_row, rough_row
+    from lab.eval.teacher import log_rough
+    from lab.learning.policy import load_policy
+
+    run = tmp_path / "run"
+    src = POLICIES_DIR / "runs" / "teacher_push_s0"
+    run.mkdir()
+    for f in ("latest.pt", "config.json", "progress.csv", "evals.csv"):
+        shutil.copy(src / f, run / f)
+    policy = load_policy(run)
+    crit = criteria_row(policy)
+    assert crit is not None and int(crit["rough_episodes"]) < 1000
+    out = log_rough({"no_fall_fraction": 0.123456, "episodes": 1000}, policy)
+    assert out is not None and out == run / "evals.csv"
+    with open(out, newline="") as f:
+        last = list(csv.DictReader(f))[-1]
+    assert last["kind"] == "rough" and last["rough_no_fall"] == "0.1235"
+    assert last["rough_episodes"] == "1000" and last["ok_all"] == "" and last["diag"] == ""
+    assert int(last["iteration"]) == policy.iteration
+    best = rough_row(policy)
+    assert best is not None and best["kind"] == "rough" and best["rough_episodes"] == "1000"
+    again = criteria_row(policy)
+    assert again is not None and {k: again[k] for k in crit} == crit

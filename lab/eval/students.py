@@ -6,7 +6,8 @@ For every shipped student (the manifest's entries whose policy is a student; ``d
 is ``ours`` deployed with its own decoded wrench) the table reads the figures logged in
 its training run's ``evals.csv`` at the shipped iteration:
 
-- the criteria of ``lab.eval.teacher``: rough-terrain survival (and its episodes), the
+- the criteria of ``lab.eval.teacher``: rough-terrain survival (and its episodes; a
+  rough-only rerun with more episodes, ``--rough-only``, replaces it), the
   largest mean flat tracking error over 0.1-0.5 m/s, diagonal / lateral contact
   agreement, and the announced / reactive / hidden push limits;
 - rough-terrain survival against the teacher's (the shipped ``teacher``'s logged figure):
@@ -58,6 +59,19 @@ def criteria_row(policy: LoadedPolicy) -> dict | None:
     return rows[-1] if rows else None
 
 
+def rough_row(policy: LoadedPolicy) -> dict | None:
+    """The row with the most rough-terrain episodes (criteria, or a rough-only rerun of
+    ``lab.eval.teacher --rough-only``) of ``policy``'s run at its iteration; the last of
+    equals. None when there is none."""
+    found = _rows(policy)
+    rows = [
+        r
+        for r in (found[0] if found else [])
+        if r.get("kind", "criteria") in ("criteria", "rough") and r.get("rough_episodes")
+    ]
+    return max(reversed(rows), key=lambda r: int(r["rough_episodes"])) if rows else None
+
+
 def soak_row(policy: LoadedPolicy, minutes: float) -> dict | None:
     """The last heavy / rough / exp1 soak row of at least ``minutes`` for ``policy``'s
     run, iteration and wrench input."""
@@ -92,7 +106,7 @@ def _f(r: dict | None, key: str, fmt: str = "{:.2f}") -> str:
 def table(entries: dict[str, PolicyEntry], soak_minutes: float) -> str:
     """The markdown table of the module docstring, then the push ratios."""
     teacher = available_policies().get("teacher")
-    t_row = criteria_row(teacher.load()) if teacher is not None else None
+    t_row = rough_row(teacher.load()) if teacher is not None else None
     t_rough = float(t_row["rough_no_fall"]) if t_row else float("nan")
     head = (
         "| policy | variant | seed | iteration | env steps | train min | rough no-fall (episodes)"
@@ -110,6 +124,8 @@ def table(entries: dict[str, PolicyEntry], soak_minutes: float) -> str:
         if c is not None:
             key = (str(shipped.get("variant")), str(shipped.get("seed")))
             announced[key] = float(c["push_announced_N"])
+            best = rough_row(pol) or c
+            c = {**c, **{k: best[k] for k in ("rough_no_fall", "rough_episodes")}}
         lines.append(_table_row(name, shipped, c, soak_row(pol, soak_minutes), t_rough))
     lines.append("")
     margin = 100 * ROUGH_MARGIN

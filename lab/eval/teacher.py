@@ -344,9 +344,10 @@ def _upgrade_evals(path: Path) -> None:
     tmp.replace(path)
 
 
-def log_evaluation(report: dict, policy: LoadedPolicy) -> Path | None:
-    """Append ``report`` to the ``evals.csv`` of the run the policy comes from
-    (``run_dir_of``); None when it has none."""
+def _run_row(policy: LoadedPolicy) -> tuple[Path, dict] | None:
+    """The run directory of ``policy`` (``run_dir_of``) and the start of its evaluation
+    row: iteration, env steps and cumulative training wall-clock at that iteration. None
+    when the policy has no run or the run's progress has no row for its iteration."""
     found = run_dir_of(policy)
     if found is None:
         return None
@@ -360,11 +361,32 @@ def log_evaluation(report: dict, policy: LoadedPolicy) -> Path | None:
         print(f"{progress}: no row for iteration {it}; evaluation not logged")
         return None
     k = match[-1]
+    row = {"iteration": it, "env_steps": rows[k]["env_steps"], "train_wall_s": round(walls[k], 1)}
+    return run, row
+
+
+def log_rough(rough: dict, policy: LoadedPolicy) -> Path | None:
+    """Append a rough-terrain survival figure (``rough_survival``) alone to the policy's
+    run's ``evals.csv`` as a row of kind "rough"; None when it has no run."""
+    found = _run_row(policy)
+    if found is None:
+        return None
+    run, row = found
+    row["rough_no_fall"] = round(rough["no_fall_fraction"], 4)
+    row["rough_episodes"] = rough["episodes"]
+    row["kind"] = "rough"
+    return _append_row(run / "evals.csv", row)
+
+
+def log_evaluation(report: dict, policy: LoadedPolicy) -> Path | None:
+    """Append ``report`` to the ``evals.csv`` of the run the policy comes from
+    (``run_dir_of``); None when it has none."""
+    found = _run_row(policy)
+    if found is None:
+        return None
+    run, row = found
     flat, push, ok = report["flat"], report["push"], report["criteria"]
-    row = {
-        "iteration": it,
-        "env_steps": rows[k]["env_steps"],
-        "train_wall_s": round(walls[k], 1),
+    row |= {
         "rough_no_fall": round(report["rough"]["no_fall_fraction"], 4),
         "track_err_max": max(flat["mean_error_per_speed"]),
         "flat_falls": flat["falls"],
@@ -466,6 +488,7 @@ class TeacherEvalArgs:
     seed: int = 0  # seed of the rough-terrain episodes
     log: bool = True  # append to the run's evals.csv
     push_only: bool = False  # only the push test (not logged)
+    rough_only: bool = False  # only rough-terrain survival (logged as a row of kind "rough")
 
 
 def main() -> None:
@@ -481,6 +504,12 @@ def main() -> None:
         return
     if args.episodes < 1:
         raise SystemExit(f"--episodes must be >= 1; got {args.episodes}")
+    if args.rough_only:
+        rough = rough_survival(policy, args.episodes, args.seed)
+        print("rough terrain:", rough)
+        if args.seed == 0 and args.log and (logged := log_rough(rough, policy)) is not None:
+            print(f"appended to {logged}")
+        return
     report = evaluate(policy, args.episodes, args.seed)
     print("rough terrain:", {k: v for k, v in report["rough"].items() if k != "with_step_pushes"})
     if "with_step_pushes" in report["rough"]:
