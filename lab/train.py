@@ -60,6 +60,7 @@ class TeacherArgs:
     init_from: Path | None = None
     max_minutes: float = 0.0  # stop cleanly after this wall time (0: no limit)
     device: Literal["cpu", "cuda"] = "cpu"  # of the policy (the env steps on the CPU)
+    backend: Literal["mujoco", "warp"] = "mujoco"  # physics: MuJoCo C or MuJoCo Warp (CPU)
     policies_dir: Path = RUNS_DIR
     log_dir: Path = REPO / "runs"
 
@@ -130,6 +131,7 @@ class StudentArgs:
     resume: bool = True
     max_minutes: float = 0.0
     device: Literal["cpu", "cuda"] = "cpu"  # of the student and teacher (env on the CPU)
+    backend: Literal["mujoco", "warp"] = "mujoco"  # physics: MuJoCo C or MuJoCo Warp (CPU)
     policies_dir: Path = RUNS_DIR
     log_dir: Path = REPO / "runs"
 
@@ -181,6 +183,7 @@ def build_student(args: StudentArgs, start_it: int, saved: dict | None, log_dir:
     seed = world.seed_of(args.seed + start_it)
     env_cfg = make_env_config(num_envs=args.num_envs, seed=seed)
     env_cfg.num_threads = args.threads
+    env_cfg.backend = args.backend
     env_cfg.terrain.mode = args.terrain
     env_cfg.wrench.step_pushes = float(t_wrench.get("step_pushes", 0.0))
     if args.variant == "no_unobserved":
@@ -233,6 +236,7 @@ def train_teacher(args: TeacherArgs) -> Path:
         seed = world.seed_of(args.seed + start_it)
         env_cfg = make_env_config(num_envs=args.num_envs, seed=seed)
         env_cfg.num_threads = args.threads
+        env_cfg.backend = args.backend
         env_cfg.terrain.mode = args.terrain
         env_cfg.wrench.step_pushes = args.step_pushes
         torch.manual_seed(seed)

@@ -1,12 +1,14 @@
 """Benchmark: locomotion env throughput and PPO update time (prints figures, asserts none).
 
     python -m lab.bench.env [--envs 256] [--steps 100] [--policy policies/runs/<run>]
-                            [--run <run>]
+                            [--run <run>] [--backend warp --device cpu]
 
 Policy steps per second (observation + reward computation included) for 1 and 2 MuJoCo
 threads on flat ground (plane) and on the rough curriculum grid, with random actions
 (what PPO sees at initialisation) and, when ``--policy`` is given, with that teacher's
-deterministic actions (what a trained run sees). Then the time of one PPO update for the
+deterministic actions (what a trained run sees). ``--backend warp`` adds the same rows on
+MuJoCo Warp (``--device``; its CPU device runs the kernels on one thread) beside MuJoCo C's,
+in one run. Then the time of one PPO update for the
 teacher network at the given env count. ``--run`` first prints the training wall-clock
 at which that run first met each success criterion, from the evaluations
 ``lab.eval.teacher`` appended to its ``evals.csv``. Numbers depend on what else runs on the machine:
@@ -17,17 +19,18 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 import torch
 import tyro
 
 
-def _env(n: int, threads: int, mode: str):
+def _env(n: int, threads: int, mode: str, backend: str = "mujoco"):
     from lab.envs.locomotion.config import make_env_config
     from lab.envs.locomotion.env import LocomotionEnv
 
-    cfg = make_env_config(num_envs=n, num_threads=threads)
+    cfg = make_env_config(num_envs=n, num_threads=threads, backend=backend)
     cfg.terrain.mode = mode
     return LocomotionEnv(cfg)
 
@@ -76,6 +79,8 @@ class EnvBenchArgs:
     steps: int = 100  # timed policy steps per configuration
     policy: str = ""  # a run directory or checkpoint
     run: str = ""  # print when this run met the criteria
+    backend: Literal["mujoco", "warp"] = "mujoco"  # warp: MuJoCo Warp beside MuJoCo C
+    device: Literal["cpu", "cuda"] = "cpu"  # of the warp backend
 
 
 def main() -> None:
@@ -89,9 +94,18 @@ def main() -> None:
         return 0.6 * torch.randn(args.envs, 16, generator=gen)
 
     print(f"env policy steps/s, {args.envs} envs, {args.steps} steps each")
+    configs = [("mujoco", t) for t in (1, 2)]
+    if args.backend == "warp":
+        if args.device != "cpu":
+            raise SystemExit(
+                f"--device {args.device}: the warp backend runs the env on the CPU only "
+                "(its terms run on numpy)"
+            )
+        configs.append(("warp", 1))
     for mode in ("plane", "grid"):
-        for threads in (1, 2):
-            env = _env(args.envs, threads, mode)
+        for backend, threads in configs:
+            env = _env(args.envs, threads, mode, backend)
+            where = f"threads={threads}" if backend == "mujoco" else f"warp/{args.device}"
             rows = [("random actions", random_act)]
             if args.policy:
                 from lab.learning.policy import load_policy
@@ -100,7 +114,7 @@ def main() -> None:
                 rows.append(("teacher", lambda obs, pol=pol: pol(obs)))
             for label, act in rows:
                 sps = steps_per_second(env, args.steps, act)
-                print(f"  {mode:5s} threads={threads} {label:15s} {sps:9.0f} steps/s")
+                print(f"  {mode:5s} {backend:6s} {where:10s} {label:15s} {sps:9.0f} steps/s")
 
     from rsl_rl.runners import OnPolicyRunner
 

@@ -172,7 +172,9 @@ class LocomotionEnvConfig:
     physics_dt: float = 0.005
     decimation: int = 4  # policy at 50 Hz (the paper's generator dt 0.02 s)
     episode_length_s: float = 20.0
-    num_threads: int = 1
+    num_threads: int = 1  # MuJoCo C threads of the mujoco backend
+    # the physics: "mujoco" (MuJoCo C, mujoco.batch) or "warp" (MuJoCo Warp on the CPU)
+    backend: str = "mujoco"
     gait: GaitConfig = field(default_factory=GaitConfig)
     terrain: TerrainConfig = field(default_factory=TerrainConfig)
     commands: CommandConfig = field(default_factory=CommandConfig)

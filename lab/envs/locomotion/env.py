@@ -56,6 +56,17 @@ from lab.wrench import (
 ACC_FILTER_ALPHA = 0.02 / (0.04 + 0.02)  # EMA weight for a 40 ms time constant at 50 Hz
 
 
+def _physics(cfg: LocomotionEnvConfig, model: mujoco.MjModel) -> Any:
+    """The env's ``cfg.num_envs`` simulations of ``model`` on ``cfg.backend``."""
+    if cfg.backend == "mujoco":
+        return mujoco.batch.Batch(model, cfg.num_envs, nthread=cfg.num_threads)
+    if cfg.backend == "warp":
+        from lab.envs.locomotion.warp_batch import WarpBatch
+
+        return WarpBatch(model, cfg.num_envs, device="cpu")
+    raise ValueError(f"backend must be 'mujoco' or 'warp', got {cfg.backend!r}")
+
+
 class LocomotionEnv(VecEnv):
     """See the module docstring. ``cfg`` is a ``LocomotionEnvConfig``."""
 
@@ -99,7 +110,7 @@ class LocomotionEnv(VecEnv):
         self.model = build_mujoco(self.desc, terrain_mjcf, opts)
         self.layout = JointLayout.of(self.desc)
         self.idx = ModelIndex.of(self.model, self.layout)
-        self.batch = mujoco.batch.Batch(self.model, n, nthread=cfg.num_threads)
+        self.batch = _physics(cfg, self.model)
         self._qpos = self.batch.bind("qpos")
         self._qvel = self.batch.bind("qvel")
         self._ctrl = self.batch.bind("ctrl")
