@@ -75,7 +75,8 @@ def test_success_criteria_are_judged_by_each_threshold():
 
 
 def test_evaluations_log_the_cumulative_training_time(tmp_path):
-    from lab.eval.teacher import EVAL_FIELDS, criteria, cumulative_wall_s, log_evaluation
+    from lab.eval.teacher import EVAL_FIELDS, criteria, log_evaluation
+    from lab.learning.progress import cumulative_wall_s
 
     # two resumed segments (the older clock restarted at each resume)
     rows = [{"iteration": i, "env_steps": 100 * i, "wall_s": w}

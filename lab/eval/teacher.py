@@ -51,6 +51,7 @@ import tyro
 from lab.envs.locomotion.config import make_env_config
 from lab.envs.locomotion.env import LocomotionEnv
 from lab.learning.policy import LoadedPolicy, load_policy
+from lab.learning.progress import cumulative_wall_s
 from lab.paths import RUNS_DIR
 
 PUSH_KEYS = ("step_pushes", "step_push_force", "step_push_duration", "step_push_lead")
@@ -287,19 +288,6 @@ def evaluate(policy: LoadedPolicy, episodes: int = 100, seed: int = 0) -> dict:
               "push": push}  # fmt: skip
     report["criteria"] = criteria(report)
     return report
-
-
-def cumulative_wall_s(rows: list[dict]) -> list[float]:
-    """Training wall-clock per ``progress.csv`` row, summed over resumed segments (each
-    process restarts its clock; a resumed segment's first rows continue the last one)."""
-    out, offset, prev = [], 0.0, 0.0
-    for r in rows:
-        w = float(r["wall_s"])
-        if w < prev:
-            offset += prev
-        prev = w
-        out.append(offset + w)
-    return out
 
 
 EVAL_FIELDS = (

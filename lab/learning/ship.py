@@ -20,6 +20,7 @@ import tyro
 
 from lab.learning.manifest import POLICIES_DIR, read_manifest
 from lab.learning.policy import load_policy
+from lab.learning.progress import wall_s_at
 
 
 def ship(
@@ -48,7 +49,7 @@ def ship(
         "seed": (config.get("args") or {}).get("seed"),
         "iteration": int(ckpt.get("iter", 0)),
         "env_steps": int(infos.get("env_steps", 0)),
-        "train_wall_s": _wall_s(src / "progress.csv", int(ckpt.get("iter", 0)) + 1),
+        "train_wall_s": wall_s_at(src / "progress.csv", int(ckpt.get("iter", 0)) + 1),
     }
     evals = src / "evals.csv"
     if evals.is_file():
@@ -83,17 +84,6 @@ def ship(
         manifest[name] = entry
     manifest_path.write_text(json.dumps(manifest, indent=1) + "\n")
     return dst
-
-
-def _wall_s(progress: Path, iteration: int) -> float | None:
-    """Training wall-clock (s) at ``iteration`` in a run's ``progress.csv``, if logged."""
-    if not progress.is_file():
-        return None
-    import csv
-
-    with open(progress, newline="") as f:
-        rows = [r for r in csv.DictReader(f) if int(r["iteration"]) <= iteration]
-    return float(rows[-1]["wall_s"]) if rows else None
 
 
 @dataclass
