@@ -60,7 +60,7 @@ def test_on_rough_ground_most_steps_agree_and_the_heightfield_contacts_differ():
     """From the same state every policy step (MuJoCo C's state copied into Warp), the
     next step's positions on the rough curriculum terrain. Measured on 8 robots x 50
     steps: the median error is 5e-6 rad and 69 % of steps agree within 1e-3, but two
-    robots on rough tiles differ by 1e-2 to 1e-1 rad in a knee at most steps: the two
+    robots on rough tiles differ by 1e-2 to 1e-1 rad in one leg joint at most steps: the two
     engines generate heightfield contacts differently there. The bounds pin that."""
     n = 8
     c, w = _env("mujoco", "grid", n), _env("warp", "grid", n)
