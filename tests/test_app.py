@@ -447,3 +447,30 @@ def test_live_plots_show_the_last_window_in_sim_seconds():
     assert shown[0, 0] == pytest.approx(19.9, abs=1e-6) and shown[-1, 0] == pytest.approx(29.9)
     plots.window = SimpleNamespace(value=2.0)  # type: ignore[assignment]
     assert plots.shown().shape[0] == 21
+
+
+def test_the_app_runs_torch_on_one_thread(monkeypatch):
+    """``lab.app.viewer.run`` sets torch to one intra-op thread before the viewer (and its
+    policy) is built: a batch of one runs slower on two threads that share the cores."""
+    import torch
+
+    import lab.app.viewer as viewer_module
+
+    seen: list[int] = []
+
+    class Stop(Exception):
+        pass
+
+    def fake_viewer(cfg):
+        seen.append(torch.get_num_threads())
+        raise Stop
+
+    before = torch.get_num_threads()
+    monkeypatch.setattr(viewer_module, "LabViewer", fake_viewer)
+    try:
+        torch.set_num_threads(2)
+        with pytest.raises(Stop):
+            viewer_module.run(viewer_module.ViewerConfig())
+        assert seen == [1]
+    finally:
+        torch.set_num_threads(before)

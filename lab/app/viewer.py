@@ -487,6 +487,11 @@ def falls_text(falls: list[float], since_s: float) -> str:
 
 
 def run(cfg: ViewerConfig) -> None:
+    import torch
+
+    # Each control step evaluates the policy on a batch of one: torch's intra-op threads
+    # only add synchronisation there, and they compete with the server's threads.
+    torch.set_num_threads(1)
     viewer = LabViewer(cfg)
     print(f"ALMA Lab running: open http://localhost:{cfg.port} (Ctrl-C to quit)", flush=True)
     thread = threading.Thread(target=viewer.loop, daemon=True)
