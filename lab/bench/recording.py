@@ -86,8 +86,14 @@ def main() -> None:
         first, last = rows[0][1], rows[-1][1]
         print(f"RSS after minute 1: {first:.1f} MB, after minute {rows[-1][0]:g}: {last:.1f} MB, "
               f"growth {last - first:+.1f} MB")  # fmt: skip
-    print(f"scene.viser drawn in {draw_s:.0f} s (separate process); files (MB): "
-          + ", ".join(f"{n} {s:.1f}" for n, s in sorted(size.items())))  # fmt: skip
+    files = ", ".join(f"{n} {s:.1f}" for n, s in sorted(size.items()))
+    if (out / "scene.viser").is_file():
+        print(f"scene.viser drawn in {draw_s:.0f} s (separate process); files (MB): {files}")
+    else:
+        print(
+            f"scene.viser NOT written: its drawing process ended after {draw_s:.0f} s "
+            f"without it (python app.py --replay {out} draws it again); files (MB): {files}"
+        )
 
 
 if __name__ == "__main__":
