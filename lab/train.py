@@ -136,6 +136,19 @@ class StudentArgs:
     log_dir: Path = REPO / "runs"
 
 
+def _env_config(args, seed: int, step_pushes: float):
+    """The training env config of a teacher or student run: its envs, seed, threads,
+    physics backend, terrain mode and announced step pushes."""
+    from lab.envs.locomotion.config import make_env_config
+
+    env_cfg = make_env_config(num_envs=args.num_envs, seed=seed)
+    env_cfg.num_threads = args.threads
+    env_cfg.backend = args.backend
+    env_cfg.terrain.mode = args.terrain
+    env_cfg.wrench.step_pushes = step_pushes
+    return env_cfg
+
+
 def _restore_env(env, infos: dict) -> None:
     """Curriculum levels saved with a checkpoint, back into a new env."""
     levels = infos.get("env_levels")
@@ -170,7 +183,6 @@ def build_student(args: StudentArgs, start_it: int, saved: dict | None, log_dir:
     import torch
     from rsl_rl.runners import DistillationRunner
 
-    from lab.envs.locomotion.config import make_env_config
     from lab.envs.locomotion.env import LocomotionEnv
     from lab.learning.distributed import World, distributed_runner
     from lab.learning.models import EncodedMLPModel
@@ -181,11 +193,7 @@ def build_student(args: StudentArgs, start_it: int, saved: dict | None, log_dir:
     teacher_state = torch.load(teacher.path, weights_only=False, map_location="cpu")
     t_wrench = (teacher.config.get("env") or {}).get("wrench") or {}
     seed = world.seed_of(args.seed + start_it)
-    env_cfg = make_env_config(num_envs=args.num_envs, seed=seed)
-    env_cfg.num_threads = args.threads
-    env_cfg.backend = args.backend
-    env_cfg.terrain.mode = args.terrain
-    env_cfg.wrench.step_pushes = float(t_wrench.get("step_pushes", 0.0))
+    env_cfg = _env_config(args, seed, float(t_wrench.get("step_pushes", 0.0)))
     if args.variant == "no_unobserved":
         env_cfg.wrench.unobserved = False
     torch.manual_seed(seed)
@@ -221,7 +229,6 @@ def train_teacher(args: TeacherArgs) -> Path:
     import torch
     from rsl_rl.runners import OnPolicyRunner
 
-    from lab.envs.locomotion.config import make_env_config
     from lab.envs.locomotion.env import LocomotionEnv
     from lab.learning.distributed import World, distributed_runner
     from lab.learning.teacher import teacher_train_cfg
@@ -234,11 +241,7 @@ def train_teacher(args: TeacherArgs) -> Path:
 
     def build(start_it: int, saved: dict | None, log_dir: str):
         seed = world.seed_of(args.seed + start_it)
-        env_cfg = make_env_config(num_envs=args.num_envs, seed=seed)
-        env_cfg.num_threads = args.threads
-        env_cfg.backend = args.backend
-        env_cfg.terrain.mode = args.terrain
-        env_cfg.wrench.step_pushes = args.step_pushes
+        env_cfg = _env_config(args, seed, args.step_pushes)
         torch.manual_seed(seed)
         env = LocomotionEnv(env_cfg)
         train_cfg = teacher_train_cfg(args.wrench_obs, args.steps_per_env, args.save_interval)
