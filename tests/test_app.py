@@ -302,8 +302,8 @@ def test_a_far_target_is_reachable_by_walking_only_when_a_policy_walks(tiny_poli
 def test_recorder_writes_a_readable_session(tmp_path):
     from mcap.reader import make_reader
 
-    from lab.app.reconstruct import read_viser
     from lab.app.recorder import Recorder
+    from lab.app.scene_file import read_viser
 
     sim = AlmaSim("heavy", "flat")
     rec = Recorder(tmp_path / "rec", sim, f_scale=0.01, t_scale=0.002)
@@ -344,6 +344,39 @@ def test_recorder_writes_a_readable_session(tmp_path):
     assert np.array(by_topic["/wrench/predicted"][-1]["wrench_base"]).shape == (5, 6)
 
 
+def test_recording_holds_no_frames_in_memory(tmp_path):
+    """The live recorder streams every frame to disk: the Python memory of a recording
+    session (sim step + recorder frame) grows by less than 100 bytes per frame over 1500
+    frames (a 60-minute recording at 30 frames/s: < 11 MB). The chunks are flushed by
+    hand at the two measurements (no chunk in flight), not by the wall clock, whose
+    chunk indexes would make the figure depend on this machine's frame rate."""
+    import tracemalloc
+
+    from lab.app.recorder import Recorder
+
+    sim = AlmaSim("heavy", "flat")
+    rec = Recorder(tmp_path / "rec", sim, flush_every_s=1e9)
+
+    def frames(n: int) -> None:
+        for _ in range(n):
+            sim.step(1)
+            rec.log()
+
+    frames(100)  # caches and first allocations
+    tracemalloc.start()
+    frames(200)
+    rec.signals.flush()  # no chunk in flight at either measurement
+    before = tracemalloc.get_traced_memory()[0]
+    frames(1500)
+    rec.signals.flush()
+    after = tracemalloc.get_traced_memory()[0]
+    tracemalloc.stop()
+    rec.signals.close()
+    per_frame = (after - before) / 1500
+    assert per_frame < 100, f"{per_frame:.0f} bytes per frame"
+    assert sum(t == "/state" for t, _ in read_signals(tmp_path / "rec" / "signals.mcap")) == 1800
+
+
 def test_cli_rejects_an_unknown_arm_listing_the_valid_ones():
     out = subprocess.run(
         [sys.executable, "app.py", "--arm", "foo"],
@@ -360,8 +393,9 @@ def test_cli_rejects_an_unknown_arm_listing_the_valid_ones():
 
 def test_scene_is_rebuilt_from_the_signal_log_of_a_killed_session(tmp_path):
     """A hard kill leaves signals.mcap without scene.viser; the scene comes back from it."""
-    from lab.app.reconstruct import frames_of, read_viser, reconstruct
+    from lab.app.reconstruct import frames_of, reconstruct
     from lab.app.recorder import Recorder
+    from lab.app.scene_file import read_viser
 
     rec_dir = tmp_path / "rec"
     sim = AlmaSim("heavy", "flat")

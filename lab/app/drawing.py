@@ -62,6 +62,34 @@ def wrench_arrows(
     return pts, cols
 
 
+ARROW_STYLE = {"shaft_radius": 0.016, "head_radius": 0.04, "head_length": 0.08}  # m
+PLAN_COLOR, PLAN_THICKNESS = (250, 140, 0), 0.006  # the plan's end-effector path; m
+
+
+def wrench_segments(
+    origin: np.ndarray,
+    R: np.ndarray,
+    pred_b: np.ndarray,
+    meas_b: np.ndarray | None,
+    f_scale: float,
+    t_scale: float,
+    decoded_b: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """All arrows of ``draw_wrench`` as segments (N, 2, 3) and colours (N, 3): the
+    predicted wrenches (H, 6), then the measured and decoded forces (each (6,), base
+    frame; None or non-finite: left out) ``SIDE_OFFSET_M`` to the left and right of the
+    predicted ones, so none hides another."""
+    pts, cols = wrench_arrows(origin, R, pred_b, f_scale, t_scale)
+    for w, side, color in ((meas_b, 1.0, MEASURED_COLOR), (decoded_b, -1.0, DECODED_COLOR)):
+        if w is None or not np.all(np.isfinite(w[0:3])):
+            continue
+        f = w[0:3] @ R.T * f_scale
+        off = origin + R @ FORCE_ANCHOR_B + R[:, 1] * SIDE_OFFSET_M * side
+        pts = np.concatenate([pts, np.array([[off, off + f + 1e-4]])])
+        cols = np.concatenate([cols, color[None]])
+    return pts, cols
+
+
 def draw_wrench(
     scene,
     origin: np.ndarray,
@@ -73,18 +101,7 @@ def draw_wrench(
     decoded_b: np.ndarray | None = None,
     visible: bool = True,
 ):
-    """Draw the predicted wrenches (H, 6), the measured one (6,) and a student's decoded
-    one (6,) (either None: not drawn), base frame, as the arrows ``/wrench`` of ``scene``
-    (the live viewer and recording replays; ``visible``: drawn, or kept hidden); returns
-    the arrows' scene handle. The measured and decoded forces start
-    ``SIDE_OFFSET_M`` to the left and right of the predicted ones, so none hides another."""
-    pts, cols = wrench_arrows(origin, R, pred_b, f_scale, t_scale)
-    for w, side, color in ((meas_b, 1.0, MEASURED_COLOR), (decoded_b, -1.0, DECODED_COLOR)):
-        if w is None or not np.all(np.isfinite(w[0:3])):
-            continue
-        f = w[0:3] @ R.T * f_scale
-        off = origin + R @ FORCE_ANCHOR_B + R[:, 1] * SIDE_OFFSET_M * side
-        pts = np.concatenate([pts, np.array([[off, off + f + 1e-4]])])
-        cols = np.concatenate([cols, color[None]])
-    return scene.add_arrows("/wrench", pts, cols, shaft_radius=0.016, head_radius=0.04,
-                            head_length=0.08, visible=visible)  # fmt: skip
+    """Draw ``wrench_segments`` as the arrows ``/wrench`` of ``scene`` (``visible``: drawn,
+    or kept hidden); returns the arrows' scene handle."""
+    pts, cols = wrench_segments(origin, R, pred_b, meas_b, f_scale, t_scale, decoded_b)
+    return scene.add_arrows("/wrench", pts, cols, visible=visible, **ARROW_STYLE)

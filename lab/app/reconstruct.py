@@ -11,20 +11,29 @@ predicted and measured wrenches, the plan's end-effector path and the arm/scene 
 so the scene is drawn from it: the robot's bodies from MuJoCo's kinematics, the terrain,
 the target, the wrench arrows (at the scales in ``meta.json``) and the planned path. A
 log cut short is first rewritten with its index (``recording.repair_signals``).
+
+Frames are read one at a time and their messages go straight to disk
+(``scene_file.SceneFileWriter``): drawing a recording of any length takes the same
+memory. The bodies' poses and the per-frame arrows and path are written as viser
+messages without passing through the scene's handles, which cost far more per frame than
+the kinematics.
 """
 
 from __future__ import annotations
 
 import json
 import socket
+import sys
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import tyro
+from tqdm import tqdm
 
-from lab.app.recording import read_signals, repair_signals
+from lab.app.recording import message_counts, read_signals, repair_signals
+from lab.app.scene_file import SceneFileWriter
 
 
 @dataclass
@@ -95,6 +104,7 @@ class _Drawer:
         self.set_arm(arm)
         self.reach = server.scene.add_icosphere("/target_reachable", radius=0.03,
                                                 color=(30, 180, 80))  # fmt: skip
+        self.target_sent = np.full(3, np.nan)
 
     def set_scene(self, scene: str) -> None:
         from lab.app.drawing import terrain_mesh
@@ -129,10 +139,18 @@ class _Drawer:
             )
             for name, mesh in body_meshes(desc, use_meshes=self.use_meshes).items()
         }
+        self.body_ids = np.array(list(self.handles), dtype=int)
+        self.body_names = [h.name for h in self.handles.values()]  # type: ignore[attr-defined]
+        self.sent = np.full((len(self.body_ids), 7), np.nan)  # last pose written per body
         self.arm = arm
 
-    def draw(self, f: Frame, f_scale: float, t_scale: float) -> None:
-        from lab.app.drawing import draw_wrench
+    def draw(self, f: Frame, f_scale: float, t_scale: float, writer: SceneFileWriter) -> None:
+        """Draw frame ``f``: its events first (an arm or scene change), then the bodies'
+        poses (those that moved since the last frame, by viser's own tolerance), the
+        wrench arrows, the planned path and the target."""
+        from viser import _messages as M
+
+        from lab.app.drawing import ARROW_STYLE, PLAN_COLOR, PLAN_THICKNESS, wrench_segments
 
         for ev in f.events:
             detail = ev.get("detail", {})
@@ -146,28 +164,38 @@ class _Drawer:
         if L.arm_q.stop > L.arm_q.start and len(s["q_arm"]) == L.arm_q.stop - L.arm_q.start:
             d.qpos[L.arm_q] = s["q_arm"]
         self._mj.mj_kinematics(self.model, d)
-        sc = self.server.scene
-        with self.server.atomic():
-            for bid, h in self.handles.items():
-                h.position = d.xpos[bid]  # type: ignore[attr-defined]
-                h.wxyz = d.xquat[bid]  # type: ignore[attr-defined]
-            origin = d.xpos[self.base_body].copy()
-            R = d.xmat[self.base_body].reshape(3, 3).copy()
-            if f.predicted is not None:
-                pred = np.asarray(f.predicted["wrench_base"], dtype=float)
-                meas = None
-                if f.measured is not None:
-                    meas = np.asarray(f.measured["wrench_base"], dtype=float)
-                dec = None
-                if f.decoded is not None and f.decoded.get("wrench_base") is not None:
-                    dec = np.asarray(f.decoded["wrench_base"], dtype=float)
-                draw_wrench(sc, origin, R, pred, meas, f_scale, t_scale, dec)
-            plan = np.asarray((f.mpc or {}).get("ee_plan_world") or [], dtype=float)
-            if plan.ndim == 2 and plan.shape[0] > 1 and plan.shape[1] == 3:
-                seg = np.stack([plan[:-1], plan[1:]], axis=1)
-                sc.add_line_segments("/plan", seg, (250, 140, 0), thickness=0.006)
-            if f.target is not None:
-                self.reach.position = tuple(f.target["ee_target_world"])  # type: ignore[attr-defined]
+        pose = np.concatenate([d.xpos[self.body_ids], d.xquat[self.body_ids]], axis=1)
+        moved = ~np.all(np.isclose(pose, self.sent), axis=1)
+        if moved.any():
+            writer.set_poses([n for n, m in zip(self.body_names, moved, strict=True) if m],
+                             pose[moved, :3], pose[moved, 3:])  # fmt: skip
+            self.sent[moved] = pose[moved]
+        origin = d.xpos[self.base_body].copy()
+        R = d.xmat[self.base_body].reshape(3, 3).copy()
+        if f.predicted is not None:
+            pred = np.asarray(f.predicted["wrench_base"], dtype=float)
+            meas = None
+            if f.measured is not None:
+                meas = np.asarray(f.measured["wrench_base"], dtype=float)
+            dec = None
+            if f.decoded is not None and f.decoded.get("wrench_base") is not None:
+                dec = np.asarray(f.decoded["wrench_base"], dtype=float)
+            pts, cols = wrench_segments(origin, R, pred, meas, f_scale, t_scale, dec)
+            props = M.ArrowProps(points=pts.astype(np.float32), colors=cols.astype(np.uint8),
+                                 scale=1.0, **ARROW_STYLE)  # fmt: skip
+            writer.add_node(M.ArrowMessage("/wrench", props=props))
+        plan = np.asarray((f.mpc or {}).get("ee_plan_world") or [], dtype=float)
+        if plan.ndim == 2 and plan.shape[0] > 1 and plan.shape[1] == 3:
+            seg = np.stack([plan[:-1], plan[1:]], axis=1).astype(np.float32)
+            props = M.LineSegmentsProps(points=seg, colors=np.array(PLAN_COLOR, dtype=np.uint8),
+                                        thickness=PLAN_THICKNESS, thickness_units="world",
+                                        scale=1.0)  # fmt: skip
+            writer.add_node(M.LineSegmentsMessage("/plan", props=props))
+        if f.target is not None:
+            p = np.asarray(f.target["ee_target_world"], dtype=float)
+            if not np.allclose(p, self.target_sent):
+                writer.set_poses(["/target_reachable"], p[None], np.array([[1.0, 0, 0, 0]]))
+                self.target_sent = p
 
 
 def reconstruct(
@@ -176,10 +204,12 @@ def reconstruct(
     f_scale: float | None = None,
     t_scale: float | None = None,
     use_meshes: bool = True,
+    progress: bool = False,
 ) -> Path:
     """Write ``out`` (default ``PATH/scene.viser``) from ``PATH/signals.mcap`` (repaired
-    first when it lacks its index); returns it. Arrow scales default to ``meta.json``'s.
-    Raises ValueError when the directory holds no readable signal log."""
+    first when it lacks its index); returns it. Arrow scales default to ``meta.json``'s;
+    ``progress`` shows a progress bar over the frames on stderr. Raises ValueError when
+    the directory holds no readable signal log."""
     import viser
 
     from lab.app.drawing import ARROW_SCALE
@@ -192,42 +222,32 @@ def reconstruct(
     f_scale = float(f_scale or meta.get("f_scale") or ARROW_SCALE)
     t_scale = float(t_scale or meta.get("t_scale") or ARROW_SCALE)
     repair_signals(signals)
-    frames = list(frames_of(signals))
-    if not frames:
+    frames = frames_of(signals)
+    first = next(frames, None)
+    if first is None:
         raise ValueError(f"{signals}: holds no /state message (nothing to draw)")
     arm = str(meta.get("arm", "heavy"))
-    if len(frames[0].state.get("q_arm", [])) == 0:
+    if len(first.state.get("q_arm", [])) == 0:
         arm = "none"
+    out = path / "scene.viser" if out is None else Path(out)
     server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
     try:
         # the model starts as meta.json says; each frame applies its events first
         drawer = _Drawer(server, arm, str(meta.get("scene", "flat")), use_meshes)
-        serializer = server.get_scene_serializer()
-        for k, f in enumerate(frames):
-            drawer.draw(f, f_scale, t_scale)
-            if k + 1 < len(frames):
-                serializer.insert_sleep(max(0.0, frames[k + 1].t - f.t))
-        data = serializer.serialize()
+        total = message_counts(signals).get("/state")
+        bar = tqdm(total=total, unit="frame", desc=f"drawing {out.name}", disable=not progress)
+        with SceneFileWriter(server, out) as writer, bar:
+            prev = first
+            drawer.draw(first, f_scale, t_scale, writer)
+            bar.update()
+            for f in frames:  # one frame in memory at a time
+                writer.sleep(max(0.0, f.t - prev.t))
+                drawer.draw(f, f_scale, t_scale, writer)
+                bar.update()
+                prev = f
     finally:
         server.stop()
-    out = path / "scene.viser" if out is None else Path(out)
-    tmp = out.with_name(out.name + ".tmp")
-    tmp.write_bytes(data)
-    tmp.replace(out)
     return out
-
-
-def read_viser(path: Path) -> dict:
-    """Decode a ``.viser`` file's header and message list (for checks and tools):
-    ``{"durationSeconds", "messages": [(time, message dict)], "viserVersion", ...}``."""
-    import msgspec
-    import zstandard
-
-    raw = Path(path).read_bytes()
-    size = int.from_bytes(raw[:8], "little")
-    inner = zstandard.ZstdDecompressor().decompress(raw[8:], max_output_size=size)
-    n = int.from_bytes(inner[:8], "little")
-    return msgspec.msgpack.decode(inner[8 : 8 + n])
 
 
 @dataclass
@@ -243,7 +263,7 @@ def main() -> None:
     if (a.path / "scene.viser").exists() and not a.force:
         raise SystemExit(f"{a.path}/scene.viser exists; pass --force to rebuild it")
     try:
-        out = reconstruct(a.path)
+        out = reconstruct(a.path, progress=sys.stderr.isatty())
     except ValueError as e:
         raise SystemExit(str(e)) from None
     print(f"wrote {out}")

@@ -28,15 +28,22 @@ class Recorder:
     """A recording directory: ``signals.mcap`` + ``meta.json``, then ``scene.viser``.
 
     ``f_scale``, ``t_scale``: the wrench arrows' lengths (m per N, m per Nm) that the
-    rebuilt scene draws, stored in ``meta.json``."""
+    rebuilt scene draws, stored in ``meta.json``. ``flush_every_s``: wall-clock seconds
+    between chunks written to disk (what a hard kill can lose); each chunk leaves an index
+    entry of a few hundred bytes in memory until the log is closed."""
 
     def __init__(
-        self, path: Path, sim: AlmaSim, f_scale: float | None = None, t_scale: float | None = None
+        self,
+        path: Path,
+        sim: AlmaSim,
+        f_scale: float | None = None,
+        t_scale: float | None = None,
+        flush_every_s: float = 1.0,
     ):
         self.path = Path(path)
         self.path.mkdir(parents=True, exist_ok=True)
         self.sim = sim
-        self.signals = SignalLog(self.path / "signals.mcap")
+        self.signals = SignalLog(self.path / "signals.mcap", flush_every_s=flush_every_s)
         self._events_seen = len(sim.stats.events)
         self.scene_job: subprocess.Popen | None = None
         meta = {"arm": sim.arm, "scene": sim.scene, "policy": sim.policy_name,
@@ -78,13 +85,14 @@ class Recorder:
 
     def close(self, wait: bool = False) -> subprocess.Popen:
         """Finish the signal log and start building ``scene.viser`` from it in another
-        process (returned; ``wait`` blocks until it is written)."""
+        process (returned; ``wait`` blocks until it is written). The process's messages go
+        to ``scene.log`` in the recording directory (a file, so that however much it
+        writes it never blocks on a full pipe)."""
         self.signals.close()
         if self.scene_job is None:
             cmd = [sys.executable, "-m", "lab.app.reconstruct", str(self.path), "--force"]
-            self.scene_job = subprocess.Popen(
-                cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
-            )
+            with open(self.path / "scene.log", "w") as log:
+                self.scene_job = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
         if wait:
             self.scene_job.wait()
         return self.scene_job

@@ -98,10 +98,15 @@ class SignalLog:
             sequence=self._seq,
         )  # fmt: skip
         self._seq += 1
-        now = time.monotonic()
-        if now - self._last_flush >= self._flush_every:
+        if time.monotonic() - self._last_flush >= self._flush_every:
+            self.flush()
+
+    def flush(self) -> None:
+        """Close the current chunk and write it to disk (a crash loses nothing before it)."""
+        if not self.closed:
             self._writer.flush()
-            self._last_flush = now
+            self._file.flush()
+            self._last_flush = time.monotonic()
 
     def close(self) -> None:
         if not self.closed:
@@ -110,42 +115,45 @@ class SignalLog:
             self.closed = True
 
 
+def _records(stream, skip_magic: bool) -> Iterator:
+    """MCAP records of ``stream`` until its end or the first that does not parse (a file
+    cut short ends there)."""
+    from mcap.stream_reader import StreamReader
+
+    try:
+        yield from StreamReader(stream, skip_magic=skip_magic).records
+    except Exception:  # a truncated tail ends the stream
+        return
+
+
 def read_signals(path: Path) -> Iterator[tuple[str, dict]]:
-    """(topic, message) pairs in log order; reads crash-truncated files up to the last
-    complete chunk."""
+    """(topic, message) pairs in log order, read chunk by chunk (the memory of one chunk);
+    reads crash-truncated files up to the last complete chunk."""
     import io
 
     import zstandard
     from mcap.records import Channel, Chunk, Message
-    from mcap.stream_reader import StreamReader
 
-    data = Path(path).read_bytes()
     channels: dict[int, str] = {}
+    with open(path, "rb") as f:
+        for rec in _records(f, False):
+            inner = [rec]
+            if isinstance(rec, Chunk):
+                raw = rec.data
+                if rec.compression == "zstd":
+                    raw = zstandard.ZstdDecompressor().decompress(
+                        raw, max_output_size=rec.uncompressed_size
+                    )
+                elif rec.compression == "lz4":  # pragma: no cover - we write zstd
+                    import lz4.frame
 
-    def records(buf: bytes, skip_magic: bool):
-        try:
-            yield from StreamReader(io.BytesIO(buf), skip_magic=skip_magic).records
-        except Exception:  # a truncated tail ends the stream
-            return
-
-    for rec in records(data, False):
-        inner = [rec]
-        if isinstance(rec, Chunk):
-            raw = rec.data
-            if rec.compression == "zstd":
-                raw = zstandard.ZstdDecompressor().decompress(
-                    raw, max_output_size=rec.uncompressed_size
-                )
-            elif rec.compression == "lz4":  # pragma: no cover - we write zstd
-                import lz4.frame
-
-                raw = lz4.frame.decompress(raw)
-            inner = list(records(raw, True))
-        for r in inner:
-            if isinstance(r, Channel):
-                channels[r.id] = r.topic
-            elif isinstance(r, Message):
-                yield channels.get(r.channel_id, "?"), json.loads(r.data)
+                    raw = lz4.frame.decompress(raw)
+                inner = list(_records(io.BytesIO(raw), True))
+            for r in inner:
+                if isinstance(r, Channel):
+                    channels[r.id] = r.topic
+                elif isinstance(r, Message):
+                    yield channels.get(r.channel_id, "?"), json.loads(r.data)
 
 
 def is_indexed(path: Path) -> bool:
@@ -159,6 +167,22 @@ def is_indexed(path: Path) -> bool:
         return False
 
 
+def message_counts(path: Path) -> dict[str, int]:
+    """Messages per topic of a finished (indexed) signal log, from its summary; {} when
+    the file has none (a killed session before ``repair_signals``)."""
+    from mcap.reader import make_reader
+
+    try:
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+    except Exception:  # a file cut short
+        return {}
+    if summary is None or summary.statistics is None:
+        return {}
+    counts = summary.statistics.channel_message_counts
+    return {ch.topic: counts.get(cid, 0) for cid, ch in summary.channels.items()}
+
+
 def repair_signals(path: Path) -> int | None:
     """Rewrite a signal log that lacks its summary (a killed session) from what
     ``read_signals`` recovers, so that indexed MCAP readers open it; the original is kept
@@ -167,11 +191,11 @@ def repair_signals(path: Path) -> int | None:
     path = Path(path)
     if is_indexed(path):
         return None
-    messages = list(read_signals(path))
     tmp = path.with_name(path.name + ".tmp")
-    log = SignalLog(tmp)
+    log, count = SignalLog(tmp), 0
     try:
-        for topic, m in messages:
+        for topic, m in read_signals(path):  # streamed: one chunk in memory at a time
+            count += 1
             if topic in log._channels:
                 fields = {k: v for k, v in m.items() if k != "t"}
                 log.write(topic, float(m["t"]), **fields)
@@ -179,4 +203,4 @@ def repair_signals(path: Path) -> int | None:
         log.close()
     path.replace(path.with_name(path.name + ".broken"))
     tmp.replace(path)
-    return len(messages)
+    return count

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import viser
 
-from lab.app.drawing import ARROW_SCALE, draw_wrench, terrain_mesh
+from lab.app.drawing import ARROW_SCALE, PLAN_COLOR, PLAN_THICKNESS, draw_wrench, terrain_mesh
 from lab.app.plots import LivePlots
 from lab.app.recorder import Recorder
 from lab.app.sim import AlmaSim
@@ -349,7 +349,7 @@ class LabViewer:
             ee = sim.plan.ee_w
             if np.all(np.isfinite(ee)):
                 seg = np.stack([ee[:-1], ee[1:]], axis=1)
-                sc.add_line_segments("/plan", seg, (250, 140, 0), thickness=0.006)
+                sc.add_line_segments("/plan", seg, PLAN_COLOR, thickness=PLAN_THICKNESS)
         self.reach.position = tuple(sim.target_w)
         if self.show_contacts.value:
             s = sim.loco.state(sim.data)
@@ -409,7 +409,8 @@ class LabViewer:
             if job.returncode == 0:
                 self.rec_text.content = f"saved `{path}` (replay: `python app.py --replay {path}`)"
             else:
-                err = (job.stderr.read() if job.stderr else "").strip().splitlines()
+                log = Path(path) / "scene.log"
+                err = (log.read_text() if log.is_file() else "").strip().splitlines()
                 self.rec_text.content = (
                     f"saved `{path}/signals.mcap`; drawing scene.viser failed "
                     f"({err[-1] if err else job.returncode}); `--replay` draws it again"

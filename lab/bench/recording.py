@@ -8,8 +8,8 @@ recorder's frame), unpaced, with a recording running from the start, for ``minut
 simulated time, while the end-effector target moves to a new random reachable point every
 5 s. It prints the process's resident memory (RSS, from ``/proc/self/status``) every
 simulated minute, its growth from the first minute to the last, and the time to draw
-``scene.viser`` after the stop (another process). A recording of a user session of
-``minutes`` minutes writes the same frames.
+``scene.viser`` after the stop (another process) with that process's peak resident
+memory. A recording of a user session of ``minutes`` minutes writes the same frames.
 """
 
 from __future__ import annotations
@@ -87,6 +87,10 @@ def main() -> None:
         print(f"RSS after minute 1: {first:.1f} MB, after minute {rows[-1][0]:g}: {last:.1f} MB, "
               f"growth {last - first:+.1f} MB")  # fmt: skip
     files = ", ".join(f"{n} {s:.1f}" for n, s in sorted(size.items()))
+    import resource
+
+    child_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
+    print(f"peak RSS of the scene-drawing process: {child_mb:.1f} MB")
     if (out / "scene.viser").is_file():
         print(f"scene.viser drawn in {draw_s:.0f} s (separate process); files (MB): {files}")
     else:
