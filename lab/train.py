@@ -55,6 +55,9 @@ class TeacherArgs:
     resume: bool = True
     # announced step pushes per second and robot (lab/envs/locomotion/pushes.py; 0: off)
     step_pushes: float = 0.0
+    # the command process: "changing" (held episodes and the MPC's changing stream, as the
+    # deployed teacher was trained) or "held" (every command held 4-8 s, as the Fig. 8 runs)
+    commands: Literal["changing", "held"] = "changing"
     # branch a new run from another run's checkpoint (weights, optimiser, curriculum
     # levels, iteration count, progress and evaluation rows); ignored once the run has its own
     init_from: Path | None = None
@@ -242,6 +245,8 @@ def train_teacher(args: TeacherArgs) -> Path:
     def build(start_it: int, saved: dict | None, log_dir: str):
         seed = world.seed_of(args.seed + start_it)
         env_cfg = _env_config(args, seed, args.step_pushes)
+        if args.commands == "held":
+            env_cfg.commands.changing_prob = 0.0
         torch.manual_seed(seed)
         env = LocomotionEnv(env_cfg)
         train_cfg = teacher_train_cfg(args.wrench_obs, args.steps_per_env, args.save_interval)

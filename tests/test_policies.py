@@ -154,7 +154,8 @@ def test_base_model_fit_is_deterministic_on_the_tiny_policy(tmp_path):
 
 def test_training_branches_from_another_run(tmp_path):
     """``--init-from`` starts a run from another run's checkpoint: the iteration count,
-    weights and progress rows carry over; the new run's own config (pushes) is recorded."""
+    weights and progress rows carry over; the new run's own config (pushes, command
+    process) is recorded."""
     import csv
     import json
 
@@ -162,7 +163,8 @@ def test_training_branches_from_another_run(tmp_path):
 
     common = dict(num_envs=4, steps_per_env=8, save_interval=1, terrain="plane",
                   policies_dir=tmp_path / "p", log_dir=tmp_path / "l")  # fmt: skip
-    train_teacher(TeacherArgs(run_name="a", iterations=2, **common))  # type: ignore[arg-type]
+    # a: every command held 4-8 s (the Fig. 8 runs); b, branched from it, the default
+    train_teacher(TeacherArgs(run_name="a", iterations=2, commands="held", **common))  # type: ignore[arg-type]
     a = torch.load(tmp_path / "p" / "a" / "latest.pt", weights_only=False)
     # evaluations of a's checkpoints: up to the branch point they carry over
     (tmp_path / "p" / "a" / "evals.csv").write_text("iteration,x\n2,0.5\n7,0.9\n")
@@ -184,6 +186,9 @@ def test_training_branches_from_another_run(tmp_path):
     assert int(rb[2]["env_steps"]) == 3 * 4 * 8
     cfg = json.loads((tmp_path / "p" / "b" / "config.json").read_text())
     assert cfg["env"]["wrench"]["step_pushes"] == 0.5
+    assert cfg["env"]["commands"]["changing_prob"] == 0.6
+    cfg_a = json.loads((tmp_path / "p" / "a" / "config.json").read_text())
+    assert cfg_a["env"]["commands"]["changing_prob"] == 0.0
     wa, wb = a["actor_state_dict"], b["actor_state_dict"]
     assert any(not torch.equal(wa[k], wb[k]) for k in wa)  # trained on from a's weights
     with pytest.raises(SystemExit, match="no checkpoint"):

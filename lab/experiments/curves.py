@@ -5,7 +5,8 @@ Reads the ``progress.csv`` of the teacher runs of ``PAIRS`` (the same seed with 
 each run needs to reach each criterion of ``CRITERIA`` on the running mean over
 ``SMOOTH`` iterations (mean and range over seeds; a run that never gets there counts as
 not reaching it), and the final smoothed values at the budget. Training is not part of the
-experiment: a missing run is named with the command that trains it.
+experiment: a pair counts once both of its runs have ``BUDGET`` iterations; until then it
+is listed under ``incomplete`` with the command that trains (or resumes) each run.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ SMOOTH = 25
 PAIRS = {
     1: ("teacher_wrench_s1", "teacher_nowrench_s1"),
     2: ("teacher_wrench_s2", "teacher_nowrench_s2"),
+    3: ("teacher_wrench_s3", "teacher_nowrench_s3"),
 }
 GROUPS = ("with o_w", "without o_w")
 CRITERIA = {"level": 4.0, "wrench_level": 0.6, "mean_reward": 35.0}
@@ -36,7 +38,10 @@ LABELS = {
 def train_command(run: str) -> str:
     seed = run.rsplit("_s", 1)[1]
     flag = " --no-wrench-obs" if "nowrench" in run else ""
-    return f"python -m lab.train teacher --run-name {run}{flag} --seed {seed} --iterations {BUDGET}"
+    return (
+        f"python -m lab.train teacher --run-name {run}{flag} --seed {seed} "
+        f"--iterations {BUDGET} --commands held"
+    )
 
 
 def _curve(run: str, key: str) -> np.ndarray:
@@ -47,18 +52,28 @@ def _curve(run: str, key: str) -> np.ndarray:
 
 
 def run(ctx: ExperimentContext) -> dict:
+    from lab.eval.plot_training import read_progress
     from lab.paths import RUNS_DIR
 
-    missing = [
-        r for pair in PAIRS.values() for r in pair if not (RUNS_DIR / r / "progress.csv").is_file()
+    done: dict[str, int] = {}  # iterations each run has logged
+    for r in (r for pair in PAIRS.values() for r in pair):
+        csv = RUNS_DIR / r / "progress.csv"
+        done[r] = len(read_progress(r).get("iteration", [])) if csv.is_file() else 0
+    complete = {s: p for s, p in PAIRS.items() if all(done[r] >= BUDGET for r in p)}
+    incomplete = [
+        {"run": r, "iterations": done[r], "command": train_command(r)}
+        for p in PAIRS.values()
+        for r in p
+        if done[r] < BUDGET
     ]
-    if missing:
+    if not complete:
         raise ValueError(
-            "missing teacher runs; train them with: " + "; ".join(train_command(r) for r in missing)
+            f"no pair of teacher runs has {BUDGET} iterations; train (or resume) them with: "
+            + "; ".join(x["command"] for x in incomplete)
         )
     rows = []
     curves: dict[str, dict[str, list[list[float]]]] = {g: {k: [] for k in CRITERIA} for g in GROUPS}
-    for seed, pair in PAIRS.items():
+    for seed, pair in complete.items():
         for group, run_name in zip(GROUPS, pair, strict=True):
             row: dict = {"run": run_name, "group": group, "seed": seed}
             for key, thr in CRITERIA.items():
@@ -73,6 +88,7 @@ def run(ctx: ExperimentContext) -> dict:
         "smooth": SMOOTH,
         "criteria": CRITERIA,
         "rows": rows,
+        "incomplete": incomplete,  # left out until both runs of their pair reach the budget
         "summary": {g: _group_summary([r for r in rows if r["group"] == g]) for g in GROUPS},
         "curves_every_10": curves,
     }
@@ -102,13 +118,19 @@ def _group_summary(rows: list[dict]) -> dict[str, dict]:
 def findings(res: dict) -> list[Finding]:
     s = res["summary"]
     w, n = s[GROUPS[0]], s[GROUPS[1]]
+    seeds = ", ".join(str(x) for x in sorted({r["seed"] for r in res["rows"]}))
+    pending = "".join(
+        f"; {x['run']} not in yet ({x['iterations']}/{res['budget']} iterations)"
+        for x in res.get("incomplete", [])
+    )
     out = []
     for key in CRITERIA:
         a, b = w[key], n[key]
         final = [{"min": x["final_min"], "max": x["final_max"]} for x in (a, b)]
         its = (
             f"reached by {a['reached']}/{a['runs']} vs {b['reached']}/{b['runs']} runs, "
-            f"mean {a['iters_mean'] or '-'} vs {b['iters_mean'] or '-'} iterations"
+            f"mean {a['iters_mean'] or '-'} vs {b['iters_mean'] or '-'} iterations, "
+            f"seeds {seeds}{pending if key == next(iter(CRITERIA)) else ''}"
         )
         out.append(
             Finding(
