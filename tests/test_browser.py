@@ -341,3 +341,55 @@ def test_a_bad_value_in_a_number_box_leaves_the_value_in_force_in_sight(lab: Lab
     assert push is not None
     assert np.linalg.norm(push.force_world) == pytest.approx(40.0, abs=1e-6)
     assert push.duration == pytest.approx(0.5)
+
+
+def test_a_recording_replays_in_the_browser(tmp_path):
+    """``python app.py --replay`` on a recording without ``scene.viser`` (as a killed
+    session leaves it) draws the scene, serves it, and viser's player in chromium plays
+    it: its timeline advances at about real time."""
+    import subprocess
+    import sys
+
+    from playwright.sync_api import sync_playwright
+    from test_scene_file import _fake_recording
+
+    from lab.app.reconstruct import free_port
+
+    require_browser()
+    rec = tmp_path / "rec"
+    _fake_recording(rec, 900)  # 30 s
+    port = free_port()
+    srv = subprocess.Popen(
+        [sys.executable, "app.py", "--replay", str(rec), "--port", str(port)],
+        cwd=Path(__file__).resolve().parents[1], stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+    pw = sync_playwright().start()
+    try:
+        out = []
+        while not any("open http" in line for line in out):
+            line = srv.stdout.readline() if srv.stdout else ""
+            assert line, "".join(out)
+            out.append(line)
+        assert any("rebuilding it from signals.mcap" in line for line in out), out
+        assert (rec / "scene.viser").is_file()
+        browser = pw.chromium.launch(executable_path=str(CHROMIUM), headless=True,
+                                     args=CHROMIUM_ARGS)  # fmt: skip
+        page = browser.new_page(viewport=VIEWPORT)  # type: ignore[arg-type]
+        page.goto(f"http://127.0.0.1:{port}/?playbackPath=/recording.viser", timeout=120_000)
+        page.wait_for_selector("canvas", timeout=120_000)
+        timeline = page.locator("input[type=hidden]").first
+
+        def now() -> float:
+            return float(timeline.input_value() or "nan")
+
+        wait_for(lambda: now() > 0.5, 60, "the playback to start")
+        t0, w0 = now(), time.monotonic()
+        time.sleep(4.0)
+        t1, w1 = now(), time.monotonic()
+        assert t1 > t0 and (t1 - t0) / (w1 - w0) > 0.5, (t0, t1, w1 - w0)
+        browser.close()
+    finally:
+        pw.stop()
+        srv.terminate()
+        srv.wait(10)
