@@ -343,19 +343,17 @@ def test_a_bad_value_in_a_number_box_leaves_the_value_in_force_in_sight(lab: Lab
     assert push.duration == pytest.approx(0.5)
 
 
-def test_a_recording_replays_in_the_browser(tmp_path):
+def test_a_recording_replays_in_the_browser(lab: Lab, tmp_path):
     """``python app.py --replay`` on a recording without ``scene.viser`` (as a killed
     session leaves it) draws the scene, serves it, and viser's player in chromium plays
     it: its timeline advances at about real time."""
     import subprocess
     import sys
 
-    from playwright.sync_api import sync_playwright
     from test_scene_file import _fake_recording
 
     from lab.app.reconstruct import free_port
 
-    require_browser()
     rec = tmp_path / "rec"
     _fake_recording(rec, 900)  # 30 s
     port = free_port()
@@ -364,7 +362,7 @@ def test_a_recording_replays_in_the_browser(tmp_path):
         cwd=Path(__file__).resolve().parents[1], stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT, text=True,
     )  # fmt: skip
-    pw = sync_playwright().start()
+    page = None
     try:
         out = []
         while not any("open http" in line for line in out):
@@ -373,9 +371,7 @@ def test_a_recording_replays_in_the_browser(tmp_path):
             out.append(line)
         assert any("rebuilding it from signals.mcap" in line for line in out), out
         assert (rec / "scene.viser").is_file()
-        browser = pw.chromium.launch(executable_path=str(CHROMIUM), headless=True,
-                                     args=CHROMIUM_ARGS)  # fmt: skip
-        page = browser.new_page(viewport=VIEWPORT)  # type: ignore[arg-type]
+        page = lab.page.context.browser.new_page(viewport=VIEWPORT)  # the module's chromium
         page.goto(f"http://127.0.0.1:{port}/?playbackPath=/recording.viser", timeout=120_000)
         page.wait_for_selector("canvas", timeout=120_000)
         timeline = page.locator("input[type=hidden]").first
@@ -388,8 +384,8 @@ def test_a_recording_replays_in_the_browser(tmp_path):
         time.sleep(4.0)
         t1, w1 = now(), time.monotonic()
         assert t1 > t0 and (t1 - t0) / (w1 - w0) > 0.5, (t0, t1, w1 - w0)
-        browser.close()
     finally:
-        pw.stop()
+        if page is not None:
+            page.close()
         srv.terminate()
         srv.wait(10)
