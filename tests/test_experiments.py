@@ -80,6 +80,70 @@ def test_the_occlusion_path_replaces_only_the_occluded_horizons_with_normaliser_
         occlusion_columns([5])
 
 
+CALLS: list[tuple] = []
+FAIL_AT: set[int] = set()
+
+
+def _counted(x: int, scale: float) -> dict:
+    CALLS.append((x, scale))
+    if x in FAIL_AT:
+        raise RuntimeError(f"job {x} interrupted")
+    return {"y": x * scale, "pair": (x, scale), "f": np.float64(x / 3)}
+
+
+def test_a_stopped_experiment_goes_on_from_its_finished_jobs(tmp_path):
+    from lab.experiments.common import ExperimentContext, run_jobs, spread
+
+    ctx = ExperimentContext(workers=1, out=tmp_path, progress=False)
+    jobs = [(x, 2.0) for x in range(4)]
+    CALLS.clear()
+    FAIL_AT.add(2)
+    with pytest.raises(RuntimeError, match="job 2 interrupted"):
+        run_jobs(_counted, jobs, ctx, "exp")
+    FAIL_AT.clear()
+    assert len(list((tmp_path / "exp" / "jobs").glob("*.json"))) == 2  # jobs 0 and 1
+    CALLS.clear()
+    ctx = ExperimentContext(workers=1, out=tmp_path, progress=False)
+    first = run_jobs(_counted, jobs, ctx, "exp")
+    assert CALLS == [(2, 2.0), (3, 2.0)]  # only the unfinished ones ran
+    assert ctx.reused["exp"]["reused"] == 2 and ctx.reused["exp"]["computed"] == 2
+    assert first[3] == {"y": 6.0, "pair": [3, 2.0], "f": 1.0}  # as JSON reads it back
+    CALLS.clear()
+    again = run_jobs(_counted, [*jobs, (1, 3.0)], ctx, "exp")
+    assert again[:4] == first and again[4]["y"] == 3.0
+    assert CALLS == [(1, 3.0)]  # other arguments: another job
+    # an unreadable job file is recomputed, and --fresh recomputes everything
+    broken = sorted((tmp_path / "exp" / "jobs").glob("*.json"))[0]
+    broken.write_text("{truncated")
+    CALLS.clear()
+    assert run_jobs(_counted, jobs, ctx, "exp") == first and len(CALLS) == 1
+    CALLS.clear()
+    fresh = ExperimentContext(workers=1, out=tmp_path, progress=False, fresh=True)
+    assert run_jobs(_counted, jobs, fresh, "exp") == first and len(CALLS) == 4
+    # worker processes store the same records
+    par = ExperimentContext(workers=2, out=tmp_path, progress=False)
+    got = run_jobs(spread, [([1.0, 3.0],), ([2.0, 6.0],)], par, "par")
+    assert got == [spread([1.0, 3.0]), spread([2.0, 6.0])]
+    assert len(list((tmp_path / "par" / "jobs").glob("*.json"))) == 2
+    assert run_jobs(spread, [([2.0, 6.0],)], par, "par") == got[1:]
+    assert par.reused["par"]["reused"] == 1
+
+
+def test_a_retrained_policy_invalidates_the_finished_jobs(tmp_path):
+    from lab.experiments.common import job_key, policies_digest
+
+    (tmp_path / "ours").mkdir()
+    (tmp_path / "ours" / "policy.pt").write_bytes(b"weights-1")
+    (tmp_path / "manifest.json").write_text(json.dumps({"ours": {"path": "ours"}}))
+    before = policies_digest(tmp_path)
+    assert policies_digest(tmp_path) == before
+    (tmp_path / "ours" / "policy.pt").write_bytes(b"weights-2")
+    after = policies_digest(tmp_path)
+    assert after != before
+    assert job_key(_counted, (1, 2.0), before)[0] != job_key(_counted, (1, 2.0), after)[0]
+    assert job_key(_counted, (1, 2.0), after)[0] != job_key(_counted, (2, 2.0), after)[0]
+
+
 def test_every_experiment_is_a_cli_choice():
     from typing import get_args
 

@@ -40,6 +40,9 @@ class ExperimentsArgs:
     policies: list[str] = field(default_factory=list)  # narrow to these variants
     workers: int = 2  # parallel processes
     out: Path = RESULTS_DIR
+    # recompute every job; by default the jobs finished by an earlier (stopped) run of
+    # the same experiment, policies and settings are reused from OUT/NAME/jobs
+    fresh: bool = False
 
 
 def main() -> None:
@@ -48,8 +51,9 @@ def main() -> None:
     if args.workers < 1:
         raise SystemExit(f"--workers must be >= 1; got {args.workers}")
     ctx = ExperimentContext(
-        args.quick, list(args.seeds), list(args.policies), args.workers, args.out
-    )
+        args.quick, list(args.seeds), list(args.policies), args.workers, args.out,
+        fresh=args.fresh,
+    )  # fmt: skip
     names = list(EXPERIMENTS) if args.name == "all" else [args.name]
     assert set(names) <= set(EXPERIMENTS), "Name and EXPERIMENTS disagree"
     for name in names:
@@ -62,6 +66,11 @@ def main() -> None:
             raise SystemExit(f"{name}: {e}") from None
         pols = sorted({r["policy"] for r in res.get("rows", []) if "policy" in r})
         wall_s = time.perf_counter() - t0
+        jobs = ctx.reused.get(name)
+        if jobs and jobs["reused"]:
+            print(f"  reused {jobs['reused']} of {jobs['reused'] + jobs['computed']} jobs "
+                  f"from {args.out / name / 'jobs'} (commits {', '.join(jobs['commits'])}; "
+                  "--fresh recomputes them)", flush=True)  # fmt: skip
         path = write_result(name, ctx, pols, res, wall_s)
         exp.plot(res, path.parent / "plot.png")
         for f in exp.findings(res):

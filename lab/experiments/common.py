@@ -5,18 +5,28 @@ An experiment is a function ``run(ctx) -> dict`` of an ``ExperimentContext``; th
 goes into its result file (``lab.experiments.results``). Jobs (one policy / seed /
 setting each) run in worker processes of one torch thread each, every job seeded by its
 own arguments, so a result depends only on the seeds and not on how many workers ran it.
+
+Finished jobs are kept: each one's result goes to ``out/NAME/jobs/KEY.json`` the moment it
+ends, keyed by the job function, its arguments and a digest of every shipped policy's
+files (``policies_digest``), with the commit it ran at. A later run of the same experiment
+reuses them, so a long run that was stopped goes on where it was; ``fresh`` recomputes
+every job (after a change to the simulation code, whose effect the key cannot see).
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import multiprocessing as mp
+import os
+import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from lab.paths import POLICIES_DIR, RESULTS_DIR
+from lab.paths import POLICIES_DIR, RESULTS_DIR, git_commit
 
 
 @dataclass
@@ -29,6 +39,9 @@ class ExperimentContext:
     workers: int = 2
     out: Path = RESULTS_DIR
     progress: bool = True
+    fresh: bool = False  # recompute every job instead of reusing finished ones
+    # filled by run_jobs: per experiment, how many jobs were reused and their commits
+    reused: dict[str, dict[str, Any]] = field(default_factory=dict)
 
 
 def _init_worker() -> None:
@@ -37,28 +50,117 @@ def _init_worker() -> None:
     torch.set_num_threads(1)
 
 
+def policies_digest(root: Path = POLICIES_DIR) -> str:
+    """SHA-256 over the manifest and the files of every shipped (not snapshot) policy:
+    it changes whenever a policy an experiment can load is retrained or re-shipped."""
+    from lab.learning.manifest import available_policies
+
+    h = hashlib.sha256()
+    manifest = root / "manifest.json"
+    h.update(manifest.read_bytes() if manifest.is_file() else b"")
+    for name, e in sorted(available_policies(root).items()):
+        if e.snapshot:
+            continue
+        d = e.path if e.path.is_dir() else e.path.parent
+        for f in sorted(d.iterdir()):
+            if f.is_file():
+                h.update(f"{name}/{f.name}".encode())
+                h.update(f.read_bytes())
+    return h.hexdigest()
+
+
+def job_key(fn: Callable[..., Any], job: tuple, digest: str) -> tuple[str, dict]:
+    """The cache key of ``fn(*job)`` and what it is made of."""
+    what = {"fn": f"{fn.__module__}.{fn.__qualname__}", "job": list(job), "policies": digest}
+    text = json.dumps(what, sort_keys=True, default=repr)
+    return hashlib.sha256(text.encode()).hexdigest()[:20], what
+
+
+def _plain(x: Any) -> Any:
+    """``x`` as it reads back from JSON (tuples as lists, numpy scalars as floats), so a
+    reused result and a fresh one are the same object."""
+    return json.loads(json.dumps(x, default=float))
+
+
+class JobCache:
+    """``out/NAME/jobs``: one JSON file per finished job (module docstring)."""
+
+    def __init__(self, directory: Path, digest: str) -> None:
+        self.dir, self.digest = directory, digest
+
+    def _path(self, key: str) -> Path:
+        return self.dir / f"{key}.json"
+
+    def get(self, fn: Callable[..., Any], job: tuple) -> dict | None:
+        """The stored record of ``fn(*job)`` ({"result", "commit", ...}), None when there
+        is none or it is unreadable (then the job runs again)."""
+        key, what = job_key(fn, job, self.digest)
+        try:
+            doc = json.loads(self._path(key).read_text())
+        except (OSError, ValueError):
+            return None
+        if not isinstance(doc, dict) or doc.get("key") != what or "result" not in doc:
+            return None
+        return doc
+
+    def put(self, fn: Callable[..., Any], job: tuple, result: Any, wall_s: float) -> None:
+        key, what = job_key(fn, job, self.digest)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        doc = {"key": what, "commit": git_commit(), "wall_s": round(wall_s, 1),
+               "result": result}  # fmt: skip
+        tmp = self._path(key).with_suffix(f".tmp{os.getpid()}")
+        tmp.write_text(json.dumps(doc, indent=1, default=float) + "\n")
+        os.replace(tmp, self._path(key))  # a killed run leaves no half-written job
+
+
+def _timed(fn: Callable[..., Any], job: tuple) -> tuple[Any, float]:
+    t0 = time.perf_counter()
+    res = fn(*job)
+    return res, time.perf_counter() - t0
+
+
 def run_jobs(
     fn: Callable[..., Any], jobs: Sequence[tuple], ctx: ExperimentContext, desc: str
 ) -> list[Any]:
     """``[fn(*job) for job in jobs]``, in worker processes (``ctx.workers``; 1: here), in
-    job order, with a progress bar over finished jobs."""
+    job order, with a progress bar over finished jobs. ``desc`` is the experiment's name:
+    finished jobs are stored in and reused from ``ctx.out / desc / "jobs"`` (module
+    docstring); ``ctx.reused[desc]`` says how many were reused, and at which commits."""
     from tqdm import tqdm
 
-    bar = tqdm(total=len(jobs), desc=desc, unit="job", disable=not ctx.progress, leave=False)
-    if ctx.workers <= 1 or len(jobs) <= 1:
-        out = []
-        for job in jobs:
-            out.append(fn(*job))
-            bar.update(1)
-        bar.close()
-        return out
+    cache = JobCache(ctx.out / desc / "jobs", policies_digest())
     results: list[Any] = [None] * len(jobs)
+    todo: list[int] = []
+    commits: set[str] = set()
+    for i, job in enumerate(jobs):
+        doc = None if ctx.fresh else cache.get(fn, job)
+        if doc is None:
+            todo.append(i)
+        else:
+            results[i] = doc["result"]
+            commits.add(str(doc.get("commit")))
+    info = ctx.reused.setdefault(desc, {"reused": 0, "computed": 0, "commits": []})
+    info["reused"] += len(jobs) - len(todo)
+    info["computed"] += len(todo)
+    info["commits"] = sorted(set(info["commits"]) | commits)
+    bar = tqdm(total=len(jobs), desc=desc, unit="job", disable=not ctx.progress, leave=False)
+    bar.update(len(jobs) - len(todo))
+
+    def done(i: int, res: Any, wall_s: float) -> None:
+        results[i] = _plain(res)
+        cache.put(fn, jobs[i], results[i], wall_s)
+        bar.update(1)
+
+    if ctx.workers <= 1 or len(todo) <= 1:
+        for i in todo:
+            done(i, *_timed(fn, jobs[i]))
+        bar.close()
+        return results
     spawn = mp.get_context("spawn")  # no forked MuJoCo / torch state
-    with ProcessPoolExecutor(min(ctx.workers, len(jobs)), spawn, _init_worker) as pool:
-        futures = {pool.submit(fn, *job): i for i, job in enumerate(jobs)}
+    with ProcessPoolExecutor(min(ctx.workers, len(todo)), spawn, _init_worker) as pool:
+        futures = {pool.submit(_timed, fn, jobs[i]): i for i in todo}
         for f in as_completed(futures):
-            results[futures[f]] = f.result()
-            bar.update(1)
+            done(futures[f], *f.result())
     bar.close()
     return results
 

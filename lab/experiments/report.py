@@ -24,11 +24,17 @@ def section(name: str, res: dict, root: Path) -> list[str]:
     commit = str(res["commit"])
     commit = commit[:10] + ("-dirty" if commit.endswith("-dirty") else "")
     pols = ", ".join(res.get("policies") or {}) or "-"
+    jobs = res.get("jobs") or {}
+    reused = ""
+    if jobs.get("reused"):
+        total = jobs["reused"] + jobs.get("computed", 0)
+        at = ", ".join(f"`{c[:10]}`" for c in jobs.get("commits", []))
+        reused = f"; {jobs['reused']} of {total} jobs reused from an earlier run at {at}"
     lines = [
         f"## {name}: {exp.title}",
         "",
         f"`{res['command']}` ({mode} run, commit `{commit}`, "
-        f"{res.get('wall_s', 0) / 60:.1f} min); policies: {pols}",
+        f"{res.get('wall_s', 0) / 60:.1f} min{reused}); policies: {pols}",
         "",
         "| claim | paper | ours | ours / paper | verdict |",
         "|---|---|---|---|---|",

@@ -1,8 +1,10 @@
 """An experiment's result file, ``results/NAME/result.json``.
 
 It holds ``{"experiment", "command", "commit", "quick", "seeds", "policies" (each policy's
-manifest entry and ``shipped`` record), "results", "wall_s"}``; the experiment's plots go
-beside it. ``lab.experiments.report`` builds ``results/REPORT.md`` from these files alone.
+manifest entry and ``shipped`` record), "results", "wall_s", "jobs"}``, where ``"jobs"``
+counts the jobs computed by this run and those reused from an earlier one, with the
+commits these ran at (``lab.experiments.common``); the experiment's plots go beside it.
+``lab.experiments.report`` builds ``results/REPORT.md`` from these files alone.
 """
 
 from __future__ import annotations
@@ -61,6 +63,7 @@ def write_result(
         "policies": manifest_entries(policies),
         "results": _finite(results),
         "wall_s": round(wall_s, 1),
+        "jobs": ctx.reused.get(name, {"reused": 0, "computed": 0, "commits": []}),
     }
     path = d / "result.json"
     path.write_text(json.dumps(doc, indent=1, default=float, allow_nan=False) + "\n")
