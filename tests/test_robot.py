@@ -225,3 +225,16 @@ def test_import_lab_is_light():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_cross_matches_numpy_for_vectors_and_batches():
+    from lab.robot.spatial import cross
+
+    rng = np.random.default_rng(3)
+    for sa, sb in [((3,), (3,)), ((4, 3), (4, 3)), ((4, 3), (3,)), ((2, 5, 3), (5, 3))]:
+        a, b = rng.normal(size=sa), rng.normal(size=sb)
+        want = np.cross(a, b)
+        got = cross(a, b)
+        assert got.shape == want.shape
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(cross([1, 0, 0], [0, 1, 0]), [0.0, 0.0, 1.0])

@@ -46,6 +46,7 @@ from lab.robot.conventions import JointLayout
 from lab.robot.description import RobotDescription
 from lab.robot.mujoco_model import MOUNT_SENSOR_SITE
 from lab.robot.pinocchio_model import build_pinocchio
+from lab.robot.spatial import cross
 from lab.wrench.generator import HORIZONS_S
 
 HORIZON_OFFSETS_S = HORIZONS_S  # paper Sec. III-C / eq. 6 (``lab.wrench.HORIZONS_S``)
@@ -68,7 +69,7 @@ def base_link_wrench(desc: RobotDescription, R_world_base: np.ndarray) -> np.nda
     link = arm.base_link_inertial
     g_b = np.asarray(R_world_base, dtype=float).T @ np.array([0.0, 0.0, -GRAVITY])
     f = link.mass * g_b
-    return np.concatenate([f, np.cross(link.com, f)])
+    return np.concatenate([f, cross(link.com, f)])
 
 
 class WrenchPredictor:
@@ -108,7 +109,7 @@ class WrenchPredictor:
         f_link = self._link_mass * g_b
         out = np.empty(6)
         out[0:3] = -np.asarray(f.linear) + f_link
-        out[3:6] = -np.asarray(f.angular) + np.cross(self._link_com, f_link)
+        out[3:6] = -np.asarray(f.angular) + cross(self._link_com, f_link)
         return out
 
     def wrench_batch(
@@ -148,5 +149,5 @@ def mount_wrench_mujoco(
     R_bs = R_wb.T @ R_ws
     p_s = R_wb.T @ (data.site_xpos[site] - data.xpos[base])
     f = -R_bs @ data.sensor("arm_mount_force").data  # sensors: trunk on arm, site frame
-    tau = -R_bs @ data.sensor("arm_mount_torque").data + np.cross(p_s, f)
+    tau = -R_bs @ data.sensor("arm_mount_torque").data + cross(p_s, f)
     return np.concatenate([f, tau]) + base_link_wrench(desc, R_wb)

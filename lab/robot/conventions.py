@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lab.robot.spatial import quat_to_matrix
+from lab.robot.spatial import cross, quat_to_matrix
 
 BASE_NQ = 7  # position (3) + unit quaternion (4)
 BASE_NV = 6  # linear (3) + angular (3) velocity
@@ -67,7 +67,7 @@ def qacc_mj_to_pin(qpos_mj: np.ndarray, qvel_mj: np.ndarray, qacc_mj: np.ndarray
     R = base_rotation(qpos_mj)
     a = np.array(qacc_mj, dtype=float, copy=True)
     v_lin_base = R.T @ np.asarray(qvel_mj)[0:3]
-    a[0:3] = R.T @ a[0:3] - np.cross(np.asarray(qvel_mj)[3:6], v_lin_base)
+    a[0:3] = R.T @ a[0:3] - cross(np.asarray(qvel_mj)[3:6], v_lin_base)
     return a
 
 

@@ -15,6 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 import tyro
 
+from lab.robot.spatial import cross
+
 ARMS = ("light", "heavy", "long", "wrist", "brick")
 
 
@@ -37,7 +39,7 @@ def arm_wrench_samples(arm: str, samples: int, rng: np.random.Generator) -> np.n
     hi = model.upperPositionLimit[L.arm_q]
     base_link = desc.arm.base_link_inertial
     f_link = np.array([0.0, 0.0, -9.81 * base_link.mass])
-    w_link = np.concatenate([f_link, np.cross(base_link.com, f_link)])
+    w_link = np.concatenate([f_link, cross(base_link.com, f_link)])
     out = []
     for k in range(samples):
         q = pin.neutral(model)

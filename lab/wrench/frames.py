@@ -31,6 +31,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from lab.robot.spatial import cross
+
 __all__ = [
     "rotate_wrench",
     "wrench_base_to_world",
@@ -133,5 +135,5 @@ def wrench_to_com(
     force = np.broadcast_to(w[..., 0:3], (*shape, 3))
     out = np.empty((*shape, 6), dtype=np.float64)
     out[..., 0:3] = force
-    out[..., 3:6] = w[..., 3:6] + np.cross(p - c, force)
+    out[..., 3:6] = w[..., 3:6] + cross(p - c, force)
     return out
