@@ -115,6 +115,13 @@ def _group_summary(rows: list[dict]) -> dict[str, dict]:
     return s
 
 
+def _iters(x: dict) -> str:
+    """A group's iterations to a criterion: mean (min-max) over the runs that reach it."""
+    if not x.get("reached"):
+        return "-"
+    return f"{x['iters_mean']:.0f} ({x['iters_min']}-{x['iters_max']})"
+
+
 def findings(res: dict) -> list[Finding]:
     s = res["summary"]
     w, n = s[GROUPS[0]], s[GROUPS[1]]
@@ -129,8 +136,8 @@ def findings(res: dict) -> list[Finding]:
         final = [{"min": x["final_min"], "max": x["final_max"]} for x in (a, b)]
         its = (
             f"reached by {a['reached']}/{a['runs']} vs {b['reached']}/{b['runs']} runs, "
-            f"mean {a['iters_mean'] or '-'} vs {b['iters_mean'] or '-'} iterations, "
-            f"seeds {seeds}{pending if key == next(iter(CRITERIA)) else ''}"
+            f"after {_iters(a)} vs {_iters(b)} iterations (mean (min-max) of the runs "
+            f"that reach it), seeds {seeds}{pending if key == next(iter(CRITERIA)) else ''}"
         )
         out.append(
             Finding(
