@@ -164,6 +164,12 @@ def test_joint_reference_interpolates_exactly(heavy):
     np.testing.assert_allclose(qa, res.q[1], atol=1e-7)
     q_late, _, _ = res.joint_reference(100.0)  # clamped to the horizon
     np.testing.assert_allclose(q_late, res.q[-1])
+    # a scalar time (the controller's path, no arrays of times) reads the batch's numbers
+    times = np.array([-1.0, 3.0, 3.0137, 3.05, 3.4999, 100.0, np.nan])
+    batch = res.joint_reference(times)
+    for i, t in enumerate(times):
+        for one, many in zip(res.joint_reference(float(t)), batch, strict=True):
+            assert one.shape == (mpc.n,) and np.array_equal(one, many[i]), t
 
 
 def test_solver_shift_equals_the_numpy_shift(heavy):

@@ -238,3 +238,47 @@ def test_cross_matches_numpy_for_vectors_and_batches():
         assert got.shape == want.shape
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(cross([1, 0, 0], [0, 1, 0]), [0.0, 0.0, 1.0])
+
+
+def test_the_arm_controllers_pinocchio_state_is_the_conventions_conversion():
+    """``ArmComputedTorque.pinocchio_state`` (copies avoided) gives exactly what
+    ``conventions.qpos_mj_to_pin`` / ``qvel_mj_to_pin`` give, on a tilted, moving base."""
+    from lab.control.arm_controller import ArmComputedTorque
+
+    desc = build_alma("heavy")
+    model = build_mujoco(desc)
+    data = mujoco.MjData(model)
+    rng = np.random.default_rng(3)
+    data.qpos[:] = model.qpos0 + rng.normal(0.0, 0.2, model.nq)
+    data.qpos[3:7] /= np.linalg.norm(data.qpos[3:7])
+    data.qvel[:] = rng.normal(0.0, 1.0, model.nv)
+    ctrl = ArmComputedTorque(desc, model)
+    q, v = ctrl.pinocchio_state(data)
+    assert np.array_equal(q[:7], cv.qpos_mj_to_pin(data.qpos[:7]))
+    assert np.array_equal(v[:6], cv.qvel_mj_to_pin(data.qpos[:7], data.qvel[:6]))
+    assert np.array_equal(q[7:], data.qpos[ctrl._mj_qpos])
+    assert np.array_equal(v[6:], data.qvel[ctrl._mj_dof])
+
+
+def test_quat_to_matrix_normalises_like_numpy_and_is_a_rotation():
+    """The same numbers as normalising with ``np.linalg.norm`` (bit for bit), orthonormal
+    with determinant 1, and equal to Pinocchio's rotation of the quaternion."""
+    from lab.robot.spatial import quat_to_matrix
+
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        q = rng.normal(size=4) * rng.uniform(0.5, 2.0)
+        w, x, y, z = (float(v) for v in q / np.linalg.norm(q))
+        want = np.array(
+            [
+                [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+            ]
+        )
+        R = quat_to_matrix(q)
+        assert np.array_equal(R, want)
+        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+        assert abs(np.linalg.det(R) - 1.0) < 1e-12
+        pq = pin.Quaternion(w, x, y, z)  # (w, x, y, z) constructor
+        np.testing.assert_allclose(R, pq.toRotationMatrix(), atol=1e-12)

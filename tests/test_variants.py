@@ -59,6 +59,28 @@ def test_the_decoded_deployment_ignores_the_mpc_prediction():
     assert np.abs(np.array(actions["ours", 0.0]) - actions["ours", 150.0]).max() > 1e-2
 
 
+def test_the_controller_computes_only_the_groups_its_policy_reads():
+    """A student's controller builds its three groups and skips the teacher's
+    (``privileged``, the clean scan and wrench); each group equals the one computed with
+    every group of the configuration, as for a policy that does not name its groups."""
+    from lab.control.locomotion import LocomotionInputs
+
+    sim = AlmaSim("heavy", "rough", policy="ours")
+    sim.step(40)
+    pred = np.random.default_rng(0).normal(0.0, 30.0, (5, 6))
+    inp = LocomotionInputs(np.array([0.3, -0.1, 0.2]), pred)
+    loco = sim.loco
+    assert loco.read_groups() == ["proprio", "height_scan_noisy", "wrench_noisy"]
+    mine = loco.observations(sim.data, inp)
+    assert sorted(mine.keys()) == sorted(loco.read_groups())
+    policy, loco.policy = loco.policy, lambda obs: torch.zeros(1, 16)
+    everything = loco.observations(sim.data, inp)
+    loco.policy = policy
+    assert {"privileged", "height_scan", "wrench"} <= set(everything.keys())
+    for g in mine.keys():
+        torch.testing.assert_close(mine[g], everything[g], atol=0.0, rtol=0.0)
+
+
 def test_recurrent_state_restarts_on_reset_policy_and_arm_switch():
     sim = AlmaSim("heavy", "flat", policy="ours")
 

@@ -213,12 +213,21 @@ class LocomotionController:
             rng=self.rng,
         )
 
+    def read_groups(self) -> list[str]:
+        """The observation groups computed each step: those the policy reads (its
+        ``groups``), or every group of the configuration for a policy that does not say."""
+        groups = self.cfg.observations.groups
+        wanted = getattr(self.policy, "groups", None)
+        if wanted is None:
+            return list(groups)
+        return [g for g in groups if g in wanted]
+
     def observations(self, data: mujoco.MjData, inp: LocomotionInputs) -> TensorDict:
+        """The observation groups of ``read_groups`` (batch 1), the occluded horizons of
+        the wrench groups replaced (``occlude_wrench``)."""
         ti = self.term_inputs(data, inp)
-        groups = {
-            g: torch.from_numpy(compute_group(ti, terms))
-            for g, terms in self.cfg.observations.groups.items()
-        }
+        terms = self.cfg.observations.groups
+        groups = {g: torch.from_numpy(compute_group(ti, terms[g])) for g in self.read_groups()}
         occluded = np.flatnonzero(np.asarray(inp.occlusion, dtype=bool).reshape(-1)[:5])
         occlude_wrench(groups, self.policy, occluded.tolist(), self.rng)
         return TensorDict(groups, batch_size=[1])

@@ -294,15 +294,20 @@ class MpcResult:
         or (M, n) for M times. Exact for piecewise-constant accelerations:
         ``q(t_k + s) = q_k + s qd_k + s^2 qdd_k / 2``. Times are clamped to
         ``[t0, t0 + horizon]``; non-finite times read the plan's start."""
-        ts = np.atleast_1d(np.asarray(t_abs, dtype=float)) - self.t0
         dt = float(self.t[1] - self.t[0])
         K = self.qdd.shape[0]
+        if np.ndim(t_abs) == 0:  # the controller's call, at physics rate: no arrays of times
+            t = float(t_abs) - self.t0
+            t = min(max(t if math.isfinite(t) else 0.0, 0.0), float(self.t[-1]))
+            i = min(int(t / dt), K - 1)
+            u = t - i * dt
+            a0 = self.qdd[i]
+            return self.q[i] + u * self.qd[i] + 0.5 * u * u * a0, self.qd[i] + u * a0, a0.copy()
+        ts = np.atleast_1d(np.asarray(t_abs, dtype=float)) - self.t0
         ts = np.clip(np.where(np.isfinite(ts), ts, 0.0), 0.0, self.t[-1])
         k = np.minimum((ts / dt).astype(int), K - 1)
         s = (ts - k * dt)[:, None]
         a = self.qdd[k]
         q = self.q[k] + s * self.qd[k] + 0.5 * s * s * a
         qd = self.qd[k] + s * a
-        if np.ndim(t_abs) == 0:
-            return q[0], qd[0], a[0]
         return q, qd, a
