@@ -129,19 +129,42 @@ def test_a_stopped_experiment_goes_on_from_its_finished_jobs(tmp_path):
     assert par.reused["par"]["reused"] == 1
 
 
-def test_a_retrained_policy_invalidates_the_finished_jobs(tmp_path):
-    from lab.experiments.common import job_key, policies_digest
+def test_a_retrained_policy_invalidates_the_finished_jobs_that_name_it(tmp_path):
+    from lab.experiments.common import ExperimentContext, JobCache, job_key, policies_digest
 
-    (tmp_path / "ours").mkdir()
-    (tmp_path / "ours" / "policy.pt").write_bytes(b"weights-1")
-    (tmp_path / "manifest.json").write_text(json.dumps({"ours": {"path": "ours"}}))
+    for name in ("ours", "no_wrench"):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "policy.pt").write_bytes(b"weights-1")
+    manifest = {"ours": {"path": "ours"}, "no_wrench": {"path": "no_wrench"}}
+    (tmp_path / "manifest.json").write_text(json.dumps(manifest))
     before = policies_digest(tmp_path)
+    ours_before = policies_digest(tmp_path, ["ours", "flat"])  # "flat" names no policy
     assert policies_digest(tmp_path) == before
+    assert ours_before == policies_digest(tmp_path, ["ours"]) != before
     (tmp_path / "ours" / "policy.pt").write_bytes(b"weights-2")
     after = policies_digest(tmp_path)
-    assert after != before
+    assert after != before and policies_digest(tmp_path, ["ours"]) != ours_before
     assert job_key(_counted, (1, 2.0), before)[0] != job_key(_counted, (1, 2.0), after)[0]
     assert job_key(_counted, (1, 2.0), after)[0] != job_key(_counted, (2, 2.0), after)[0]
+    # through the cache: retraining no_wrench reruns its job only; a manifest change of
+    # ours (its description) reruns the jobs that name ours
+    ctx = ExperimentContext(workers=1, out=tmp_path / "results", progress=False)
+    jobs = [("ours", 1.0), ("no_wrench", 1.0), ("ours", 2.0)]
+    cache = JobCache(ctx.out / "exp" / "jobs", tmp_path)
+    for job in jobs:
+        cache.put(_named, job, _named(*job), 0.1)
+    assert all(cache.get(_named, job) for job in jobs)
+    (tmp_path / "no_wrench" / "policy.pt").write_bytes(b"weights-2")
+    cache = JobCache(ctx.out / "exp" / "jobs", tmp_path)
+    assert [cache.get(_named, job) is not None for job in jobs] == [True, False, True]
+    manifest["ours"]["description"] = "re-shipped"
+    (tmp_path / "manifest.json").write_text(json.dumps(manifest))
+    cache = JobCache(ctx.out / "exp" / "jobs", tmp_path)
+    assert [cache.get(_named, job) is not None for job in jobs] == [False, False, False]
+
+
+def _named(policy: str, x: float) -> dict:
+    return {"policy": policy, "x": x}
 
 
 def test_every_experiment_is_a_cli_choice():

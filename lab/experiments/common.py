@@ -7,10 +7,12 @@ setting each) run in worker processes of one torch thread each, every job seeded
 own arguments, so a result depends only on the seeds and not on how many workers ran it.
 
 Finished jobs are kept: each one's result goes to ``out/NAME/jobs/KEY.json`` the moment it
-ends, keyed by the job function, its arguments and a digest of every shipped policy's
-files (``policies_digest``), with the commit it ran at. A later run of the same experiment
-reuses them, so a long run that was stopped goes on where it was; ``fresh`` recomputes
-every job (after a change to the simulation code, whose effect the key cannot see).
+ends, keyed by the job function, its arguments and a digest of the files and manifest
+entries of the shipped policies its arguments name (``policies_digest``), with the commit
+it ran at. A later run of the same experiment reuses them, so a long run that was stopped
+goes on where it was, and retraining one policy reruns only the jobs that name it;
+``fresh`` recomputes every job (after a change to the simulation code, whose effect the
+key cannot see).
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ import json
 import multiprocessing as mp
 import os
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -50,23 +52,32 @@ def _init_worker() -> None:
     torch.set_num_threads(1)
 
 
-def policies_digest(root: Path = POLICIES_DIR) -> str:
-    """SHA-256 over the manifest and the files of every shipped (not snapshot) policy:
-    it changes whenever a policy an experiment can load is retrained or re-shipped."""
-    from lab.learning.manifest import available_policies
+def policies_digest(root: Path = POLICIES_DIR, names: Iterable[str] | None = None) -> str:
+    """SHA-256 over the manifest entry and the files of each shipped (not snapshot) policy
+    in ``names`` (names that are not shipped policies are ignored; None: every shipped
+    policy). It changes whenever one of those policies is retrained or re-shipped, and
+    only then."""
+    from lab.learning.manifest import available_policies, read_manifest
 
+    entries, manifest = available_policies(root), read_manifest(root)
+    picked = sorted(entries if names is None else set(names) & set(entries))
     h = hashlib.sha256()
-    manifest = root / "manifest.json"
-    h.update(manifest.read_bytes() if manifest.is_file() else b"")
-    for name, e in sorted(available_policies(root).items()):
+    for name in picked:
+        e = entries[name]
         if e.snapshot:
             continue
+        h.update(json.dumps({name: manifest.get(name)}, sort_keys=True).encode())
         d = e.path if e.path.is_dir() else e.path.parent
         for f in sorted(d.iterdir()):
             if f.is_file():
                 h.update(f"{name}/{f.name}".encode())
                 h.update(f.read_bytes())
     return h.hexdigest()
+
+
+def job_policies(job: tuple) -> tuple[str, ...]:
+    """The arguments of ``job`` that can name a policy (its strings), sorted."""
+    return tuple(sorted({a for a in job if isinstance(a, str)}))
 
 
 def job_key(fn: Callable[..., Any], job: tuple, digest: str) -> tuple[str, dict]:
@@ -83,10 +94,19 @@ def _plain(x: Any) -> Any:
 
 
 class JobCache:
-    """``out/NAME/jobs``: one JSON file per finished job (module docstring)."""
+    """``out/NAME/jobs``: one JSON file per finished job (module docstring); ``root`` the
+    shipped policies the jobs name."""
 
-    def __init__(self, directory: Path, digest: str) -> None:
-        self.dir, self.digest = directory, digest
+    def __init__(self, directory: Path, root: Path = POLICIES_DIR) -> None:
+        self.dir, self.root = directory, root
+        self._digests: dict[tuple[str, ...], str] = {}
+
+    def digest(self, job: tuple) -> str:
+        """``policies_digest`` of the policies ``job`` names (computed once per set)."""
+        names = job_policies(job)
+        if names not in self._digests:
+            self._digests[names] = policies_digest(self.root, names)
+        return self._digests[names]
 
     def _path(self, key: str) -> Path:
         return self.dir / f"{key}.json"
@@ -94,7 +114,7 @@ class JobCache:
     def get(self, fn: Callable[..., Any], job: tuple) -> dict | None:
         """The stored record of ``fn(*job)`` ({"result", "commit", ...}), None when there
         is none or it is unreadable (then the job runs again)."""
-        key, what = job_key(fn, job, self.digest)
+        key, what = job_key(fn, job, self.digest(job))
         try:
             doc = json.loads(self._path(key).read_text())
         except (OSError, ValueError):
@@ -104,7 +124,7 @@ class JobCache:
         return doc
 
     def put(self, fn: Callable[..., Any], job: tuple, result: Any, wall_s: float) -> None:
-        key, what = job_key(fn, job, self.digest)
+        key, what = job_key(fn, job, self.digest(job))
         self.dir.mkdir(parents=True, exist_ok=True)
         doc = {"key": what, "commit": git_commit(), "wall_s": round(wall_s, 1),
                "result": result}  # fmt: skip
@@ -128,7 +148,7 @@ def run_jobs(
     docstring); ``ctx.reused[desc]`` says how many were reused, and at which commits."""
     from tqdm import tqdm
 
-    cache = JobCache(ctx.out / desc / "jobs", policies_digest())
+    cache = JobCache(ctx.out / desc / "jobs")
     results: list[Any] = [None] * len(jobs)
     todo: list[int] = []
     commits: set[str] = set()

@@ -170,15 +170,15 @@ def ee_sine_findings(res: dict) -> list[Finding]:
         for v in ("ours", "current_prediction")
         for key, what in (("mean_tilt_deg", "tilts less"), ("mean_rollpitch_rate", "rocks less"))
     ]
-    out.append(
+    out += [
         _below(
-            s,
-            WITH_WRENCH,
-            "no_wrench",
-            "mean_tilt_deg",
-            "Exp. 2: the policies that observe the wrench tilt less than no_wrench",
+            s, WITH_WRENCH, "no_wrench", key, f"Exp. 2: the policies that observe the wrench {what}"
         )
-    )
+        for key, what in (
+            ("mean_tilt_deg", "tilt less than no_wrench"),
+            ("mean_rollpitch_rate", "rock less in roll and pitch than no_wrench"),
+        )
+    ]
     return out
 
 
