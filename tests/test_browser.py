@@ -174,10 +174,19 @@ def test_the_wrench_arrows_show_in_the_default_view(lab: Lab):
     time.sleep(1.0)
     hidden = client.get_render(480, 640, timeout=60).astype(int)
     viewer.show_wrench.value = True
+    # the arrows are one node updated in place: a longer force scale redraws them longer
+    scale = viewer.f_scale.value
+    viewer.f_scale.value = 3.0 * scale
+    time.sleep(1.0)
+    longer = client.get_render(480, 640, timeout=60).astype(int)
+    viewer.f_scale.value = scale
     viewer.pause.value = False
     changed = int((np.abs(shown - hidden).sum(axis=-1) > 60).sum())
-    print(f"wrench arrows: {changed} of {480 * 640} pixels in the default view")
+    moved = int((np.abs(longer - shown).sum(axis=-1) > 60).sum())
+    print(f"wrench arrows: {changed} of {480 * 640} pixels in the default view, "
+          f"{moved} change with a 3x force scale")  # fmt: skip
     assert changed > 200, changed  # measured ~107 at 320 x 240; the robot covers ~3000
+    assert moved > 200, moved
 
 
 def test_dragging_the_gizmo_moves_the_mpc_target(lab: Lab):

@@ -3,6 +3,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import numpy as np
 import trimesh
 from trimesh.visual import ColorVisuals
@@ -105,3 +108,43 @@ def draw_wrench(
     or kept hidden); returns the arrows' scene handle."""
     pts, cols = wrench_segments(origin, R, pred_b, meas_b, f_scale, t_scale, decoded_b)
     return scene.add_arrows("/wrench", pts, cols, visible=visible, **ARROW_STYLE)
+
+
+class Overlay:
+    """A scene node redrawn every frame (arrows or line segments): ``add(points, colors,
+    visible)`` creates it once, later frames only assign its ``points``, ``colors`` and
+    ``visible``. It is created again when its number of elements changes or it was removed
+    (a scene reset). Creating a viser node costs milliseconds (each new handle evaluates
+    its props' type hints); assigning a prop queues one small message."""
+
+    def __init__(self, add: Callable[[np.ndarray, np.ndarray, bool], Any]) -> None:
+        self.add, self.handle, self.count = add, None, -1
+
+    def draw(self, points: np.ndarray, colors: np.ndarray, visible: bool = True) -> Any:
+        """Show ``points`` (N, 2, 3) with ``colors`` ((N, 3) arrows, (N, 2, 3) segments,
+        or (3,)); returns the node's handle."""
+        pts = np.asarray(points, dtype=np.float32)
+        cols = np.asarray(colors).astype(np.uint8)
+        h = self.handle
+        if h is not None and self.count == pts.shape[0]:
+            try:
+                h.points, h.colors, h.visible = pts, cols, visible
+                return h
+            except RuntimeError:  # removed with the scene: draw it again
+                pass
+        self.handle, self.count = self.add(pts, cols, visible), pts.shape[0]
+        return self.handle
+
+    def remove(self) -> None:
+        """Take the node out of the scene (the next ``draw`` creates it again)."""
+        if self.handle is not None:
+            try:
+                self.handle.remove()
+            except RuntimeError:
+                pass
+        self.handle, self.count = None, -1
+
+
+def wrench_overlay(scene) -> Overlay:
+    """The ``/wrench`` arrows of ``draw_wrench`` as an ``Overlay`` of ``scene``."""
+    return Overlay(lambda p, c, v: scene.add_arrows("/wrench", p, c, visible=v, **ARROW_STYLE))

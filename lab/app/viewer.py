@@ -21,7 +21,15 @@ from pathlib import Path
 import numpy as np
 import viser
 
-from lab.app.drawing import ARROW_SCALE, PLAN_COLOR, PLAN_THICKNESS, draw_wrench, terrain_mesh
+from lab.app.drawing import (
+    ARROW_SCALE,
+    PLAN_COLOR,
+    PLAN_THICKNESS,
+    Overlay,
+    terrain_mesh,
+    wrench_overlay,
+    wrench_segments,
+)
 from lab.app.plots import LivePlots
 from lab.app.recorder import Recorder
 from lab.app.sim import AlmaSim
@@ -340,30 +348,41 @@ class LabViewer:
             )
         self._stream()
 
+    def _overlays(self) -> dict[str, Overlay]:
+        """The per-frame nodes: the wrench arrows, the plan's end-effector path and the
+        feet's contact forces, created on first use and then updated in place."""
+        if not hasattr(self, "_overlay"):
+            sc = self.server.scene
+            self._overlay = {
+                "wrench": wrench_overlay(sc),
+                "plan": Overlay(lambda p, c, v: sc.add_line_segments(
+                    "/plan", p, c, thickness=PLAN_THICKNESS, visible=v)),
+                "contacts": Overlay(lambda p, c, v: sc.add_arrows(
+                    "/contacts", p, c, visible=v, shaft_radius=0.006, head_radius=0.015,
+                    head_length=0.03)),
+            }  # fmt: skip
+        return self._overlay
+
     def _draw_overlays(self) -> None:
-        sc, sim = self.server.scene, self.sim
+        sim, ov = self.sim, self._overlays()
         origin, R = sim.base_frame()
-        draw_wrench(sc, origin, R, sim.wrench_pred_b, sim.wrench_meas_b, self.f_scale.value,
-                    self.t_scale.value, sim.wrench_decoded_b, self.show_wrench.value)  # fmt: skip
+        pts, cols = wrench_segments(origin, R, sim.wrench_pred_b, sim.wrench_meas_b,
+                                    self.f_scale.value, self.t_scale.value,
+                                    sim.wrench_decoded_b)  # fmt: skip
+        ov["wrench"].draw(pts, cols, self.show_wrench.value)
         if sim.plan is not None:
             ee = sim.plan.ee_w
             if np.all(np.isfinite(ee)):
                 seg = np.stack([ee[:-1], ee[1:]], axis=1)
-                sc.add_line_segments("/plan", seg, PLAN_COLOR, thickness=PLAN_THICKNESS)
+                ov["plan"].draw(seg, np.broadcast_to(np.array(PLAN_COLOR), seg.shape))
         self.reach.position = tuple(sim.target_w)
         if self.show_contacts.value:
             s = sim.loco.state(sim.data)
             f = s.foot_force_w[0] * self.f_scale.value
             p0 = s.foot_pos_w[0]
-            self._contacts = sc.add_arrows(
-                "/contacts", np.stack([p0, p0 + f + 1e-4], 1), (90, 90, 90),
-                shaft_radius=0.006, head_radius=0.015, head_length=0.03,
-            )  # fmt: skip
+            ov["contacts"].draw(np.stack([p0, p0 + f + 1e-4], 1), np.full((4, 3), 90))
         else:
-            handle = getattr(self, "_contacts", None)
-            if handle is not None:
-                handle.remove()
-                self._contacts = None
+            ov["contacts"].remove()
 
     def _stream(self) -> None:
         pos, quat = self.sim.body_poses()
