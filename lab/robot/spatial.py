@@ -70,8 +70,8 @@ def matrix_to_quat(R: np.ndarray) -> np.ndarray:
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """Unit quaternion (w, x, y, z) -> rotation matrix (3, 3); ``q`` is normalised first,
-    ``q / sqrt(q . q)`` (the same numbers as ``q / np.linalg.norm(q)``, at a fifth of
-    the cost)."""
+    ``q / sqrt(q . q)``: the same numbers as ``q / np.linalg.norm(q)``, without its
+    overhead on a 4-vector."""
     q = np.asarray(q, dtype=float)
     n = math.sqrt(q.dot(q))
     w, x, y, z = (v / n for v in q.tolist())
