@@ -58,6 +58,25 @@ def test_a_claim_of_direction_is_judged_by_the_means_and_the_spread_flagged():
     assert verdict_of([]) == "not" and verdict_of([False, False]) == "not"
 
 
+def test_the_occlusion_findings_flag_drops_inside_the_seed_spread():
+    from lab.experiments.occlusion import findings
+
+    def s(lo, hi):
+        return {"mean": (lo + hi) / 2, "min": lo, "max": hi, "n": 2}
+
+    clear = {"0.0": s(8, 10), "0.2": s(6, 7), "0.4": s(1, 2), "0.6": s(1.5, 2.5), "0.8": s(3, 4)}
+    checks = {"0.0_and_0.2_cost_most": True, "0.8_above_0.4_and_0.6": True}
+    res = {"drop_percent": clear, "paper_checks": checks}
+    got = findings(res)
+    assert [f.verdict for f in got] == ["reproduced"] * 3 and not any(f.overlap for f in got)
+    noisy = {**clear, "0.2": s(-1.7, -1.0), "0.8": s(-1.1, 2.1)}  # a gain; 0.8 reaches 0.4
+    res = {"drop_percent": noisy, "paper_checks": {**checks, "0.0_and_0.2_cost_most": False}}
+    costs, top, late = findings(res)
+    assert costs.verdict == "partly" and costs.overlap  # 0.2 s raises the reward
+    assert top.verdict == "not" and top.overlap
+    assert late.verdict == "reproduced" and late.overlap
+
+
 def test_the_occlusion_path_replaces_only_the_occluded_horizons_with_normaliser_samples():
     from lab.learning.occlusion import occlude_wrench, occlusion_columns
 
