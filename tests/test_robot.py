@@ -241,7 +241,7 @@ def test_cross_matches_numpy_for_vectors_and_batches():
 
 
 def test_the_arm_controllers_pinocchio_state_is_the_conventions_conversion():
-    """``ArmComputedTorque.pinocchio_state`` (copies avoided) gives exactly what
+    """``ArmComputedTorque.pinocchio_state`` gives exactly what
     ``conventions.qpos_mj_to_pin`` / ``qvel_mj_to_pin`` give, on a tilted, moving base."""
     from lab.control.arm_controller import ArmComputedTorque
 

@@ -78,10 +78,10 @@ def wrench_segments(
     t_scale: float,
     decoded_b: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """All arrows of ``draw_wrench`` as segments (N, 2, 3) and colours (N, 3): the
-    predicted wrenches (H, 6), then the measured and decoded forces (each (6,), base
-    frame; None or non-finite: left out) ``SIDE_OFFSET_M`` to the left and right of the
-    predicted ones, so none hides another."""
+    """All arrows of the ``/wrench`` node (``wrench_overlay``) as segments (N, 2, 3) and
+    colours (N, 3): the predicted wrenches (H, 6), then the measured and decoded forces
+    (each (6,), base frame; None or non-finite: left out) ``SIDE_OFFSET_M`` to the left
+    and right of the predicted ones, so none hides another."""
     pts, cols = wrench_arrows(origin, R, pred_b, f_scale, t_scale)
     for w, side, color in ((meas_b, 1.0, MEASURED_COLOR), (decoded_b, -1.0, DECODED_COLOR)):
         if w is None or not np.all(np.isfinite(w[0:3])):
@@ -91,23 +91,6 @@ def wrench_segments(
         pts = np.concatenate([pts, np.array([[off, off + f + 1e-4]])])
         cols = np.concatenate([cols, color[None]])
     return pts, cols
-
-
-def draw_wrench(
-    scene,
-    origin: np.ndarray,
-    R: np.ndarray,
-    pred_b: np.ndarray,
-    meas_b: np.ndarray | None,
-    f_scale: float,
-    t_scale: float,
-    decoded_b: np.ndarray | None = None,
-    visible: bool = True,
-):
-    """Draw ``wrench_segments`` as the arrows ``/wrench`` of ``scene`` (``visible``: drawn,
-    or kept hidden); returns the arrows' scene handle."""
-    pts, cols = wrench_segments(origin, R, pred_b, meas_b, f_scale, t_scale, decoded_b)
-    return scene.add_arrows("/wrench", pts, cols, visible=visible, **ARROW_STYLE)
 
 
 class Overlay:
@@ -146,5 +129,6 @@ class Overlay:
 
 
 def wrench_overlay(scene) -> Overlay:
-    """The ``/wrench`` arrows of ``draw_wrench`` as an ``Overlay`` of ``scene``."""
+    """The ``/wrench`` arrows of ``scene`` (the points and colours of ``wrench_segments``,
+    ``ARROW_STYLE``) as an ``Overlay``."""
     return Overlay(lambda p, c, v: scene.add_arrows("/wrench", p, c, visible=v, **ARROW_STYLE))

@@ -41,7 +41,6 @@ from lab.robot import conventions as cv
 from lab.robot.arm import require_arm
 from lab.robot.description import RobotDescription
 from lab.robot.pinocchio_model import build_pinocchio
-from lab.robot.spatial import quat_to_matrix
 
 
 class JointPlan(Protocol):
@@ -102,14 +101,11 @@ class ArmComputedTorque:
         nq_b, nv_b = cv.BASE_NQ, cv.BASE_NV
         q = np.empty(self.pin_model.nq)
         v = np.empty(self.pin_model.nv)
-        if self._floating:  # cv.qpos_mj_to_pin / qvel_mj_to_pin, without their copies
-            i, j = self._root_qpos, self._root_dof
-            quat = data.qpos[i + 3 : i + 7]
-            q[0:3] = data.qpos[i : i + 3]
-            q[3:6] = quat[1:4]  # (w, x, y, z) -> (x, y, z, w)
-            q[6] = quat[0]
-            v[0:3] = quat_to_matrix(quat).T @ data.qvel[j : j + 3]
-            v[3:6] = data.qvel[j + 3 : j + 6]
+        if self._floating:
+            base_qpos = data.qpos[self._root_qpos : self._root_qpos + nq_b]
+            base_qvel = data.qvel[self._root_dof : self._root_dof + nv_b]
+            q[:nq_b] = cv.qpos_mj_to_pin(base_qpos)
+            v[:nv_b] = cv.qvel_mj_to_pin(base_qpos, base_qvel)
         else:  # welded: the base body's pose, at rest
             q[0:3] = data.xpos[self._base_body]
             q[3:7] = cv.quat_wxyz_to_xyzw(data.xquat[self._base_body])
