@@ -21,6 +21,9 @@ class AppConfig:
     # student, "ours"), "stand" the joint PD without a policy
     policy: str = ""
     record: Path | None = None  # record the session into this directory from the start
+    # solve the arm MPC in its own thread beside the loop (plans then start one MPC period,
+    # 10 ms, after the state they were planned from); --no-mpc-thread: the experiments' loop
+    mpc_thread: bool = True
     replay: Path | None = None  # serve a recording directory for playback instead
 
 
@@ -46,6 +49,7 @@ def main(cfg: AppConfig) -> None:
                 use_meshes=not cfg.primitives,
                 policy=policy,
                 record=cfg.record,
+                mpc_thread=cfg.mpc_thread,
             )
         )
     except ValueError as e:  # bad --arm / --scene: say what is allowed

@@ -508,3 +508,48 @@ def test_the_app_runs_torch_on_one_thread(monkeypatch):
         assert seen == [1]
     finally:
         torch.set_num_threads(before)
+
+
+def _threaded_run(target_offset: np.ndarray) -> tuple[AlmaSim, list[tuple[float, float]]]:
+    sim = AlmaSim("heavy", "flat", mpc_thread=True)
+    sim.step(60)
+    sim.set_target(sim.ee_w + target_offset)
+    ticks = []  # (sim time at an MPC tick, t0 of the plan in use after it)
+    for _ in range(40):
+        sim.step(sim.mpc_every)
+        ticks.append((sim.time, sim.plan.t0 if sim.plan is not None else float("nan")))
+    return sim, ticks
+
+
+def test_the_mpc_thread_pipelines_plans_one_period_late_and_deterministically():
+    """With the MPC in its own thread, each plan is the one started one MPC period
+    earlier (it starts from the state copied then), the loop reaches the target as the
+    sequential one does, two runs are equal to the bit, and an arm switch with a solve in
+    flight discards it and starts over."""
+    offset = np.array([0.1, 0.15, -0.15])
+    a, ticks = _threaded_run(offset)
+    b, _ = _threaded_run(offset)
+    np.testing.assert_array_equal(a.data.qpos, b.data.qpos)
+    period = a.mpc_every * a.model.opt.timestep
+    # the plan in use after a tick's physics steps was started one period before the last
+    # tick, i.e. two periods before the time now
+    lags = np.array([t - t0 for t, t0 in ticks])
+    np.testing.assert_allclose(lags, 2 * period, atol=1e-9)
+    seq = AlmaSim("heavy", "flat")
+    seq.step(60)
+    seq.set_target(seq.ee_w + offset)
+    seq.step(40 * seq.mpc_every)
+    assert seq.plan is not None and abs((seq.time - seq.plan.t0) - period) < 1e-9
+    for sim in (a, seq):
+        sim.step(200)
+    gap_a = float(np.linalg.norm(a.ee_w - a.target_w))
+    gap_s = float(np.linalg.norm(seq.ee_w - seq.target_w))
+    assert gap_a < 0.05 and gap_s < 0.05, (gap_a, gap_s)
+    assert not np.array_equal(a.data.qpos, seq.data.qpos)  # a different loop, as documented
+    assert a._mpc_pending is not None
+    a.set_arm("light")  # with a solve in flight
+    assert a._mpc_pending is None and a.plan is None
+    a.step(20)
+    _assert_finite(a)
+    assert a.plan is not None and a.desc.arm is not None
+    assert a.plan.q.shape[1] == len(a.desc.arm.joints)

@@ -304,6 +304,34 @@ def test_walking_command_on_target_jumps_is_smooth():
     assert np.min(log.at(3.0 * np.arange(1, 7) - 1e-6)) < 0.05
 
 
+def test_every_plan_starts_at_the_measured_state_and_the_command_is_continuous():
+    """x_0 is not a QP variable, so each plan starts exactly at the state it was given
+    (joints, base pose, velocity) and at the command the previous plan had reached, also
+    in the ticks after a target jump where HPIPM stops at its iteration cap."""
+    from lab.bench.mpc import BASE_POSE, piecewise_reference
+
+    mpc = ArmMpc(build_alma("heavy"), MpcConfig(), BaseModelParams.load())
+    ref = piecewise_reference(np.array([[0.3, 1.5, 0.8], [0.3, -1.5, 0.8]]), 1.0)
+    b = BASE_POSE.copy()
+    assert mpc.desc.arm is not None
+    q, qd = np.array(mpc.desc.arm.rest_q), np.zeros(4)
+    prev = None
+    for k in range(150):
+        t = 0.01 * k
+        twist = np.array([0.1, -0.05, 0.2]) * min(1.0, t)
+        res = mpc.step(b, q, qd, ref(np.array([t]))[0], t, base_twist=twist)
+        assert res.ok, res.message
+        np.testing.assert_array_equal(res.q[0], q)
+        np.testing.assert_array_equal(res.qd[0], qd)
+        np.testing.assert_array_equal(res.base_pose[0], b)
+        np.testing.assert_array_equal(res.base_vel[0], twist)
+        if prev is not None:
+            np.testing.assert_allclose(res.base_cmd_plan[0], prev.base_cmd_at(t), atol=1e-12)
+        prev = res
+        q, qd, _ = res.joint_reference(t + 0.01)
+        b[0:2] += 0.01 * twist[0:2]
+
+
 @pytest.mark.slow
 def test_walking_command_on_the_exp1_reference():
     """Paper Experiment 1 targets (3 x 3 m square, 0.6-1.1 m high, 5 s holds) walked to by
@@ -395,10 +423,13 @@ def test_torque_bound_holds_on_target_jumps(heavy):
     assert all(r.ok for r in plans)
     first = np.array([r.tau[0] for r in plans])
     # from a state moving too fast to brake within the bound the slack lets the plan
-    # exceed it, and says so (measured once in 300 plans here: by 0.07 Nm)
+    # exceed it, and says so (measured: 2 of 300 plans here, by 1.7 and 0.0 Nm; while
+    # x_0 was a QP variable it could give way instead, and once exceeded by 0.07 Nm),
+    # well inside the drives' 40 Nm
     soft = np.array(["torque bound exceeded" in r.message for r in plans])
     assert np.all(np.abs(first[~soft]) <= bound + 1e-3)
-    assert soft.mean() < 0.02 and np.all(np.abs(first[soft]) <= bound + 1.0)
+    assert soft.mean() < 0.02 and np.all(np.abs(first[soft]) <= bound + 3.0)
+    assert np.all(np.abs(first) < C.ARM_EFFORT_NM)
     assert np.abs(first).max() > 0.99 * bound.max()  # the bound is active on the jumps
     whole = np.array([np.abs(r.tau).max() for r in plans])
     assert np.median(whole) <= bound.max() + 0.5
@@ -469,6 +500,23 @@ def test_compiled_torque_rows_equal_casadi_s_own():
     for a, b in zip(*plans, strict=True):
         np.testing.assert_allclose(a.q, b.q, atol=1e-9)
         np.testing.assert_allclose(a.qdd, b.qdd, atol=1e-7)
+
+
+def test_compiled_qp_construction_gives_the_same_plans_to_the_bit():
+    """The QP's construction compiled to C (installed when its background build ends)
+    and CasADi's virtual machine give the same plans, bit for bit, on a walking base with
+    target jumps: so the moment of the swap changes nothing but the time."""
+    desc = build_alma("heavy")
+    vm = ArmMpc(desc, MpcConfig(compile_qp=False), PARAMS)
+    cc = ArmMpc(desc, MpcConfig(compile_qp=True), PARAMS)
+    cc.solver.swap_compiled(wait_s=None)
+    if not all(cc.solver.qp_compiled.values()):
+        pytest.skip("no C compiler")
+    assert not any(vm.solver.qp_compiled.values())
+    runs = [_jump_run(m, seconds=1.0, hold=0.25) for m in (vm, cc)]
+    for a, b in zip(*runs, strict=True):
+        for name in ("q", "qd", "qdd", "base_pose", "base_cmd_plan", "base_cmd_rate"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
 
 
 # -- limits and bad input ---------------------------------------------------------------
@@ -693,3 +741,32 @@ def test_bench_reference_is_the_paper_experiment_2():
     t = np.array([0.0, 0.6 * math.pi / 2])
     np.testing.assert_allclose(exp2_reference(t), [[0.5, 0.0, 1.1], [0.5, 0.5, 1.1]])
     assert BASE_POSE[2] == 0.5
+
+
+def test_one_point_target_path_equals_the_array_path(heavy):
+    """A held point (the usual tick) takes the scalar path; the array path, given the same
+    point on every node, must produce the same target, distance and flag: targets inside
+    the trunk, beyond reach, under the floor, at the shoulder pivot, on a tilted base."""
+    _, mpc = heavy
+    ws = mpc.workspace
+    rng = np.random.default_rng(11)
+    cases = [ws.shoulder_b + LEVEL[0:3], np.array([0.0, 0.0, 0.5]), np.array([9.0, -4.0, 0.3])]
+    cases += list(rng.uniform([-2.0, -2.0, -0.5], [2.0, 2.0, 2.0], (200, 3)))
+    n_adjusted = 0
+    for mobile in (False, True):
+        mpc.mobile_base = mobile
+        try:
+            for k, target in enumerate(cases):
+                b = LEVEL.copy()
+                if k % 2:
+                    b = b + np.concatenate([rng.uniform(-1, 1, 3), rng.uniform(-0.4, 0.4, 3)])
+                fast = mpc._prepare_point(b, target)
+                assert fast is not None
+                slow = mpc._prepare_target(b, None, np.tile(target, (mpc.K + 1, 1)))
+                np.testing.assert_allclose(fast[0], slow[0], rtol=0, atol=1e-12)
+                assert abs(fast[1] - slow[1]) < 1e-12 and fast[2] == slow[2]
+                n_adjusted += fast[2]
+        finally:
+            mpc.mobile_base = False
+    assert 50 < n_adjusted < 2 * len(cases) - 50  # both branches were exercised
+    assert mpc._prepare_point(LEVEL, np.array([np.nan, 0.0, 1.0])) is None  # array path

@@ -14,12 +14,22 @@ Per physics step (200 Hz) of the full ALMA in MuJoCo:
 
 All mutation goes through ``AlmaSim`` methods called from one thread (the viewer's GUI
 callbacks only enqueue them), so the state is never touched concurrently.
+
+``mpc_thread`` (the app's choice; the experiments run without it) pipelines the MPC as a
+robot's MPC thread does: the solve started at an MPC tick, from the state copied then,
+runs in a worker thread (CasADi and HPIPM release the GIL) while the main thread runs the
+policy, the arm controller and the physics; the next MPC tick takes its plan and starts
+the next solve. Each plan is then used from one MPC period (``mpc_every`` physics steps)
+after the state it was planned from, interpolated at the current time as always. The
+result is deterministic (the tick order does not depend on timing) but not the same
+numbers as the sequential loop, where each plan is used from the state it starts at.
 """
 
 from __future__ import annotations
 
 import math
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import mujoco
@@ -77,7 +87,8 @@ class _ArmStack:
 
 @dataclass
 class SimStats:
-    mpc_ms: float = 0.0
+    mpc_ms: float = 0.0  # the last MPC solve (ms; in the worker thread with mpc_thread)
+    mpc_wait_ms: float = 0.0  # the main thread's time in the last MPC tick
     mpc_status: str = ""
     physics_ms: float = 0.0
     policy_ms: float = 0.0
@@ -106,8 +117,12 @@ class AlmaSim:
         policy: str | None = None,
         mpc_every: int = 2,
         mpc_config: MpcConfig | None = None,
+        mpc_thread: bool = False,
     ):
         self.mpc_config = mpc_config  # None: the MPC's defaults (the app's)
+        self.mpc_thread = mpc_thread  # module docstring
+        self._mpc_pool: ThreadPoolExecutor | None = None
+        self._mpc_pending: Future | None = None
         self.push: Push | None = None
         self.time = 0.0
         self.diverged = False
@@ -144,6 +159,7 @@ class AlmaSim:
         return self._stacks[desc.arm_config]
 
     def _build(self, arm: str, scene: str, keep_pose: bool) -> None:
+        self._drop_mpc()
         if arm not in ARMED_CONFIG_NAMES:
             raise ValueError(
                 f"unknown arm configuration {arm!r}; valid: {list(ARMED_CONFIG_NAMES)}"
@@ -355,20 +371,55 @@ class AlmaSim:
         return np.array([c * vel[3] + s * vel[4], -s * vel[3] + c * vel[4], vel[2]])
 
     def _mpc_tick(self) -> None:
-        d, L = self.data, self.layout
         t0 = time.perf_counter()
+        d, L = self.data, self.layout
         # the MPC's command state follows what the policy is given when that is not the
-        # MPC's (a manual command, or a standing robot), so handing back is continuous
+        # MPC's (a manual command, or a standing robot), so handing back is continuous;
+        # without the base walking, the plan keeps the base where it is
         own = self.base_can_walk
-        self.stack.mpc.mobile_base = own  # otherwise the plan keeps the base where it is
-        res = self.stack.mpc.step(
-            self._base_pose6(), d.qpos[L.arm_q], d.qvel[L.arm_v], self.target_w, self.time,
-            base_twist=self.base_twist_heading(), command=None if own else self.command,
-        )  # fmt: skip
-        self.stats.mpc_ms = 1e3 * (time.perf_counter() - t0)
+        state = (self._base_pose6(), d.qpos[L.arm_q].copy(), d.qvel[L.arm_v].copy())
+        job = (self.stack.mpc, own, *state, self.target_w.copy(), self.time,
+               self.base_twist_heading(), None if own else self.command.copy())  # fmt: skip
+        if not self.mpc_thread:
+            self._take_plan(*self._solve(*job))
+        else:
+            if self._mpc_pending is not None:
+                self._take_plan(*self._mpc_pending.result())
+            if self._mpc_pool is None:
+                self._mpc_pool = ThreadPoolExecutor(1, thread_name_prefix="alma-mpc")
+            self._mpc_pending = self._mpc_pool.submit(self._solve, *job)
+        self.stats.mpc_wait_ms = 1e3 * (time.perf_counter() - t0)
+
+    @staticmethod
+    def _solve(
+        mpc: ArmMpc,
+        own: bool,
+        base: np.ndarray,
+        q: np.ndarray,
+        qd: np.ndarray,
+        target: np.ndarray,
+        t: float,
+        twist: np.ndarray,
+        command: np.ndarray | None,
+    ) -> tuple[MpcResult, float]:
+        """One MPC step on copied inputs (so it may run beside the loop); its wall ms."""
+        t0 = time.perf_counter()
+        mpc.mobile_base = own
+        res = mpc.step(base, q, qd, target, t, base_twist=twist, command=command)
+        return res, 1e3 * (time.perf_counter() - t0)
+
+    def _take_plan(self, res: MpcResult, ms: float) -> None:
+        self.stats.mpc_ms = ms
         self.stats.mpc_status = str(res.status)
         if np.all(np.isfinite(res.q)):
             self.plan = res
+
+    def _drop_mpc(self) -> None:
+        """Wait for a solve in flight and discard it (before the MPC or the model is
+        rebuilt or reset)."""
+        if self._mpc_pending is not None:
+            self._mpc_pending.result()
+            self._mpc_pending = None
 
     def _policy_tick(self) -> None:
         d = self.data

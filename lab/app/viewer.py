@@ -50,12 +50,13 @@ class ViewerConfig:
     use_meshes: bool = True
     policy: str | None = None
     record: Path | None = None
+    mpc_thread: bool = True  # the MPC solves beside the loop (``lab.app.sim`` docstring)
 
 
 class LabViewer:
     def __init__(self, cfg: ViewerConfig):
         self.cfg = cfg
-        self.sim = AlmaSim(cfg.arm, cfg.scene, cfg.policy)
+        self.sim = AlmaSim(cfg.arm, cfg.scene, cfg.policy, mpc_thread=cfg.mpc_thread)
         self.commands: queue.Queue[Callable[[], None]] = queue.Queue()
         self.server = viser.ViserServer(
             host=cfg.host, port=cfg.port, label="ALMA Lab", verbose=False

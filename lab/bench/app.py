@@ -9,9 +9,14 @@
    controller, measured mount wrench, bookkeeping) and the IK of target changes. The
    end-effector target alternates between two reachable points every second, as if a
    gizmo were dragged. The floor is 3x real time, so that experiments can reuse the loop.
-2. The same with the viewer's per-frame streaming to viser (30 frames/s of simulated
-   time: batched body poses, wrench arrows, planned path inside ``server.atomic()``, plots
-   every third frame), no client connected: the factor the app could reach unthrottled.
+   Run twice: (a) sequential, as the experiments run it, and (b) with the MPC solving in
+   its own thread beside the loop, as the app runs it (``lab.app.sim`` docstring); there
+   the loop's "MPC" part is its wait for the worker, and the worker's solve time is
+   printed beside it.
+2. The app's loop (MPC thread) with the viewer's per-frame streaming to viser (30 frames/s
+   of simulated time: batched body poses, wrench arrows, planned path inside
+   ``server.atomic()``, plots every third frame), no client connected: the factor the app
+   could reach unthrottled.
 3. Server CPU per connected client: the viewer's real, paced ``loop()`` in a thread; the
    process's CPU time (all its threads: sim loop and viser's websocket) per wall second
    with 0, 1 and 2 headless chromium pages connected (Debian's ``/usr/bin/chromium``),
@@ -62,9 +67,15 @@ class Breakdown:
     parts: dict[str, float] = field(default_factory=dict)
     calls: dict[str, int] = field(default_factory=dict)
 
+    side: dict[str, float] = field(default_factory=dict)  # time outside the loop's thread
+
     def add(self, part: str, seconds: float) -> None:
         self.parts[part] = self.parts.get(part, 0.0) + seconds
         self.calls[part] = self.calls.get(part, 0) + 1
+
+    def solo(self, part: str, seconds: float) -> None:
+        """Time spent beside the loop (another thread): reported, not in the breakdown."""
+        self.side[part] = self.side.get(part, 0.0) + seconds
 
 
 def instrument(sim, bd: Breakdown) -> None:
@@ -73,7 +84,11 @@ def instrument(sim, bd: Breakdown) -> None:
 
     def timed_mpc() -> None:
         mpc_tick()
-        bd.add("MPC", 1e-3 * sim.stats.mpc_ms)
+        if sim.mpc_thread:  # the loop only waits for the worker and starts the next solve
+            bd.add("MPC (waiting for its thread)", 1e-3 * sim.stats.mpc_wait_ms)
+            bd.solo("MPC solve (worker thread)", 1e-3 * sim.stats.mpc_ms)
+        else:
+            bd.add("MPC", 1e-3 * sim.stats.mpc_ms)
 
     def timed_policy() -> None:
         policy_tick()
@@ -138,20 +153,28 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def headless(arm: str, policy: str | None, seconds: float) -> None:
+def headless(arm: str, policy: str | None, seconds: float, mpc_thread: bool) -> None:
     from lab.app.sim import AlmaSim
 
-    sim = AlmaSim(arm, "flat", policy)
+    sim = AlmaSim(arm, "flat", policy, mpc_thread=mpc_thread)
+    sim.stack.mpc.solver.swap_compiled(None)  # time the compiled QP construction
     sim.step(200)  # settle the spawn drop, warm the solvers
     bd = Breakdown()
     instrument(sim, bd)
     wall, sim_s = run_loop(sim, seconds, bd)
     state = "diverged" if sim.diverged else ("fallen" if sim.fallen else "standing")
+    how = "MPC in its own thread (the app's)" if mpc_thread else "sequential (the experiments')"
     print(
-        f"1. headless, no streaming: {sim_s:.1f} s simulated in {wall:.2f} s wall = "
-        f"real-time factor {sim_s / wall:.2f} (floor: 3); robot {state} at the end"
+        f"1{'b' if mpc_thread else 'a'}. headless, no streaming, {how}: {sim_s:.1f} s "
+        f"simulated in {wall:.2f} s wall = real-time factor {sim_s / wall:.2f} (floor: 3); "
+        f"robot {state} at the end"
     )
     print_breakdown(bd, wall, sim_s)
+    if mpc_thread:
+        solve = bd.side.get("MPC solve (worker thread)", 0.0)
+        print(
+            f"    the worker thread solved for {1e3 * solve / sim_s:.1f} ms / sim s beside the loop"
+        )
 
 
 def streamed(arm: str, policy: str | None, seconds: float) -> None:
@@ -287,7 +310,8 @@ def main() -> None:
     )
     t0 = time.perf_counter()
     try:
-        headless(args.arm, policy, args.seconds)
+        headless(args.arm, policy, args.seconds, mpc_thread=False)
+        headless(args.arm, policy, args.seconds, mpc_thread=True)
         streamed(args.arm, policy, args.seconds)
         if args.browser:
             with_browsers(args.arm, policy, args.window)

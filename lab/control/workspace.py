@@ -84,3 +84,19 @@ class Workspace:
         if np.any(inside):
             out[inside, 2] = self.box_hi[2]
         return out
+
+    def clamp_point(self, x: float, y: float, z: float, extra_reach: float = 0.0) -> tuple:
+        """``clamp_base`` of one base-frame point, in plain floats (a few microseconds
+        where the array version costs tens: the MPC clamps one point every tick)."""
+        sx, sy, sz = (float(v) for v in self.shoulder_b)
+        dx, dy, dz = x - sx, y - sy, z - sz
+        r = math.sqrt(dx * dx + dy * dy + dz * dz)
+        if r < 1e-9:  # at the pivot: straight up
+            out = [sx, sy, sz + self.r_min]
+        else:
+            scale = min(max(r, self.r_min), self.r_max + extra_reach) / r
+            out = [sx + dx * scale, sy + dy * scale, sz + dz * scale]
+        lo, hi = self.box_lo, self.box_hi
+        if all(lo[i] < out[i] < hi[i] for i in range(3)):
+            out[2] = float(hi[2])
+        return out[0], out[1], out[2]

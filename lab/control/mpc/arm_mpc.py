@@ -149,7 +149,7 @@ class ArmMpc:
             if self.n_slack:
                 tau_map, self.torque_compiled = tau_jac_map(prob)
             parts = {m: rti_parts(prob, o) for m, o in ocps.items()}
-            self.solver: Any = RtiSolver(parts, tau_map, nw, n_p)
+            self.solver: Any = RtiSolver(parts, tau_map, nw, n_p, cfg.compile_qp)
         else:
             wp, sh = ca.SX.sym("w_prev", nw), ca.SX.sym("shift_s")
             shift = ca.Function("shift", [wp, sh], [shift_expr(prob, wp, sh)])
@@ -394,6 +394,9 @@ class ArmMpc:
         asked -> used at ``t0`` (0 when the asked point was not finite) and whether
         anything changed."""
         K = self.K
+        point = self._prepare_point(b, target_w)
+        if point is not None:
+            return point
         try:
             tg = np.array(target_w, dtype=float)
             if tg.shape == (3,):
@@ -424,6 +427,37 @@ class ArmMpc:
         adjusted = adjusted or moved > 1e-9
         err = float(np.linalg.norm(out[0] - asked0)) if np.isfinite(asked0).all() else 0.0
         return out, err, adjusted
+
+    def _prepare_point(self, b: np.ndarray, target_w: Any) -> tuple[np.ndarray, float, bool] | None:
+        """``_prepare_target`` of one finite point held over the horizon (the usual
+        tick: a dragged gizmo), in plain floats; None for anything else (then the array
+        path runs). The same steps: lift above the ground, into the base frame
+        ``p_b = R^T (p - b)``, ``Workspace.clamp_point``, back ``b + R p_b``."""
+        if not isinstance(target_w, np.ndarray) or target_w.shape != (3,):
+            return None
+        px, py, pz = (float(v) for v in target_w)
+        if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(pz)):
+            return None
+        bx, by, bz, roll, pitch, yaw = (float(v) for v in b)
+        lz = max(pz, bz - self.base_params.h_des + self.config.ground_clearance)
+        cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        R = (
+            (cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr),
+            (sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr),
+            (-sp, cp * sr, cp * cr),
+        )  # rpy_to_matrix
+        d = (px - bx, py - by, lz - bz)
+        p_b = [d[0] * R[0][j] + d[1] * R[1][j] + d[2] * R[2][j] for j in range(3)]
+        extra = self.config.v_max * self.config.horizon_s if self.mobile_base else 0.0
+        c = self.workspace.clamp_point(p_b[0], p_b[1], p_b[2], extra)
+        out = [
+            base + R[i][0] * c[0] + R[i][1] * c[1] + R[i][2] * c[2]
+            for i, base in enumerate((bx, by, bz))
+        ]
+        moved = max(abs(out[0] - px), abs(out[1] - py), abs(out[2] - pz))
+        err = math.sqrt((out[0] - px) ** 2 + (out[1] - py) ** 2 + (out[2] - pz) ** 2)
+        return np.tile(np.array(out), (self.K + 1, 1)), err, moved > 1e-9
 
     def _ee_of_plan(self, base_pose: np.ndarray, q: np.ndarray) -> np.ndarray:
         return np.asarray(self._ee_plan(base_pose, q))

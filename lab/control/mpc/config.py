@@ -145,7 +145,9 @@ class MpcConfig:
     ``"ipopt"`` (the same NLP solved to convergence, for comparisons). ``torque_limit``,
     ``torque_margin``, ``torque_penalty``: the torque bound of the module docstring;
     ``compile_torque``: compile its rows to C (falls back to CasADi's virtual machine
-    without a compiler); ``qp_*``: HPIPM's options."""
+    without a compiler); ``compile_qp``: the same for the QP's construction, built in a
+    background thread while the virtual machine runs (``solvers.RtiSolver``); ``qp_*``:
+    HPIPM's options."""
 
     horizon_s: float = 1.0
     nodes: int = 20
@@ -167,6 +169,7 @@ class MpcConfig:
     torque_margin: float = 0.7  # fraction of each arm drive's effort limit the plan may use
     torque_penalty: float = 1e4  # 1/(Nm s): L1 weight of the torque-bound slack
     compile_torque: bool = True  # compile the torque rows' RNEA + Jacobian to C (cached)
+    compile_qp: bool = True  # compile the QP's construction to C, in the background (cached)
 
     def __post_init__(self) -> None:
         if not self.horizon_s >= 1.0:

@@ -6,8 +6,9 @@ the elapsed time. Per tick one CasADi MX Function, evaluated through a ``Functio
 on preallocated numpy arrays, does everything (``RtiSolver``): shift the previous plan,
 build the QP at it (SX: Gauss-Newton Hessian ``J_r^T J_r``, gradient ``J_r^T r``,
 constraint Jacobian; the torque rows' RNEA and its Jacobian per node from a small function
-compiled to C, ``compile_torque``), solve it with HPIPM (stage structure ``[x_0, u_0, x_1,
-...]``, ``g = [gap_0, con_0, gap_1, ...]``; ``mode='speed_abs'``, ``mu0 = qp_mu0``, exit at
+compiled to C, ``compile_torque``), solve it with HPIPM (stage structure ``[u_0, x_1, u_1,
+...]``: x_0 is the measured state, not a variable, so the plan starts there exactly;
+``g = [gap_0, con_0, gap_1, ...]``; ``mode='speed_abs'``, ``mu0 = qp_mu0``, exit at
 complementarity ``qp_tol``, at most ``qp_iter_max`` iterations, which bounds the ticks
 after a target jump) and add the step. The QP's variables leave out what no input moves:
 the base height, roll and pitch follow from ``x_0`` in closed form, and with a welded base
@@ -26,6 +27,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,35 +42,99 @@ from lab.paths import jit_cache
 _CC_FLAGS = "-O2 -fPIC -shared"
 
 
+def _c_source(fn: ca.Function) -> tuple[str, Path] | None:
+    """``fn``'s generated C code and the library it compiles to (``lab.paths.jit_cache``,
+    named by a hash of the code); None without a compiler."""
+    if shutil.which("cc") is None and shutil.which("gcc") is None:
+        return None
+    gen = ca.CodeGenerator(fn.name() + ".c", {"with_header": False})
+    gen.add(fn)
+    code = gen.dump()
+    key = hashlib.sha256((code + _CC_FLAGS).encode()).hexdigest()[:20]
+    return code, jit_cache() / f"{fn.name()}_{key}.so"
+
+
+def _build(name: str, code: str, lib: Path) -> None:
+    """Compile ``code`` to ``lib`` (atomic: concurrent builders agree)."""
+    cc = shutil.which("cc") or shutil.which("gcc") or "cc"
+    lib.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=lib.parent) as tmp:
+        src = Path(tmp) / f"{name}.c"
+        src.write_text(code)
+        out = Path(tmp) / lib.name
+        cmd = [cc, *_CC_FLAGS.split(), "-o", str(out), str(src)]
+        subprocess.run(cmd, check=True, capture_output=True, timeout=300)
+        os.replace(out, lib)
+
+
+def _load(fn: ca.Function, lib: Path) -> ca.Function | None:
+    compiled = ca.external(fn.name(), str(lib))
+    if compiled.n_in() != fn.n_in() or compiled.n_out() != fn.n_out():
+        return None
+    return compiled
+
+
+_FAILURES = (OSError, RuntimeError, subprocess.SubprocessError)
+
+
 def compiled(fn: ca.Function) -> ca.Function | None:
     """``fn`` compiled to C with the system compiler (``cc -O2``) and loaded back, cached
     by a hash of the generated code (``lab.paths.jit_cache``). None when no compiler is
     found or anything fails: the caller keeps CasADi's virtual machine."""
-    cc = shutil.which("cc") or shutil.which("gcc")
-    if cc is None:
-        return None
     try:
-        gen = ca.CodeGenerator(fn.name() + ".c", {"with_header": False})
-        gen.add(fn)
-        code = gen.dump()
-        key = hashlib.sha256((code + _CC_FLAGS).encode()).hexdigest()[:20]
-        cache = jit_cache()
-        lib = cache / f"{fn.name()}_{key}.so"
-        if not lib.exists():
-            cache.mkdir(parents=True, exist_ok=True)
-            with tempfile.TemporaryDirectory(dir=cache) as tmp:
-                src = Path(tmp) / f"{fn.name()}.c"
-                src.write_text(code)
-                out = Path(tmp) / lib.name
-                cmd = [cc, *_CC_FLAGS.split(), "-o", str(out), str(src)]
-                subprocess.run(cmd, check=True, capture_output=True, timeout=120)
-                os.replace(out, lib)  # atomic: concurrent builders agree
-        compiled = ca.external(fn.name(), str(lib))
-        if compiled.n_in() != fn.n_in() or compiled.n_out() != fn.n_out():
+        src = _c_source(fn)
+        if src is None:
             return None
-        return compiled
-    except (OSError, RuntimeError, subprocess.SubprocessError):
+        if not src[1].exists():
+            _build(fn.name(), *src)
+        return _load(fn, src[1])
+    except _FAILURES:
         return None
+
+
+class CompiledLater:
+    """``fn`` compiled as ``compiled`` does, with the compiler run in a background thread
+    when the library is not cached yet (C code is generated here; the thread only runs
+    the compiler). ``get(wait_s)`` returns the loaded function once it is built, None
+    before that and for good when there is no compiler or the build failed."""
+
+    def __init__(self, fn: ca.Function) -> None:
+        self.fn, self._lib = fn, None
+        self._done = threading.Event()
+        try:
+            src = _c_source(fn)
+        except _FAILURES:
+            src = None
+        if src is None:
+            self._done.set()
+        elif src[1].exists():
+            self._lib = src[1]
+            self._done.set()
+        else:
+            threading.Thread(target=self._run, args=src, daemon=True).start()
+
+    def _run(self, code: str, lib: Path) -> None:
+        try:
+            _build(self.fn.name(), code, lib)
+            self._lib = lib
+        except _FAILURES:
+            pass
+        finally:
+            self._done.set()
+
+    @property
+    def done(self) -> bool:
+        """Whether the build has ended (built, failed, or there was nothing to build)."""
+        return self._done.is_set()
+
+    def get(self, wait_s: float | None = 0.0) -> ca.Function | None:
+        """The compiled function, waiting up to ``wait_s`` (None: until it is built)."""
+        if not self._done.wait(wait_s) or self._lib is None:
+            return None
+        try:
+            return _load(self.fn, self._lib)
+        except _FAILURES:
+            return None
 
 
 def bind(fn: ca.Function, args: list[np.ndarray]) -> tuple[Any, Callable[[], Any], list]:
@@ -92,8 +158,8 @@ class RtiParts:
     """One RTI variant: ``z_lin(w_prev, shift_s, p)`` the shifted guess in the solver's
     variables (``x_0`` the measured state); ``tau_args(z, p)`` the torque function's
     inputs (None without a torque bound); ``qp(z, p[, tau, dtau]) -> (H, g, A, lba, uba,
-    lbx, ubx, w)`` the Gauss-Newton QP and the guess in the full layout; ``conic`` HPIPM;
-    ``sel`` the full-layout index of each solver variable."""
+    lbx, ubx, w)`` the Gauss-Newton QP in the step of ``z`` after ``x_0`` and the guess in
+    the full layout; ``conic`` HPIPM; ``sel`` the full-layout index of each QP variable."""
 
     z_lin: ca.Function
     tau_args: ca.Function | None
@@ -109,54 +175,94 @@ class RtiSolver:
     one MX Function per variant, evaluated through a ``FunctionBuffer`` on preallocated
     arrays.
 
+    With ``compile_qp`` the QP's construction (``RtiParts.qp``, an SX function of some
+    10^4 instructions) is compiled to C (``CompiledLater``): until the library is built,
+    CasADi's virtual machine evaluates it; the first call after that rebuilds the variant
+    with the compiled one. Both produce the same numbers to the bit (tested), so when the
+    swap happens changes nothing but the time. ``qp_compiled`` says which variants use it.
+
     CasADi 3.8 pitfalls met here: HPIPM segfaults when one of its inputs or outputs is
     left unconnected (inside an MX Function or a buffer), so all are wired; and a buffer
     on the conic itself carried state from one solve to the next (wrong steps after a
     target jump), while the buffered MX Function matches ``conic.call`` (tested)."""
 
     def __init__(
-        self, variants: dict[bool, RtiParts], tau_map: ca.Function | None, nw: int, n_p: int
+        self,
+        variants: dict[bool, RtiParts],
+        tau_map: ca.Function | None,
+        nw: int,
+        n_p: int,
+        compile_qp: bool = False,
     ) -> None:
         self.w_prev = np.zeros(nw)
         self.shift = np.zeros(1)
         self.p = np.zeros(n_p)
+        self.nw, self.n_p, self.tau_map = nw, n_p, tau_map
         self.functions: dict[bool, ca.Function] = {}
+        self.qp_compiled: dict[bool, bool] = {}
+        self._parts = variants
         self._run: dict[bool, tuple[Callable[[], Any], np.ndarray]] = {}
-        self._keep: list[Any] = []
+        self._keep: dict[bool, Any] = {}
+        self._later: dict[bool, CompiledLater] = {}
         for mobile, v in variants.items():
-            wp, sh, pp = ca.MX.sym("w_prev", nw), ca.MX.sym("shift_s"), ca.MX.sym("p", n_p)
-            z = v.z_lin(wp, sh, pp)
-            torque: list[Any] = []
-            if v.tau_args is not None and tau_map is not None:
-                torque = tau_map.call(v.tau_args.call([z, pp]))
-            qp = v.qp.call([z, pp, *torque])
-            nz = v.conic.nnz_in(7)
-            sol = v.conic(
-                h=qp[0],
-                g=qp[1],
-                a=qp[2],
-                lba=qp[3],
-                uba=qp[4],
-                lbx=qp[5],
-                ubx=qp[6],
-                x0=ca.DM.zeros(nz),
-                lam_x0=ca.DM.zeros(nz),
-                lam_a0=ca.DM.zeros(v.conic.nnz_in(9)),
-            )
-            scatter = ca.DM.triplet(v.sel.tolist(), list(range(nz)), ca.DM.ones(nz), nw, nz)
-            fn = ca.Function(
-                "arm_mpc_rti",
-                [wp, sh, pp],
-                [qp[7] + ca.mtimes(scatter, sol["x"]), sol["cost"], sol["lam_a"], sol["lam_x"]],
-                ["w_prev", "shift_s", "p"],
-                ["w", "cost", "lam_a", "lam_x"],
-            )
-            buf, run, arrays = bind(fn, [self.w_prev, self.shift, self.p])
-            self.functions[mobile] = fn
-            self._run[mobile] = (run, arrays[3])
-            self._keep.append((fn, buf, arrays))  # alive as long as the buffers
+            self._install(mobile, v.qp)
+            self.qp_compiled[mobile] = False
+            if compile_qp:
+                self._later[mobile] = CompiledLater(v.qp)
+        self.swap_compiled(0.0)
+
+    def _install(self, mobile: bool, qp_fn: ca.Function) -> None:
+        v = self._parts[mobile]
+        wp, sh = ca.MX.sym("w_prev", self.nw), ca.MX.sym("shift_s")
+        pp = ca.MX.sym("p", self.n_p)
+        z = v.z_lin(wp, sh, pp)
+        torque: list[Any] = []
+        if v.tau_args is not None and self.tau_map is not None:
+            torque = self.tau_map.call(v.tau_args.call([z, pp]))
+        qp = qp_fn.call([z, pp, *torque])
+        nz = v.conic.nnz_in(7)
+        sol = v.conic(
+            h=qp[0],
+            g=qp[1],
+            a=qp[2],
+            lba=qp[3],
+            uba=qp[4],
+            lbx=qp[5],
+            ubx=qp[6],
+            x0=ca.DM.zeros(nz),
+            lam_x0=ca.DM.zeros(nz),
+            lam_a0=ca.DM.zeros(v.conic.nnz_in(9)),
+        )
+        scatter = ca.DM.triplet(v.sel.tolist(), list(range(nz)), ca.DM.ones(nz), self.nw, nz)
+        fn = ca.Function(
+            "arm_mpc_rti",
+            [wp, sh, pp],
+            [qp[7] + ca.mtimes(scatter, sol["x"]), sol["cost"], sol["lam_a"], sol["lam_x"]],
+            ["w_prev", "shift_s", "p"],
+            ["w", "cost", "lam_a", "lam_x"],
+        )
+        buf, run, arrays = bind(fn, [self.w_prev, self.shift, self.p])
+        self.functions[mobile] = fn
+        self._run[mobile] = (run, arrays[3])
+        self._keep[mobile] = (fn, buf, arrays)  # alive as long as the buffers
+
+    def swap_compiled(self, wait_s: float | None = 0.0) -> bool:
+        """Install the compiled QP construction of each variant whose library is built
+        (waiting up to ``wait_s`` per variant; None: until built); True when no build
+        is pending (``qp_compiled`` then says which variants run compiled code)."""
+        for mobile, later in list(self._later.items()):
+            fn = later.get(wait_s)
+            if fn is not None:
+                self._install(mobile, fn)
+                self.qp_compiled[mobile] = True
+                del self._later[mobile]
+            elif later.done:  # no compiler, or the build failed: keep the VM
+                del self._later[mobile]
+        return not self._later
 
     def call(self, w_prev: np.ndarray, shift_s: float, p: np.ndarray, mobile: bool) -> np.ndarray:
+        if self._later:
+            self.swap_compiled(0.0)
         run, w = self._run[mobile]
         self.w_prev[:] = w_prev
         self.shift[0] = shift_s
@@ -191,14 +297,21 @@ class IpoptSolver:
 def rti_parts(prob: ArmProblem, ocp: Ocp) -> RtiParts:
     """The pieces of one real-time iteration on ``ocp`` (see ``RtiParts``)."""
     cfg, K, nxq, z, p = prob.config, prob.K, ocp.nxq, ocp.z, ocp.p
-    Jr = ca.jacobian(ocp.r, z)
+    # The QP's variables are the step in z without x_0's (x_0 is the measured state: its
+    # step is zero), so HPIPM's first stage has no state (``nx[0] = 0``) and x_0 enters
+    # through the first dynamics rows' constant. As a variable boxed to [0, 0] instead,
+    # x_0 moved by up to ~1e-2 when the interior point stopped at its iteration cap, and
+    # the plan then started away from the measured state.
+    step = z[nxq:]
+    Jr = ca.jacobian(ocp.r, step)
     H = Jr.T @ Jr
-    grad = Jr.T @ ocp.r + ca.DM(ocp.lin)
-    lbx = ca.vertcat(ca.DM.zeros(nxq), ca.DM(ocp.lbz[nxq:]) - z[nxq:])
-    ubx = ca.vertcat(ca.DM.zeros(nxq), ca.DM(ocp.ubz[nxq:]) - z[nxq:])
+    grad = Jr.T @ ocp.r + ca.DM(ocp.lin[nxq:])
+    lbx = ca.DM(ocp.lbz[nxq:]) - step
+    ubx = ca.DM(ocp.ubz[nxq:]) - step
     lba, uba = ca.DM(ocp.lbg) - ocp.g, ca.DM(ocp.ubg) - ocp.g
+    jac_g = ocp.jac_g[:, nxq:]
     qp_in = [z, p, *(ocp.torque_in or ())]
-    qp = ca.Function("arm_mpc_qp", qp_in, [H, grad, ocp.jac_g, lba, uba, lbx, ubx, ocp.w_full])
+    qp = ca.Function("arm_mpc_qp", qp_in, [H, grad, jac_g, lba, uba, lbx, ubx, ocp.w_full])
     wp, sh = ca.SX.sym("w_prev", prob.nw), ca.SX.sym("shift_s")
     wg = shift_expr(prob, wp, sh)
     z_lin = ca.Function(
@@ -210,10 +323,10 @@ def rti_parts(prob: ArmProblem, ocp: Ocp) -> RtiParts:
     conic = ca.conic(
         "arm_mpc_hpipm",
         "hpipm",
-        {"h": H.sparsity(), "a": ocp.jac_g.sparsity()},
+        {"h": H.sparsity(), "a": jac_g.sparsity()},
         {
             "N": K,
-            "nx": [nxq] * (K + 1),
+            "nx": [0] + [nxq] * K,
             "nu": [ocp.nuq] * K + [0],
             "ng": ocp.ncon,
             "print_time": False,
@@ -226,7 +339,7 @@ def rti_parts(prob: ArmProblem, ocp: Ocp) -> RtiParts:
             },
         },
     )
-    return RtiParts(z_lin, tau_args, qp, conic, ocp.sel)
+    return RtiParts(z_lin, tau_args, qp, conic, ocp.sel[nxq:])
 
 
 def tau_jac_map(prob: ArmProblem) -> tuple[ca.Function, bool]:
