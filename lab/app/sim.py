@@ -159,13 +159,13 @@ class AlmaSim:
         return self._stacks[desc.arm_config]
 
     def _build(self, arm: str, scene: str, keep_pose: bool) -> None:
-        self._drop_mpc()
         if arm not in ARMED_CONFIG_NAMES:
             raise ValueError(
                 f"unknown arm configuration {arm!r}; valid: {list(ARMED_CONFIG_NAMES)}"
             )
         if scene not in available_scenes():
             raise ValueError(f"unknown scene {scene!r}; valid: {available_scenes()}")
+        self._drop_mpc()
         sc = load_scene(scene)
         terrain = sc.build_grid().heightfield if sc.kind == "curriculum" else sc.build()
         desc = build_alma(arm)
@@ -381,6 +381,9 @@ class AlmaSim:
         job = (self.stack.mpc, own, *state, self.target_w.copy(), self.time,
                self.base_twist_heading(), None if own else self.command.copy())  # fmt: skip
         if not self.mpc_thread:
+            if self._mpc_pending is not None:  # the thread was just switched off
+                self._take_plan(*self._mpc_pending.result())
+                self._mpc_pending = None
             self._take_plan(*self._solve(*job))
         else:
             if self._mpc_pending is not None:

@@ -299,6 +299,15 @@ class MpcBenchArgs:
     seed: int = 0
 
 
+def _ready(mpc: ArmMpc) -> ArmMpc:
+    """``mpc`` with its compiled QP construction installed (the first use of a cold cache
+    builds it), so that every timed tick runs the same code."""
+    swap = getattr(mpc.solver, "swap_compiled", None)
+    if swap is not None:
+        swap(None)
+    return mpc
+
+
 def main() -> None:
     args = tyro.cli(MpcBenchArgs)
     arms = [a.strip() for a in args.arms.split(",") if a.strip()]
@@ -337,7 +346,7 @@ def main() -> None:
     walks: list[tuple[float, float, float]] = []
     for arm in arms:
         desc = build_alma(arm)
-        mpc = ArmMpc(desc, cfg, params)
+        mpc = _ready(ArmMpc(desc, cfg, params))
         log = run_plan(mpc, exp2_reference, seconds)
         cl = run_closed_loop(desc, mpc, exp2_reference, seconds)
         print(_row(arm, "exp2", [log, cl], log.rms(1.5), cl.rms(1.5)))
@@ -349,13 +358,13 @@ def main() -> None:
         plan_end = float(np.median(log.at(ends)))
         print(_row(arm, "random", [log, cl], plan_end, float(np.median(cl.at(ends)))))
         if arm == "heavy":
-            free = ArmMpc(desc, MpcConfig(mobile_base=False, torque_limit=False), params)
+            free = _ready(ArmMpc(desc, MpcConfig(mobile_base=False, torque_limit=False), params))
             log = run_plan(free, ref, hold * n_targets, preview=False)
             cl = run_closed_loop(desc, free, ref, hold * n_targets, preview=False)
             plan_end = float(np.median(log.at(ends)))
             row = _row(arm, "random no-tau", [log, cl], plan_end, float(np.median(cl.at(ends))))
             print(row)
-            mobile = ArmMpc(desc, MpcConfig(mobile_base=True), params)
+            mobile = _ready(ArmMpc(desc, MpcConfig(mobile_base=True), params))
             log = run_plan(mobile, exp2_reference, seconds)
             print(_row(arm, "exp2 mobile", [log], log.rms(1.5), None))
             n_walk = 4 if args.quick else 12

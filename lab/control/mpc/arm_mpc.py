@@ -433,7 +433,11 @@ class ArmMpc:
         tick: a dragged gizmo), in plain floats; None for anything else (then the array
         path runs). The same steps: lift above the ground, into the base frame
         ``p_b = R^T (p - b)``, ``Workspace.clamp_point``, back ``b + R p_b``."""
-        if not isinstance(target_w, np.ndarray) or target_w.shape != (3,):
+        if (
+            not isinstance(target_w, np.ndarray)
+            or target_w.shape != (3,)
+            or target_w.dtype.kind not in "fiu"
+        ):
             return None
         px, py, pz = (float(v) for v in target_w)
         if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(pz)):
@@ -456,7 +460,7 @@ class ArmMpc:
             for i, base in enumerate((bx, by, bz))
         ]
         moved = max(abs(out[0] - px), abs(out[1] - py), abs(out[2] - pz))
-        err = math.sqrt((out[0] - px) ** 2 + (out[1] - py) ** 2 + (out[2] - pz) ** 2)
+        err = math.hypot(out[0] - px, out[1] - py, out[2] - pz)
         return np.tile(np.array(out), (self.K + 1, 1)), err, moved > 1e-9
 
     def _ee_of_plan(self, base_pose: np.ndarray, q: np.ndarray) -> np.ndarray:

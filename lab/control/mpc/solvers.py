@@ -22,6 +22,7 @@ only numbers (guess, parameters).
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import os
 import shutil
@@ -39,7 +40,9 @@ import numpy as np
 from lab.control.mpc.ocp import ArmProblem, Ocp, shift_expr
 from lab.paths import jit_cache
 
-_CC_FLAGS = "-O2 -fPIC -shared"
+# -ffp-contract=off: no fused multiply-adds, so the library computes what CasADi's virtual
+# machine computes, to the bit, on every platform
+_CC_FLAGS = "-O2 -ffp-contract=off -fPIC -shared"
 
 
 def _c_source(fn: ca.Function) -> tuple[str, Path] | None:
@@ -55,10 +58,17 @@ def _c_source(fn: ca.Function) -> tuple[str, Path] | None:
 
 
 def _build(name: str, code: str, lib: Path) -> None:
-    """Compile ``code`` to ``lib`` (atomic: concurrent builders agree)."""
+    """Compile ``code`` to ``lib``: atomic (written aside, then renamed), and once per
+    library across processes (a lock file beside it; a second builder finds it built)."""
     cc = shutil.which("cc") or shutil.which("gcc") or "cc"
     lib.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=lib.parent) as tmp:
+    with (
+        open(lib.with_suffix(".lock"), "w") as lock,
+        tempfile.TemporaryDirectory(dir=lib.parent) as tmp,
+    ):
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if lib.exists():
+            return
         src = Path(tmp) / f"{name}.c"
         src.write_text(code)
         out = Path(tmp) / lib.name
@@ -204,6 +214,8 @@ class RtiSolver:
         self._run: dict[bool, tuple[Callable[[], Any], np.ndarray]] = {}
         self._keep: dict[bool, Any] = {}
         self._later: dict[bool, CompiledLater] = {}
+        # ``call`` and ``swap_compiled`` hold it: a swap frees the buffers a call runs on
+        self._lock = threading.RLock()
         for mobile, v in variants.items():
             self._install(mobile, v.qp)
             self.qp_compiled[mobile] = False
@@ -250,25 +262,29 @@ class RtiSolver:
         """Install the compiled QP construction of each variant whose library is built
         (waiting up to ``wait_s`` per variant; None: until built); True when no build
         is pending (``qp_compiled`` then says which variants run compiled code)."""
-        for mobile, later in list(self._later.items()):
-            fn = later.get(wait_s)
-            if fn is not None:
-                self._install(mobile, fn)
-                self.qp_compiled[mobile] = True
-                del self._later[mobile]
-            elif later.done:  # no compiler, or the build failed: keep the VM
-                del self._later[mobile]
-        return not self._later
+        with self._lock:  # never while another thread is inside ``call``
+            for mobile, later in list(self._later.items()):
+                if not later.done and wait_s == 0.0:
+                    continue
+                fn = later.get(wait_s)
+                if fn is not None:
+                    self._install(mobile, fn)
+                    self.qp_compiled[mobile] = True
+                    del self._later[mobile]
+                elif later.done:  # no compiler, or the build failed: keep the VM
+                    del self._later[mobile]
+            return not self._later
 
     def call(self, w_prev: np.ndarray, shift_s: float, p: np.ndarray, mobile: bool) -> np.ndarray:
         if self._later:
             self.swap_compiled(0.0)
-        run, w = self._run[mobile]
-        self.w_prev[:] = w_prev
-        self.shift[0] = shift_s
-        self.p[:] = p
-        run()
-        return w.copy()
+        with self._lock:
+            run, w = self._run[mobile]
+            self.w_prev[:] = w_prev
+            self.shift[0] = shift_s
+            self.p[:] = p
+            run()
+            return w.copy()
 
 
 class IpoptSolver:
