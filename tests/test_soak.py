@@ -11,6 +11,7 @@ import pytest
 from lab.app.sim import AlmaSim
 from lab.app.viewer import falls_text
 from lab.eval.command_stats import count_reversals, max_change
+from lab.eval.soak import _Trace
 from lab.learning.manifest import POLICIES_DIR
 
 
@@ -30,6 +31,23 @@ def test_max_change_over_a_window():
     lin, yaw = max_change(cmd, 0.02, 0.1)
     assert lin == pytest.approx(0.05)  # 0.5 m/s^2 over 0.1 s
     assert yaw == pytest.approx(0.3)  # the step
+
+
+def test_command_figures_are_taken_between_resets():
+    """A reset after a fall zeroes the command: that jump is not the controller's, so
+    neither the largest change nor the reversals count it."""
+    trace = _Trace(100, np.zeros(2))
+    ramp = np.linspace(0.0, 0.4, 50)  # 0.4 m/s in 1 s: 0.04 m/s per 0.1 s
+    trace.commands[:50, 0] = ramp
+    trace.commands[50:, 0] = -ramp  # the reset's jump from +0.4 to 0, then a ramp down
+    trace.resets.append(50)
+    fig = trace.figures(minutes=2.0 / 60.0, policy_dt=0.02)
+    assert fig["max_change_01s_lin"] == pytest.approx(5 * 0.4 / 49)
+    assert fig["reversals_per_min"] == 0.0
+    trace.resets.clear()  # one piece: the jump and the sign change count
+    fig = trace.figures(minutes=2.0 / 60.0, policy_dt=0.02)
+    assert fig["max_change_01s_lin"] > 0.4
+    assert fig["reversals_per_min"] == pytest.approx(30.0)
 
 
 def test_falls_are_counted_once_each_and_reset_clears_them():

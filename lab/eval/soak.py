@@ -30,13 +30,15 @@ reset to the spawn point and the soak goes on. Figures (``SoakResult``):
 - command reversals per minute: a component of the base command the policy receives
   counts a reversal each time it crosses from above +0.05 to below -0.05 (m/s or rad/s)
   or back; and the largest change of the command over 0.1 s (norm of (v_x, v_y), and
-  |w_z|).
+  |w_z|). Both are taken between resets: a reset zeroes the command, a jump that is not
+  the controller's.
 
 The row is appended to the policy's training run's ``evals.csv`` (``kind = soak``).
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from dataclasses import dataclass, field
@@ -130,6 +132,13 @@ class _Trace:
         self.tilt = np.zeros(n_steps)
         self.rate_rp, self.vel_err = np.zeros(n_steps), np.zeros(n_steps)
         self.drift = np.zeros(n_steps)
+        self.resets: list[int] = []  # steps at which the robot was reset after a fall
+
+    def pieces(self) -> list[np.ndarray]:
+        """The command trace split at the resets: a reset sets the command to zero, a jump
+        that is the reset's, not the controller's."""
+        cuts = [0, *self.resets, len(self.commands)]
+        return [self.commands[a:b] for a, b in itertools.pairwise(cuts) if b > a]
 
     def record(self, k: int, sim: AlmaSim) -> None:
         self.commands[k] = sim.command
@@ -141,8 +150,9 @@ class _Trace:
 
     def figures(self, minutes: float, policy_dt: float) -> dict:
         """``SoakResult``'s fields that come from the trace."""
-        rev = count_reversals(self.commands)
-        lin, yaw = max_change(self.commands, policy_dt)
+        pieces = self.pieces()
+        rev = np.sum([count_reversals(c) for c in pieces], axis=0)
+        lin, yaw = np.max([max_change(c, policy_dt) for c in pieces], axis=0)
         return {
             "mean_tilt_deg": float(self.tilt.mean()),
             "mean_rollpitch_rate": float(self.rate_rp.mean()),
@@ -150,8 +160,8 @@ class _Trace:
             "mean_base_drift_m": float(self.drift.mean()),
             "reversals_per_min": float(rev.sum() / minutes),
             "reversals_per_min_xyz": (rev / minutes).round(2).tolist(),
-            "max_change_01s_lin": lin,
-            "max_change_01s_yaw": yaw,
+            "max_change_01s_lin": float(lin),
+            "max_change_01s_yaw": float(yaw),
             "commands": self.commands,
         }
 
@@ -213,6 +223,7 @@ def run_soak(
         trace.record(k, sim)
         if sim.falls:  # counted by the sim (its Sim tab shows the same)
             fall_times.append(round(t, 2))
+            trace.resets.append(k + 1)
             sim.reset()
             if target is not None:
                 sim.set_target(target)
