@@ -52,10 +52,21 @@ def test_a_claim_of_direction_is_judged_by_the_means_and_the_spread_flagged():
     summary = {"tilt": {"ours": s(2.0, 1.9, 2.1), "inst": s(3.5, 3.2, 3.8),
                         "none": s(3.0, 2.0, 4.0)}}  # fmt: skip
     f = below(summary, ["ours", "inst"], "none", "tilt", "tilt", "deg", "claim")
-    assert f.verdict == "partly" and f.overlap  # ours below, inst above; ranges overlap
+    assert f is not None and f.verdict == "partly" and f.overlap  # inst above; overlap
     f = below(summary, ["ours"], "inst", "tilt", "tilt", "deg", "claim")
-    assert f.verdict == "reproduced" and not f.overlap
+    assert f is not None and f.verdict == "reproduced" and not f.overlap
     assert verdict_of([]) == "not" and verdict_of([False, False]) == "not"
+    # a run narrowed by --policies cannot judge a claim about a policy it did not run
+    assert below(summary, ["ours"], "absent", "tilt", "tilt", "deg", "claim") is None
+    assert below(summary, ["absent"], "none", "tilt", "tilt", "deg", "claim") is None
+    from lab.experiments.tracking import ee_random_findings
+
+    metrics = ("mean_tilt_deg", "mean_rollpitch_rate", "mean_vel_error")
+    ours_only = {"summary": {k: {"ours": s(1.0, 1.0, 1.0)} for k in metrics}}
+    assert ee_random_findings(ours_only) == []
+    both = {"summary": {k: {"ours": s(1.0, 1.0, 1.0), "no_wrench": s(2.0, 2.0, 2.0)}
+                        for k in metrics}}  # fmt: skip
+    assert [f.verdict for f in ee_random_findings(both)] == ["reproduced"] * 3
 
 
 def test_the_occlusion_findings_flag_drops_inside_the_seed_spread():

@@ -9,6 +9,7 @@ seed-to-seed spread.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 
@@ -36,12 +37,20 @@ def ranges_overlap(a: dict, b: dict) -> bool:
 
 def below(
     summary: dict, low: list[str], high: str, key: str, label: str, unit: str, claim: str
-) -> Finding:
-    """The claim that each of ``low`` has a smaller mean ``key`` than ``high``."""
+) -> Finding | None:
+    """The claim that each of ``low`` has a smaller mean ``key`` than ``high``; None when
+    ``high`` or every one of ``low`` was not run (a run narrowed by ``--policies``)."""
     s = summary[key]
     present = [v for v in low if v in s]
+    if high not in s or not present:
+        return None
     holds = [s[v]["mean"] < s[high]["mean"] for v in present]
     ours = "; ".join(f"{v} {s[v]['mean']:.3g}" for v in present)
     ours += f"; {high} {s[high]['mean']:.3g} {unit} ({label})"
     overlap = any(ranges_overlap(s[v], s[high]) for v in present)
     return Finding(claim, "", ours, verdict_of(holds), None, overlap)
+
+
+def kept(found: Iterable[Finding | None]) -> list[Finding]:
+    """The findings that could be judged (``below`` gives None for the others)."""
+    return [f for f in found if f is not None]

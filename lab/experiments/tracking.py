@@ -24,7 +24,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from lab.experiments.common import ExperimentContext, Shipped, by_variant, pick, run_jobs
-from lab.experiments.findings import Finding, below, verdict_of
+from lab.experiments.findings import Finding, below, kept, verdict_of
 from lab.experiments.plotting import grouped_bars, pyplot, save
 
 # metric: (plot title, its name in a finding, unit)
@@ -133,7 +133,7 @@ def plot_bars(groups: dict[str, dict], title: str, out: Path) -> None:
     save(fig, out)
 
 
-def _below(summary: dict, low: list[str], high: str, key: str, claim: str) -> Finding:
+def _below(summary: dict, low: list[str], high: str, key: str, claim: str) -> Finding | None:
     """``findings.below`` of metric ``key``, named and in the unit of ``METRICS``."""
     _, label, unit = METRICS[key]
     return below(summary, low, high, key, label, unit, claim)
@@ -141,7 +141,7 @@ def _below(summary: dict, low: list[str], high: str, key: str, claim: str) -> Fi
 
 def ee_random_findings(res: dict) -> list[Finding]:
     s = res["summary"]
-    return [
+    return kept(
         _below(s, WITH_WRENCH, "no_wrench", key, claim)
         for key, claim in (
             (
@@ -154,12 +154,12 @@ def ee_random_findings(res: dict) -> list[Finding]:
                 "Exp. 1: no_wrench tracks the base velocity worse (it walks more tilted)",
             ),
         )
-    ]
+    )
 
 
 def ee_sine_findings(res: dict) -> list[Finding]:
     s = res["summary"]
-    out = [
+    out = kept(
         _below(
             s,
             [v],
@@ -169,8 +169,8 @@ def ee_sine_findings(res: dict) -> list[Finding]:
         )
         for v in ("ours", "current_prediction")
         for key, what in (("mean_tilt_deg", "tilts less"), ("mean_rollpitch_rate", "rocks less"))
-    ]
-    out += [
+    )
+    out += kept(
         _below(
             s, WITH_WRENCH, "no_wrench", key, f"Exp. 2: the policies that observe the wrench {what}"
         )
@@ -178,13 +178,13 @@ def ee_sine_findings(res: dict) -> list[Finding]:
             ("mean_tilt_deg", "tilt less than no_wrench"),
             ("mean_rollpitch_rate", "rock less in roll and pitch than no_wrench"),
         )
-    ]
+    )
     return out
 
 
 def arm_configs_findings(res: dict) -> list[Finding]:
     s = res["summary"]
-    out = [
+    out = kept(
         below(
             s[a],
             ["ours"],
@@ -195,7 +195,11 @@ def arm_configs_findings(res: dict) -> list[Finding]:
             f"Exp. 2, {a} arm: ours tilts less than no_wrench",
         )
         for a in ARMS
-    ]
+        if a in s
+    )
+    tilt = {a: s[a]["mean_tilt_deg"] for a in ("light", "heavy") if a in s}
+    if len(tilt) < 2 or not all(v in t for t in tilt.values() for v in ("ours", "no_wrench")):
+        return out
     rise = {
         v: s["heavy"]["mean_tilt_deg"][v]["mean"] - s["light"]["mean_tilt_deg"][v]["mean"]
         for v in ("ours", "no_wrench")
@@ -213,7 +217,7 @@ def arm_configs_findings(res: dict) -> list[Finding]:
 
 def mismatch_findings(res: dict) -> list[Finding]:
     s = res["summary"]
-    return [
+    return kept(
         _below(
             s,
             ["ours"],
@@ -222,4 +226,4 @@ def mismatch_findings(res: dict) -> list[Finding]:
             f"1 kg unknown payload: ours lower {label} than no_unobserved",
         )
         for key, (_, label, _) in METRICS.items()
-    ]
+    )
