@@ -17,18 +17,23 @@ from lab.experiments.results import read_result
 from lab.paths import RESULTS_DIR
 
 
+def _short(commit: str) -> str:
+    """A commit as the report names it: 10 hex digits, and ``-dirty`` when the job or run
+    was saved with uncommitted changes in the tree."""
+    return commit[:10] + ("-dirty" if commit.endswith("-dirty") else "")
+
+
 def section(name: str, res: dict, root: Path) -> list[str]:
     exp = EXPERIMENTS[name]
     found = exp.findings(res["results"])
     mode = "quick" if res.get("quick") else "full"
-    commit = str(res["commit"])
-    commit = commit[:10] + ("-dirty" if commit.endswith("-dirty") else "")
+    commit = _short(str(res["commit"]))
     pols = ", ".join(res.get("policies") or {}) or "-"
     jobs = res.get("jobs") or {}
     reused = ""
     if jobs.get("reused"):
         total = jobs["reused"] + jobs.get("computed", 0)
-        at = ", ".join(f"`{c[:10]}`" for c in jobs.get("commits", []))
+        at = ", ".join(f"`{c}`" for c in dict.fromkeys(map(_short, jobs.get("commits", []))))
         reused = f"; {jobs['reused']} of {total} jobs reused from an earlier run at {at}"
     lines = [
         f"## {name}: {exp.title}",
