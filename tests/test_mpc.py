@@ -227,7 +227,8 @@ def test_moving_target_tracking_on_plan_and_in_mujoco(heavy):
 
 def test_mobile_base_commands_stay_in_the_policy_range(heavy):
     """A target 2.5 m ahead of a base turned to +y: the MPC drives the base forward (heading
-    frame: v_x > 0, v_y ~ 0), |v| <= 0.5 m/s, |w_z| <= 0.5 rad/s, and gets there. The
+    frame: v_x > 0, v_y ~ 0), inside the command bounds (themselves inside the policy's
+    range, 0.5 m/s and 0.5 rad/s), and gets there. The
     command starts from rest and changes at most at its rate bound."""
     desc, _ = heavy
     cfg = MpcConfig(mobile_base=True)
@@ -240,8 +241,9 @@ def test_mobile_base_commands_stay_in_the_policy_range(heavy):
         cmds.append(mpc.step(b, res.q[0], res.qd[0], target, t=8.0 + 0.01 * k).base_cmd)
     c = np.array(cmds)
     np.testing.assert_allclose(c[0], 0.0, atol=1e-9)  # continuous from rest
-    assert np.all(np.hypot(c[:, 0], c[:, 1]) <= 0.5 + 1e-9)
-    assert np.all(np.abs(c[:, 2]) <= 0.5 + 1e-9)
+    assert np.all(np.hypot(c[:, 0], c[:, 1]) <= cfg.v_max + 1e-9)
+    assert np.all(np.abs(c[:, 2]) <= cfg.w_z_max + 1e-9)
+    assert cfg.v_max <= 0.5 and cfg.w_z_max <= 0.5  # inside the policy's training range
     step = np.abs(np.diff(c, axis=0)).max(axis=0)  # per 10 ms tick
     assert np.all(step[0:2] <= cfg.cmd_acc_max * 0.01 + 1e-6)
     assert step[2] <= cfg.cmd_yaw_acc_max * 0.01 + 1e-6
