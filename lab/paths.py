@@ -33,7 +33,8 @@ def jit_cache() -> Path:
 
 def git_commit(short: bool = False) -> str:
     """The commit the code runs from (10 hex digits when ``short``), with ``-dirty`` when
-    tracked files of the working tree differ from it; "unknown" outside a git checkout."""
+    tracked files of the working tree differ from it, the runs' logs aside (``RUN_LOGS``:
+    an evaluation appending its row changes no code); "unknown" outside a git checkout."""
     try:
         rev = subprocess.run(
             ["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True, check=True
@@ -44,4 +45,19 @@ def git_commit(short: bool = False) -> str:
         ).stdout  # fmt: skip
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
-    return (rev[:10] if short else rev) + ("-dirty" if status.strip() else "")
+    return (rev[:10] if short else rev) + ("-dirty" if changes_code(status) else "")
+
+
+# files a training run or an evaluation appends to: data, not code
+RUN_LOGS = ("evals.csv", "progress.csv")
+
+
+def changes_code(porcelain: str) -> bool:
+    """Whether ``git status --porcelain`` output lists a change other than a run log."""
+    return any(not _is_run_log(line[3:]) for line in porcelain.splitlines() if line.strip())
+
+
+def _is_run_log(path: str) -> bool:
+    """``policies/runs/<run>/evals.csv`` or ``.../progress.csv`` (a porcelain path)."""
+    parts = Path(path.strip('"')).parts
+    return len(parts) == 4 and parts[:2] == ("policies", "runs") and parts[3] in RUN_LOGS

@@ -83,6 +83,7 @@ class SoakResult:
     max_change_01s_yaw: float  # rad/s over 0.1 s
     holds: int
     wall_s: float
+    commit: str = "unknown"  # the code the soak ran from (``lab.paths.git_commit``, at its start)
     commands: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 3)))
 
     def summary(self) -> str:
@@ -192,6 +193,10 @@ def run_soak(
     _check(reference, minutes, hold_s)
     from tqdm import tqdm
 
+    from lab.paths import git_commit
+
+    commit = git_commit(short=True)  # before the run: what it runs, not what changed since
+
     sim = AlmaSim(arm=arm, scene=scene)
     name = _deploy(sim, policy)
     if payload_kg:
@@ -247,6 +252,7 @@ def run_soak(
         ee_error_p90_m=float(np.percentile(err, 90)),
         holds=len(ee_err),
         wall_s=time.perf_counter() - t0,
+        commit=commit,
         **trace.figures(minutes, policy_dt),
     )
 

@@ -436,8 +436,6 @@ def log_soak(res, policy: LoadedPolicy) -> Path | None:
     walls = cumulative_wall_s(rows)
     match = [k for k, r in enumerate(rows) if int(r["iteration"]) == it]
     k = match[-1] if match else len(rows) - 1
-    from lab.paths import git_commit
-
     row = {
         "iteration": it,
         "env_steps": rows[k]["env_steps"] if rows else "",
@@ -455,7 +453,7 @@ def log_soak(res, policy: LoadedPolicy) -> Path | None:
         "soak_reversals_per_min": round(res.reversals_per_min, 2),
         "soak_max_change_lin": round(res.max_change_01s_lin, 3),
         "soak_max_change_yaw": round(res.max_change_01s_yaw, 3),
-        "soak_commit": git_commit(short=True),
+        "soak_commit": res.commit,
         "soak_wrench_input": policy.wrench_input,
     }
     return _append_row(run / "evals.csv", row)
