@@ -103,6 +103,7 @@ def test_soak_rows_go_to_the_runs_evals(tmp_path):
     assert last["kind"] == "soak" and last["soak_arm"] == "light"
     assert int(last["soak_falls"]) == res.falls and last["rough_no_fall"] == ""
     assert int(last["iteration"]) == policy.iteration
+    assert last["soak_commit"] == res.commit  # read at the soak's start
 
 
 def test_soak_rejects_bad_arguments():
@@ -122,9 +123,10 @@ def test_short_soak_on_flat_has_no_fall():
     with the heavy arm without a fall; its command reverses at most ~3 times per 5 s hold
     (all components; the MPC before the command was a state: 180/min) and changes by at
     most the MPC's rate bound per 0.1 s (0.113 m/s, 0.15 rad/s). The EE error at the end
-    of a hold: median below 8 cm (measured 57 mm over 24 holds with the torque bound at
-    0.7 x effort, which leaves some stretched postures out of reach; 21 mm at 0.95, which
-    let the heavy arm saturate its drives and shake on rough ground)."""
+    of a hold: median below 8 cm (measured 32 mm over 24 holds with the torque bound at
+    0.7 x effort and the command's range at 0.4 m/s, 0.4 rad/s; 57 mm at 0.5, 0.5; 21 mm
+    with the bound at 0.95, which let the heavy arm saturate its drives and shake on rough
+    ground)."""
     from lab.eval.soak import run_soak
 
     res = run_soak("teacher", arm="heavy", scene="flat", minutes=2.0, progress=False)
