@@ -53,7 +53,7 @@ def test_command_figures_are_taken_between_resets():
 def test_falls_are_counted_once_each_and_reset_clears_them():
     """A standing ALMA (joint PD, no policy) knocked over by a 900 N sideways push is one
     fall, logged with its time and as an event; it is not counted again while it lies
-    there; Reset clears the count."""
+    there; Reset clears the count and the command (the respawned robot is at rest)."""
     sim = AlmaSim(arm="heavy", scene="flat")
     sim.step(100)
     assert sim.falls == [] and not sim.fallen and sim.tilt_deg < 5.0
@@ -66,8 +66,12 @@ def test_falls_are_counted_once_each_and_reset_clears_them():
     assert len(sim.falls) == 1  # still down: the same fall
     text = falls_text(sim.falls, sim.time - sim.reset_time)
     assert "**1**" in text and f"{sim.falls[0]:.1f} s" in text
+    sim.set_manual_command(np.array([0.3, 0.0, 0.2]))
+    sim.step(40)
+    assert np.linalg.norm(sim.command) > 0.1
     sim.reset()
     assert sim.falls == [] and not sim.fallen
+    np.testing.assert_array_equal(sim.command, 0.0)  # the respawned robot starts at rest
     assert falls_text(sim.falls, 0.0).startswith("falls since reset: **0**")
 
 

@@ -184,6 +184,7 @@ class AlmaSim:
             data.ctrl[L.leg_ctrl] = old.ctrl[L_old.leg_ctrl]
         else:
             self.falls, self._down, self._up_since = [], False, None  # a respawn: a new count
+            self.command = np.zeros(3)  # and a robot at rest: no command left from before
             self.reset_time = self.time
             ground = 0.0 if terrain is None else float(terrain.height_at(np.zeros(2)))
             base = np.array([[0.0, 0.0, C.SPAWN_BASE_HEIGHT + ground]])
