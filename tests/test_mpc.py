@@ -32,6 +32,7 @@ from lab.control.mpc import (
 )
 from lab.control.mpc.ocp import shift_expr
 from lab.dynamics.arm_rnea import arm_inverse_dynamics_function
+from lab.envs.locomotion.config import CommandConfig
 from lab.paths import BASE_MODEL_PATH
 from lab.robot import build_alma
 from lab.robot import constants as C
@@ -228,8 +229,8 @@ def test_moving_target_tracking_on_plan_and_in_mujoco(heavy):
 def test_mobile_base_commands_stay_in_the_policy_range(heavy):
     """A target 2.5 m ahead of a base turned to +y: the MPC drives the base forward (heading
     frame: v_x > 0, v_y ~ 0), inside the command bounds (themselves inside the policy's
-    range, 0.5 m/s and 0.5 rad/s), and gets there. The
-    command starts from rest and changes at most at its rate bound."""
+    training range), and gets there. The command starts from rest and changes at most at
+    its rate bound."""
     desc, _ = heavy
     cfg = MpcConfig(mobile_base=True)
     mpc = ArmMpc(desc, cfg, PARAMS)
@@ -243,7 +244,8 @@ def test_mobile_base_commands_stay_in_the_policy_range(heavy):
     np.testing.assert_allclose(c[0], 0.0, atol=1e-9)  # continuous from rest
     assert np.all(np.hypot(c[:, 0], c[:, 1]) <= cfg.v_max + 1e-9)
     assert np.all(np.abs(c[:, 2]) <= cfg.w_z_max + 1e-9)
-    assert cfg.v_max <= 0.5 and cfg.w_z_max <= 0.5  # inside the policy's training range
+    trained = CommandConfig()  # the policy's training range
+    assert cfg.v_max <= trained.max_lin and cfg.w_z_max <= trained.max_yaw
     step = np.abs(np.diff(c, axis=0)).max(axis=0)  # per 10 ms tick
     assert np.all(step[0:2] <= cfg.cmd_acc_max * 0.01 + 1e-6)
     assert step[2] <= cfg.cmd_yaw_acc_max * 0.01 + 1e-6
@@ -351,16 +353,18 @@ def test_walking_command_on_the_exp1_reference():
 
     n = 8
     ends = 5.0 * (np.arange(n) + 1) - 1e-6
+    cfg = MpcConfig()
+    bound_lin = cfg.cmd_acc_max * 0.1 * math.sqrt(2.0)  # per 0.1 s, norm of both components
     err, err_old = [], []
     for seed in (1, 2, 3):
         ref = piecewise_reference(walk_targets(n, np.random.default_rng(seed)), 5.0)
-        log, (rev, lin, yaw) = _walk_figures(MpcConfig(), ref, 5.0 * n)
+        log, (rev, lin, yaw) = _walk_figures(cfg, ref, 5.0 * n)
         log_old, (_, lin_old, _) = _walk_figures(UNDAMPED, ref, 5.0 * n)
         err.extend(log.at(ends))
         err_old.extend(log_old.at(ends))
         assert rev * (5.0 / 60.0) <= 2.5
-        assert lin <= 0.8 * 0.1 * math.sqrt(2.0) * 1.05 and yaw <= 1.5 * 0.1 * 1.05
-        assert lin_old > 3.0 * 0.8 * 0.1 * math.sqrt(2.0)
+        assert lin <= bound_lin * 1.05 and yaw <= cfg.cmd_yaw_acc_max * 0.1 * 1.05
+        assert lin_old > 3.0 * bound_lin
     assert np.median(err) < 0.03
     assert np.median(err) < np.median(err_old) + 0.015
 

@@ -53,6 +53,7 @@ import tyro
 from lab.app.sim import AlmaSim
 from lab.eval.command_stats import count_reversals, max_change
 from lab.learning.policy import LoadedPolicy
+from lab.paths import git_commit
 
 REFERENCES = ("exp1", "drag", "sine")
 SQUARE_HALF_M = 1.5
@@ -192,8 +193,6 @@ def run_soak(
     payload at the end-effector (``AlmaSim.set_payload``)."""
     _check(reference, minutes, hold_s)
     from tqdm import tqdm
-
-    from lab.paths import git_commit
 
     commit = git_commit(short=True)  # before the run: what it runs, not what changed since
 
