@@ -130,7 +130,15 @@ class MpcWeights:
     q_dev: float = 0.05  # 1/(rad^2 s): deviation from the nominal posture
     omega: float = 0.5  # 1/((rad/s)^2 s)
     omega_terminal: float = 2.0  # 1/(rad/s)^2
-    alpha: float = 2e-3  # 1/((rad/s^2)^2 s)
+    alpha: float = 2e-3  # 1/((rad/s^2)^2 s), the pinned base (welded or standing)
+    # 1/((rad/s^2)^2 s), the walking base (the mobile variant). The arm's accelerations
+    # are what shake a walking base: at 2e-3 the heavy arm, walking on rough ground to
+    # Exp. 1 targets, put a yaw torque of 13.6-13.8 Nm std and a lateral force of 22-23 N
+    # std on the base; at 0.2, 6.3-8.3 Nm and 14-15 N, with the end-effector error at the
+    # end of each 5-s hold inside the run-to-run spread (median 28-40 mm against 31-32, two
+    # 3-min runs each). On the pinned base it would cost tracking: the Exp. 2 sine's plan
+    # RMS error is 5.4 mm at 2e-3, 8.8 at 0.02 and 27 at 0.2.
+    alpha_walking: float = 0.2
     v_xy: float = 20.0  # 1/((m/s)^2 s): the base moves when the arm alone falls short
     w_z: float = 10.0  # 1/((rad/s)^2 s)
     cmd_rate_xy: float = 80.0  # 1/((m/s^2)^2 s): the command's rate, c_xy'

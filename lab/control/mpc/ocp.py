@@ -47,6 +47,7 @@ without it a moving target is tracked ~10x worse)::
     J = sum_{k=1}^{K} dt [ w_ee |p_ee(x_k) - p_ref,k|^2 + w_q |theta_k - theta_nom|^2
                            + w_omega |omega_k|^2 + w_v |c_xy,k|^2 + w_wz c_wz,k^2 ]
       + sum_{k=0}^{K-1} dt [ w_dv |c_xy,k'|^2 + w_dw c_wz,k'^2 + w_alpha |alpha_k|^2 ]
+                                  (w_alpha: MpcWeights.alpha_walking in the mobile variant)
       + w_ee_terminal |p_ee(x_K) - p_ref,K|^2 + w_omega_terminal |omega_K|^2
       + sum_{k=0}^{K-1} dt [ rho s_k + s_k^2 ]                 (with the torque bound)
 
@@ -293,7 +294,7 @@ def transcribe(prob: ArmProblem, mobile: bool, p: Any, torque_inputs: bool = Fal
             slack_rows += [(c0 + nt + i, i_s, 1.0) for i in range(nt)]
             lin[i_s] = cfg.torque_penalty * dt
             res.append(math.sqrt(_SLACK_QUADRATIC * dt) * z[i_s])
-        res.append(math.sqrt(W.alpha * dt) * al)
+        res.append(math.sqrt((W.alpha_walking if mobile else W.alpha) * dt) * al)
         ncon[k] = len(lbg) - n_before - nxq
     for k in range(1, K + 1):
         x = Xq[k]
