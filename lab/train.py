@@ -58,6 +58,9 @@ class TeacherArgs:
     # the command process: "changing" (held episodes and the MPC's changing stream, as the
     # deployed teacher was trained) or "held" (every command held 4-8 s, as the Fig. 8 runs)
     commands: Literal["changing", "held"] = "changing"
+    # kg m^2 about the base's roll, pitch, yaw axes: U(0, x) added to the base's inertia
+    # per episode (RandomizationConfig.base_inertia_add), the inertia of a carried arm
+    base_inertia: tuple[float, float, float] = (0.0, 0.0, 0.0)
     # branch a new run from another run's checkpoint (weights, optimiser, curriculum
     # levels, iteration count, progress and evaluation rows); ignored once the run has its own
     init_from: Path | None = None
@@ -139,9 +142,9 @@ class StudentArgs:
     log_dir: Path = REPO / "runs"
 
 
-def _env_config(args, seed: int, step_pushes: float):
+def _env_config(args, seed: int, step_pushes: float, base_inertia: tuple[float, float, float]):
     """The training env config of a teacher or student run: its envs, seed, threads,
-    physics backend, terrain mode and announced step pushes."""
+    physics backend, terrain mode, announced step pushes and added base inertia."""
     from lab.envs.locomotion.config import make_env_config
 
     env_cfg = make_env_config(num_envs=args.num_envs, seed=seed)
@@ -149,6 +152,7 @@ def _env_config(args, seed: int, step_pushes: float):
     env_cfg.backend = args.backend
     env_cfg.terrain.mode = args.terrain
     env_cfg.wrench.step_pushes = step_pushes
+    env_cfg.randomization.base_inertia_add = base_inertia
     return env_cfg
 
 
@@ -194,9 +198,16 @@ def build_student(args: StudentArgs, start_it: int, saved: dict | None, log_dir:
     world = World.from_env()
     teacher = teacher if teacher is not None else _student_teacher(args)
     teacher_state = torch.load(teacher.path, weights_only=False, map_location="cpu")
-    t_wrench = (teacher.config.get("env") or {}).get("wrench") or {}
+    t_env = teacher.config.get("env") or {}
+    t_wrench = t_env.get("wrench") or {}
+    t_inertia = (t_env.get("randomization") or {}).get("base_inertia_add", (0.0, 0.0, 0.0))
     seed = world.seed_of(args.seed + start_it)
-    env_cfg = _env_config(args, seed, float(t_wrench.get("step_pushes", 0.0)))
+    env_cfg = _env_config(
+        args,
+        seed,
+        float(t_wrench.get("step_pushes", 0.0)),
+        (float(t_inertia[0]), float(t_inertia[1]), float(t_inertia[2])),
+    )
     if args.variant == "no_unobserved":
         env_cfg.wrench.unobserved = False
     torch.manual_seed(seed)
@@ -241,10 +252,14 @@ def train_teacher(args: TeacherArgs) -> Path:
         raise SystemExit("--num-envs, --iterations and --save-interval must be >= 1")
     if args.step_pushes < 0:
         raise SystemExit(f"--step-pushes must be >= 0 (pushes per second); got {args.step_pushes}")
+    if not all(0.0 <= x <= 20.0 for x in args.base_inertia):
+        raise SystemExit(
+            f"--base-inertia must be three values in [0, 20] kg m^2; got {args.base_inertia}"
+        )
 
     def build(start_it: int, saved: dict | None, log_dir: str):
         seed = world.seed_of(args.seed + start_it)
-        env_cfg = _env_config(args, seed, args.step_pushes)
+        env_cfg = _env_config(args, seed, args.step_pushes, args.base_inertia)
         if args.commands == "held":
             env_cfg.commands.changing_prob = 0.0
         torch.manual_seed(seed)

@@ -296,3 +296,27 @@ def test_step_push_is_predicted_before_it_acts():
     # the prediction made after step k (for t_k + 0.8 s) is applied during step k + 41
     np.testing.assert_allclose(preds[:-41], applied[41:], atol=1e-9)
     assert np.abs(applied).max() > 30.0
+
+
+def test_added_base_inertia_is_drawn_per_episode_about_the_base_axes():
+    added = np.array([2.0, 3.0, 4.0])  # kg m^2 about roll, pitch, yaw
+    env = _env(64, mode="plane")
+    b = env.idx.base_body
+    R = np.zeros(9)
+    mujoco.mju_quat2Mat(R, env.model.body_iquat[b])
+    R = R.reshape(3, 3)
+
+    def base_frame_diag(principal: np.ndarray) -> np.ndarray:
+        return np.einsum("ij,nj,ij->ni", R, principal, R)  # diag(R diag(I) R^T)
+
+    i0 = base_frame_diag(env.model.body_inertia[b][None])[0]
+    np.testing.assert_allclose(base_frame_diag(env._inertia[:, b]), np.tile(i0, (64, 1)))
+
+    env.cfg.randomization.base_inertia_add = tuple(added)
+    env._reset_envs(np.arange(64))
+    extra = base_frame_diag(env._inertia[:, b]) - i0
+    # U(0, added) per axis; the base's principal axes are 2 deg off its own, so an axis
+    # takes up to 0.2 % of another's draw
+    assert np.all(extra >= -1e-9) and np.all(extra <= added * 1.002 + 1e-9)
+    assert np.all(extra.max(axis=0) > 0.85 * added) and np.all(extra.min(axis=0) < 0.15 * added)
+    assert abs(np.corrcoef(extra[:, 0], extra[:, 2])[0, 1]) < 0.5  # independent per axis

@@ -64,15 +64,23 @@ def training_pushes(policy: LoadedPolicy) -> dict:
 
 
 def make_env(
-    terrain: dict | None = None, no_unobserved: bool = False, wrench: dict | None = None, **kw
+    terrain: dict | None = None,
+    no_unobserved: bool = False,
+    wrench: dict | None = None,
+    randomization: dict | None = None,
+    **kw,
 ) -> LocomotionEnv:
     """The evaluations' training env (``make_env_config(**kw)``): the full training wrench
-    distribution and held commands; ``terrain`` and ``wrench`` override config fields."""
+    distribution and held commands; ``terrain``, ``wrench`` and ``randomization`` override
+    config fields."""
     cfg = make_env_config(**kw)
-    for k, v in (terrain or {}).items():
-        setattr(cfg.terrain, k, v)
-    for k, v in (wrench or {}).items():
-        setattr(cfg.wrench, k, v)
+    for part, over in (
+        (cfg.terrain, terrain),
+        (cfg.wrench, wrench),
+        (cfg.randomization, randomization),
+    ):
+        for k, v in (over or {}).items():
+            setattr(part, k, v)
     cfg.wrench.curriculum = False  # the full training wrench distribution
     if no_unobserved:
         cfg.wrench.unobserved = False
@@ -90,9 +98,12 @@ def rough_survival(
     seed: int = 0,
     pushes: dict | None = None,
     changing: bool = False,
+    base_inertia: tuple[float, float, float] = (0.0, 0.0, 0.0),
 ) -> dict:
     """No-fall share of ``n`` rough episodes under the generator's wrench distribution,
-    plus the announced step pushes ``pushes`` (``WrenchConfig`` fields) if given, and the
+    plus the announced step pushes ``pushes`` (``WrenchConfig`` fields) if given, with
+    U(0, ``base_inertia``) kg m^2 added to the base's roll, pitch and yaw inertia
+    (``RandomizationConfig.base_inertia_add``; a carried arm's), and the
     mean velocity tracking error |c_xy - v_xy| over the robots' time standing. Commands
     are held 4-8 s (the rough criterion) or, with ``changing``, all changing as the MPC
     sends them (``CommandConfig.changing_prob = 1``)."""
@@ -106,6 +117,7 @@ def rough_survival(
             "curriculum": False,
         },
         wrench=pushes,
+        randomization={"base_inertia_add": tuple(base_inertia)},
     )
     if changing:
         env.cfg.commands.changing_prob = 1.0
@@ -475,6 +487,9 @@ class TeacherEvalArgs:
     log: bool = True  # append to the run's evals.csv
     push_only: bool = False  # only the push test (not logged)
     rough_only: bool = False  # only rough-terrain survival (logged as a row of kind "rough")
+    # with --rough-only: U(0, x) kg m^2 added to the base's roll, pitch, yaw inertia per
+    # episode (a carried arm's; not logged unless zero)
+    base_inertia: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 def main() -> None:
@@ -491,9 +506,15 @@ def main() -> None:
     if args.episodes < 1:
         raise SystemExit(f"--episodes must be >= 1; got {args.episodes}")
     if args.rough_only:
-        rough = rough_survival(policy, args.episodes, args.seed)
+        rough = rough_survival(policy, args.episodes, args.seed, base_inertia=args.base_inertia)
         print("rough terrain:", rough)
-        if args.seed == 0 and args.log and (logged := log_rough(rough, policy)) is not None:
+        plain = not any(args.base_inertia)
+        if (
+            plain
+            and args.seed == 0
+            and args.log
+            and (logged := log_rough(rough, policy)) is not None
+        ):
             print(f"appended to {logged}")
         return
     report = evaluate(policy, args.episodes, args.seed)

@@ -54,6 +54,11 @@ class RandomizationConfig:
     payload_kg: tuple[float, float] = (-3.0, 5.0)
     com_offset: float = 0.05  # m, uniform in a cube on the base COM
     motor_strength: tuple[float, float] = (0.9, 1.1)  # scales leg kp and kd
+    # kg m^2 about the base's (roll, pitch, yaw) axes: U(0, x) added to the base's inertia
+    # per axis and episode, the inertia of an arm the robot carries rigidly (the heavy
+    # arm's about the base origin: median (2.1, 2.3, 0.9), 90th percentile (4.6, 5.2, 2.8)
+    # over its joint ranges). Zero (the default): the bare trunk's inertia.
+    base_inertia_add: tuple[float, float, float] = (0.0, 0.0, 0.0)
     # observation noise (uniform, +-) for the proprioceptive group
     noise_lin_vel: float = 0.05
     noise_ang_vel: float = 0.1

@@ -125,10 +125,17 @@ class LocomotionEnv(VecEnv):
         self._friction = self.batch.expand("geom_friction")
         self._mass = self.batch.expand("body_mass")
         self._ipos = self.batch.expand("body_ipos")
+        self._inertia = self.batch.expand("body_inertia")
         self._gain = self.batch.expand("actuator_gainprm")
         self._bias = self.batch.expand("actuator_biasprm")
         self._mass0 = float(self.model.body_mass[self.idx.base_body])
         self._ipos0 = self.model.body_ipos[self.idx.base_body].copy()
+        self._inertia0 = self.model.body_inertia[self.idx.base_body].copy()
+        # base-frame axis j's share of principal axis i: the squared entries of the
+        # rotation from the inertial (principal) frame to the base frame
+        R_ib = np.zeros(9)
+        mujoco.mju_quat2Mat(R_ib, self.model.body_iquat[self.idx.base_body])
+        self._inertia_share = R_ib.reshape(3, 3).T ** 2
         self.friction = np.ones(n)
         self.payload = np.zeros((n, 4))
         self.motor_strength = np.ones(n)
@@ -455,8 +462,12 @@ class LocomotionEnv(VecEnv):
             pm = self.rng.uniform(*rz.payload_kg, n)
             com = self.rng.uniform(-rz.com_offset, rz.com_offset, (n, 3))
             ms = self.rng.uniform(*rz.motor_strength, n)
+            added = np.zeros((n, 3))
+            if any(x > 0.0 for x in rz.base_inertia_add):  # no draw: the streams stay as before
+                added = self.rng.uniform(0.0, 1.0, (n, 3)) * np.asarray(rz.base_inertia_add)
         else:
             fr, pm, com, ms = np.ones(n), np.zeros(n), np.zeros((n, 3)), np.ones(n)
+            added = np.zeros((n, 3))
         self.friction[ids], self.motor_strength[ids] = fr, ms
         self.payload[ids] = np.concatenate([pm[:, None], com], axis=-1)
         for g in self.idx.foot_geoms:
@@ -464,6 +475,7 @@ class LocomotionEnv(VecEnv):
         b = self.idx.base_body
         self._mass[ids, b] = self._mass0 + pm
         self._ipos[ids, b] = self._ipos0 + com
+        self._inertia[ids, b] = self._inertia0 + added @ self._inertia_share.T
         a0 = self.idx.leg_actuators[0]
         kp, kd = self.model.actuator_gainprm[a0, 0], -self.model.actuator_biasprm[a0, 2]
         for a in self.idx.leg_actuators:
