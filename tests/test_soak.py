@@ -141,6 +141,39 @@ def test_short_soak_on_flat_has_no_fall():
     assert res.ee_error_median_m < 0.08
 
 
+@pytest.mark.slow
+def test_walking_plan_penalises_arm_accelerations_and_shakes_the_base_less():
+    """The teacher walks 20 s of Experiment 1 targets (seed 0) on flat ground with the heavy
+    arm: with the walking base's acceleration weight (``MpcWeights.alpha_walking``, 0.2)
+    the yaw torque the arm exerts at its mount varies less than with the pinned base's
+    2e-3 (std measured 7.6 against 11.7 Nm), and the lateral force too (19.1 against
+    22.4 N)."""
+    from lab.control.mpc import MpcConfig, MpcWeights
+    from lab.eval import soak as S
+
+    def mount_std(alpha_walking: float) -> np.ndarray:
+        cfg = MpcConfig(weights=MpcWeights(alpha_walking=alpha_walking))
+        sim = AlmaSim(arm="heavy", scene="flat", mpc_config=cfg)
+        sim.set_policy("teacher")
+        rng = np.random.default_rng(0)
+        dt = sim.model.opt.timestep * sim.decimation
+        steps, hold = round(20.0 / dt), round(5.0 / dt)
+        w = np.zeros((steps, 6))
+        for k in range(steps):
+            if k % hold == 0:
+                xy = rng.uniform(-S.SQUARE_HALF_M, S.SQUARE_HALF_M, 2)
+                z = S._ground(sim, xy) + rng.uniform(*S.HEIGHT_RANGE_M)
+                sim.set_target(np.array([*xy, z]))
+            sim.step(sim.decimation)
+            w[k] = sim.wrench_meas_b
+        assert not sim.falls
+        return w.std(axis=0)
+
+    smooth, stiff = mount_std(MpcWeights().alpha_walking), mount_std(MpcWeights().alpha)
+    assert smooth[5] < 0.8 * stiff[5]  # yaw torque
+    assert smooth[1] < stiff[1]  # lateral force
+
+
 def test_a_rough_only_rerun_is_logged_and_outranks_fewer_episodes(tmp_path):
     """``log_rough`` appends a row of kind "rough" (survival and episodes only), which the
     students table's ``rough_row`` prefers over a criteria row with fewer episodes, while
