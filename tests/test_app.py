@@ -104,6 +104,32 @@ def _base_xy(sim: AlmaSim) -> np.ndarray:
     return sim.base_frame()[0][0:2]
 
 
+def test_policy_ticks_inside_a_long_step_read_the_mount_wrench_of_that_moment():
+    """``step(n)`` with n above the policy's decimation (the viewer steps a frame at a
+    time): each policy tick gets the teacher's external wrench from the mount as it is at
+    that tick, not as it was when the call began; and the wrench read after the call is
+    that of the last step."""
+    from lab.dynamics.wrench_prediction import mount_wrench_mujoco
+
+    sim = AlmaSim("heavy", "flat", "teacher")
+    sim.step(40)
+    seen, fresh = [], []
+    step = sim.loco.step
+
+    def spy(data, inp):
+        seen.append(np.array(inp.external_wrench_b))
+        fresh.append(mount_wrench_mujoco(sim.desc, sim.model, data) + sim.external_wrench_b())
+        return step(data, inp)
+
+    sim.loco.step = spy  # type: ignore[method-assign]
+    sim.step(3 * sim.decimation + 1)  # ticks at its steps 0, 4, 8, 12
+    assert len(seen) == 4 and np.abs(np.diff(np.array(fresh), axis=0)).max() > 0.1
+    np.testing.assert_array_equal(np.array(seen), np.array(fresh))
+    np.testing.assert_array_equal(
+        sim.wrench_meas_b, mount_wrench_mujoco(sim.desc, sim.model, sim.data)
+    )
+
+
 def test_heavy_arm_stands_and_predicts_the_wrench_it_exerts():
     sim = AlmaSim("heavy", "flat")
     t0 = time.perf_counter()

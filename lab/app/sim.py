@@ -136,7 +136,9 @@ class AlmaSim:
         self._stacks: dict[str, _ArmStack] = {}
         self.plan: MpcResult | None = None
         self.wrench_pred_b = np.zeros((N_HORIZONS, 6))
-        self.wrench_meas_b = np.zeros(6)
+        self._meas_b = np.zeros(6)  # ``wrench_meas_b``, measured after physics step ...
+        self._meas_step = 0  # ... number ``_meas_step`` (``_physics_steps``)
+        self._physics_steps = 0  # since the sim was made
         # a student's decoded current external wrench on the base (base frame), else None
         self.wrench_decoded_b: np.ndarray | None = None
         self.command = np.zeros(3)
@@ -207,6 +209,7 @@ class AlmaSim:
         self.diverged = False
         self.loco = LocomotionController(model, desc, self.policy, terrain)
         self.wrench_decoded_b = None
+        self._meas_b, self._meas_step = np.zeros(6), self._physics_steps  # none yet
         self.decimation = self.loco.cfg.decimation
         self._substep = 0
         # the target starts where the end-effector is
@@ -490,6 +493,7 @@ class AlmaSim:
             mujoco.mj_step(m, d)
             self.stats.physics_ms = 1e3 * (time.perf_counter() - t0)
             self.time += m.opt.timestep
+            self._physics_steps += 1
             # MuJoCo resets the data itself when qpos/qvel/qacc blow up (a BADQ* warning):
             # the state stays finite, so the warning counters are what shows it
             if not np.all(np.isfinite(d.qpos)) or any(d.warning[w].number for w in _UNSTABLE):
@@ -498,8 +502,18 @@ class AlmaSim:
                 break
             if self._substep % self.decimation == 0:
                 self._count_fall()
-        if not self.diverged:
-            self.wrench_meas_b = mount_wrench_mujoco(self.desc, m, d)
+
+    @property
+    def wrench_meas_b(self) -> np.ndarray:
+        """(6,) the arm's wrench on the base measured at its mount after the last physics
+        step (``mount_wrench_mujoco``; base frame, about the base origin), computed when
+        first read after each step: the policy ticks inside ``step(n)`` read it fresh, and
+        steps nobody reads cost nothing. Zeros before the first step after a (re)build;
+        after a divergence, the last finite value."""
+        if self._meas_step != self._physics_steps and not self.diverged:
+            self._meas_b = mount_wrench_mujoco(self.desc, self.model, self.data)
+            self._meas_step = self._physics_steps
+        return self._meas_b
 
     def _count_fall(self) -> None:
         """Log a fall (time and event) when the robot goes down; it counts again only after
