@@ -40,7 +40,7 @@ from lab.control.hold import ArmHold
 from lab.control.ik import ArmIk
 from lab.control.locomotion import LocomotionController, LocomotionInputs
 from lab.control.mpc import ArmMpc, MpcConfig, MpcResult
-from lab.dynamics.wrench_prediction import WrenchPredictor, mount_wrench_mujoco
+from lab.dynamics.wrench_prediction import MountSensor, WrenchPredictor
 from lab.learning.manifest import available_policies
 from lab.learning.policy import LoadedPolicy
 from lab.robot import ARMED_CONFIG_NAMES, build_alma
@@ -210,6 +210,7 @@ class AlmaSim:
         self.loco = LocomotionController(model, desc, self.policy, terrain)
         self.wrench_decoded_b = None
         self._meas_b, self._meas_step = np.zeros(6), self._physics_steps  # none yet
+        self._mount = MountSensor(desc, model)
         self.decimation = self.loco.cfg.decimation
         self._substep = 0
         # the target starts where the end-effector is
@@ -506,12 +507,12 @@ class AlmaSim:
     @property
     def wrench_meas_b(self) -> np.ndarray:
         """(6,) the arm's wrench on the base measured at its mount after the last physics
-        step (``mount_wrench_mujoco``; base frame, about the base origin), computed when
+        step (``MountSensor``; base frame, about the base origin), computed when
         first read after each step: the policy ticks inside ``step(n)`` read it fresh, and
         steps nobody reads cost nothing. Zeros before the first step after a (re)build;
         after a divergence, the last finite value."""
         if self._meas_step != self._physics_steps and not self.diverged:
-            self._meas_b = mount_wrench_mujoco(self.desc, self.model, self.data)
+            self._meas_b = self._mount.wrench(self.data)
             self._meas_step = self._physics_steps
         return self._meas_b
 

@@ -135,19 +135,35 @@ class WrenchPredictor:
         return np.where(np.isfinite(out), out, 0.0)
 
 
+class MountSensor:
+    """The arm's wrench on the trunk measured by MuJoCo's mount force/torque sensors of
+    ``model`` (valid after ``mj_forward``/``mj_step``), base frame about the base origin,
+    plus the arm base link's weight, in the layout of ``WrenchPredictor.wrench``. The
+    body, site and sensor addresses are looked up once."""
+
+    def __init__(self, desc: RobotDescription, model: mujoco.MjModel) -> None:
+        arm = _require_arm(desc)
+        self.base = model.body(desc.root.name).id
+        self.site = model.site(MOUNT_SENSOR_SITE).id
+        force, torque = model.sensor("arm_mount_force"), model.sensor("arm_mount_torque")
+        self._f = slice(int(force.adr[0]), int(force.adr[0]) + 3)
+        self._t = slice(int(torque.adr[0]), int(torque.adr[0]) + 3)
+        link = arm.base_link_inertial
+        self._link_mass, self._link_com = link.mass, np.asarray(link.com, dtype=float)
+
+    def wrench(self, data: mujoco.MjData) -> np.ndarray:
+        """(6,) ``[F, T]`` of the data's current state."""
+        R_wb = data.xmat[self.base].reshape(3, 3)
+        R_bs = R_wb.T @ data.site_xmat[self.site].reshape(3, 3)
+        p_s = R_wb.T @ (data.site_xpos[self.site] - data.xpos[self.base])
+        f = -R_bs @ data.sensordata[self._f]  # sensors: trunk on arm, site frame
+        tau = -R_bs @ data.sensordata[self._t] + cross(p_s, f)
+        f_link = self._link_mass * (R_wb[2] * -GRAVITY)  # R_wb^T (0, 0, -g)
+        return np.concatenate([f + f_link, tau + cross(self._link_com, f_link)])
+
+
 def mount_wrench_mujoco(
     desc: RobotDescription, model: mujoco.MjModel, data: mujoco.MjData
 ) -> np.ndarray:
-    """(6,) the arm's wrench on the trunk measured by MuJoCo's mount force/torque sensors
-    (valid after ``mj_forward``/``mj_step``), base frame about the base origin, plus the arm
-    base link's weight, in the layout of ``WrenchPredictor.wrench``."""
-    _require_arm(desc)
-    base = model.body(desc.root.name).id
-    site = model.site(MOUNT_SENSOR_SITE).id
-    R_wb = data.xmat[base].reshape(3, 3)
-    R_ws = data.site_xmat[site].reshape(3, 3)
-    R_bs = R_wb.T @ R_ws
-    p_s = R_wb.T @ (data.site_xpos[site] - data.xpos[base])
-    f = -R_bs @ data.sensor("arm_mount_force").data  # sensors: trunk on arm, site frame
-    tau = -R_bs @ data.sensor("arm_mount_torque").data + cross(p_s, f)
-    return np.concatenate([f, tau]) + base_link_wrench(desc, R_wb)
+    """(6,) ``MountSensor(desc, model).wrench(data)``, for one reading."""
+    return MountSensor(desc, model).wrench(data)
