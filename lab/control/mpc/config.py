@@ -136,8 +136,9 @@ class MpcWeights:
     # Exp. 1 targets, put a yaw torque of 13.6-13.8 Nm std and a lateral force of 22-23 N
     # std on the base; at 0.2, 6.3-8.3 Nm and 14-15 N, with the end-effector error at the
     # end of each 5-s hold inside the run-to-run spread (median 28-40 mm against 31-32, two
-    # 3-min runs each). On the pinned base it would cost tracking: the Exp. 2 sine's plan
-    # RMS error is 5.4 mm at 2e-3, 8.8 at 0.02 and 27 at 0.2.
+    # 3-min runs each). The price is a moving target's lag: the Exp. 2 sine (0.8 m/s at
+    # its fastest) is planned with an RMS error of 17 mm instead of 4.6 on a base that may
+    # walk; on the pinned base, which keeps 2e-3, it would be 27 mm instead of 5.4.
     alpha_walking: float = 0.2
     v_xy: float = 20.0  # 1/((m/s)^2 s): the base moves when the arm alone falls short
     w_z: float = 10.0  # 1/((rad/s)^2 s)
