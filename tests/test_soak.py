@@ -127,8 +127,9 @@ def test_short_soak_on_flat_has_no_fall():
     with the heavy arm without a fall; its command reverses at most ~3 times per 5 s hold
     (all components; the MPC before the command was a state: 180/min) and changes by at
     most the MPC's rate bound per 0.1 s (0.113 m/s, 0.15 rad/s). The EE error at the end
-    of a hold: median below 8 cm (measured 32 mm over 24 holds with the torque bound at
-    0.7 x effort and the command's range at 0.4 m/s, 0.4 rad/s; 57 mm at 0.5, 0.5; 21 mm
+    of a hold: median below 8 cm (measured 34 mm over 24 holds with the torque bound at
+    0.7 x effort, the command's range at 0.4 m/s, 0.4 rad/s and the walking plan's
+    acceleration weight at 0.2; 32 mm with it at 2e-3; 57 mm at 0.5, 0.5; 21 mm
     with the bound at 0.95, which let the heavy arm saturate its drives and shake on rough
     ground)."""
     from lab.eval.soak import run_soak
