@@ -338,18 +338,18 @@ def test_every_plan_starts_at_the_measured_state_and_the_command_is_continuous()
 
 @pytest.mark.slow
 def test_walking_command_on_the_exp1_reference():
-    """Paper Experiment 1 targets (3 x 3 m square, 0.6-1.1 m high, 5 s holds) walked to by
-    the lagged stand-in, 24 holds from three target seeds: the EE error at the end of a hold
+    """Paper Experiment 1 targets (3 x 3 m square, 0.6-1.1 m high, 5 s holds) walked to by the
+    lagged stand-in, 24 holds from three target seeds: the EE error at the end of a hold
     stays near that of the undamped command (median < 0.03 m and within 15 mm of it;
     measured 23.1 mm against 22.0 mm; 13.5 against 13.1 mm with the walking plan's
-    acceleration weight at the pinned base's 2e-3, which reaches targets sooner) while the command reverses at most 2.5 times per hold
-    (measured 1.5-1.9 at the former 0.5 range) and never changes by more than its rate bound
-    per 0.1 s; the undamped command changes by more than three times that bound (0.34 m/s)
-    in 0.1 s at least once in each seed's walk (measured 0.398-0.413 m/s). The errors are
-    bimodal: about 13 mm once the arm has reached the target, 30-50 mm (one 0.21 m) while a
-    slowly walking base still leaves it out of reach at the end of the hold; over 8 holds
-    alone the median lands on either mode (at the former 0.5 range, seed 1: 35 mm, seeds 2
-    and 3: 13-14 mm)."""
+    acceleration weight at the pinned base's 2e-3, which reaches targets sooner) while the
+    command reverses at most 2.5 times per hold (measured 1.5-1.9 at the former 0.5 range)
+    and never changes by more than its rate bound per 0.1 s; the undamped command changes by
+    more than three times that bound (0.34 m/s) in 0.1 s at least once in each seed's walk
+    (measured 0.398-0.413 m/s). The errors are bimodal: about 13 mm once the arm has reached
+    the target, 30-50 mm (one 0.21 m) while a slowly walking base still leaves it out of
+    reach at the end of the hold; over 8 holds alone the median lands on either mode (at the
+    former 0.5 range, seed 1: 35 mm, seeds 2 and 3: 13-14 mm)."""
     from lab.bench.mpc import piecewise_reference, walk_targets
 
     n = 8

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import pytest
@@ -195,6 +196,22 @@ def test_training_branches_from_another_run(tmp_path):
         train_teacher(TeacherArgs(run_name="c", init_from=tmp_path / "nope", **common))  # type: ignore[arg-type]
     with pytest.raises(SystemExit, match="step-pushes"):
         train_teacher(TeacherArgs(run_name="d", step_pushes=-1.0, **common))  # type: ignore[arg-type]
+    with pytest.raises(SystemExit, match="base-inertia must be three values in"):
+        train_teacher(TeacherArgs(run_name="e", base_inertia=(-1.0, 0.0, 0.0), **common))  # type: ignore[arg-type]
+
+
+def test_teacher_eval_takes_base_inertia_for_the_survival_test_alone(monkeypatch):
+    from lab.eval import teacher
+
+    cases = (
+        (["--base-inertia", "1", "1", "1"], "applies to --rough-only"),
+        (["--rough-only", "--base-inertia", "-1", "0", "0"], "three values in \\[0, 20\\]"),
+    )
+    for extra, message in cases:
+        argv = ["lab.eval.teacher", "--policy", "policies/teacher", *extra]
+        monkeypatch.setattr(sys, "argv", argv)
+        with pytest.raises(SystemExit, match=message):
+            teacher.main()
 
 
 def test_running_mean_of_training_curves_skips_missing_values():

@@ -505,6 +505,12 @@ def main() -> None:
         return
     if args.episodes < 1:
         raise SystemExit(f"--episodes must be >= 1; got {args.episodes}")
+    if any(args.base_inertia) and not args.rough_only:
+        raise SystemExit("--base-inertia applies to --rough-only (the survival test alone)")
+    if not all(0.0 <= x <= 20.0 for x in args.base_inertia):
+        raise SystemExit(
+            f"--base-inertia must be three values in [0, 20] kg m^2; got {args.base_inertia}"
+        )
     if args.rough_only:
         rough = rough_survival(policy, args.episodes, args.seed, base_inertia=args.base_inertia)
         print("rough terrain:", rough)
