@@ -130,7 +130,7 @@ class MpcWeights:
     q_dev: float = 0.05  # 1/(rad^2 s): deviation from the nominal posture
     omega: float = 0.5  # 1/((rad/s)^2 s)
     omega_terminal: float = 2.0  # 1/(rad/s)^2
-    alpha: float = 2e-3  # 1/((rad/s^2)^2 s), the pinned base (welded or standing)
+    alpha: float = 2e-3  # 1/((rad/s^2)^2 s), the pinned base (welded, or no walking policy)
     # 1/((rad/s^2)^2 s), the walking base (the mobile variant). The arm's accelerations
     # are what shake a walking base: at 2e-3 the heavy arm, walking on rough ground to
     # Exp. 1 targets, put a yaw torque of 13.6-13.8 Nm std and a lateral force of 22-23 N
