@@ -243,6 +243,7 @@ def train_teacher(args: TeacherArgs) -> Path:
     import torch
     from rsl_rl.runners import OnPolicyRunner
 
+    from lab.envs.locomotion.config import check_base_inertia
     from lab.envs.locomotion.env import LocomotionEnv
     from lab.learning.distributed import World, distributed_runner
     from lab.learning.teacher import teacher_train_cfg
@@ -252,10 +253,10 @@ def train_teacher(args: TeacherArgs) -> Path:
         raise SystemExit("--num-envs, --iterations and --save-interval must be >= 1")
     if args.step_pushes < 0:
         raise SystemExit(f"--step-pushes must be >= 0 (pushes per second); got {args.step_pushes}")
-    if not all(0.0 <= x <= 20.0 for x in args.base_inertia):
-        raise SystemExit(
-            f"--base-inertia must be three values in [0, 20] kg m^2; got {args.base_inertia}"
-        )
+    try:
+        check_base_inertia(args.base_inertia)
+    except ValueError as e:
+        raise SystemExit(f"--base-inertia: {e}") from None
 
     def build(start_it: int, saved: dict | None, log_dir: str):
         seed = world.seed_of(args.seed + start_it)

@@ -102,7 +102,7 @@ class Lab:
 @pytest.fixture(scope="module")
 def lab(tmp_path_factory) -> Iterator[Lab]:
     require_browser()
-    from playwright.sync_api import sync_playwright
+    from playwright.sync_api import expect, sync_playwright
     from test_app import make_tiny_policy
 
     import lab.app.sim as sim_module
@@ -125,6 +125,9 @@ def lab(tmp_path_factory) -> Iterator[Lab]:
         try:
             page = browser.new_page(viewport=VIEWPORT)  # type: ignore[arg-type]
             page.set_default_timeout(60_000)
+            # a server-side change reaches the page in well under a second on an idle host
+            # but took over 5 s (Playwright's default for ``expect``) on a loaded CI host
+            expect.set_options(timeout=60_000)
             t0 = time.monotonic()
             page.goto(f"http://127.0.0.1:{port}")
             page.wait_for_selector("canvas")

@@ -320,3 +320,23 @@ def test_added_base_inertia_is_drawn_per_episode_about_the_base_axes():
     assert np.all(extra >= -1e-9) and np.all(extra <= added * 1.002 + 1e-9)
     assert np.all(extra.max(axis=0) > 0.85 * added) and np.all(extra.min(axis=0) < 0.15 * added)
     assert abs(np.corrcoef(extra[:, 0], extra[:, 2])[0, 1]) < 0.5  # independent per axis
+
+
+def test_base_inertia_out_of_range_is_an_error_that_names_the_range():
+    from lab.envs.locomotion.config import (
+        BASE_INERTIA_MAX,
+        RandomizationConfig,
+        check_base_inertia,
+        env_config_from_dict,
+        make_env_config,
+    )
+
+    assert check_base_inertia((1, 2, BASE_INERTIA_MAX)) == (1.0, 2.0, BASE_INERTIA_MAX)
+    for bad in ((-1.0, 0.0, 0.0), (0.0, 0.0, BASE_INERTIA_MAX + 0.1), (1.0, 1.0)):
+        with pytest.raises(ValueError, match=r"three values in \[0, 20\] kg m\^2"):
+            RandomizationConfig(base_inertia_add=bad)  # type: ignore[arg-type]
+    # a recorded configuration with a bad value is refused when it is read back
+    d = make_env_config().to_dict()
+    d["randomization"]["base_inertia_add"] = [0.0, -2.0, 0.0]
+    with pytest.raises(ValueError, match="base inertia"):
+        env_config_from_dict(d)

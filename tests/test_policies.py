@@ -196,7 +196,7 @@ def test_training_branches_from_another_run(tmp_path):
         train_teacher(TeacherArgs(run_name="c", init_from=tmp_path / "nope", **common))  # type: ignore[arg-type]
     with pytest.raises(SystemExit, match="step-pushes"):
         train_teacher(TeacherArgs(run_name="d", step_pushes=-1.0, **common))  # type: ignore[arg-type]
-    with pytest.raises(SystemExit, match="base-inertia must be three values in"):
+    with pytest.raises(SystemExit, match="--base-inertia: base inertia must be three values in"):
         train_teacher(TeacherArgs(run_name="e", base_inertia=(-1.0, 0.0, 0.0), **common))  # type: ignore[arg-type]
 
 

@@ -136,8 +136,6 @@ class AlmaSim:
         self._stacks: dict[str, _ArmStack] = {}
         self.plan: MpcResult | None = None
         self.wrench_pred_b = np.zeros((N_HORIZONS, 6))
-        self._meas_b = np.zeros(6)  # ``wrench_meas_b``, measured after physics step ...
-        self._meas_step = 0  # ... number ``_meas_step`` (``_physics_steps``)
         self._physics_steps = 0  # since the sim was made
         # a student's decoded current external wrench on the base (base frame), else None
         self.wrench_decoded_b: np.ndarray | None = None

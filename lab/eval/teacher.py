@@ -48,7 +48,7 @@ import numpy as np
 import torch
 import tyro
 
-from lab.envs.locomotion.config import make_env_config
+from lab.envs.locomotion.config import check_base_inertia, make_env_config
 from lab.envs.locomotion.env import LocomotionEnv
 from lab.learning.policy import LoadedPolicy, load_policy
 from lab.learning.progress import cumulative_wall_s
@@ -507,10 +507,10 @@ def main() -> None:
         raise SystemExit(f"--episodes must be >= 1; got {args.episodes}")
     if any(args.base_inertia) and not args.rough_only:
         raise SystemExit("--base-inertia applies to --rough-only (the survival test alone)")
-    if not all(0.0 <= x <= 20.0 for x in args.base_inertia):
-        raise SystemExit(
-            f"--base-inertia must be three values in [0, 20] kg m^2; got {args.base_inertia}"
-        )
+    try:
+        check_base_inertia(args.base_inertia)
+    except ValueError as e:
+        raise SystemExit(f"--base-inertia: {e}") from None
     if args.rough_only:
         rough = rough_survival(policy, args.episodes, args.seed, base_inertia=args.base_inertia)
         print("rough terrain:", rough)

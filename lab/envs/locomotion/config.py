@@ -48,6 +48,21 @@ class CommandConfig:
     ramp_lin_acc: tuple[float, float] = (0.25, 2.0)  # m/s^2 on v_x, v_y (w_z scaled)
 
 
+BASE_INERTIA_MAX = 20.0  # kg m^2 per axis: over four times the heavy arm's 90th percentile
+
+
+def check_base_inertia(values: tuple[float, ...]) -> tuple[float, float, float]:
+    """``values`` as a ``base_inertia_add``: three numbers in [0, ``BASE_INERTIA_MAX``]
+    kg m^2, else ``ValueError`` saying so."""
+    vals = tuple(float(x) for x in values)
+    if len(vals) != 3 or not all(0.0 <= x <= BASE_INERTIA_MAX for x in vals):
+        raise ValueError(
+            f"base inertia must be three values in [0, {BASE_INERTIA_MAX:g}] kg m^2 "
+            f"(roll, pitch, yaw); got {tuple(values)}"
+        )
+    return vals  # type: ignore[return-value]
+
+
 @dataclass
 class RandomizationConfig:
     friction: tuple[float, float] = (0.4, 1.2)
@@ -69,6 +84,9 @@ class RandomizationConfig:
     scan_noise: float = 0.03  # m
     wrench_noise_rel: float = 0.1  # fraction of the generator's half range
     enabled: bool = True
+
+    def __post_init__(self) -> None:
+        self.base_inertia_add = check_base_inertia(self.base_inertia_add)
 
 
 @dataclass
