@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lab.arrays import Array, copy, empty, namespace
 from lab.robot.spatial import cross, quat_to_matrix
 
 BASE_NQ = 7  # position (3) + unit quaternion (4)
@@ -81,11 +82,12 @@ def generalized_force_pin_to_mj(qpos_mj: np.ndarray, tau_pin: np.ndarray) -> np.
     return T.T @ tau_pin
 
 
-def quat_wxyz_to_matrix_batch(q_wxyz: np.ndarray) -> np.ndarray:
-    """(N, 4) quaternions (w, x, y, z), normalised here -> (N, 3, 3) rotation matrices."""
-    q = q_wxyz / np.linalg.norm(q_wxyz, axis=-1, keepdims=True)
+def quat_wxyz_to_matrix_batch(q_wxyz: Array) -> Array:
+    """(N, 4) quaternions (w, x, y, z), normalised here -> (N, 3, 3) rotation matrices
+    (numpy arrays or torch tensors, ``lab.arrays``)."""
+    q = q_wxyz / namespace(q_wxyz).linalg.norm(q_wxyz, axis=-1, keepdims=True)
     w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    R = np.empty((q.shape[0], 3, 3))
+    R = empty(q, (q.shape[0], 3, 3))
     R[:, 0, 0] = 1 - 2 * (y * y + z * z)
     R[:, 0, 1] = 2 * (x * y - w * z)
     R[:, 0, 2] = 2 * (x * z + w * y)
@@ -98,15 +100,15 @@ def quat_wxyz_to_matrix_batch(q_wxyz: np.ndarray) -> np.ndarray:
     return R
 
 
-def base_pose_mj(qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def base_pose_mj(qpos: Array) -> tuple[Array, Array]:
     """Batch (N, nq) MuJoCo qpos -> base position (N, 3) and R_world_base (N, 3, 3)."""
-    return qpos[:, 0:3].copy(), quat_wxyz_to_matrix_batch(qpos[:, 3:7])
+    return copy(qpos[:, 0:3]), quat_wxyz_to_matrix_batch(qpos[:, 3:7])
 
 
-def base_twist_mj(qvel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def base_twist_mj(qvel: Array) -> tuple[Array, Array]:
     """Batch (N, nv) MuJoCo qvel -> base linear velocity (world frame) and angular
     velocity (base frame), (N, 3) each."""
-    return qvel[:, 0:3].copy(), qvel[:, 3:6].copy()
+    return copy(qvel[:, 0:3]), copy(qvel[:, 3:6])
 
 
 def set_base_pose_mj(qpos: np.ndarray, pos: np.ndarray, yaw: np.ndarray) -> None:

@@ -42,6 +42,8 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
+from lab.arrays import Array, as_index, is_tensor, like, namespace, take
+
 if TYPE_CHECKING:  # MuJoCo is imported lazily: `import lab.terrain` stays numpy-only
     from mujoco import MjModel
 
@@ -175,45 +177,55 @@ class HeightField:
         return (cx - sx, cx + sx), (cy - sy, cy + sy)
 
     # ------------------------------------------------------------------ lookup
-    def _locate(
-        self, xy: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def _locate(self, xy: Array) -> tuple[Array, Array, Array, Array, Array, Array]:
         """Cell indices, cell-local coords and clamp masks for world points (..., 2).
 
         Returns ``(i0, j0, u, v, clamped_x, clamped_y)`` with ``i0`` in [0, nrow-2],
         ``j0`` in [0, ncol-2], ``u, v`` in [0, 1].
         """
-        xy = np.asarray(xy, dtype=np.float64)
+        if not is_tensor(xy):
+            xy = np.asarray(xy, dtype=np.float64)
         if xy.ndim == 0 or xy.shape[-1] != 2:
             raise ValueError(f"xy must have shape (..., 2) (world x, y in m); got {xy.shape}")
+        xp = namespace(xy)
         res = self.resolution
         (cx, cy), (sx, sy) = self.center_xy, self.half_extent_xy
         # Continuous grid coordinates (column, row), clamped to the border.
         gx_raw = (xy[..., 0] - (cx - sx)) / res
         gy_raw = (xy[..., 1] - (cy - sy)) / res
-        gx = np.clip(gx_raw, 0.0, self.ncol - 1)
-        gy = np.clip(gy_raw, 0.0, self.nrow - 1)
-        j0 = np.minimum(np.floor(gx).astype(np.intp), self.ncol - 2)
-        i0 = np.minimum(np.floor(gy).astype(np.intp), self.nrow - 2)
+        gx = xp.clip(gx_raw, 0.0, self.ncol - 1)
+        gy = xp.clip(gy_raw, 0.0, self.nrow - 1)
+        j0 = xp.clip(as_index(xp.floor(gx)), None, self.ncol - 2)
+        i0 = xp.clip(as_index(xp.floor(gy)), None, self.nrow - 2)
         u = gx - j0
         v = gy - i0
         clamped_x = (gx_raw < 0.0) | (gx_raw > self.ncol - 1)
         clamped_y = (gy_raw < 0.0) | (gy_raw > self.nrow - 1)
         return i0, j0, u, v, clamped_x, clamped_y
 
-    def _corners(
-        self, i0: np.ndarray, j0: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        flat = self.heights.reshape(-1)  # a view; flat indices are cheaper than 2-D ones
+    def _flat(self, ref: Array) -> Array:
+        """The heights, flattened (flat indices are cheaper than 2-D ones), as a view for
+        numpy and, for a tensor ``ref``, as a tensor on its device (made once per device
+        and dtype)."""
+        if not is_tensor(ref):
+            return self.heights.reshape(-1)
+        cache: dict = self.__dict__.setdefault("_tensors", {})
+        key = (ref.device, ref.dtype)
+        if key not in cache:
+            cache[key] = like(ref, self.heights.reshape(-1))
+        return cache[key]
+
+    def _corners(self, i0: Array, j0: Array, ref: Array) -> tuple[Array, Array, Array, Array]:
+        flat = self._flat(ref)
         k = i0 * self.ncol + j0
         return (
-            flat.take(k),
-            flat.take(k + 1),
-            flat.take(k + self.ncol),
-            flat.take(k + self.ncol + 1),
+            take(flat, k),
+            take(flat, k + 1),
+            take(flat, k + self.ncol),
+            take(flat, k + self.ncol + 1),
         )
 
-    def height_at(self, xy: np.ndarray) -> np.ndarray:
+    def height_at(self, xy: Array) -> Array:
         """World height z (m) of the MuJoCo hfield surface at world points ``xy``.
 
         Args:
@@ -226,20 +238,21 @@ class HeightField:
             there: a ray outside the grid misses).
         """
         i0, j0, u, v, _, _ = self._locate(xy)
+        xp = namespace(u)
         # Both triangles share the diagonal h00-h11; the third vertex is h01 (u >= v) or
         # h10 (u < v). With a = max(u, v), b = min(u, v) the two formulas of the module
         # docstring become one: z = h00 + (a - b)(h_mid - h00) + b (h11 - h00).
-        flat = self.heights.reshape(-1)
+        flat = self._flat(u)
         k = i0 * self.ncol + j0
         lower = u >= v
-        h00 = flat.take(k)
-        h_mid = flat.take(k + np.where(lower, 1, self.ncol))
-        h11 = flat.take(k + (self.ncol + 1))
-        a = np.maximum(u, v)
-        b = np.minimum(u, v)
+        h00 = take(flat, k)
+        h_mid = take(flat, k + xp.where(lower, 1, self.ncol))
+        h11 = take(flat, k + (self.ncol + 1))
+        a = xp.maximum(u, v)
+        b = xp.minimum(u, v)
         return h00 + (a - b) * (h_mid - h00) + b * (h11 - h00)
 
-    def normal_at(self, xy: np.ndarray) -> np.ndarray:
+    def normal_at(self, xy: Array) -> Array:
         """Unit upward surface normal (world frame) at world points ``xy``.
 
         Args:
@@ -252,15 +265,16 @@ class HeightField:
             flat skirt of `height_at`.
         """
         i0, j0, u, v, clamped_x, clamped_y = self._locate(xy)
-        h00, h01, h10, h11 = self._corners(i0, j0)
+        xp = namespace(u)
+        h00, h01, h10, h11 = self._corners(i0, j0, u)
         res = self.resolution
         lower = u >= v
-        dzdx = np.where(lower, h01 - h00, h11 - h10) / res
-        dzdy = np.where(lower, h11 - h01, h10 - h00) / res
-        dzdx = np.where(clamped_x, 0.0, dzdx)
-        dzdy = np.where(clamped_y, 0.0, dzdy)
-        n = np.stack([-dzdx, -dzdy, np.ones_like(dzdx)], axis=-1)
-        return n / np.linalg.norm(n, axis=-1, keepdims=True)
+        dzdx = xp.where(lower, h01 - h00, h11 - h10) / res
+        dzdy = xp.where(lower, h11 - h01, h10 - h00) / res
+        dzdx = xp.where(clamped_x, 0.0, dzdx)
+        dzdy = xp.where(clamped_y, 0.0, dzdy)
+        n = xp.stack([-dzdx, -dzdy, xp.ones_like(dzdx)], axis=-1)
+        return n / xp.linalg.norm(n, axis=-1, keepdims=True)
 
     # ------------------------------------------------------------------ MuJoCo
     def mujoco_data(self) -> np.ndarray:

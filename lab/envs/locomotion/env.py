@@ -42,6 +42,7 @@ from lab.envs.locomotion.observations import (
 )
 from lab.envs.locomotion.pushes import StepPushes
 from lab.envs.locomotion.state import ModelIndex, state_from_arrays
+from lab.envs.locomotion.terminations import terminated
 from lab.robot import build_alma
 from lab.robot import constants as C
 from lab.robot.conventions import JointLayout, base_pose_mj, set_base_pose_mj
@@ -331,11 +332,9 @@ class LocomotionEnv(VecEnv):
         return base_pose_mj(self._qpos)[1]
 
     def _terminated(self, s) -> np.ndarray:
-        tilt = s.gravity_b[:, 2] > -np.cos(np.radians(self.cfg.termination_tilt_deg))
-        ground = self.terrain.height_at(s.base_pos_w[:, 0:2])
-        low = s.base_pos_w[:, 2] - ground < self.cfg.termination_height
-        bad = ~np.all(np.isfinite(self._qpos), axis=-1)
-        return tilt | low | s.base_contact | bad
+        cfg = self.cfg
+        return terminated(s, self._qpos, self.terrain, cfg.termination_tilt_deg,
+                          cfg.termination_height)  # fmt: skip
 
     def _term_inputs(self, state) -> TermInputs:
         if self._script is not None:

@@ -1,4 +1,4 @@
-"""Foot trajectory generator (Lee et al. 2020) and analytic ANYmal C leg IK (numpy).
+"""Foot trajectory generator (Lee et al. 2020) and analytic ANYmal C leg IK.
 
 Policy action a (N, 16) = [4 phase-frequency offsets, 12 joint residuals]. Each leg i has
 a phase phi_i in [-pi, pi) advanced every policy step by 2 pi (f0 + df_i) dt. A leg swings
@@ -17,6 +17,9 @@ A + (0.0599 s_x, 0.08381 s_y, 0); KFE axis y 0.285 m below HFE and 0.1003 s_y ou
 foot-sphere centre (0.08795 s_x, 0.01305 s_y, -0.31547) from KFE. ``LegGeometry.from_model``
 measures these from the model instead of trusting the numbers above, and a test checks
 FK(IK(p)) = p and IK against MuJoCo's own kinematics.
+
+``leg_fk``, ``leg_ik``, ``swing_height`` and ``wrap_phase`` take numpy arrays or torch
+tensors (``lab.arrays``); the trajectory generator's own state is numpy.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from lab.arrays import Array, copy, like, namespace
 from lab.robot import constants as C
 
 TWO_PI = 2.0 * np.pi
@@ -73,73 +77,79 @@ class LegGeometry:
         return np.sign(self.haa[:, 0])
 
 
-def _rot_y(theta: np.ndarray, x: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _rot_y(theta: Array, x: Array, z: Array) -> tuple[Array, Array]:
     """Rotate (x, z) about +y by theta: x' = x cos + z sin, z' = -x sin + z cos."""
-    c, s = np.cos(theta), np.sin(theta)
+    xp = namespace(theta)
+    c, s = xp.cos(theta), xp.sin(theta)
     return x * c + z * s, -x * s + z * c
 
 
-def leg_fk(geo: LegGeometry, q: np.ndarray) -> np.ndarray:
+def leg_fk(geo: LegGeometry, q: Array) -> Array:
     """Foot-sphere centres (N, 4, 3) in the base frame for leg joints q (N, 12)."""
+    xp = namespace(q)
     q = q.reshape(-1, 4, 3)
     q1, q2, q3 = q[..., 0], q[..., 1], q[..., 2]
-    sx, sz = geo.kfe_to_foot[:, 0], geo.kfe_to_foot[:, 2]
-    tx, tz = geo.hfe_to_kfe[:, 0], geo.hfe_to_kfe[:, 2]
+    kfe_to_foot, hfe_to_kfe = like(q, geo.kfe_to_foot), like(q, geo.hfe_to_kfe)
+    sx, sz = kfe_to_foot[:, 0], kfe_to_foot[:, 2]
+    tx, tz = hfe_to_kfe[:, 0], hfe_to_kfe[:, 2]
     # sagittal chain in the HAA frame, relative to HFE
     vx, vz = _rot_y(q3, sx, sz)
     vx, vz = vx + tx, vz + tz
     X, Z = _rot_y(q2, vx, vz)
-    x = X + geo.haa_to_hfe[:, 0]
-    y = np.broadcast_to(geo.lateral, x.shape)
+    x = X + like(q, geo.haa_to_hfe[:, 0])
+    y = xp.broadcast_to(like(q, geo.lateral), x.shape)
     # HAA rotation about x
-    c, s = np.cos(q1), np.sin(q1)
-    out = np.stack([x, y * c - Z * s, y * s + Z * c], axis=-1)
-    return out + geo.haa
+    c, s = xp.cos(q1), xp.sin(q1)
+    out = xp.stack([x, y * c - Z * s, y * s + Z * c], axis=-1)
+    return out + like(q, geo.haa)
 
 
-def leg_ik(geo: LegGeometry, foot_base: np.ndarray) -> np.ndarray:
+def leg_ik(geo: LegGeometry, foot_base: Array) -> Array:
     """Joint angles (N, 12) that put the foot-sphere centres at ``foot_base`` (N, 4, 3).
 
     Closed form: HAA from the lateral offset d, then a two-link planar solution with the
     knee branch of the nominal stance (front knees negative, hind knees positive).
     Unreachable targets are projected onto the workspace boundary (never NaN).
     """
-    r = foot_base - geo.haa
-    d = geo.lateral
+    if np.any(np.abs(geo.hfe_to_kfe[:, 0]) > 1e-9):
+        raise ValueError("leg IK assumes the thigh has no x offset")
+    xp = namespace(foot_base)
+    r = foot_base - like(foot_base, geo.haa)
+    d = like(foot_base, geo.lateral)
     ry, rz = r[..., 1], r[..., 2]
-    rho2 = np.maximum(ry * ry + rz * rz, d * d + 1e-6)
-    zp = -np.sqrt(rho2 - d * d)
-    q1 = np.arctan2(rz, ry) - np.arctan2(zp, d)
+    rho2 = xp.maximum(ry * ry + rz * rz, d * d + 1e-6)
+    zp = -xp.sqrt(rho2 - d * d)
+    q1 = xp.arctan2(rz, ry) - xp.arctan2(zp, d)
     q1 = (q1 + np.pi) % TWO_PI - np.pi
-    X = r[..., 0] - geo.haa_to_hfe[:, 0]
+    X = r[..., 0] - like(foot_base, geo.haa_to_hfe[:, 0])
     Z = zp
-    tx, tz = geo.hfe_to_kfe[:, 0], geo.hfe_to_kfe[:, 2]
-    sx, sz = geo.kfe_to_foot[:, 0], geo.kfe_to_foot[:, 2]
-    L1, L2 = np.hypot(tx, tz), np.hypot(sx, sz)
+    hfe_to_kfe, kfe_to_foot = like(foot_base, geo.hfe_to_kfe), like(foot_base, geo.kfe_to_foot)
+    tx, tz = hfe_to_kfe[:, 0], hfe_to_kfe[:, 2]
+    sx, sz = kfe_to_foot[:, 0], kfe_to_foot[:, 2]
+    L1, L2 = xp.hypot(tx, tz), xp.hypot(sx, sz)
     D2 = X * X + Z * Z
     # |t + Ry(q3) s|^2 = L1^2 + L2^2 + 2 t.Ry(q3)s ; with t = (0, tz): t.Ry(q3)s =
     # tz (-sx sin q3 + sz cos q3) = -tz L2 cos(q3 - phi) with phi = atan2(sx, -sz)
-    if np.any(np.abs(tx) > 1e-9):
-        raise ValueError("leg IK assumes the thigh has no x offset")
-    phi = np.arctan2(sx, -sz)
-    c = np.clip((D2 - L1 * L1 - L2 * L2) / (-2.0 * tz * L2), -1.0, 1.0)
-    q3 = phi - geo.sign_x * np.arccos(c)
+    phi = xp.arctan2(sx, -sz)
+    c = xp.clip((D2 - L1 * L1 - L2 * L2) / (-2.0 * tz * L2), -1.0, 1.0)
+    q3 = phi - like(foot_base, geo.sign_x) * xp.arccos(c)
     vx, vz = _rot_y(q3, sx, sz)
     vx, vz = vx + tx, vz + tz
-    q2 = np.arctan2(X, Z) - np.arctan2(vx, vz)
+    q2 = xp.arctan2(X, Z) - xp.arctan2(vx, vz)
     q2 = (q2 + np.pi) % TWO_PI - np.pi
-    return np.stack([q1, q2, q3], axis=-1).reshape(foot_base.shape[0], 12)
+    return xp.stack([q1, q2, q3], axis=-1).reshape(foot_base.shape[0], 12)
 
 
-def swing_height(phase: np.ndarray, apex: float) -> np.ndarray:
+def swing_height(phase: Array, apex: float) -> Array:
     """Foot lift z(phase) of the trajectory generator (0 in stance, phase <= 0)."""
-    t = np.clip(phase, 0.0, np.pi) / (0.5 * np.pi)
+    xp = namespace(phase)
+    t = xp.clip(phase, 0.0, np.pi) / (0.5 * np.pi)
     rise = -2.0 * t**3 + 3.0 * t**2
     fall = 2.0 * t**3 - 9.0 * t**2 + 12.0 * t - 4.0
-    return apex * np.where(phase <= 0.0, 0.0, np.where(t < 1.0, rise, fall))
+    return apex * xp.where(phase <= 0.0, 0.0, xp.where(t < 1.0, rise, fall))
 
 
-def wrap_phase(phase: np.ndarray) -> np.ndarray:
+def wrap_phase(phase: Array) -> Array:
     return (phase + np.pi) % TWO_PI - np.pi
 
 
@@ -160,34 +170,39 @@ class GaitConfig:
 
 
 class TrajectoryGenerator:
-    """Vectorised phases + nominal feet for N robots (numpy). Not a policy: it only turns
-    actions into joint targets."""
+    """Vectorised phases + nominal feet for N robots. Not a policy: it only turns actions
+    into joint targets. Its state is numpy arrays, or tensors on ``tensor_like``'s device
+    and of its dtype when given one; its inputs are then tensors too."""
 
-    def __init__(self, cfg: GaitConfig, geo: LegGeometry, num_envs: int):
+    def __init__(self, cfg: GaitConfig, geo: LegGeometry, num_envs: int, tensor_like: Array = None):
         self.cfg, self.geo, self.num_envs = cfg, geo, num_envs
         feet = leg_fk(geo, NOMINAL_Q[None])[0]
         feet[:, 2] = -cfg.nominal_base_height + C.FOOT_SPHERE_RADIUS
-        self.nominal_feet = feet  # (4, 3) base frame
-        self.phase = np.zeros((num_envs, 4))
-        self.frequency = np.full((num_envs, 4), cfg.base_frequency)
-        self.reset(np.arange(num_envs), np.zeros(num_envs))
+        ref = np.zeros(()) if tensor_like is None else tensor_like
+        self.nominal_feet = copy(like(ref, feet))  # (4, 3) base frame
+        self._initial_phase = copy(like(ref, cfg.initial_phase))
+        self.phase = copy(like(ref, np.zeros((num_envs, 4))))
+        self.frequency = self.phase + cfg.base_frequency
+        self.reset(namespace(ref).arange(num_envs), copy(self.phase[:, 0]))
 
-    def reset(self, ids: np.ndarray, offset: np.ndarray) -> None:
-        self.phase[ids] = wrap_phase(np.asarray(self.cfg.initial_phase)[None] + offset[:, None])
+    def reset(self, ids: Array, offset: Array) -> None:
+        self.phase[ids] = wrap_phase(self._initial_phase[None] + offset[:, None])
         self.frequency[ids] = self.cfg.base_frequency
 
-    def foot_targets(self) -> np.ndarray:
+    def foot_targets(self) -> Array:
         """(N, 4, 3) foot-sphere targets in the base frame for the current phases."""
+        xp = namespace(self.phase)
         z = swing_height(self.phase, self.cfg.apex_height)
-        out = np.broadcast_to(self.nominal_feet, (self.num_envs, 4, 3)).copy()
+        out = copy(xp.broadcast_to(self.nominal_feet, (self.num_envs, 4, 3)))
         out[..., 2] += z
         return out
 
-    def step(self, action: np.ndarray, dt: float) -> np.ndarray:
+    def step(self, action: Array, dt: float) -> Array:
         """Advance phases with the action's frequency offsets; return joint targets (N, 12)."""
-        a = np.clip(action, -self.cfg.action_clip, self.cfg.action_clip)
-        self.frequency = np.maximum(
-            self.cfg.base_frequency + self.cfg.frequency_scale * a[:, :4], 0.0
+        xp = namespace(action)
+        a = xp.clip(action, -self.cfg.action_clip, self.cfg.action_clip)
+        self.frequency = xp.clip(
+            self.cfg.base_frequency + self.cfg.frequency_scale * a[:, :4], 0.0, None
         )
         self.phase = wrap_phase(self.phase + TWO_PI * self.frequency * dt)
         q_tg = leg_ik(self.geo, self.foot_targets())

@@ -3,6 +3,7 @@
 Each term returns an (N,) array; the env sums ``weight * term * policy_dt``. Tracking
 terms are positive kernels; the others are penalties (negative weights). The paper's
 change to Miki's rewards is heavier weights on base orientation, v_z and roll/pitch rates.
+Like the observation terms, they take numpy arrays or torch tensors (``lab.arrays``).
 """
 
 from __future__ import annotations
@@ -10,17 +11,16 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
-import numpy as np
-
+from lab.arrays import Array, as_float, namespace
 from lab.envs.locomotion.observations import TermInputs
 
 
 @dataclass
 class RewardInputs:
     terms: TermInputs
-    prev_qd: np.ndarray  # (N, 12) joint velocities one policy step ago
-    foot_vel_w: np.ndarray  # (N, 4, 3) foot velocities (finite difference over dt)
-    terminated: np.ndarray  # (N,) bool, not counting time-outs
+    prev_qd: Array  # (N, 12) joint velocities one policy step ago
+    foot_vel_w: Array  # (N, 4, 3) foot velocities (finite difference over dt)
+    terminated: Array  # (N,) bool, not counting time-outs
     dt: float
     base_height_target: float = 0.50
 
@@ -32,78 +32,89 @@ LIN_SIGMA2 = 0.05
 ANG_SIGMA2 = 0.1
 
 
-def lin_vel_tracking(r: RewardInputs) -> np.ndarray:
+def lin_vel_tracking(r: RewardInputs) -> Array:
     err = r.terms.command[:, 0:2] - r.terms.state.lin_vel_b[:, 0:2]
-    return np.exp(-np.sum(err * err, axis=-1) / LIN_SIGMA2)
+    xp = namespace(err)
+    return xp.exp(-xp.sum(err * err, axis=-1) / LIN_SIGMA2)
 
 
-def ang_vel_tracking(r: RewardInputs) -> np.ndarray:
+def ang_vel_tracking(r: RewardInputs) -> Array:
     err = r.terms.command[:, 2] - r.terms.state.ang_vel_b[:, 2]
-    return np.exp(-(err * err) / ANG_SIGMA2)
+    return namespace(err).exp(-(err * err) / ANG_SIGMA2)
 
 
-def lin_vel_z(r: RewardInputs) -> np.ndarray:
+def lin_vel_z(r: RewardInputs) -> Array:
     return r.terms.state.lin_vel_b[:, 2] ** 2
 
 
-def ang_vel_xy(r: RewardInputs) -> np.ndarray:
-    return np.sum(r.terms.state.ang_vel_b[:, 0:2] ** 2, axis=-1)
+def ang_vel_xy(r: RewardInputs) -> Array:
+    w = r.terms.state.ang_vel_b
+    return namespace(w).sum(w[:, 0:2] ** 2, axis=-1)
 
 
-def orientation(r: RewardInputs) -> np.ndarray:
-    return np.sum(r.terms.state.gravity_b[:, 0:2] ** 2, axis=-1)
+def orientation(r: RewardInputs) -> Array:
+    g = r.terms.state.gravity_b
+    return namespace(g).sum(g[:, 0:2] ** 2, axis=-1)
 
 
-def base_height(r: RewardInputs) -> np.ndarray:
+def base_height(r: RewardInputs) -> Array:
     s = r.terms.state
     ground = r.terms.terrain.height_at(s.foot_pos_w[:, :, 0:2]).mean(axis=-1)
     return (s.base_pos_w[:, 2] - ground - r.base_height_target) ** 2
 
 
-def foot_clearance(r: RewardInputs) -> np.ndarray:
+def foot_clearance(r: RewardInputs) -> Array:
     """Swing feet lower above the terrain than the trajectory generator asks for."""
     s = r.terms.state
     ground = r.terms.terrain.height_at(s.foot_pos_w[:, :, 0:2])
     clearance = s.foot_pos_w[:, :, 2] - r.terms.foot_radius - ground
-    short = np.maximum(r.terms.swing_height - clearance, 0.0)
-    return np.sum(np.where(r.terms.phase > 0.0, short * short, 0.0), axis=-1) * 100.0
+    xp = namespace(clearance)
+    short = xp.clip(r.terms.swing_height - clearance, 0.0, None)
+    return xp.sum(xp.where(r.terms.phase > 0.0, short * short, 0.0), axis=-1) * 100.0
 
 
-def collision(r: RewardInputs) -> np.ndarray:
-    return r.terms.state.body_contact.sum(axis=-1).astype(np.float64)
+def collision(r: RewardInputs) -> Array:
+    s = r.terms.state
+    return as_float(s.body_contact.sum(axis=-1), s.q)
 
 
-def joint_velocity(r: RewardInputs) -> np.ndarray:
-    return np.sum(r.terms.state.qd**2, axis=-1)
+def joint_velocity(r: RewardInputs) -> Array:
+    qd = r.terms.state.qd
+    return namespace(qd).sum(qd**2, axis=-1)
 
 
-def joint_acceleration(r: RewardInputs) -> np.ndarray:
-    return np.sum(((r.terms.state.qd - r.prev_qd) / r.dt) ** 2, axis=-1)
+def joint_acceleration(r: RewardInputs) -> Array:
+    qdd = (r.terms.state.qd - r.prev_qd) / r.dt
+    return namespace(qdd).sum(qdd**2, axis=-1)
 
 
-def action_rate(r: RewardInputs) -> np.ndarray:
-    return np.sum((r.terms.action - r.terms.prev_action) ** 2, axis=-1)
+def action_rate(r: RewardInputs) -> Array:
+    da = r.terms.action - r.terms.prev_action
+    return namespace(da).sum(da**2, axis=-1)
 
 
-def action_smoothness(r: RewardInputs) -> np.ndarray:
+def action_smoothness(r: RewardInputs) -> Array:
     t = r.terms
-    return np.sum((t.action - 2.0 * t.prev_action + t.prev_prev_action) ** 2, axis=-1)
+    dda = t.action - 2.0 * t.prev_action + t.prev_prev_action
+    return namespace(dda).sum(dda**2, axis=-1)
 
 
-def torque(r: RewardInputs) -> np.ndarray:
-    return np.sum(r.terms.state.tau**2, axis=-1)
+def torque(r: RewardInputs) -> Array:
+    tau = r.terms.state.tau
+    return namespace(tau).sum(tau**2, axis=-1)
 
 
-def slip(r: RewardInputs) -> np.ndarray:
-    v = np.sum(r.foot_vel_w[:, :, 0:2] ** 2, axis=-1)
-    return np.sum(np.where(r.terms.state.foot_contact, v, 0.0), axis=-1)
+def slip(r: RewardInputs) -> Array:
+    xp = namespace(r.foot_vel_w)
+    v = xp.sum(r.foot_vel_w[:, :, 0:2] ** 2, axis=-1)
+    return xp.sum(xp.where(r.terms.state.foot_contact, v, 0.0), axis=-1)
 
 
-def termination(r: RewardInputs) -> np.ndarray:
-    return r.terminated.astype(np.float64)
+def termination(r: RewardInputs) -> Array:
+    return as_float(r.terminated, r.terms.state.q)
 
 
-TERMS: dict[str, Callable[[RewardInputs], np.ndarray]] = {
+TERMS: dict[str, Callable[[RewardInputs], Array]] = {
     f.__name__: f
     for f in (
         lin_vel_tracking,

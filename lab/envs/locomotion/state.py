@@ -3,7 +3,8 @@
 The training env fills it from a ``mujoco.batch.Batch`` of the bare ANYmal; the app and
 the experiments fill it from one ``MjData`` of the full ALMA (arm attached). Terms only see
 this struct, so they compute unchanged on both. All arrays are (N, ...), float64; frames
-are in the names (``_w`` world, ``_b`` base).
+are in the names (``_w`` world, ``_b`` base). The arrays may as well be torch tensors, on
+any device (``lab.arrays``): ``state_from_arrays`` then returns tensors.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from lab.arrays import Array, copy, namespace
 from lab.envs.locomotion.gait import LegGeometry, leg_fk
 from lab.robot import constants as C
 from lab.robot.conventions import JointLayout, base_pose_mj, base_twist_mj
@@ -49,45 +51,45 @@ class ModelIndex:
 
 @dataclass
 class LocoState:
-    base_pos_w: np.ndarray  # (N, 3) base origin (geometric centre)
-    R_wb: np.ndarray  # (N, 3, 3)
-    lin_vel_b: np.ndarray  # (N, 3)
-    ang_vel_b: np.ndarray  # (N, 3)
-    lin_vel_w: np.ndarray  # (N, 3)
-    q: np.ndarray  # (N, 12) leg joints
-    qd: np.ndarray  # (N, 12)
-    tau: np.ndarray  # (N, 12) leg actuator torques
-    foot_pos_w: np.ndarray  # (N, 4, 3) foot-sphere centres
-    foot_force_w: np.ndarray  # (N, 4, 3) contact force on each shank (foot) body
-    body_contact: np.ndarray  # (N, 5) |force| > 1 N on base / thighs
-    base_contact: np.ndarray  # (N,) bool
-    extras: dict[str, np.ndarray] = field(default_factory=dict)
+    base_pos_w: Array  # (N, 3) base origin (geometric centre)
+    R_wb: Array  # (N, 3, 3)
+    lin_vel_b: Array  # (N, 3)
+    ang_vel_b: Array  # (N, 3)
+    lin_vel_w: Array  # (N, 3)
+    q: Array  # (N, 12) leg joints
+    qd: Array  # (N, 12)
+    tau: Array  # (N, 12) leg actuator torques
+    foot_pos_w: Array  # (N, 4, 3) foot-sphere centres
+    foot_force_w: Array  # (N, 4, 3) contact force on each shank (foot) body
+    body_contact: Array  # (N, 5) |force| > 1 N on base / thighs
+    base_contact: Array  # (N,) bool
+    extras: dict[str, Array] = field(default_factory=dict)
 
     @property
     def num(self) -> int:
         return self.base_pos_w.shape[0]
 
     @property
-    def gravity_b(self) -> np.ndarray:
+    def gravity_b(self) -> Array:
         """(N, 3) unit gravity direction in the base frame: R^T (0, 0, -1)."""
         return -self.R_wb[:, 2, :]
 
     @property
-    def foot_contact(self) -> np.ndarray:
-        return np.linalg.norm(self.foot_force_w, axis=-1) > 1.0
+    def foot_contact(self) -> Array:
+        return namespace(self.foot_force_w).linalg.norm(self.foot_force_w, axis=-1) > 1.0
 
     @property
-    def yaw(self) -> np.ndarray:
-        return np.arctan2(self.R_wb[:, 1, 0], self.R_wb[:, 0, 0])
+    def yaw(self) -> Array:
+        return namespace(self.R_wb).arctan2(self.R_wb[:, 1, 0], self.R_wb[:, 0, 0])
 
 
 def state_from_arrays(
     idx: ModelIndex,
-    qpos: np.ndarray,
-    qvel: np.ndarray,
-    actuator_force: np.ndarray,
-    cfrc_ext: np.ndarray,
-    xfrc_applied: np.ndarray,
+    qpos: Array,
+    qvel: Array,
+    actuator_force: Array,
+    cfrc_ext: Array,
+    xfrc_applied: Array,
 ) -> LocoState:
     """Build the state from raw MuJoCo arrays of N simulations: qpos (N, nq), qvel (N, nv),
     actuator_force (N, nu), cfrc_ext and xfrc_applied (N, nbody, 6).
@@ -95,25 +97,26 @@ def state_from_arrays(
     MuJoCo's ``cfrc_ext`` (rotation first, then force, world axes) holds contact forces
     *plus* ``xfrc_applied``; subtracting the latter's force leaves the contact force."""
     L = idx.layout
+    xp = namespace(qpos)
     base_pos, R = base_pose_mj(qpos)
     lin_vel_w, ang_vel_b = base_twist_mj(qvel)
-    lin_vel_b = np.einsum("nji,nj->ni", R, lin_vel_w)
+    lin_vel_b = xp.einsum("nji,nj->ni", R, lin_vel_w)
     q = qpos[:, L.leg_q]
     feet_b = leg_fk(idx.geometry, q)
-    foot_pos_w = base_pos[:, None, :] + np.einsum("nij,nkj->nki", R, feet_b)
+    foot_pos_w = base_pos[:, None, :] + xp.einsum("nij,nkj->nki", R, feet_b)
     force_w = cfrc_ext[:, :, 3:6] - xfrc_applied[:, :, 0:3]
-    body_force = np.linalg.norm(force_w[:, idx.collision_bodies], axis=-1)
+    body_force = xp.linalg.norm(force_w[:, idx.collision_bodies], axis=-1)
     return LocoState(
         base_pos_w=base_pos,
         R_wb=R,
         lin_vel_b=lin_vel_b,
         ang_vel_b=ang_vel_b,
         lin_vel_w=lin_vel_w,
-        q=q.copy(),
-        qd=qvel[:, L.leg_v].copy(),
-        tau=actuator_force[:, idx.leg_actuators].copy(),
+        q=copy(q),
+        qd=copy(qvel[:, L.leg_v]),
+        tau=copy(actuator_force[:, idx.leg_actuators]),
         foot_pos_w=foot_pos_w,
-        foot_force_w=force_w[:, idx.shank_bodies].copy(),
+        foot_force_w=copy(force_w[:, idx.shank_bodies]),
         body_contact=body_force > 1.0,
         base_contact=body_force[:, 0] > 1.0,
     )

@@ -1,0 +1,118 @@
+"""One term code for numpy arrays and torch tensors: the array namespace of an input.
+
+The locomotion terms (observations, rewards, terminations, the robot state, leg
+kinematics, terrain lookups, wrench frames) are written once against ``xp``, the module of
+their input arrays: ``numpy`` for the CPU env (``mujoco.batch``) and the app's single
+robot, ``torch`` for tensors on any device (the MuJoCo Warp backend). They call only
+functions that both modules provide with numpy's signature (``xp.sum(x, axis=-1)``,
+``xp.where``, ``xp.clip``, ``xp.einsum``, ``xp.stack(..., axis=...)``, ...), and, for the
+few calls that differ, the helpers below.
+
+On the CPU the two namespaces agree to float64 rounding: the elementwise maths of numpy
+and torch may differ in the last bit of a transcendental (``sin``, ``exp``, ``arctan2``).
+"""
+
+from __future__ import annotations
+
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+
+Array = Any  # a numpy array or a torch tensor
+
+
+def _torch() -> ModuleType | None:
+    import sys
+
+    return sys.modules.get("torch")  # a tensor exists only once torch is imported
+
+
+def is_tensor(x: Any) -> bool:
+    torch = _torch()
+    return torch is not None and isinstance(x, torch.Tensor)
+
+
+def namespace(*xs: Any) -> ModuleType:
+    """``torch`` when any of ``xs`` is a tensor, else ``numpy``."""
+    for x in xs:
+        if is_tensor(x):
+            torch = _torch()
+            assert torch is not None
+            return torch
+    return np
+
+
+_CONSTANTS: dict[tuple, Any] = {}  # small constants already on a device
+_CACHED_MAX = 256  # elements: constants up to this size are kept per device and dtype
+
+
+def like(ref: Array, values: Any) -> Array:
+    """``values`` (a constant array or scalar) as an array of ``ref``'s kind, dtype and
+    device. For a tensor ``ref`` a small constant is copied to the device once and reused
+    (the caller must not write into the result)."""
+    if not is_tensor(ref):
+        return np.asarray(values, dtype=ref.dtype)
+    torch = _torch()
+    assert torch is not None
+    a = np.asarray(values)
+    if a.size > _CACHED_MAX:
+        return torch.tensor(a, dtype=ref.dtype, device=ref.device)
+    key = (a.tobytes(), a.shape, a.dtype.str, ref.device, ref.dtype)
+    out = _CONSTANTS.get(key)
+    if out is None:
+        out = _CONSTANTS[key] = torch.tensor(a, dtype=ref.dtype, device=ref.device)
+    return out
+
+
+def copy(x: Array) -> Array:
+    """A copy that owns its memory (``ndarray.copy`` / ``Tensor.clone``)."""
+    return x.clone() if is_tensor(x) else x.copy()
+
+
+def as_float(x: Array, ref: Array) -> Array:
+    """``x`` (e.g. boolean) as floats of ``ref``'s dtype."""
+    return x.to(ref.dtype) if is_tensor(x) else x.astype(ref.dtype)
+
+
+def empty(ref: Array, shape: tuple[int, ...]) -> Array:
+    """An uninitialised array of ``shape`` with ``ref``'s kind, dtype and device."""
+    if is_tensor(ref):
+        torch = _torch()
+        assert torch is not None
+        return torch.empty(shape, dtype=ref.dtype, device=ref.device)
+    return np.empty(shape, dtype=ref.dtype)
+
+
+def uniform(rng: Any, low: float, high: float, ref: Array) -> Array:
+    """U(low, high) samples shaped like ``ref``: from a ``numpy.random.Generator`` for an
+    array, from a ``torch.Generator`` (on ``ref``'s device) for a tensor."""
+    if is_tensor(ref):
+        torch = _torch()
+        assert torch is not None
+        u = torch.rand(ref.shape, generator=rng, dtype=ref.dtype, device=ref.device)
+        return low + (high - low) * u
+    return rng.uniform(low, high, size=ref.shape)
+
+
+def as_float32(x: Array) -> Array:
+    """``x`` as float32 (the observations' dtype)."""
+    if is_tensor(x):
+        torch = _torch()
+        assert torch is not None
+        return x.to(torch.float32)
+    return x.astype(np.float32)
+
+
+def as_index(x: Array) -> Array:
+    """``x`` (whole-valued floats) as integer indices (``intp`` / ``int64``)."""
+    return x.long() if is_tensor(x) else x.astype(np.intp)
+
+
+def take(flat: Array, index: Array) -> Array:
+    """``flat[index]`` for a 1-D ``flat`` and an integer ``index`` of any shape."""
+    if is_tensor(flat):
+        torch = _torch()
+        assert torch is not None
+        return torch.take(flat, index)
+    return flat.take(index)

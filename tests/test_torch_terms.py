@@ -1,0 +1,178 @@
+"""The locomotion terms on torch tensors compute what they compute on numpy arrays.
+
+One code for both (``lab.arrays``): the state, every observation and reward term, the leg
+kinematics and the terrain lookups are evaluated on a rolled-out env's numpy arrays and on
+the same values as float64 torch tensors (CPU), and must agree to float64 rounding.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+
+from lab.envs.locomotion import rewards as R
+from lab.envs.locomotion.config import make_env_config
+from lab.envs.locomotion.env import LocomotionEnv
+from lab.envs.locomotion.gait import leg_fk, leg_ik, swing_height, wrap_phase
+from lab.envs.locomotion.observations import TERMS, FlatGround, TermInputs, compute_group
+from lab.envs.locomotion.state import LocoState, state_from_arrays
+
+# float64: numpy and torch may differ in the last bit of sin, exp, arctan2 and in the
+# order of a sum's additions
+ATOL, RTOL = 1e-12, 1e-13
+
+
+def _to_torch(x: Any) -> Any:
+    if isinstance(x, np.ndarray):
+        return torch.from_numpy(x.copy())
+    return x
+
+
+def _state_torch(s: LocoState) -> LocoState:
+    return LocoState(**{f.name: _to_torch(getattr(s, f.name)) for f in dataclasses.fields(s)})
+
+
+def _inputs_torch(inp: TermInputs) -> TermInputs:
+    fields = {f.name: _to_torch(getattr(inp, f.name)) for f in dataclasses.fields(inp)}
+    fields["state"] = _state_torch(inp.state)
+    fields["rng"] = torch.Generator().manual_seed(0)
+    return TermInputs(**fields)
+
+
+def _close(a, b, what: str) -> None:
+    assert isinstance(b, torch.Tensor), (what, type(b))
+    assert b.shape == a.shape, (what, a.shape, b.shape)
+    if a.dtype == bool:
+        assert np.array_equal(a, b.numpy()), what
+    else:
+        np.testing.assert_allclose(b.numpy(), a, rtol=RTOL, atol=ATOL, err_msg=what)
+
+
+@pytest.fixture(scope="module")
+def env() -> LocomotionEnv:
+    cfg = make_env_config(num_envs=12, seed=5)
+    cfg.terrain.kinds = ("rough", "stairs")
+    cfg.terrain.num_rows = 3
+    cfg.terrain.tile_size = 4.0
+    cfg.wrench.curriculum = False  # the full wrench: non-zero predictions and coefficients
+    env = LocomotionEnv(cfg)
+    rng = np.random.default_rng(1)
+    for _ in range(30):  # off the spawn pose: walking, contacts, tilted bases
+        env.step(torch.from_numpy(rng.normal(size=(12, 16)).astype(np.float32)))
+    return env
+
+
+def test_the_state_from_tensors_is_the_state_from_arrays(env):
+    arrays = (env._qpos, env._qvel, env._act_force, env._cfrc_ext, env._xfrc)
+    s_np = state_from_arrays(env.idx, *arrays)
+    s_t = state_from_arrays(env.idx, *(torch.from_numpy(a.copy()) for a in arrays))
+    for f in dataclasses.fields(LocoState):
+        if f.name != "extras":
+            _close(getattr(s_np, f.name), getattr(s_t, f.name), f.name)
+    _close(s_np.foot_contact, s_t.foot_contact, "foot_contact")
+    _close(s_np.yaw, s_t.yaw, "yaw")
+    assert s_np.foot_contact.any() and s_np.body_contact.dtype == bool
+
+
+def test_every_observation_term_and_group_agrees_on_tensors(env):
+    inp = env._term_inputs(env._state())
+    inp = dataclasses.replace(inp, noise={})  # the noise draws differ by generator
+    inp_t = _inputs_torch(inp)
+    for name, fn in TERMS.items():
+        _close(fn(inp), fn(inp_t), name)
+    for group, terms in env.cfg.observations.groups.items():
+        g = compute_group(inp_t, terms)
+        assert g.dtype == torch.float32
+        _close(compute_group(inp, terms), g, group)
+    # a varied state, not a trivial one: scan heights, wrench and contacts are non-zero
+    assert np.ptp(TERMS["foot_scan"](inp)) > 0.05
+    assert np.abs(TERMS["wrench_prediction"](inp)).max() > 0.1
+
+
+def test_noisy_terms_on_tensors_draw_from_the_torch_generator(env):
+    inp = env._term_inputs(env._state())
+    inp_t = _inputs_torch(inp)
+    clean = _inputs_torch(dataclasses.replace(inp, noise={}))
+    for name, key in (("joint_vel", "joint_vel"), ("foot_scan_noisy", "scan")):
+        amp = inp.noise[key] * (0.05 if name == "joint_vel" else 1.0)
+        d = (TERMS[name](inp_t) - TERMS[name](clean)).abs()
+        assert 0.3 * amp < float(d.max()) <= amp + ATOL, (name, float(d.max()), amp)
+    inp_t.rng.manual_seed(3)
+    a = TERMS["joint_vel"](inp_t)
+    inp_t.rng.manual_seed(3)
+    assert torch.equal(a, TERMS["joint_vel"](inp_t))  # determinism by seed
+
+
+def test_every_reward_term_agrees_on_tensors(env):
+    inp = dataclasses.replace(env._term_inputs(env._state()), noise={})
+    rng = np.random.default_rng(2)
+    prev_qd = inp.state.qd + rng.normal(size=inp.state.qd.shape)
+    foot_vel = rng.normal(size=(env.num_envs, 4, 3))
+    terminated = rng.random(env.num_envs) < 0.3
+    r_np = R.RewardInputs(inp, prev_qd, foot_vel, terminated, env.dt)
+    t_prev_qd, t_foot_vel, t_term = (torch.from_numpy(a) for a in (prev_qd, foot_vel, terminated))
+    r_t = R.RewardInputs(_inputs_torch(inp), t_prev_qd, t_foot_vel, t_term, env.dt)
+    for name, fn in R.TERMS.items():
+        _close(fn(r_np), fn(r_t), name)
+
+
+def test_the_terminations_agree_on_tensors(env):
+    from lab.envs.locomotion.terminations import terminated
+
+    s = env._state()
+    qpos = env._qpos.copy()
+    qpos[0, 7] = np.nan  # one simulation blew up
+    s.base_pos_w[1, 2] = -1.0  # one sank below the ground
+    cfg = env.cfg
+    args = (cfg.termination_tilt_deg, cfg.termination_height)
+    want = terminated(s, qpos, env.terrain, *args)
+    got = terminated(_state_torch(s), torch.from_numpy(qpos), env.terrain, *args)
+    _close(want, got, "terminated")
+    assert want[0] and want[1]
+    # the bounds do what they say: no tilt allowed ends every (non-level) episode; no
+    # tilt or height bound leaves the base contacts alone
+    assert terminated(s, env._qpos, env.terrain, 0.0, -10.0).all()
+    assert np.array_equal(terminated(s, env._qpos, env.terrain, 180.0, -10.0), s.base_contact)
+
+
+def test_kinematics_and_terrain_agree_on_tensors(env):
+    rng = np.random.default_rng(4)
+    q = env._qpos[:, env.layout.leg_q] + rng.normal(scale=0.2, size=(env.num_envs, 12))
+    feet = leg_fk(env.idx.geometry, q)
+    _close(feet, leg_fk(env.idx.geometry, torch.from_numpy(q)), "leg_fk")
+    _close(leg_ik(env.idx.geometry, feet), leg_ik(env.idx.geometry, torch.from_numpy(feet)), "ik")
+    phase = rng.uniform(-4.0, 4.0, (env.num_envs, 4))
+    _close(swing_height(phase, 0.12), swing_height(torch.from_numpy(phase), 0.12), "swing")
+    _close(wrap_phase(phase), wrap_phase(torch.from_numpy(phase)), "wrap_phase")
+    (x0, x1), (y0, y1) = env.terrain.bounds_xy
+    xy = np.stack([rng.uniform(x0 - 1, x1 + 1, 500), rng.uniform(y0 - 1, y1 + 1, 500)], -1)
+    for terrain in (env.terrain, FlatGround(0.3)):
+        for fn in ("height_at", "normal_at"):
+            want = getattr(terrain, fn)(xy)
+            _close(want, getattr(terrain, fn)(torch.from_numpy(xy)), fn)
+    assert np.ptp(env.terrain.height_at(xy)) > 0.1
+
+
+def test_the_trajectory_generator_steps_alike_on_tensors(env):
+    from lab.envs.locomotion.gait import TrajectoryGenerator
+
+    n, cfg, geo = env.num_envs, env.cfg.gait, env.idx.geometry
+    tg_np = TrajectoryGenerator(cfg, geo, n)
+    tg_t = TrajectoryGenerator(cfg, geo, n, tensor_like=torch.zeros((), dtype=torch.float64))
+    assert isinstance(tg_t.phase, torch.Tensor) and tg_t.phase.dtype == torch.float64
+    rng = np.random.default_rng(6)
+    offset = rng.uniform(-np.pi, np.pi, n)
+    ids = np.arange(0, n, 2)
+    tg_np.reset(ids, offset[ids])
+    tg_t.reset(torch.from_numpy(ids), torch.from_numpy(offset[ids]))
+    for k in range(25):
+        a = rng.normal(size=(n, 16)) * 2.0
+        q_np = tg_np.step(a, env.dt)
+        _close(q_np, tg_t.step(torch.from_numpy(a), env.dt), f"joint targets, step {k}")
+    _close(tg_np.phase, tg_t.phase, "phase")
+    _close(tg_np.frequency, tg_t.frequency, "frequency")
+    assert np.ptp(tg_np.frequency) > 0.3  # the actions moved the frequencies apart
