@@ -85,14 +85,8 @@ def empty(ref: Array, shape: tuple[int, ...]) -> Array:
 
 
 def uniform(rng: Any, low: float, high: float, ref: Array) -> Array:
-    """U(low, high) samples shaped like ``ref``: from a ``numpy.random.Generator`` for an
-    array, from a ``torch.Generator`` (on ``ref``'s device) for a tensor."""
-    if is_tensor(ref):
-        torch = _torch()
-        assert torch is not None
-        u = torch.rand(ref.shape, generator=rng, dtype=ref.dtype, device=ref.device)
-        return low + (high - low) * u
-    return rng.uniform(low, high, size=ref.shape)
+    """U(low, high) samples shaped like ``ref`` (``draw_uniform``)."""
+    return draw_uniform(rng, low, high, tuple(ref.shape), ref)
 
 
 def as_float32(x: Array) -> Array:
@@ -116,3 +110,59 @@ def take(flat: Array, index: Array) -> Array:
         assert torch is not None
         return torch.take(flat, index)
     return flat.take(index)
+
+
+def zeros(ref: Array, shape: tuple[int, ...]) -> Array:
+    """Zeros of ``shape`` with ``ref``'s kind, dtype and device."""
+    out = empty(ref, shape)
+    out[...] = 0
+    return out
+
+
+def contiguous(x: Array) -> Array:
+    """``x`` laid out contiguously (a copy when it is a strided view)."""
+    return x.contiguous() if is_tensor(x) else np.ascontiguousarray(x)
+
+
+def to_numpy(x: Array) -> np.ndarray:
+    """A numpy copy of ``x`` (from any device)."""
+    return x.detach().cpu().numpy().copy() if is_tensor(x) else np.array(x)
+
+
+def torch_generator(rng: np.random.Generator, ref: Array) -> Any:
+    """A ``torch.Generator`` on ``ref``'s device seeded from ``rng`` (one draw from it)."""
+    torch = _torch()
+    assert torch is not None
+    g = torch.Generator(device=ref.device)
+    g.manual_seed(int(rng.integers(2**63)))
+    return g
+
+
+def draw_uniform(rng: Any, low: Any, high: Any, shape: tuple[int, ...], ref: Array) -> Array:
+    """U(low, high) of ``shape`` (``low``, ``high``: scalars or arrays broadcasting to it):
+    ``rng.uniform`` for numpy, ``low + (high - low) U(0, 1)`` from a ``torch.Generator``
+    for a tensor ``ref``."""
+    if not is_tensor(ref):
+        return rng.uniform(low, high, shape)
+    torch = _torch()
+    assert torch is not None
+    u = torch.rand(shape, generator=rng, dtype=ref.dtype, device=ref.device)
+    return low + (high - low) * u
+
+
+def draw_normal(rng: Any, shape: tuple[int, ...], ref: Array) -> Array:
+    """Standard normal samples of ``shape`` (numpy ``Generator`` or ``torch.Generator``)."""
+    if not is_tensor(ref):
+        return rng.standard_normal(shape)
+    torch = _torch()
+    assert torch is not None
+    return torch.randn(shape, generator=rng, dtype=ref.dtype, device=ref.device)
+
+
+def draw_random(rng: Any, shape: tuple[int, ...], ref: Array) -> Array:
+    """U(0, 1) samples of ``shape`` (numpy ``Generator`` or ``torch.Generator``)."""
+    if not is_tensor(ref):
+        return rng.random(shape)
+    torch = _torch()
+    assert torch is not None
+    return torch.rand(shape, generator=rng, dtype=ref.dtype, device=ref.device)

@@ -176,3 +176,61 @@ def test_the_trajectory_generator_steps_alike_on_tensors(env):
     _close(tg_np.phase, tg_t.phase, "phase")
     _close(tg_np.frequency, tg_t.frequency, "frequency")
     assert np.ptp(tg_np.frequency) > 0.3  # the actions moved the frequencies apart
+
+
+def test_the_wrench_generator_on_tensors_follows_the_same_equations():
+    from lab.wrench import WrenchGeneratorConfig, WrenchSequenceGenerator
+
+    n = 64
+    cfg = WrenchGeneratorConfig(beta_range=(0.0, 0.0), force_noise_std=0.0, torque_noise_std=0.0)
+    ref = torch.zeros((), dtype=torch.float64)
+    g_np = WrenchSequenceGenerator(cfg, n, np.random.default_rng(0))
+    g_t = WrenchSequenceGenerator(cfg, n, np.random.default_rng(0), tensor_like=ref)
+    # the same knots and coefficients in both: with beta = 0 and no noise the rest is exact
+    for name in ("_knots_world", "_beta", "_force_coeff", "_torque_coeff"):
+        getattr(g_t, name)[...] = torch.from_numpy(getattr(g_np, name))
+    rng = np.random.default_rng(1)
+    R = np.stack([np.linalg.qr(rng.normal(size=(3, 3)))[0] for _ in range(n)])
+    R *= np.sign(np.linalg.det(R))[:, None, None]  # proper rotations
+    acc, alpha = rng.normal(size=(n, 3)), rng.normal(size=(n, 3))
+    for _ in range(40):
+        g_np.step()
+        g_t.step()
+    _close(g_np.observed_world, g_t.observed_world, "observed")
+    _close(g_np.predictions_world(), g_t.predictions_world(), "predictions")
+    _close(g_np.predictions_base(R), g_t.predictions_base(torch.from_numpy(R)), "base frame")
+    t_args = (torch.from_numpy(R), torch.from_numpy(acc), torch.from_numpy(alpha))
+    _close(g_np.unobserved_world(R, acc, alpha), g_t.unobserved_world(*t_args), "unobserved")
+    assert np.abs(g_np.unobserved_world(R, acc, alpha)).max() > 1.0
+
+
+def test_the_wrench_generator_on_tensors_draws_its_distribution_and_resumes():
+    from lab.wrench import WrenchGeneratorConfig, WrenchSequenceGenerator
+
+    n, cfg = 4000, WrenchGeneratorConfig()
+    g = WrenchSequenceGenerator(cfg, n, np.random.default_rng(0), tensor_like=torch.zeros(()))
+    assert g.knots_world.dtype == torch.float32  # the tensor_like's dtype
+    lo, hi = torch.tensor(cfg.w_min), torch.tensor(cfg.w_max)
+    k = g.knots_world
+    assert bool(((k >= lo) & (k <= hi)).all())
+    # U(w_min, w_max): the knots' mean is the range's middle (4000 x 3 draws per dimension)
+    mid, half = (lo + hi) / 2, (hi - lo) / 2
+    assert bool(((k.mean(dim=(0, 1)) - mid).abs() < 0.05 * half).all())
+    # v_force uniform in volume in its ball: |v| <= r and E|v| = 3 r / 4
+    r = g.force_coeff.norm(dim=-1)
+    assert float(r.max()) <= cfg.force_coeff_radius + 1e-5
+    assert abs(float(r.mean()) / cfg.force_coeff_radius - 0.75) < 0.02
+    # the last knot moves by at most beta h per step
+    before = g.knots_world[:, 2].clone()
+    g.step()
+    step = (g.knots_world[:, 2] - before).abs()
+    bound = g.beta[:, None] * torch.as_tensor(cfg.half_range, dtype=torch.float32)
+    assert bool((step <= bound + 1e-4).all()) and float(step.max()) > 0.0
+    # a saved state resumes the same numbers, random streams included
+    saved = g.state_dict()
+    g.step()
+    want = (g.observed_world, g.unobserved_base(torch.ones(n, 3), torch.ones(n, 3)))
+    g.load_state_dict(saved)
+    g.step()
+    assert torch.equal(want[0], g.observed_world)
+    assert torch.equal(want[1], g.unobserved_base(torch.ones(n, 3), torch.ones(n, 3)))

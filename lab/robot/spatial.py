@@ -13,18 +13,22 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
+from lab.arrays import Array, namespace
 
-def cross(a: ArrayLike, b: ArrayLike) -> np.ndarray:
+
+def cross(a: Array, b: Array) -> Array:
     """``a x b`` over the last axis of (..., 3) arrays (broadcast), the same numbers as
     ``np.cross`` at a fraction of its per-call cost, which dominates for the control
-    loop's single 3-vectors."""
-    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    if a.ndim == 1 and b.ndim == 1:
-        (a0, a1, a2), (b0, b1, b2) = a.tolist(), b.tolist()
-        return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+    loop's single 3-vectors. Torch tensors in, a tensor out (``lab.arrays``)."""
+    xp = namespace(a, b)
+    if xp is np:
+        a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+        if a.ndim == 1 and b.ndim == 1:
+            (a0, a1, a2), (b0, b1, b2) = a.tolist(), b.tolist()
+            return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
     b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+    return xp.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
 def rpy_to_matrix(rpy: np.ndarray | tuple[float, float, float]) -> np.ndarray:

@@ -23,14 +23,15 @@ Two operations live here:
   ``mujoco.mj_applyFT`` does internally for a single body; the function here is vectorised
   over N environments and gives the 6-vector to store in ``xfrc_applied``.
 
-All functions are pure numpy, never modify their inputs and return new float64 arrays.
+All functions never modify their inputs and return new arrays: float64 numpy arrays, or
+torch tensors of the inputs' dtype and device for tensor inputs (``lab.arrays``).
 """
 
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
 
+from lab.arrays import Array, empty, is_tensor, namespace
 from lab.robot.spatial import cross
 
 __all__ = [
@@ -41,8 +42,8 @@ __all__ = [
 ]
 
 
-def _as_wrench(wrench: ArrayLike, name: str) -> NDArray[np.float64]:
-    arr = np.asarray(wrench, dtype=np.float64)
+def _as_wrench(wrench: Array, name: str) -> Array:
+    arr = wrench if is_tensor(wrench) else np.asarray(wrench, dtype=np.float64)
     if arr.ndim < 1 or arr.shape[-1] != 6:
         raise ValueError(
             f"{name} must have shape (..., 6) = [fx, fy, fz, tx, ty, tz]; got shape {arr.shape}"
@@ -50,14 +51,14 @@ def _as_wrench(wrench: ArrayLike, name: str) -> NDArray[np.float64]:
     return arr
 
 
-def _as_rotation(rotation: ArrayLike, name: str) -> NDArray[np.float64]:
-    arr = np.asarray(rotation, dtype=np.float64)
+def _as_rotation(rotation: Array, name: str) -> Array:
+    arr = rotation if is_tensor(rotation) else np.asarray(rotation, dtype=np.float64)
     if arr.ndim < 2 or arr.shape[-2:] != (3, 3):
         raise ValueError(f"{name} must have shape (..., 3, 3); got shape {arr.shape}")
     return arr
 
 
-def rotate_wrench(R_a_b: ArrayLike, wrench_b: ArrayLike) -> NDArray[np.float64]:
+def rotate_wrench(R_a_b: Array, wrench_b: Array) -> Array:
     """Express a wrench given in frame b in frame a: ``f_a = R_a_b f_b``, ``t_a = R_a_b t_b``.
 
     ``R_a_b`` ``(*B, 3, 3)`` are rotation matrices whose columns are b's axes in frame a;
@@ -78,11 +79,11 @@ def rotate_wrench(R_a_b: ArrayLike, wrench_b: ArrayLike) -> NDArray[np.float64]:
     # batch element into a (K, 3) matrix so a single batched matmul rotates them all
     # (einsum over (N, H, 3) was 15x slower for N = 1024).
     rows_b = w.reshape(*batch, -1, 3)  # (*B, K, 3), K = 2 * prod(E)
-    rows_a = rows_b @ np.swapaxes(R, -1, -2)
+    rows_a = rows_b @ R.swapaxes(-1, -2)
     return rows_a.reshape(w.shape)
 
 
-def wrench_world_to_base(R_world_base: ArrayLike, wrench_world: ArrayLike) -> NDArray[np.float64]:
+def wrench_world_to_base(R_world_base: Array, wrench_world: Array) -> Array:
     """World-frame wrench -> base frame: ``v_base = R_world_base^T v_world`` for f and t.
 
     ``R_world_base`` ``(*B, 3, 3)`` is the base orientation (columns are the base axes in
@@ -90,10 +91,10 @@ def wrench_world_to_base(R_world_base: ArrayLike, wrench_world: ArrayLike) -> ND
     ``(N, H, 6)``. Returns ``wrench_base``, ``(*B, *E, 6)``.
     """
     R = _as_rotation(R_world_base, "R_world_base")
-    return rotate_wrench(np.swapaxes(R, -1, -2), wrench_world)
+    return rotate_wrench(R.swapaxes(-1, -2), wrench_world)
 
 
-def wrench_base_to_world(R_world_base: ArrayLike, wrench_base: ArrayLike) -> NDArray[np.float64]:
+def wrench_base_to_world(R_world_base: Array, wrench_base: Array) -> Array:
     """Base-frame wrench -> world frame: ``v_world = R_world_base v_base`` for f and t.
 
     ``R_world_base`` ``(*B, 3, 3)`` is the base orientation (columns are the base axes in
@@ -103,9 +104,7 @@ def wrench_base_to_world(R_world_base: ArrayLike, wrench_base: ArrayLike) -> NDA
     return rotate_wrench(R_world_base, wrench_base)
 
 
-def wrench_to_com(
-    wrench_world: ArrayLike, point_world: ArrayLike, com_world: ArrayLike
-) -> NDArray[np.float64]:
+def wrench_to_com(wrench_world: Array, point_world: Array, com_world: Array) -> Array:
     """Shift a world-frame wrench acting at ``point_world`` to act at ``com_world``.
 
     ``f_com = f``, ``t_com = t_p + (p - c) x f`` (all world frame). The result is what
@@ -120,8 +119,9 @@ def wrench_to_com(
     ``wrench_com_world``, ``(N, 6)`` ``[f, t_com]`` in the world frame.
     """
     w = _as_wrench(wrench_world, "wrench_world")
-    p = np.asarray(point_world, dtype=np.float64)
-    c = np.asarray(com_world, dtype=np.float64)
+    xp = namespace(w)
+    p = point_world if is_tensor(point_world) else np.asarray(point_world, dtype=np.float64)
+    c = com_world if is_tensor(com_world) else np.asarray(com_world, dtype=np.float64)
     for name, arr in (("point_world", p), ("com_world", c)):
         if arr.ndim < 1 or arr.shape[-1] != 3:
             raise ValueError(f"{name} must have shape (..., 3); got shape {arr.shape}")
@@ -132,8 +132,8 @@ def wrench_to_com(
             "wrench_world (N, 6), point_world (N, 3) and com_world (N, 3) must share their "
             f"leading dims; got {w.shape}, {p.shape}, {c.shape}"
         ) from exc
-    force = np.broadcast_to(w[..., 0:3], (*shape, 3))
-    out = np.empty((*shape, 6), dtype=np.float64)
+    force = xp.broadcast_to(w[..., 0:3], (*shape, 3))
+    out = empty(w, (*shape, 6))
     out[..., 0:3] = force
     out[..., 3:6] = w[..., 3:6] + cross(p - c, force)
     return out

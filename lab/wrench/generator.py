@@ -68,6 +68,11 @@ given, one for the observed part (knots, beta, increments) and one for the unobs
 (coefficients, noise), so the observed sequence does not depend on how often the
 unobserved disturbance is queried. ``observed_enabled`` / ``unobserved_enabled`` gate the
 outputs only (disabled parts return zeros), sampling is unchanged.
+
+Arrays or tensors: built with ``tensor_like`` (a torch tensor), the generator keeps its
+state as tensors on that tensor's device and dtype and draws from two ``torch.Generator``
+seeded from the two child streams; its inputs and outputs are then tensors
+(``lab.arrays``). The numbers are those of the same equations, not of the numpy streams.
 """
 
 from __future__ import annotations
@@ -80,6 +85,20 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from lab.arrays import (
+    Array,
+    contiguous,
+    draw_normal,
+    draw_random,
+    draw_uniform,
+    is_tensor,
+    like,
+    namespace,
+    to_numpy,
+    torch_generator,
+    zeros,
+)
+from lab.arrays import copy as _copy
 from lab.wrench.frames import wrench_base_to_world, wrench_world_to_base
 from lab.wrench.ranges import (
     DEFAULT_BETA_RANGE,
@@ -133,18 +152,23 @@ def lagrange_basis(s: ArrayLike) -> NDArray[np.float64]:
     )
 
 
-def sample_in_ball(rng: np.random.Generator, radius: float, num: int) -> NDArray[np.float64]:
+def sample_in_ball(rng: Any, radius: float, num: int, ref: Array = None) -> Array:
     """``num`` points uniform in VOLUME in the 3-D ball of ``radius`` about 0: (num, 3).
 
     Direction: a normalised standard normal; radius ``r U^(1/3)`` so that
     ``P(|v| < rho) = (rho / r)^3`` (uniform on the surface would be ``U^0``, uniform in
-    radius ``U^1``; both are wrong for "uniformly in spheres").
+    radius ``U^1``; both are wrong for "uniformly in spheres"). ``rng``: a numpy
+    ``Generator``, or a ``torch.Generator`` with a tensor ``ref`` (device and dtype).
     """
-    direction = rng.standard_normal((num, 3))
-    norm = np.linalg.norm(direction, axis=1, keepdims=True)
+    ref = np.zeros(()) if ref is None else ref
+    xp = namespace(ref)
+    direction = draw_normal(rng, (num, 3), ref)
+    norm = xp.linalg.norm(direction, axis=1, keepdims=True)
     # A zero normal vector has probability 0; guard the division anyway.
-    direction = np.where(norm > 0.0, direction / np.where(norm > 0.0, norm, 1.0), [1.0, 0, 0])
-    r = radius * np.cbrt(rng.random(num))
+    safe = direction / xp.where(norm > 0.0, norm, 1.0)
+    direction = xp.where(norm > 0.0, safe, like(ref, [1.0, 0.0, 0.0]))
+    r = radius * (draw_random(rng, (num,), ref) ** (1.0 / 3.0) if is_tensor(ref)
+                  else np.cbrt(draw_random(rng, (num,), ref)))  # fmt: skip
     return direction * r[:, None]
 
 
@@ -293,11 +317,18 @@ class WrenchSequenceGenerator:
         gen.reset(done_env_ids)                                 # new episode for some envs
 
     ``cfg`` is a validated configuration and ``num_envs`` is N >= 1. ``rng`` is an explicit
-    seeded generator; two child streams are spawned from it (see module docstring). All
-    envs are reset on construction.
+    seeded generator; two child streams are spawned from it (see module docstring). A
+    ``tensor_like`` tensor puts the state on its device (module docstring). All envs are
+    reset on construction.
     """
 
-    def __init__(self, cfg: WrenchGeneratorConfig, num_envs: int, rng: np.random.Generator) -> None:
+    def __init__(
+        self,
+        cfg: WrenchGeneratorConfig,
+        num_envs: int,
+        rng: np.random.Generator,
+        tensor_like: Array = None,
+    ) -> None:
         if not isinstance(cfg, WrenchGeneratorConfig):
             raise ValueError(f"cfg must be a WrenchGeneratorConfig; got {type(cfg).__name__}")
         if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer):
@@ -311,24 +342,32 @@ class WrenchSequenceGenerator:
             )
         self._cfg = cfg
         self._num_envs = int(num_envs)
+        # numpy Generators, or torch.Generators for a tensor state
+        self._rng_observed: Any
+        self._rng_unobserved: Any
         self._rng_observed, self._rng_unobserved = rng.spawn(2)
+        ref = np.zeros(()) if tensor_like is None else tensor_like
+        self._ref = ref  # the kind, dtype and device of every array
+        if is_tensor(ref):
+            self._rng_observed = torch_generator(self._rng_observed, ref)
+            self._rng_unobserved = torch_generator(self._rng_unobserved, ref)
 
-        self._w_min = np.asarray(cfg.w_min, dtype=np.float64)  # (6,)
-        self._w_max = np.asarray(cfg.w_max, dtype=np.float64)  # (6,)
-        self._half_range = cfg.half_range  # (6,)
-        self._horizons = np.asarray(cfg.horizons, dtype=np.float64)  # (H,)
+        self._w_min = like(ref, cfg.w_min)  # (6,)
+        self._w_max = like(ref, cfg.w_max)  # (6,)
+        self._half_range = like(ref, cfg.half_range)  # (6,)
+        self._horizons = like(ref, cfg.horizons)  # (H,)
         # Rows: the old quadratic at s = dt and s = 1 + dt -> the new knots k0, k1.
-        self._basis_step = lagrange_basis([cfg.dt, 1.0 + cfg.dt])  # (2, 3)
-        self._basis_horizons = lagrange_basis(self._horizons)  # (H, 3)
+        self._basis_step = like(ref, lagrange_basis([cfg.dt, 1.0 + cfg.dt]))  # (2, 3)
+        self._basis_horizons = like(ref, lagrange_basis(cfg.horizons))  # (H, 3)
 
         n = self._num_envs
         # Knot-major layout (3, N, 6) so that sliding and evaluating the quadratic are one
         # (K, 3) @ (3, N * 6) matrix product each (7x faster than a batched (N, 3, 6) one).
-        self._knots_world = np.zeros((3, n, 6))  # (knot, N, dim)
-        self._beta = np.zeros(n)  # (N,)
-        self._force_coeff = np.zeros((n, 3))  # (N, 3) kg
-        self._torque_coeff = np.zeros((n, 3))  # (N, 3) kg m^2
-        self._steps_since_reset = np.zeros(n, dtype=np.int64)  # (N,)
+        self._knots_world = zeros(ref, (3, n, 6))  # (knot, N, dim)
+        self._beta = zeros(ref, (n,))  # (N,)
+        self._force_coeff = zeros(ref, (n, 3))  # (N, 3) kg
+        self._torque_coeff = zeros(ref, (n, 3))  # (N, 3) kg m^2
+        self._steps_since_reset = namespace(ref).zeros_like(self._beta, dtype=namespace(ref).int64)
         self.reset()
 
     # ------------------------------------------------------------------ properties
@@ -341,47 +380,47 @@ class WrenchSequenceGenerator:
         return self._num_envs
 
     @property
-    def horizons(self) -> NDArray[np.float64]:
+    def horizons(self) -> Array:
         """(H,) prediction horizons (s) of :meth:`predictions_world` by default."""
-        return self._horizons.copy()
+        return _copy(self._horizons)
 
     @property
-    def beta(self) -> NDArray[np.float64]:
+    def beta(self) -> Array:
         """(N,) per-episode beta of eq. 5 (privileged observation)."""
-        return self._beta.copy()
+        return _copy(self._beta)
 
     @property
-    def force_coeff(self) -> NDArray[np.float64]:
+    def force_coeff(self) -> Array:
         """(N, 3) ``v_force`` (kg), base frame (privileged observation)."""
-        return self._force_coeff.copy()
+        return _copy(self._force_coeff)
 
     @property
-    def torque_coeff(self) -> NDArray[np.float64]:
+    def torque_coeff(self) -> Array:
         """(N, 3) ``v_torque`` (kg m^2), base frame (privileged observation)."""
-        return self._torque_coeff.copy()
+        return _copy(self._torque_coeff)
 
     @property
-    def knots_world(self) -> NDArray[np.float64]:
+    def knots_world(self) -> Array:
         """(N, 3, 6) knots of the quadratic at s = 0, 1, 2 s, world frame."""
-        return np.ascontiguousarray(self._knots_world.transpose(1, 0, 2))
+        return contiguous(self._knots_world.swapaxes(0, 1))
 
     @property
-    def steps_since_reset(self) -> NDArray[np.int64]:
+    def steps_since_reset(self) -> Array:
         """(N,) number of :meth:`step` calls since each env's last reset."""
-        return self._steps_since_reset.copy()
+        return _copy(self._steps_since_reset)
 
     @property
-    def observed_world(self) -> NDArray[np.float64]:
+    def observed_world(self) -> Array:
         """(N, 6) observed wrench applied now, ``q(0) = k0``, world frame, N / Nm."""
         if not self._cfg.observed_enabled:
-            return np.zeros((self._num_envs, 6))
-        return self._knots_world[0].copy()
+            return zeros(self._ref, (self._num_envs, 6))
+        return _copy(self._knots_world[0])
 
     # ------------------------------------------------------------------ dynamics
     def _env_ids(self, env_ids: ArrayLike | None) -> NDArray[np.intp] | None:
         if env_ids is None:
             return None
-        ids = np.asarray(env_ids)
+        ids = to_numpy(env_ids) if is_tensor(env_ids) else np.asarray(env_ids)
         if ids.dtype == np.bool_:
             if ids.shape != (self._num_envs,):
                 raise ValueError(
@@ -415,11 +454,13 @@ class WrenchSequenceGenerator:
         k = self._num_envs if ids is None else int(ids.size)
         if k == 0:
             return
-        cfg = self._cfg
-        self._knots_world[:, sel] = self._rng_observed.uniform(self._w_min, self._w_max, (3, k, 6))
-        self._beta[sel] = self._rng_observed.uniform(cfg.beta_range[0], cfg.beta_range[1], k)
-        self._force_coeff[sel] = sample_in_ball(self._rng_unobserved, cfg.force_coeff_radius, k)
-        self._torque_coeff[sel] = sample_in_ball(self._rng_unobserved, cfg.torque_coeff_radius, k)
+        cfg, ref = self._cfg, self._ref
+        rng = self._rng_observed
+        self._knots_world[:, sel] = draw_uniform(rng, self._w_min, self._w_max, (3, k, 6), ref)
+        self._beta[sel] = draw_uniform(rng, cfg.beta_range[0], cfg.beta_range[1], (k,), ref)
+        rng = self._rng_unobserved
+        self._force_coeff[sel] = sample_in_ball(rng, cfg.force_coeff_radius, k, ref)
+        self._torque_coeff[sel] = sample_in_ball(rng, cfg.torque_coeff_radius, k, ref)
         if not cfg.unobserved_enabled:  # drawn anyway (same random stream), but not in force:
             self._force_coeff[sel] = 0.0  # the privileged observation must read what acts
             self._torque_coeff[sel] = 0.0
@@ -433,26 +474,25 @@ class WrenchSequenceGenerator:
         knots = self._knots_world  # (3, N, 6)
         n = self._num_envs
         k01 = self._basis_step @ knots.reshape(3, n * 6)  # (2, 3) @ (3, N * 6)
-        u = self._rng_observed.uniform(-1.0, 1.0, (n, 6))
+        u = draw_uniform(self._rng_observed, -1.0, 1.0, (n, 6), self._ref)
         k2 = knots[2] + (self._beta[:, None] * self._half_range) * u
-        np.clip(k2, self._w_min, self._w_max, out=k2)
         knots[0:2] = k01.reshape(2, n, 6)
-        knots[2] = k2
+        knots[2] = namespace(k2).clip(k2, self._w_min, self._w_max)
         self._steps_since_reset += 1
 
     # ------------------------------------------------------------------ observations
-    def _basis_for(self, horizons: ArrayLike | None) -> NDArray[np.float64]:
+    def _basis_for(self, horizons: ArrayLike | None) -> Array:
         if horizons is None:
             return self._basis_horizons
-        h = np.asarray(horizons, dtype=np.float64)
+        h = to_numpy(horizons) if is_tensor(horizons) else np.asarray(horizons, np.float64)
         if h.ndim != 1 or h.size == 0 or not np.all((h >= 0.0) & (h <= WINDOW_S)):
             raise ValueError(
                 f"horizons must be a non-empty 1-D array of times in [0, {WINDOW_S:g}] s; "
                 f"got {np.asarray(horizons).tolist()!r}"
             )
-        return lagrange_basis(h)
+        return like(self._ref, lagrange_basis(h))
 
-    def predictions_world(self, horizons: ArrayLike | None = None) -> NDArray[np.float64]:
+    def predictions_world(self, horizons: ArrayLike | None = None) -> Array:
         """Predicted observed wrench ``q(h)`` at the horizons, world frame (eq. 6).
 
         ``horizons`` ``(H,)`` are relative times (s) in [0, 2]; None uses ``cfg.horizons``.
@@ -460,14 +500,12 @@ class WrenchSequenceGenerator:
         """
         basis = self._basis_for(horizons)  # (H, 3)
         if not self._cfg.observed_enabled:
-            return np.zeros((self._num_envs, basis.shape[0], 6))
+            return zeros(self._ref, (self._num_envs, basis.shape[0], 6))
         n = self._num_envs
         seq = basis @ self._knots_world.reshape(3, n * 6)  # (H, 3) @ (3, N * 6)
-        return np.ascontiguousarray(seq.reshape(-1, n, 6).transpose(1, 0, 2))  # (N, H, 6)
+        return contiguous(seq.reshape(-1, n, 6).swapaxes(0, 1))  # (N, H, 6)
 
-    def predictions_base(
-        self, R_world_base: ArrayLike, horizons: ArrayLike | None = None
-    ) -> NDArray[np.float64]:
+    def predictions_base(self, R_world_base: ArrayLike, horizons: ArrayLike | None = None) -> Array:
         """Predicted observed wrench in the base frame at the CURRENT time (eq. 6).
 
         Every horizon is rotated with today's orientation (the paper: "expressed in the
@@ -479,9 +517,7 @@ class WrenchSequenceGenerator:
         R = self._check(R_world_base, (self._num_envs, 3, 3), "R_world_base")
         return wrench_world_to_base(R, self.predictions_world(horizons))
 
-    def unobserved_base(
-        self, lin_acc_base: ArrayLike, ang_acc_base: ArrayLike
-    ) -> NDArray[np.float64]:
+    def unobserved_base(self, lin_acc_base: ArrayLike, ang_acc_base: ArrayLike) -> Array:
         """Unobserved disturbance in the base frame (Sec. III-C, "Unobserved disturbances").
 
         ``f = -v_force * a_base + N(0, force_noise_std^2)``,
@@ -494,17 +530,17 @@ class WrenchSequenceGenerator:
         """
         a = self._check(lin_acc_base, (self._num_envs, 3), "lin_acc_base")
         alpha = self._check(ang_acc_base, (self._num_envs, 3), "ang_acc_base")
-        out = np.zeros((self._num_envs, 6))
+        out = zeros(self._ref, (self._num_envs, 6))
         if not self._cfg.unobserved_enabled:
             return out
-        noise = self._rng_unobserved.standard_normal((self._num_envs, 6))
+        noise = draw_normal(self._rng_unobserved, (self._num_envs, 6), self._ref)
         out[:, 0:3] = -self._force_coeff * a + self._cfg.force_noise_std * noise[:, 0:3]
         out[:, 3:6] = -self._torque_coeff * alpha + self._cfg.torque_noise_std * noise[:, 3:6]
         return out
 
     def unobserved_world(
         self, R_world_base: ArrayLike, lin_acc_world: ArrayLike, ang_acc_world: ArrayLike
-    ) -> NDArray[np.float64]:
+    ) -> Array:
         """:meth:`unobserved_base` with world-frame accelerations in and wrench out.
 
         ``a_base = R^T a_world``, ``alpha_base = R^T alpha_world``; the base-frame wrench is
@@ -516,13 +552,14 @@ class WrenchSequenceGenerator:
         R = self._check(R_world_base, (self._num_envs, 3, 3), "R_world_base")
         a = self._check(lin_acc_world, (self._num_envs, 3), "lin_acc_world")
         alpha = self._check(ang_acc_world, (self._num_envs, 3), "ang_acc_world")
-        a_base = np.einsum("nji,nj->ni", R, a)
-        alpha_base = np.einsum("nji,nj->ni", R, alpha)
+        xp = namespace(R)
+        a_base = xp.einsum("nji,nj->ni", R, a)
+        alpha_base = xp.einsum("nji,nj->ni", R, alpha)
         return wrench_base_to_world(R, self.unobserved_base(a_base, alpha_base))
 
     @staticmethod
-    def _check(value: ArrayLike, shape: tuple[int, ...], name: str) -> NDArray[np.float64]:
-        arr = np.asarray(value, dtype=np.float64)
+    def _check(value: Any, shape: tuple[int, ...], name: str) -> Array:
+        arr = value if is_tensor(value) else np.asarray(value, dtype=np.float64)
         if arr.shape != shape:
             raise ValueError(f"{name} must have shape {shape}; got {arr.shape}")
         return arr
@@ -540,14 +577,19 @@ class WrenchSequenceGenerator:
             "version": _STATE_VERSION,
             "num_envs": self._num_envs,
             "cfg": dataclasses.asdict(self._cfg),
-            "knots_world": self.knots_world,
-            "beta": self._beta.copy(),
-            "force_coeff": self._force_coeff.copy(),
-            "torque_coeff": self._torque_coeff.copy(),
-            "steps_since_reset": self._steps_since_reset.copy(),
-            "rng_observed": copy.deepcopy(self._rng_observed.bit_generator.state),
-            "rng_unobserved": copy.deepcopy(self._rng_unobserved.bit_generator.state),
+            "knots_world": to_numpy(self.knots_world),
+            "beta": to_numpy(self._beta),
+            "force_coeff": to_numpy(self._force_coeff),
+            "torque_coeff": to_numpy(self._torque_coeff),
+            "steps_since_reset": to_numpy(self._steps_since_reset),
+            "rng_observed": self._rng_state(self._rng_observed),
+            "rng_unobserved": self._rng_state(self._rng_unobserved),
         }
+
+    def _rng_state(self, rng: Any) -> Any:
+        if is_tensor(self._ref):  # a torch.Generator's state, as numpy bytes
+            return {"torch_generator": to_numpy(rng.get_state())}
+        return copy.deepcopy(rng.bit_generator.state)
 
     def load_state_dict(self, state: dict[str, Any], strict: bool = True) -> None:
         """Restore a :meth:`state_dict`; the next outputs match the saved run exactly.
@@ -610,17 +652,36 @@ class WrenchSequenceGenerator:
             if arr.shape != shape:
                 raise ValueError(f"state dict {key!r} must have shape {shape}; got {arr.shape}")
             loaded[key] = arr
-        rng_obs = self._rng_observed.bit_generator
-        rng_unobs = self._rng_unobserved.bit_generator
+        self._load_rng_states(state["rng_observed"], state["rng_unobserved"])
+        ref = self._ref
+        self._knots_world[...] = like(ref, loaded["knots_world"].transpose(1, 0, 2))
+        self._beta[...] = like(ref, loaded["beta"])
+        self._force_coeff[...] = like(ref, loaded["force_coeff"])
+        self._torque_coeff[...] = like(ref, loaded["torque_coeff"])
+        self._steps_since_reset[...] = like(self._steps_since_reset, loaded["steps_since_reset"])
+
+    def _load_rng_states(self, observed: Any, unobserved: Any) -> None:
+        """Both streams' saved states, or neither (``ValueError`` on an unusable one)."""
+        gens = (self._rng_observed, self._rng_unobserved)
+        if is_tensor(self._ref):
+            import torch
+
+            saved = [g.get_state() for g in gens]
+            try:
+                for g, st in zip(gens, (observed, unobserved), strict=True):
+                    g.set_state(torch.from_numpy(np.asarray(st["torch_generator"], np.uint8)))
+            except (TypeError, ValueError, KeyError, RuntimeError) as exc:
+                for g, st in zip(gens, saved, strict=True):
+                    g.set_state(st)
+                raise ValueError(
+                    f"state dict holds an unusable random-generator state: {exc}"
+                ) from exc
+            return
+        rng_obs, rng_unobs = (g.bit_generator for g in gens)
         saved_obs, saved_unobs = rng_obs.state, rng_unobs.state
         try:
-            rng_obs.state = copy.deepcopy(state["rng_observed"])
-            rng_unobs.state = copy.deepcopy(state["rng_unobserved"])
+            rng_obs.state = copy.deepcopy(observed)
+            rng_unobs.state = copy.deepcopy(unobserved)
         except (TypeError, ValueError, KeyError) as exc:
             rng_obs.state, rng_unobs.state = saved_obs, saved_unobs
             raise ValueError(f"state dict holds an unusable random-generator state: {exc}") from exc
-        self._knots_world[...] = loaded["knots_world"].transpose(1, 0, 2)
-        self._beta[...] = loaded["beta"]
-        self._force_coeff[...] = loaded["force_coeff"]
-        self._torque_coeff[...] = loaded["torque_coeff"]
-        self._steps_since_reset[...] = loaded["steps_since_reset"]
