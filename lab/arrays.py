@@ -166,3 +166,10 @@ def draw_random(rng: Any, shape: tuple[int, ...], ref: Array) -> Array:
     torch = _torch()
     assert torch is not None
     return torch.rand(shape, generator=rng, dtype=ref.dtype, device=ref.device)
+
+
+def flatnonzero(mask: Array) -> Array:
+    """Indices of the set entries of a 1-D boolean ``mask``."""
+    if is_tensor(mask):
+        return mask.nonzero().reshape(-1)
+    return np.flatnonzero(mask)

@@ -234,3 +234,42 @@ def test_the_wrench_generator_on_tensors_draws_its_distribution_and_resumes():
     g.step()
     assert torch.equal(want[0], g.observed_world)
     assert torch.equal(want[1], g.unobserved_base(torch.ones(n, 3), torch.ones(n, 3)))
+
+
+@pytest.mark.parametrize("xp", ["numpy", "torch"])
+def test_step_pushes_schedule_the_same_law_on_both(xp):
+    from lab.arrays import to_numpy
+    from lab.envs.locomotion.pushes import StepPushes
+
+    n, dt = 500, 0.02
+    ranges = ((30.0, 250.0), (0.5, 1.5), (1.0, 2.0))
+    if xp == "torch":
+        ref = torch.zeros((), dtype=torch.float64)
+        p = StepPushes(n, 2.0, *ranges, torch.Generator().manual_seed(0), tensor_like=ref)
+        arr = torch.from_numpy
+    else:
+        p = StepPushes(n, 2.0, *ranges, np.random.default_rng(0))
+        arr = np.asarray
+    scale = np.linspace(0.2, 1.0, n)
+    t = 0.0
+    seen = np.zeros(n, bool)
+    for _ in range(50):  # 1 s: a push is scheduled at 2 per second, starting 1-2 s ahead
+        p.step(arr(np.full(n, t)), dt, arr(scale))
+        t += dt
+        start, end, f = to_numpy(p.start), to_numpy(p.end), to_numpy(p.force)
+        new = np.isfinite(start) & ~seen
+        seen |= new
+        assert np.all(start[new] - (t - dt) >= ranges[2][0] - 1e-9)
+        assert np.all(start[new] - (t - dt) <= ranges[2][1] + 1e-9)
+    d = end[seen] - start[seen]
+    assert d.min() >= ranges[1][0] - 1e-9 and d.max() <= ranges[1][1] + 1e-9
+    mag = np.linalg.norm(f[seen], axis=-1)
+    assert np.all(f[seen, 2] == 0.0)  # horizontal
+    assert np.all(mag >= ranges[0][0] * scale[seen] - 1e-9)
+    assert np.all(mag <= ranges[0][1] * scale[seen] + 1e-9)
+    assert 0.75 < seen.mean() < 0.95  # 1 - exp(-2 * 1 s) = 0.86 of the robots
+    # the wrench acts exactly between onset and end
+    i = int(np.flatnonzero(seen)[0])
+    for when, on in ((start[i] - 1e-3, False), (start[i] + 1e-3, True), (end[i], False)):
+        w = to_numpy(p.wrench_world(arr(np.full(n, when))))[i]
+        assert np.allclose(w[0:3], f[i] if on else 0.0) and np.all(w[3:] == 0.0)

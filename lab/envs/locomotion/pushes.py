@@ -13,12 +13,17 @@ Per robot at most one push is scheduled or acting at a time. While none is, a ne
 scheduled with probability ``rate * dt`` per step: it starts ``lead ~ U(lead_range)``
 after now, lasts ``duration ~ U(duration_range)`` and has a magnitude
 ``U(force_range) * scale`` (the env passes its wrench curriculum level as ``scale``).
-Times are the env's episode times; :meth:`reset` clears the robots that restart.
+Times are the env's episode times; :meth:`reset` clears the robots that restart. The
+schedule is numpy arrays, or tensors like ``tensor_like`` (``lab.arrays``).
 """
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
+
+from lab.arrays import Array, draw_random, draw_uniform, flatnonzero, namespace, zeros
 
 __all__ = ["StepPushes"]
 
@@ -37,7 +42,8 @@ class StepPushes:
     0 never pushes). ``force_range``, ``duration_range`` and ``lead_range`` are
     ``(low, high)`` bounds of the magnitude (N, before ``scale``), of the duration (s,
     low > 0) and of the time (s) from scheduling to onset. ``rng`` is the random stream
-    (the env hands a child of its own).
+    (the env hands a child of its own): a numpy ``Generator``, or a ``torch.Generator``
+    with a ``tensor_like`` tensor.
     """
 
     def __init__(
@@ -47,7 +53,8 @@ class StepPushes:
         force_range: tuple[float, float],
         duration_range: tuple[float, float],
         lead_range: tuple[float, float],
-        rng: np.random.Generator,
+        rng: Any,
+        tensor_like: Array = None,
     ) -> None:
         if not (np.isfinite(rate) and rate >= 0.0):
             raise ValueError(f"step push rate must be a finite number >= 0 (1/s); got {rate!r}")
@@ -56,34 +63,37 @@ class StepPushes:
         self.duration_range = _range(duration_range, "step_push_duration", 1e-3)
         self.lead_range = _range(lead_range, "step_push_lead", 0.0)
         self.rng = rng
-        self.start = np.full(num, np.inf)  # episode time of the onset (inf: none pending)
-        self.end = np.full(num, -np.inf)
-        self.force = np.zeros((num, 3))  # world frame, horizontal
+        self._ref = ref = np.zeros(()) if tensor_like is None else tensor_like
+        self.start = zeros(ref, (num,)) + np.inf  # episode time of the onset (inf: none pending)
+        self.end = zeros(ref, (num,)) - np.inf
+        self.force = zeros(ref, (num, 3))  # world frame, horizontal
 
-    def reset(self, ids: np.ndarray) -> None:
+    def reset(self, ids: Array) -> None:
         self.start[ids] = np.inf
         self.end[ids] = -np.inf
         self.force[ids] = 0.0
 
-    def step(self, t: np.ndarray, dt: float, scale: np.ndarray) -> None:
+    def step(self, t: Array, dt: float, scale: Array) -> None:
         """Schedule new pushes at episode times ``t`` (N,) with magnitudes times ``scale``."""
         if self.rate == 0.0:
             return
+        rng, ref = self.rng, self._ref
+        xp = namespace(ref)
         free = t >= self.end
-        new = np.flatnonzero(free & (self.rng.random(t.shape[0]) < self.rate * dt))
-        if not new.size:
+        new = flatnonzero(free & (draw_random(rng, (t.shape[0],), ref) < self.rate * dt))
+        k = int(new.shape[0])
+        if not k:
             return
-        k = new.size
-        start = t[new] + self.rng.uniform(*self.lead_range, k)
+        start = t[new] + draw_uniform(rng, *self.lead_range, (k,), ref)
         self.start[new] = start
-        self.end[new] = start + self.rng.uniform(*self.duration_range, k)
-        ang = self.rng.uniform(-np.pi, np.pi, k)
-        mag = self.rng.uniform(*self.force_range, k) * scale[new]
-        self.force[new] = np.stack([mag * np.cos(ang), mag * np.sin(ang), np.zeros(k)], axis=-1)
+        self.end[new] = start + draw_uniform(rng, *self.duration_range, (k,), ref)
+        ang = draw_uniform(rng, -np.pi, np.pi, (k,), ref)
+        mag = draw_uniform(rng, *self.force_range, (k,), ref) * scale[new]
+        self.force[new] = xp.stack([mag * xp.cos(ang), mag * xp.sin(ang), mag * 0.0], axis=-1)
 
-    def wrench_world(self, t: np.ndarray) -> np.ndarray:
+    def wrench_world(self, t: Array) -> Array:
         """(N, 6) wrench at episode times ``t`` (N,): the force while a push acts, else 0."""
         on = (t >= self.start) & (t < self.end)
-        w = np.zeros((t.shape[0], 6))
-        w[:, 0:3] = np.where(on[:, None], self.force, 0.0)
+        w = zeros(self._ref, (t.shape[0], 6))
+        w[:, 0:3] = namespace(w).where(on[:, None], self.force, 0.0)
         return w
