@@ -173,3 +173,13 @@ def flatnonzero(mask: Array) -> Array:
     if is_tensor(mask):
         return mask.nonzero().reshape(-1)
     return np.flatnonzero(mask)
+
+
+def draw_integers(rng: Any, low: int, high: int, shape: tuple[int, ...], ref: Array) -> Array:
+    """Integers uniform in [low, high) of ``shape`` (numpy ``Generator`` or
+    ``torch.Generator`` on ``ref``'s device)."""
+    if not is_tensor(ref):
+        return rng.integers(low, high, size=shape)
+    torch = _torch()
+    assert torch is not None
+    return torch.randint(low, high, shape, generator=rng, device=ref.device)

@@ -36,6 +36,7 @@ from typing import Literal, cast
 import numpy as np
 import tyro
 
+from lab.arrays import like, to_numpy
 from lab.paths import REPO, RUNS_DIR, git_commit
 
 
@@ -65,7 +66,9 @@ class TeacherArgs:
     # levels, iteration count, progress and evaluation rows); ignored once the run has its own
     init_from: Path | None = None
     max_minutes: float = 0.0  # stop cleanly after this wall time (0: no limit)
-    device: Literal["cpu", "cuda"] = "cpu"  # of the policy (the env steps on the CPU)
+    # of the policy, and with --backend warp of the whole env (physics and terms)
+    device: Literal["cpu", "cuda"] = "cpu"
+    arrays: Literal["numpy", "torch"] = "numpy"  # the env's terms on the CPU (cuda: torch)
     backend: Literal["mujoco", "warp"] = "mujoco"  # physics: MuJoCo C or MuJoCo Warp (CPU)
     policies_dir: Path = RUNS_DIR
     log_dir: Path = REPO / "runs"
@@ -136,7 +139,9 @@ class StudentArgs:
     terrain: Literal["grid", "plane"] = "grid"
     resume: bool = True
     max_minutes: float = 0.0
-    device: Literal["cpu", "cuda"] = "cpu"  # of the student and teacher (env on the CPU)
+    # of the student and teacher, and with --backend warp of the whole env
+    device: Literal["cpu", "cuda"] = "cpu"
+    arrays: Literal["numpy", "torch"] = "numpy"  # the env's terms on the CPU (cuda: torch)
     backend: Literal["mujoco", "warp"] = "mujoco"  # physics: MuJoCo C or MuJoCo Warp (CPU)
     policies_dir: Path = RUNS_DIR
     log_dir: Path = REPO / "runs"
@@ -144,12 +149,21 @@ class StudentArgs:
 
 def _env_config(args, seed: int, step_pushes: float, base_inertia: tuple[float, float, float]):
     """The training env config of a teacher or student run: its envs, seed, threads,
-    physics backend, terrain mode, announced step pushes and added base inertia."""
+    physics backend and device, terrain mode, announced step pushes and added base
+    inertia. ``--device cuda`` with ``--backend warp`` puts the whole env on the GPU
+    (tensor terms on the rank's device); ``--arrays torch`` computes the terms on tensors
+    on the CPU as well."""
     from lab.envs.locomotion.config import make_env_config
+    from lab.learning.distributed import World
 
+    if args.device == "cuda" and args.backend != "warp":
+        raise SystemExit("--device cuda needs --backend warp: MuJoCo C steps on the CPU")
     env_cfg = make_env_config(num_envs=args.num_envs, seed=seed)
     env_cfg.num_threads = args.threads
     env_cfg.backend = args.backend
+    env_cfg.arrays = args.arrays
+    if args.device == "cuda":
+        env_cfg.arrays, env_cfg.sim_device = "torch", World.from_env().device("cuda")
     env_cfg.terrain.mode = args.terrain
     env_cfg.wrench.step_pushes = step_pushes
     env_cfg.randomization.base_inertia_add = base_inertia
@@ -160,10 +174,10 @@ def _restore_env(env, infos: dict) -> None:
     """Curriculum levels saved with a checkpoint, back into a new env."""
     levels = infos.get("env_levels")
     if levels is not None and len(levels) == env.num_envs:
-        env.level[:] = levels
+        env.level[:] = like(env.level, np.asarray(levels))
     wl = np.asarray(infos.get("wrench_level", []), dtype=float)
-    if wl.ndim == 0 or wl.shape == env.wrench_level.shape:  # a scalar in older checkpoints
-        env.wrench_level[:] = wl
+    if wl.ndim == 0 or wl.shape == tuple(env.wrench_level.shape):  # a scalar in older ones
+        env.wrench_level[:] = like(env.wrench_level, wl)
 
 
 def _student_teacher(args: StudentArgs):
@@ -228,7 +242,7 @@ def build_student(args: StudentArgs, start_it: int, saved: dict | None, log_dir:
         student.init_from_teacher(cast(EncodedMLPModel, runner.alg.teacher))
         levels = (teacher_state.get("infos") or {}).get("env_levels")
         if levels is not None and len(levels) == env.num_envs:
-            env.level[:] = levels  # start on the terrain the teacher mastered
+            env.level[:] = like(env.level, np.asarray(levels))  # the teacher's terrain
         env.wrench_level[:] = 1.0
     extra = {"teacher": str(teacher.path), "teacher_iteration": teacher.iteration}
     return env, env_cfg, cfg, runner, extra
@@ -370,8 +384,8 @@ def _train(args, kind: str, build) -> Path:
         d = runner.alg.save()
         d["iter"] = it
         d["infos"] = {
-            "env_levels": env.level.copy(),
-            "wrench_level": env.wrench_level.copy(),
+            "env_levels": to_numpy(env.level),
+            "wrench_level": to_numpy(env.wrench_level),
             "env_steps": env_steps,
             # the last 100 episodes' returns and lengths, so a resumed run's curves do not
             # dip while the buffers refill with the first (short, fallen) episodes
@@ -463,13 +477,13 @@ class _ProgressWriter:
         lb = runner.logger
         rew = float(sum(lb.rewbuffer) / len(lb.rewbuffer)) if lb.rewbuffer else float("nan")
         ep_len = float(sum(lb.lenbuffer) / len(lb.lenbuffer)) * env.dt if lb.lenbuffer else 0.0
+        lvl, wl = float(to_numpy(env.level).mean()), float(env.wrench_level.mean())
         self._writer.writerow(
             [it, env_steps, round(wall_s, 2), round(rew, 4), round(ep_len, 3),
-             round(float(env.level.mean()), 3), round(float(env.wrench_level.mean()), 3),
-             round(fps)]
+             round(lvl, 3), round(wl, 3), round(fps)]
         )  # fmt: skip
-        bar.set_postfix(rew=f"{rew:.2f}", ep_s=f"{ep_len:.1f}", lvl=f"{env.level.mean():.2f}",
-                        wl=f"{env.wrench_level.mean():.2f}", fps=f"{fps:.0f}")  # fmt: skip
+        bar.set_postfix(rew=f"{rew:.2f}", ep_s=f"{ep_len:.1f}", lvl=f"{lvl:.2f}",
+                        wl=f"{wl:.2f}", fps=f"{fps:.0f}")  # fmt: skip
         bar.update(1)
 
     def flush(self) -> None:

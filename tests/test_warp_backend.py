@@ -107,3 +107,28 @@ def test_a_tiny_ppo_run_learns_on_both_backends():
         values = [float(d[key]) for d in losses]
         assert all(np.isfinite(values)), (backend, values)
         assert values[-1] < values[0], f"{backend}: value loss {values} did not fall"
+
+
+def test_warp_with_torch_terms_follows_mujoco_c_with_numpy_terms():
+    """The env on MuJoCo Warp computing on tensors over Warp's own arrays
+    (``arrays="torch"``, the GPU configuration, here on Warp's CPU device) against MuJoCo C
+    with numpy terms, with every random draw removed (deterministic spawn, no
+    randomisation, no wrench, a held command): the same trajectory to float32 rounding."""
+    from test_env_on_tensors import _env as deterministic_env
+
+    c = deterministic_env("numpy", "plane")
+    w = deterministic_env("torch", "plane", backend="warp")
+    assert isinstance(w._qpos, torch.Tensor) and w.batch.__class__.__name__ == "WarpBatch"
+    g = torch.Generator().manual_seed(0)
+    worst_q, worst_obs = 0.0, 0.0
+    for k in range(POLICY_STEPS):
+        act = 0.3 * torch.randn(c.num_envs, 16, generator=g)
+        oc, rc, dc, _ = c.step(act)
+        ow, rw, dw, _ = w.step(act)
+        assert torch.equal(dc, dw), f"episode ends differ at policy step {k}"
+        assert torch.allclose(rc, rw, atol=1e-3), f"rewards differ at policy step {k}"
+        worst_q = max(worst_q, float(np.abs(c._qpos - w._qpos.numpy()).max()))
+        for key in ("proprio", "privileged", "height_scan", "wrench"):
+            worst_obs = max(worst_obs, float((oc[key] - ow[key]).abs().max()))
+    assert worst_q < 1e-3, f"positions differ by up to {worst_q:.2e}"
+    assert worst_obs < 1e-2, f"observations differ by up to {worst_obs:.2e}"

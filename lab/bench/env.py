@@ -4,11 +4,12 @@
                             [--run <run>] [--backend warp --device cpu]
 
 Policy steps per second (observation + reward computation included) for 1 and 2 MuJoCo
-threads on flat ground (plane) and on the rough curriculum grid, with random actions
-(what PPO sees at initialisation) and, when ``--policy`` is given, with that teacher's
-deterministic actions (what a trained run sees). ``--backend warp`` adds the same rows on
-MuJoCo Warp (``--device``; its CPU device runs the kernels on one thread) beside MuJoCo C's,
-in one run. Then the time of one PPO update for the
+threads on flat ground (plane) and on the rough curriculum grid, with the env's terms on
+numpy arrays and on torch tensors (``arrays``), with random actions (what PPO sees at
+initialisation) and, when ``--policy`` is given, with that teacher's deterministic actions
+(what a trained run sees). ``--backend warp`` adds the same rows on MuJoCo Warp
+(``--device``; its CPU device runs the kernels on one thread; on CUDA the terms run on
+tensors on the GPU) beside MuJoCo C's, in one run. Then the time of one PPO update for the
 teacher network at the given env count. ``--run`` first prints the training wall-clock
 at which that run first met each success criterion, from the evaluations
 ``lab.eval.teacher`` appended to its ``evals.csv``. Numbers depend on what else runs on the machine:
@@ -26,12 +27,16 @@ import torch
 import tyro
 
 
-def _env(n: int, threads: int, mode: str, backend: str = "mujoco"):
+def _env(
+    n: int, threads: int, mode: str, backend: str = "mujoco", arrays: str = "numpy",
+    device: str = "cpu",
+):  # fmt: skip
     from lab.envs.locomotion.config import make_env_config
     from lab.envs.locomotion.env import LocomotionEnv
 
     cfg = make_env_config(num_envs=n, num_threads=threads, backend=backend)
     cfg.terrain.mode = mode
+    cfg.arrays, cfg.sim_device = arrays, device
     return LocomotionEnv(cfg)
 
 
@@ -91,30 +96,32 @@ def main() -> None:
     gen = torch.Generator().manual_seed(0)
 
     def random_act(obs):
-        return 0.6 * torch.randn(args.envs, 16, generator=gen)
+        return 0.6 * torch.randn(args.envs, 16, generator=gen).to(obs.device or "cpu")
 
     print(f"env policy steps/s, {args.envs} envs, {args.steps} steps each")
-    configs = [("mujoco", t) for t in (1, 2)]
+    # (backend, MuJoCo threads, terms on, device)
+    configs = [("mujoco", t, a, "cpu") for t in (1, 2) for a in ("numpy", "torch")]
     if args.backend == "warp":
-        if args.device != "cpu":
-            raise SystemExit(
-                f"--device {args.device}: the warp backend runs the env on the CPU only "
-                "(its terms run on numpy)"
-            )
-        configs.append(("warp", 1))
+        if args.device == "cuda":
+            configs.append(("warp", 1, "torch", "cuda"))
+        else:
+            configs += [("warp", 1, a, "cpu") for a in ("numpy", "torch")]
+    elif args.device != "cpu":
+        raise SystemExit("--device cuda needs --backend warp: MuJoCo C steps on the CPU")
     for mode in ("plane", "grid"):
-        for backend, threads in configs:
-            env = _env(args.envs, threads, mode, backend)
-            where = f"threads={threads}" if backend == "mujoco" else f"warp/{args.device}"
+        for backend, threads, arrays, device in configs:
+            env = _env(args.envs, threads, mode, backend, arrays, device)
+            where = f"threads={threads}" if backend == "mujoco" else f"warp/{device}"
             rows = [("random actions", random_act)]
-            if args.policy:
+            if args.policy and device == "cpu":  # the loaded policy acts on the CPU
                 from lab.learning.policy import load_policy
 
                 pol = load_policy(args.policy)
                 rows.append(("teacher", lambda obs, pol=pol: pol(obs)))
             for label, act in rows:
                 sps = steps_per_second(env, args.steps, act)
-                print(f"  {mode:5s} {backend:6s} {where:10s} {label:15s} {sps:9.0f} steps/s")
+                print(f"  {mode:5s} {backend:6s} {where:10s} {arrays:5s} {label:15s} "
+                      f"{sps:9.0f} steps/s")  # fmt: skip
 
     from rsl_rl.runners import OnPolicyRunner
 

@@ -111,12 +111,13 @@ def base_twist_mj(qvel: Array) -> tuple[Array, Array]:
     return copy(qvel[:, 0:3]), copy(qvel[:, 3:6])
 
 
-def set_base_pose_mj(qpos: np.ndarray, pos: np.ndarray, yaw: np.ndarray) -> None:
+def set_base_pose_mj(qpos: Array, pos: Array, yaw: Array) -> None:
     """Write base positions (N, 3) and headings (N,) (level base) into MuJoCo qpos (N, nq)."""
+    xp = namespace(qpos, yaw)
     qpos[:, 0:3] = pos
-    qpos[:, 3] = np.cos(0.5 * yaw)
+    qpos[:, 3] = xp.cos(0.5 * yaw)
     qpos[:, 4:6] = 0.0
-    qpos[:, 6] = np.sin(0.5 * yaw)
+    qpos[:, 6] = xp.sin(0.5 * yaw)
 
 
 @dataclass(frozen=True)

@@ -142,6 +142,6 @@ class CommandStream:
     def hold(self, command: Array) -> None:
         """Set every robot's command to ``command`` ((3,) or (N, 3)) and hold it until the
         next reset (evaluations that script the command)."""
-        self.command[:] = command
+        self.command[:] = like(self._ref, command)
         self.target[:] = self.command
         self.timer[:] = np.inf

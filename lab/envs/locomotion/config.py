@@ -196,8 +196,12 @@ class LocomotionEnvConfig:
     decimation: int = 4  # policy at 50 Hz (the paper's generator dt 0.02 s)
     episode_length_s: float = 20.0
     num_threads: int = 1  # MuJoCo C threads of the mujoco backend
-    # the physics: "mujoco" (MuJoCo C, mujoco.batch) or "warp" (MuJoCo Warp on the CPU)
+    # the physics: "mujoco" (MuJoCo C, mujoco.batch) or "warp" (MuJoCo Warp)
     backend: str = "mujoco"
+    # where the env's state and terms live: "numpy" (host arrays) or "torch" (tensors
+    # over the physics' own memory, on ``sim_device``: no per-step host copies)
+    arrays: str = "numpy"
+    sim_device: str = "cpu"  # the warp backend's device: "cpu" or "cuda[:k]"
     gait: GaitConfig = field(default_factory=GaitConfig)
     terrain: TerrainConfig = field(default_factory=TerrainConfig)
     commands: CommandConfig = field(default_factory=CommandConfig)

@@ -13,11 +13,17 @@ Per policy step (50 Hz, 4 physics steps of 5 ms):
 4. the generator advances; finished envs are reset (terrain curriculum, commands,
    randomisation, generator); observations are computed, so the wrench prediction at
    t+0 in them is exactly the observed wrench applied during the next step.
+
+The env's state and terms are numpy arrays over the physics' buffers (``arrays="numpy"``,
+the default), or torch tensors over the same memory (``arrays="torch"``: on the MuJoCo
+Warp backend's device, CUDA included), computed by the same code (``lab.arrays``). Random
+draws then come from a ``torch.Generator`` on that device, seeded from ``cfg.seed``.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -28,6 +34,21 @@ import torch
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
+from lab.arrays import (
+    as_float,
+    as_float32,
+    as_index,
+    copy,
+    draw_integers,
+    draw_normal,
+    draw_uniform,
+    flatnonzero,
+    is_tensor,
+    like,
+    to_numpy,
+    torch_generator,
+    zeros,
+)
 from lab.envs.locomotion import rewards as R
 from lab.envs.locomotion.commands import CommandStream
 from lab.envs.locomotion.config import LocomotionEnvConfig
@@ -57,14 +78,30 @@ from lab.wrench import (
 ACC_FILTER_ALPHA = 0.02 / (0.04 + 0.02)  # EMA weight for a 40 ms time constant at 50 Hz
 
 
+def _tensor(x: Any) -> torch.Tensor:
+    """A numpy array as a tensor over its memory; a tensor as it is."""
+    return x if isinstance(x, torch.Tensor) else torch.from_numpy(x)
+
+
 def _physics(cfg: LocomotionEnvConfig, model: mujoco.MjModel) -> Any:
     """The env's ``cfg.num_envs`` simulations of ``model`` on ``cfg.backend``."""
+    if cfg.arrays not in ("numpy", "torch"):
+        raise ValueError(f"arrays must be 'numpy' or 'torch', got {cfg.arrays!r}")
     if cfg.backend == "mujoco":
+        if cfg.sim_device != "cpu":
+            raise ValueError(
+                f"the mujoco backend runs on the CPU; sim_device {cfg.sim_device!r} needs "
+                "backend 'warp'"
+            )
         return mujoco.batch.Batch(model, cfg.num_envs, nthread=cfg.num_threads)
     if cfg.backend == "warp":
         from lab.envs.locomotion.warp_batch import WarpBatch
 
-        return WarpBatch(model, cfg.num_envs, device="cpu")
+        if cfg.arrays == "numpy" and cfg.sim_device != "cpu":
+            raise ValueError(
+                f"sim_device {cfg.sim_device!r} needs arrays 'torch': numpy arrays live on the host"
+            )
+        return WarpBatch(model, cfg.num_envs, device=cfg.sim_device)
     raise ValueError(f"backend must be 'mujoco' or 'warp', got {cfg.backend!r}")
 
 
@@ -82,7 +119,10 @@ class LocomotionEnv(VecEnv):
         self.max_episode_length = cfg.max_episode_length
         self.dt = cfg.policy_dt
         n = cfg.num_envs
-        self.rng = np.random.default_rng(cfg.seed)
+        self.rng: Any = np.random.default_rng(cfg.seed)
+        self._host_rng = self.rng  # seeds of the child streams
+        if cfg.arrays == "torch":  # tensors' draws: a torch.Generator seeded from cfg.seed
+            self._host_rng = np.random.default_rng(cfg.seed)
 
         # -- terrain and model ---------------------------------------------------------
         self.desc = build_alma(cfg.arm)
@@ -112,38 +152,43 @@ class LocomotionEnv(VecEnv):
         self.layout = JointLayout.of(self.desc)
         self.idx = ModelIndex.of(self.model, self.layout)
         self.batch = _physics(cfg, self.model)
-        self._qpos = self.batch.bind("qpos")
-        self._qvel = self.batch.bind("qvel")
-        self._ctrl = self.batch.bind("ctrl")
-        self._xfrc = self.batch.bind("xfrc_applied")
-        self._act_force = self.batch.bind("actuator_force")
-        self._cfrc_ext = self.batch.bind("cfrc_ext")
-        self._xipos = self.batch.bind("xipos")
-        self._q_stand = stand_qpos(self.desc)
+        self._qpos = self._bind("qpos")
+        self._qvel = self._bind("qvel")
+        self._ctrl = self._bind("ctrl")
+        self._xfrc = self._bind("xfrc_applied")
+        self._act_force = self._bind("actuator_force")
+        self._cfrc_ext = self._bind("cfrc_ext")
+        self._xipos = self._bind("xipos")
+        ref = self._qpos  # every array of the env: of its kind, dtype and device
+        self._ref = ref
+        if is_tensor(ref):
+            self.rng = torch_generator(self._host_rng, ref)
+        self._q_stand = like(ref, stand_qpos(self.desc))
 
         # -- randomisation (per-simulation model fields) -----------------------------
         rz = cfg.randomization
-        self._friction = self.batch.expand("geom_friction")
-        self._mass = self.batch.expand("body_mass")
-        self._ipos = self.batch.expand("body_ipos")
-        self._inertia = self.batch.expand("body_inertia")
-        self._gain = self.batch.expand("actuator_gainprm")
-        self._bias = self.batch.expand("actuator_biasprm")
+        self._friction = self._expand("geom_friction")
+        self._mass = self._expand("body_mass")
+        self._ipos = self._expand("body_ipos")
+        self._inertia = self._expand("body_inertia")
+        self._gain = self._expand("actuator_gainprm")
+        self._bias = self._expand("actuator_biasprm")
         self._mass0 = float(self.model.body_mass[self.idx.base_body])
-        self._ipos0 = self.model.body_ipos[self.idx.base_body].copy()
-        self._inertia0 = self.model.body_inertia[self.idx.base_body].copy()
+        self._ipos0 = copy(like(ref, self.model.body_ipos[self.idx.base_body]))
+        self._inertia0 = copy(like(ref, self.model.body_inertia[self.idx.base_body]))
         # base-frame axis j's share of principal axis i: the squared entries of the
         # rotation from the inertial (principal) frame to the base frame
         R_ib = np.zeros(9)
         mujoco.mju_quat2Mat(R_ib, self.model.body_iquat[self.idx.base_body])
-        self._inertia_share = R_ib.reshape(3, 3).T ** 2
-        self.friction = np.ones(n)
-        self.payload = np.zeros((n, 4))
-        self.motor_strength = np.ones(n)
+        self._inertia_share = like(ref, R_ib.reshape(3, 3).T ** 2)
+        self.friction = zeros(ref, (n,)) + 1.0
+        self.payload = zeros(ref, (n, 4))
+        self.motor_strength = zeros(ref, (n,)) + 1.0
         self._rz = rz
 
         # -- gait, generator, commands -----------------------------------------------
-        self.tg = TrajectoryGenerator(cfg.gait, self.idx.geometry, n)
+        tensor_like = ref if is_tensor(ref) else None
+        self.tg = TrajectoryGenerator(cfg.gait, self.idx.geometry, n, tensor_like=tensor_like)
         wcfg = WrenchGeneratorConfig()
         scale = cfg.wrench.scale
         wcfg = dataclasses.replace(
@@ -155,44 +200,52 @@ class LocomotionEnv(VecEnv):
             unobserved_enabled=cfg.wrench.unobserved,
         )
         self.wrench_cfg = wcfg
-        self.gen = WrenchSequenceGenerator(wcfg, n, np.random.default_rng(self.rng.integers(2**63)))
-        self._wrench_half_range = 0.5 * (np.array(wcfg.w_max) - np.array(wcfg.w_min))
-        self.wrench_scale = np.ones(n)  # per-episode factor (WrenchConfig.episode_scale)
+        gen_rng = np.random.default_rng(self._host_rng.integers(2**63))
+        self.gen = WrenchSequenceGenerator(wcfg, n, gen_rng, tensor_like=tensor_like)
+        self._wrench_half_range = like(ref, 0.5 * (np.array(wcfg.w_max) - np.array(wcfg.w_min)))
+        self.wrench_scale = zeros(ref, (n,)) + 1.0  # per-episode factor (episode_scale)
         # per robot: upper end of episode_scale reached by the wrench curriculum
         # (WrenchConfig.curriculum; 1.0: the full range)
-        self.wrench_level = np.full(
-            n, cfg.wrench.curriculum_start if cfg.wrench.curriculum else 1.0
+        self.wrench_level = zeros(ref, (n,)) + (
+            cfg.wrench.curriculum_start if cfg.wrench.curriculum else 1.0
         )
         # Experiments replace the generator's observed part by a scripted wrench; see
         # ``set_scripted_wrench``.
-        self._script: Callable[[np.ndarray], np.ndarray] | None = None
+        self._script: Callable[[Any], Any] | None = None
         self._script_mode = "announced"
         # (its stream is drawn only when pushes are on: older configs keep their streams)
         w = cfg.wrench
-        push_rng = np.random.default_rng(self.rng.integers(2**63) if w.step_pushes > 0 else 0)
+        push_seed = self._host_rng.integers(2**63) if w.step_pushes > 0 else 0
+        push_rng: Any = np.random.default_rng(push_seed)
+        if tensor_like is not None:
+            push_rng = torch_generator(push_rng, ref)
         self.pushes = StepPushes(n, w.step_pushes, w.step_push_force, w.step_push_duration,
-                                 w.step_push_lead, push_rng)  # fmt: skip
-        self.commands = CommandStream(cfg.commands, n, self.dt, self.rng)
+                                 w.step_push_lead, push_rng, tensor_like=tensor_like)  # fmt: skip
+        self.commands = CommandStream(cfg.commands, n, self.dt, self.rng, tensor_like)
 
         # -- buffers ---------------------------------------------------------------------
-        self.action = np.zeros((n, 16))
-        self.prev_action = np.zeros((n, 16))
-        self.prev_prev_action = np.zeros((n, 16))
-        self.prev_qd = np.zeros((n, 12))
-        self.prev_foot_pos = np.zeros((n, 4, 3))
-        self.prev_lin_vel_w = np.zeros((n, 3))
-        self.prev_ang_vel_w = np.zeros((n, 3))
-        self.lin_acc_w = np.zeros((n, 3))
-        self.ang_acc_w = np.zeros((n, 3))
-        self.external_wrench_w = np.zeros((n, 6))
+        self.action = zeros(ref, (n, 16))
+        self.prev_action = zeros(ref, (n, 16))
+        self.prev_prev_action = zeros(ref, (n, 16))
+        self.prev_qd = zeros(ref, (n, 12))
+        self.prev_foot_pos = zeros(ref, (n, 4, 3))
+        self.prev_lin_vel_w = zeros(ref, (n, 3))
+        self.prev_ang_vel_w = zeros(ref, (n, 3))
+        self.lin_acc_w = zeros(ref, (n, 3))
+        self.ang_acc_w = zeros(ref, (n, 3))
+        self.external_wrench_w = zeros(ref, (n, 6))
         self.episode_length_buf = torch.zeros(n, dtype=torch.long)
-        self._episode_len = np.zeros(n, dtype=np.int64)
-        self.level = np.zeros(n, dtype=np.int64)
-        self.column = np.arange(n) % (self.grid.num_cols if self.grid else 1)
-        self.spawn_xy = np.zeros((n, 2))
-        self._episode_sums = {k: np.zeros(n) for k in R.TERMS}
-        self._tracking_sum = np.zeros(n)
-        self._scan_offsets = scan_offsets(cfg.observations.scan_radii, cfg.observations.scan_points)
+        self._index = like(ref, np.arange(n)).long() if is_tensor(ref) else np.arange(n)
+        self._episode_len = self._index * 0  # (N,) int64
+        self.level = self._index * 0
+        self.column = self._index % (self.grid.num_cols if self.grid else 1)
+        self.spawn_xy = zeros(ref, (n, 2))
+        self._episode_sums = {k: zeros(ref, (n,)) for k in R.TERMS}
+        self._tracking_sum = zeros(ref, (n,))
+        self._scan_offsets = like(
+            ref, scan_offsets(cfg.observations.scan_radii, cfg.observations.scan_points)
+        )
+        self._tile_origins = None if self.grid is None else like(ref, self.grid.tile_origins())
         self._noise = {}
         if rz.enabled:
             self._noise = {
@@ -205,11 +258,37 @@ class LocomotionEnv(VecEnv):
         self._scan_noise = rz.scan_noise
         if cfg.terrain.curriculum and self.grid is not None:
             top = min(cfg.terrain.max_init_level, self.grid.num_rows - 1)
-            self.level = self.rng.integers(0, top + 1, size=n)
+            self.level = draw_integers(self.rng, 0, top + 1, (n,), ref)
         elif self.grid is not None:
-            self.level = self.rng.integers(0, self.grid.num_rows, size=n)
-        self._reset_envs(np.arange(n))
+            self.level = draw_integers(self.rng, 0, self.grid.num_rows, (n,), ref)
+        self._reset_envs(self._index)
         self._obs = self._compute_observations()
+
+    def _bind(self, name: str) -> Any:
+        """The physics' (N, ...) state array ``name``, as the env's kind of array."""
+        if self.cfg.arrays == "numpy":
+            return self.batch.bind(name)
+        bind_tensor = getattr(self.batch, "bind_tensor", None)
+        if bind_tensor is not None:  # MuJoCo Warp: a tensor over the device array
+            return bind_tensor(name)
+        view = self.batch.bind(name)  # mujoco.batch: a tensor over the same memory
+        with warnings.catch_warnings():  # outputs (forces) are read-only views; never written
+            warnings.simplefilter("ignore", UserWarning)
+            return torch.from_numpy(view)
+
+    def _batch_ids(self, ids: Any) -> Any:
+        """Simulation indices as the physics takes them: MuJoCo Warp takes tensors (its
+        device), ``mujoco.batch`` numpy."""
+        return ids if hasattr(self.batch, "bind_tensor") else to_numpy(ids)
+
+    def _expand(self, name: str) -> Any:
+        """The per-simulation model field ``name``, as the env's kind of array."""
+        if self.cfg.arrays == "numpy":
+            return self.batch.expand(name)
+        expand_tensor = getattr(self.batch, "expand_tensor", None)
+        if expand_tensor is not None:
+            return expand_tensor(name)
+        return torch.from_numpy(self.batch.expand(name))
 
     # ------------------------------------------------------------------------------------
     # VecEnv API
@@ -218,12 +297,16 @@ class LocomotionEnv(VecEnv):
         return self._obs
 
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
-        a = actions.detach().cpu().numpy().astype(np.float64)
-        if not np.all(np.isfinite(a)):
+        xp = self.xp
+        if is_tensor(self._ref):
+            a = actions.detach().to(device=self._ref.device, dtype=self._ref.dtype)
+        else:
+            a = actions.detach().cpu().numpy().astype(np.float64)
+        if not bool(xp.all(xp.isfinite(a))):
             raise ValueError("non-finite actions")
         self.prev_prev_action[:] = self.prev_action
         self.prev_action[:] = self.action
-        self.action[:] = np.clip(a, -self.cfg.gait.action_clip, self.cfg.gait.action_clip)
+        self.action[:] = xp.clip(a, -self.cfg.gait.action_clip, self.cfg.gait.action_clip)
         self._ctrl[:, self.idx.leg_actuators] = self.tg.step(self.action, self.dt)
         self._apply_wrench()
         self.prev_qd[:] = self._qvel[:, self.layout.leg_v]
@@ -231,17 +314,17 @@ class LocomotionEnv(VecEnv):
 
         state = self._state()
         lin_vel_w = state.lin_vel_w
-        ang_vel_w = np.einsum("nij,nj->ni", state.R_wb, state.ang_vel_b)
+        ang_vel_w = xp.einsum("nij,nj->ni", state.R_wb, state.ang_vel_b)
         # Base accelerations for the unobserved disturbance: finite differences over the
         # policy step, low-passed (tau 40 ms) and clipped, since foot impacts make them spiky.
         a = ACC_FILTER_ALPHA
-        lin_acc = np.clip((lin_vel_w - self.prev_lin_vel_w) / self.dt, -20.0, 20.0)
-        ang_acc = np.clip((ang_vel_w - self.prev_ang_vel_w) / self.dt, -50.0, 50.0)
+        lin_acc = xp.clip((lin_vel_w - self.prev_lin_vel_w) / self.dt, -20.0, 20.0)
+        ang_acc = xp.clip((ang_vel_w - self.prev_ang_vel_w) / self.dt, -50.0, 50.0)
         self.lin_acc_w = a * lin_acc + (1.0 - a) * self.lin_acc_w
         self.ang_acc_w = a * ang_acc + (1.0 - a) * self.ang_acc_w
         self.prev_lin_vel_w, self.prev_ang_vel_w = lin_vel_w, ang_vel_w
         foot_vel = (state.foot_pos_w - self.prev_foot_pos) / self.dt
-        self.prev_foot_pos = state.foot_pos_w.copy()
+        self.prev_foot_pos = copy(state.foot_pos_w)
 
         self._episode_len += 1
         terminated = self._terminated(state)
@@ -254,41 +337,46 @@ class LocomotionEnv(VecEnv):
         inp = self._term_inputs(state)
         rew_in = R.RewardInputs(inp, self.prev_qd, foot_vel, terminated, self.dt)
         w = dataclasses.asdict(self.cfg.rewards)
-        reward = np.zeros(self.num_envs)
+        reward = zeros(self._ref, (self.num_envs,))
         for name, fn in R.TERMS.items():
             if w[name] != 0.0 and name != "termination":
                 value = w[name] * fn(rew_in) * self.dt
                 reward += value
                 self._episode_sums[name] += value
         if self.cfg.rewards.only_positive:
-            reward = np.maximum(reward, 0.0)
+            reward = xp.clip(reward, 0.0, None)
         value = w["termination"] * R.termination(rew_in) * self.dt
         reward += value
         self._episode_sums["termination"] += value
         self._tracking_sum += R.lin_vel_tracking(rew_in)
 
         dones = terminated | time_out
-        extras: dict[str, Any] = {"time_outs": torch.from_numpy(time_out.copy())}
-        done_ids = np.flatnonzero(dones)
+        extras: dict[str, Any] = {"time_outs": _tensor(copy(time_out))}
+        done_ids = flatnonzero(dones)
         self.gen.step()
         self.pushes.step(self.time, self.dt, self.wrench_level)
         self.commands.step()
-        if done_ids.size:
+        if done_ids.shape[0]:
             extras["log"] = self._episode_log(done_ids, terminated)
             self._update_curriculum(done_ids, terminated)
             self._reset_envs(done_ids)
-        self.episode_length_buf = torch.from_numpy(self._episode_len.copy())
+        self.episode_length_buf = _tensor(copy(self._episode_len))
         self._obs = self._compute_observations()
-        rew = torch.from_numpy(reward.astype(np.float32))
-        return self._obs, rew, torch.from_numpy(dones.copy()), extras
+        rew = _tensor(as_float32(reward))
+        return self._obs, rew, _tensor(copy(dones)), extras
 
     @property
-    def command(self) -> np.ndarray:
+    def xp(self) -> Any:
+        """The env's array module: ``numpy`` or ``torch`` (``cfg.arrays``)."""
+        return torch if is_tensor(self._ref) else np
+
+    @property
+    def command(self) -> Any:
         """(N, 3) base velocity command (v_x, v_y in the base frame, w_z); writable in place."""
         return self.commands.command
 
     @property
-    def time(self) -> np.ndarray:
+    def time(self) -> Any:
         """(N,) time since each env's episode start (s)."""
         return self._episode_len * self.dt
 
@@ -325,21 +413,22 @@ class LocomotionEnv(VecEnv):
         base = self.idx.base_body
         point = base_pose_mj(self._qpos)[0]
         # xipos is one substep behind; the COM from the current pose is exact
-        com = point + np.einsum("nij,nj->ni", state_R, self._ipos[:, base])
+        com = point + self.xp.einsum("nij,nj->ni", state_R, self._ipos[:, base])
         self._xfrc[:, base, :] = wrench_to_com(total, point, com)
 
-    def _state_R(self) -> np.ndarray:
+    def _state_R(self) -> Any:
         return base_pose_mj(self._qpos)[1]
 
-    def _terminated(self, s) -> np.ndarray:
+    def _terminated(self, s) -> Any:
         cfg = self.cfg
         return terminated(s, self._qpos, self.terrain, cfg.termination_tilt_deg,
                           cfg.termination_height)  # fmt: skip
 
     def _term_inputs(self, state) -> TermInputs:
+        xp = self.xp
         if self._script is not None:
-            h = np.asarray(self.wrench_cfg.horizons)
-            pred_w = np.stack([self._script(self.time + hk) for hk in h], axis=1)
+            h = self.wrench_cfg.horizons
+            pred_w = xp.stack([self._script(self.time + hk) for hk in h], axis=1)
             if self._script_mode == "reactive":  # only the current wrench is known
                 pred_w[:, 1:] = pred_w[:, :1]
             elif self._script_mode == "hidden":
@@ -349,17 +438,17 @@ class LocomotionEnv(VecEnv):
             if self.pushes.rate > 0.0:
                 t = self.time
                 push = [self.pushes.wrench_world(t + hk) for hk in self.wrench_cfg.horizons]
-                pred_w = pred_w + np.stack(push, axis=1)
+                pred_w = pred_w + xp.stack(push, axis=1)
         pred_b = wrench_world_to_base(state.R_wb, pred_w)
         noisy = pred_b
         if self._rz.enabled and self._rz.wrench_noise_rel > 0.0:
             amp = self._rz.wrench_noise_rel * self._wrench_half_range
-            noisy = pred_b + self.rng.normal(size=pred_b.shape) * amp
+            noisy = pred_b + draw_normal(self.rng, tuple(pred_b.shape), self._ref) * amp
         noise = dict(self._noise)
         if self._rz.enabled:
             noise["scan"] = self._scan_noise
         ext_b = wrench_world_to_base(state.R_wb, self.external_wrench_w)
-        coeffs = np.concatenate([self.gen.force_coeff, self.gen.torque_coeff], axis=-1)
+        coeffs = xp.concatenate([self.gen.force_coeff, self.gen.torque_coeff], axis=-1)
         return TermInputs(
             state=state,
             command=self.command,
@@ -386,89 +475,97 @@ class LocomotionEnv(VecEnv):
         inp = self._term_inputs(self._state())
         self._last_inputs = inp
         groups = {
-            name: torch.from_numpy(compute_group(inp, terms))
+            name: _tensor(compute_group(inp, terms))
             for name, terms in self.cfg.observations.groups.items()
         }
-        return TensorDict(groups, batch_size=[self.num_envs])
+        return TensorDict(groups, batch_size=[self.num_envs], device=self._ref_device())
+
+    def _ref_device(self) -> Any:
+        return self._ref.device if is_tensor(self._ref) else None
 
     def observation_layout(self) -> dict[str, list[tuple[str, int]]]:
         """Group -> [(term, width)], recorded with every checkpoint."""
         inp = self._term_inputs(self._state())
         return {g: group_layout(inp, t) for g, t in self.cfg.observations.groups.items()}
 
-    def _promotions(self, ids: np.ndarray, terminated: np.ndarray) -> tuple[np.ndarray, ...]:
+    def _promotions(self, ids: Any, terminated: Any) -> tuple[Any, ...]:
         """(up, down) of finished robots ``ids``: up when the episode ran its full length
         tracking the command, down when it fell."""
-        steps = np.maximum(self._episode_len[ids], 1)
+        steps = self.xp.clip(self._episode_len[ids], 1, None)
         tracking = self._tracking_sum[ids] / steps
         survived = ~terminated[ids] & (self._episode_len[ids] >= self.max_episode_length)
         return survived & (tracking > 0.5), terminated[ids]  # standing still scores ~0.2
 
-    def _update_curriculum(self, ids: np.ndarray, terminated: np.ndarray) -> None:
+    def _update_curriculum(self, ids: Any, terminated: Any) -> None:
+        xp = self.xp
         up, down = self._promotions(ids, terminated)
+        up_f, down_f = as_float(up, self._ref), as_float(down, self._ref)
         w = self.cfg.wrench
         if w.curriculum:
-            step = w.curriculum_step * (up.astype(float) - down.astype(float))
-            self.wrench_level[ids] = np.clip(self.wrench_level[ids] + step, w.curriculum_start, 1.0)
+            step = w.curriculum_step * (up_f - down_f)
+            self.wrench_level[ids] = xp.clip(self.wrench_level[ids] + step, w.curriculum_start, 1.0)
         if self.grid is None or not self.cfg.terrain.curriculum:
             return
-        lvl = self.level[ids] + up.astype(int) - down.astype(int)
+        lvl = self.level[ids] + as_index(up_f - down_f)
         top = self.grid.num_rows
         # robots that solved the hardest level go to a random one (legged_gym's habit)
-        lvl = np.where(lvl >= top, self.rng.integers(0, top, size=ids.size), lvl)
-        self.level[ids] = np.clip(lvl, 0, top - 1)
+        again = draw_integers(self.rng, 0, top, (int(ids.shape[0]),), self._ref)
+        lvl = xp.where(lvl >= top, again, lvl)
+        self.level[ids] = xp.clip(lvl, 0, top - 1)
 
-    def _episode_log(self, ids: np.ndarray, terminated: np.ndarray) -> dict[str, float]:
-        steps = np.maximum(self._episode_len[ids], 1)
+    def _episode_log(self, ids: Any, terminated: Any) -> dict[str, float]:
+        steps = self.xp.clip(self._episode_len[ids], 1, None) * self.dt
         log = {
-            f"/episode_reward/{k}": float(np.mean(v[ids] / (steps * self.dt)))
+            f"/episode_reward/{k}": float((v[ids] / steps).mean())
             for k, v in self._episode_sums.items()
         }
-        log["/episode/terminated_frac"] = float(np.mean(terminated[ids]))
-        log["/episode/length_s"] = float(np.mean(steps * self.dt))
-        log["/curriculum/mean_level"] = float(np.mean(self.level))
-        log["/curriculum/wrench_level"] = float(np.mean(self.wrench_level))
+        log["/episode/terminated_frac"] = float(as_float(terminated[ids], self._ref).mean())
+        log["/episode/length_s"] = float(steps.mean())
+        log["/curriculum/mean_level"] = float(as_float(self.level, self._ref).mean())
+        log["/curriculum/wrench_level"] = float(self.wrench_level.mean())
         return log
 
-    def _reset_envs(self, ids: np.ndarray) -> None:
-        n = ids.size
-        rz = self._rz
+    def _reset_envs(self, ids: Any) -> None:
+        n = int(ids.shape[0])
+        rz, rng, ref, xp = self._rz, self.rng, self._ref, self.xp
         # physics state
-        self.batch.reset(ids, stage=mujoco.mjtStage.mjSTAGE_NONE)
-        q = np.tile(self._q_stand, (n, 1))
+        self.batch.reset(self._batch_ids(ids), stage=mujoco.mjtStage.mjSTAGE_NONE)
+        q = xp.broadcast_to(self._q_stand, (n, self._q_stand.shape[0]))
+        q = copy(q)
         det = self.cfg.deterministic_spawn
-        yaw = np.zeros(n) if det else self.rng.uniform(-np.pi, np.pi, n)
-        q[:, self.layout.leg_q] = NOMINAL_Q + (
-            0.0 if det else self.rng.uniform(-0.05, 0.05, (n, 12))
+        yaw = zeros(ref, (n,)) if det else draw_uniform(rng, -np.pi, np.pi, (n,), ref)
+        nominal = like(ref, NOMINAL_Q)
+        q[:, self.layout.leg_q] = nominal + (
+            0.0 if det else draw_uniform(rng, -0.05, 0.05, (n, 12), ref)
         )
-        jitter = np.zeros((n, 2)) if det else self.rng.uniform(-0.3, 0.3, (n, 2))
-        if self.grid is not None:
-            origins = self.grid.tile_origins()
-            xy = origins[self.level[ids], self.column[ids], 0:2] + jitter
+        jitter = zeros(ref, (n, 2)) if det else draw_uniform(rng, -0.3, 0.3, (n, 2), ref)
+        if self._tile_origins is not None:
+            xy = self._tile_origins[self.level[ids], self.column[ids], 0:2] + jitter
         else:
-            xy = jitter if det else self.rng.uniform(-1.0, 1.0, (n, 2))
+            xy = jitter if det else draw_uniform(rng, -1.0, 1.0, (n, 2), ref)
         z = C.SPAWN_BASE_HEIGHT + self.terrain.height_at(xy)
-        set_base_pose_mj(q, np.concatenate([xy, z[:, None]], axis=-1), yaw)
+        set_base_pose_mj(q, xp.concatenate([xy, z[:, None]], axis=-1), yaw)
         self.spawn_xy[ids] = xy
         self._qpos[ids] = q
         self._qvel[ids] = 0.0
         self._ctrl[ids] = 0.0
-        self._ctrl[np.ix_(ids, self.idx.leg_actuators)] = NOMINAL_Q
+        legs = self.idx.leg_actuators
+        self._ctrl[ids[:, None], like(ids, legs)[None, :]] = nominal
         self._xfrc[ids] = 0.0
         # randomisation
         if rz.enabled:
-            fr = self.rng.uniform(*rz.friction, n)
-            pm = self.rng.uniform(*rz.payload_kg, n)
-            com = self.rng.uniform(-rz.com_offset, rz.com_offset, (n, 3))
-            ms = self.rng.uniform(*rz.motor_strength, n)
-            added = np.zeros((n, 3))
+            fr = draw_uniform(rng, *rz.friction, (n,), ref)
+            pm = draw_uniform(rng, *rz.payload_kg, (n,), ref)
+            com = draw_uniform(rng, -rz.com_offset, rz.com_offset, (n, 3), ref)
+            ms = draw_uniform(rng, *rz.motor_strength, (n,), ref)
+            added = zeros(ref, (n, 3))
             if any(x > 0.0 for x in rz.base_inertia_add):  # no draw: the streams stay as before
-                added = self.rng.uniform(0.0, 1.0, (n, 3)) * np.asarray(rz.base_inertia_add)
+                added = draw_uniform(rng, 0.0, 1.0, (n, 3), ref) * like(ref, rz.base_inertia_add)
         else:
-            fr, pm, com, ms = np.ones(n), np.zeros(n), np.zeros((n, 3)), np.ones(n)
-            added = np.zeros((n, 3))
+            fr, pm, com = zeros(ref, (n,)) + 1.0, zeros(ref, (n,)), zeros(ref, (n, 3))
+            ms, added = zeros(ref, (n,)) + 1.0, zeros(ref, (n, 3))
         self.friction[ids], self.motor_strength[ids] = fr, ms
-        self.payload[ids] = np.concatenate([pm[:, None], com], axis=-1)
+        self.payload[ids] = xp.concatenate([pm[:, None], com], axis=-1)
         for g in self.idx.foot_geoms:
             self._friction[ids, g, 0] = fr
         b = self.idx.base_body
@@ -481,13 +578,14 @@ class LocomotionEnv(VecEnv):
             self._gain[ids, a, 0] = kp * ms
             self._bias[ids, a, 1] = -kp * ms
             self._bias[ids, a, 2] = -kd * ms
-        self.batch.forward(ids)
+        self.batch.forward(self._batch_ids(ids))
         # controllers and generator
-        self.tg.reset(ids, np.zeros(n) if det else self.rng.uniform(-np.pi, np.pi, n))
+        self.tg.reset(ids, zeros(ref, (n,)) if det else draw_uniform(rng, -np.pi, np.pi, (n,), ref))
         self.gen.reset(ids)
         self.pushes.reset(ids)
         lo, hi = self.cfg.wrench.episode_scale
-        self.wrench_scale[ids] = self.rng.uniform(lo, np.maximum(lo, hi * self.wrench_level[ids]))
+        top = xp.clip(hi * self.wrench_level[ids], lo, None)
+        self.wrench_scale[ids] = draw_uniform(rng, lo, top, (n,), ref)
         self.commands.reset(ids)
         self.action[ids] = 0.0
         self.prev_action[ids] = 0.0

@@ -9,9 +9,9 @@ float32 rounding, which grows along a trajectory as contacts amplify it.
 
 On the CPU device a Warp array's ``numpy()`` is a view of its memory, so the arrays that
 ``bind`` and ``expand`` return are the simulation's own: the env writes controls and reads
-state through them without copies, exactly as with ``mujoco.batch``. On CUDA that view
-does not exist; the env's terms would have to run on device tensors, which they do not
-yet, so a CUDA device is refused with that reason.
+state through them without copies, exactly as with ``mujoco.batch``. ``bind_tensor`` and
+``expand_tensor`` return torch tensors over the same memory (``warp.to_torch``) on any
+device, CUDA included: an env with ``arrays="torch"`` computes on them in place.
 
 ``step`` follows ``mj_step``: derived quantities describe the state before the last
 substep. ``cfrc_ext`` (contact plus applied forces per body, which the env reads) is
@@ -44,15 +44,11 @@ def warp_available() -> bool:
 
 class WarpBatch:
     """``n`` simulations of ``model`` on MuJoCo Warp (module docstring). ``device``:
-    ``"cpu"`` (``"cuda"`` is refused: see the module docstring)."""
+    ``"cpu"`` or ``"cuda[:k]"`` (then only the tensor views apply)."""
 
     def __init__(self, model: mujoco.MjModel, n: int, device: str = "cpu") -> None:
-        if not device.startswith("cpu"):
-            raise ValueError(
-                f"the warp backend runs the env on device 'cpu' only, got {device!r}: on "
-                "CUDA the env's observation and reward terms would have to run on device "
-                "tensors, and they run on numpy"
-            )
+        if not (device == "cpu" or device.startswith("cuda")):
+            raise ValueError(f"the warp backend's device is 'cpu' or 'cuda[:k]', got {device!r}")
         if not warp_available():
             raise ImportError("the warp backend needs mujoco-warp: pip install mujoco-warp")
         import mujoco_warp as mjw
@@ -77,36 +73,55 @@ class WarpBatch:
         self._reset_mask = wp.zeros(n, dtype=bool, device=device)
 
     # -- arrays ------------------------------------------------------------------------
-    def bind(self, name: str) -> np.ndarray:
-        """The (n, ...) state array ``name`` of every simulation (an ``MjData`` field),
-        a view that reads and writes the simulation's own memory."""
+    def _data_array(self, name: str) -> Any:
         arr = getattr(self.d, name, None)
         if arr is None:
             raise AttributeError(f"MuJoCo Warp's Data has no field {name!r}")
-        view = arr.numpy()
-        if view.shape[0] != self.nsim:
-            raise ValueError(f"Data.{name} has shape {view.shape}, not one row per world")
-        return view
+        if arr.shape[0] != self.nsim:
+            raise ValueError(f"Data.{name} has shape {arr.shape}, not one row per world")
+        return arr
+
+    def bind(self, name: str) -> np.ndarray:
+        """The (n, ...) state array ``name`` of every simulation (an ``MjData`` field),
+        a view that reads and writes the simulation's own memory (CPU device)."""
+        return self._data_array(name).numpy()
+
+    def bind_tensor(self, name: str) -> Any:
+        """``bind`` as a torch tensor over the device array (no copy, any device)."""
+        return self._wp.to_torch(self._data_array(name))
 
     def expand(self, name: str) -> np.ndarray:
         """The model field ``name`` made per-simulation ((n, ...), each row a copy of the
-        shared value), as a view that the next steps read."""
-        wp = self._wp
+        shared value), as a view that the next steps read (CPU device)."""
+        self._expand(name)
+        return getattr(self.m, name).numpy()
+
+    def expand_tensor(self, name: str) -> Any:
+        """``expand`` as a torch tensor over the new per-simulation device array."""
+        self._expand(name)
+        return self._wp.to_torch(getattr(self.m, name))
+
+    def _expand(self, name: str) -> None:
         arr = getattr(self.m, name, None)
         if arr is None:
             raise AttributeError(f"MuJoCo Warp's Model has no field {name!r}")
-        shared = arr.numpy()
-        base = getattr(self.mjmodel, name)
-        if shared.shape[1:] != base.shape and shared.shape != base.shape:
-            raise ValueError(f"Model.{name} has shape {shared.shape}; expected a world axis")
-        rows = shared.reshape((-1, *base.shape))[:1]
-        tiled = np.repeat(rows, self.nsim, axis=0)
-        new = wp.array(tiled, dtype=arr.dtype, device=self.device)
-        setattr(self.m, name, new)
-        return new.numpy()
+        base = np.asarray(getattr(self.mjmodel, name))
+        shape = arr.numpy().shape  # with the vector dims (a host copy on CUDA, at build)
+        if shape[1:] != base.shape and shape != base.shape:
+            raise ValueError(f"Model.{name} has shape {shape}; expected a world axis")
+        tiled = np.repeat(base[None], self.nsim, axis=0)  # once, at build
+        setattr(self.m, name, self._wp.array(tiled, dtype=arr.dtype, device=self.device))
 
     # -- stepping ----------------------------------------------------------------------
     def _mask(self, ids: Any) -> Any:
+        """The worlds ``ids`` (None: all; numpy or a tensor on the device) as a mask."""
+        import sys
+
+        torch = sys.modules.get("torch")
+        if torch is not None and isinstance(ids, torch.Tensor):  # built on the device
+            mask = torch.zeros(self.nsim, dtype=torch.bool, device=ids.device)
+            mask[ids] = True
+            return self._wp.from_torch(mask)
         mask = np.zeros(self.nsim, dtype=bool)
         mask[np.arange(self.nsim) if ids is None else np.asarray(ids, dtype=int)] = True
         self._reset_mask.assign(mask)
