@@ -161,6 +161,15 @@ class LocomotionEnv(VecEnv):
         self._xipos = self._bind("xipos")
         ref = self._qpos  # every array of the env: of its kind, dtype and device
         self._ref = ref
+        # the index arrays the per-step code gathers with, where the arrays live (a numpy
+        # index into a CUDA tensor would be copied to the device at every use)
+        self._sidx = self.idx
+        if is_tensor(ref):
+            self._sidx = dataclasses.replace(
+                self.idx,
+                **{k: torch.as_tensor(getattr(self.idx, k), device=ref.device)
+                   for k in ("shank_bodies", "collision_bodies", "leg_actuators")},
+            )  # fmt: skip
         if is_tensor(ref):
             self.rng = torch_generator(self._host_rng, ref)
         self._q_stand = like(ref, stand_qpos(self.desc))
@@ -307,7 +316,7 @@ class LocomotionEnv(VecEnv):
         self.prev_prev_action[:] = self.prev_action
         self.prev_action[:] = self.action
         self.action[:] = xp.clip(a, -self.cfg.gait.action_clip, self.cfg.gait.action_clip)
-        self._ctrl[:, self.idx.leg_actuators] = self.tg.step(self.action, self.dt)
+        self._ctrl[:, self._sidx.leg_actuators] = self.tg.step(self.action, self.dt)
         self._apply_wrench()
         self.prev_qd[:] = self._qvel[:, self.layout.leg_v]
         self.batch.step(nstep=self.cfg.decimation)
@@ -378,7 +387,7 @@ class LocomotionEnv(VecEnv):
     @property
     def time(self) -> Any:
         """(N,) time since each env's episode start (s)."""
-        return self._episode_len * self.dt
+        return as_float(self._episode_len, self._ref) * self.dt
 
     def set_scripted_wrench(
         self, fn: Callable[[np.ndarray], np.ndarray] | None, mode: str = "announced"
@@ -397,7 +406,7 @@ class LocomotionEnv(VecEnv):
     # ------------------------------------------------------------------------------------
     def _state(self):
         return state_from_arrays(
-            self.idx, self._qpos, self._qvel, self._act_force, self._cfrc_ext, self._xfrc
+            self._sidx, self._qpos, self._qvel, self._act_force, self._cfrc_ext, self._xfrc
         )
 
     def _apply_wrench(self) -> None:
@@ -549,8 +558,7 @@ class LocomotionEnv(VecEnv):
         self._qpos[ids] = q
         self._qvel[ids] = 0.0
         self._ctrl[ids] = 0.0
-        legs = self.idx.leg_actuators
-        self._ctrl[ids[:, None], like(ids, legs)[None, :]] = nominal
+        self._ctrl[ids[:, None], self._sidx.leg_actuators[None, :]] = nominal
         self._xfrc[ids] = 0.0
         # randomisation
         if rz.enabled:
@@ -599,7 +607,7 @@ class LocomotionEnv(VecEnv):
         self.lin_acc_w[ids] = 0.0
         self.ang_acc_w[ids] = 0.0
         s = state_from_arrays(
-            self.idx,
+            self._sidx,
             self._qpos[ids],
             self._qvel[ids],
             self._act_force[ids],
