@@ -45,22 +45,36 @@ def namespace(*xs: Any) -> ModuleType:
 
 _CONSTANTS: dict[tuple, Any] = {}  # small constants already on a device
 _CACHED_MAX = 256  # elements: constants up to this size are kept per device and dtype
+_CACHE_ENTRIES = 4096  # beyond this many the cache starts over (it holds constants)
+
+
+def _np_dtype(ref: Any) -> Any:
+    """The numpy dtype of arrays made like ``ref``: float64 for any floating ``ref`` (the
+    numpy path computes in float64, as MuJoCo C does, also over float32 Warp arrays),
+    else ``ref``'s own."""
+    dt = np.asarray(ref).dtype
+    return np.float64 if np.issubdtype(dt, np.floating) else dt
 
 
 def like(ref: Array, values: Any) -> Array:
-    """``values`` (a constant array or scalar) as an array of ``ref``'s kind, dtype and
-    device. For a tensor ``ref`` a small constant is copied to the device once and reused
-    (the caller must not write into the result)."""
+    """``values`` (a constant array, scalar or tensor) as an array of ``ref``'s kind and
+    device: a float64 numpy array for a floating numpy ``ref``, a tensor of ``ref``'s dtype
+    for a tensor. For a tensor ``ref`` a small constant is copied to the device once and
+    reused (the caller must not write into the result)."""
     if not is_tensor(ref):
-        return np.asarray(values, dtype=ref.dtype)
+        return np.asarray(values, dtype=_np_dtype(ref))
     torch = _torch()
     assert torch is not None
+    if isinstance(values, torch.Tensor):
+        return values.to(device=ref.device, dtype=ref.dtype)
     a = np.asarray(values)
     if a.size > _CACHED_MAX:
         return torch.tensor(a, dtype=ref.dtype, device=ref.device)
     key = (a.tobytes(), a.shape, a.dtype.str, ref.device, ref.dtype)
     out = _CONSTANTS.get(key)
     if out is None:
+        if len(_CONSTANTS) >= _CACHE_ENTRIES:
+            _CONSTANTS.clear()
         out = _CONSTANTS[key] = torch.tensor(a, dtype=ref.dtype, device=ref.device)
     return out
 
@@ -71,17 +85,18 @@ def copy(x: Array) -> Array:
 
 
 def as_float(x: Array, ref: Array) -> Array:
-    """``x`` (e.g. boolean) as floats of ``ref``'s dtype."""
-    return x.to(ref.dtype) if is_tensor(x) else x.astype(ref.dtype)
+    """``x`` (e.g. boolean) as floats: ``ref``'s dtype for tensors, float64 for numpy."""
+    return x.to(ref.dtype) if is_tensor(x) else x.astype(_np_dtype(ref))
 
 
 def empty(ref: Array, shape: tuple[int, ...]) -> Array:
-    """An uninitialised array of ``shape`` with ``ref``'s kind, dtype and device."""
+    """An uninitialised array of ``shape`` with ``ref``'s kind, dtype and device (numpy:
+    float64 for a floating ``ref``)."""
     if is_tensor(ref):
         torch = _torch()
         assert torch is not None
         return torch.empty(shape, dtype=ref.dtype, device=ref.device)
-    return np.empty(shape, dtype=ref.dtype)
+    return np.empty(shape, dtype=_np_dtype(ref))
 
 
 def uniform(rng: Any, low: float, high: float, ref: Array) -> Array:

@@ -79,6 +79,7 @@ def test_the_env_on_tensors_resets_and_curriculum_run_on_tensors():
     cfg.episode_length_s = 1.0  # time-outs every 50 steps
     cfg.termination_tilt_deg = 15.0  # and falls
     env = LocomotionEnv(cfg)
+    level0 = env.level.clone()
     g = torch.Generator().manual_seed(1)
     ends = 0
     for _ in range(150):
@@ -90,7 +91,8 @@ def test_the_env_on_tensors_resets_and_curriculum_run_on_tensors():
             assert "log" in extras and np.isfinite(extras["log"]["/episode/length_s"])
     assert ends >= 40  # 16 robots x 3 time-outs at least
     assert isinstance(env.level, torch.Tensor) and isinstance(env.gen._knots_world, torch.Tensor)
-    assert int((env._episode_len < 150).sum()) > 0  # restarted episodes
+    # the terrain curriculum moved: robots that fell went down a level
+    assert int(env.level.sum()) < int(level0.sum())
 
 
 def test_training_on_tensor_terms_runs_resumes_and_records_it(tmp_path):

@@ -273,3 +273,34 @@ def test_step_pushes_schedule_the_same_law_on_both(xp):
     for when, on in ((start[i] - 1e-3, False), (start[i] + 1e-3, True), (end[i], False)):
         w = to_numpy(p.wrench_world(arr(np.full(n, when))))[i]
         assert np.allclose(w[0:3], f[i] if on else 0.0) and np.all(w[3:] == 0.0)
+
+
+def test_no_term_reaches_for_host_memory_on_a_device(env):
+    """The terms on tensors of torch's "meta" device (shapes, no data): a CPU tensor would
+    quietly take a numpy operand or index, a device tensor does not, and neither does a
+    meta one. So every host array left in a term fails here as it would on CUDA."""
+    from lab.envs.locomotion.terminations import terminated
+
+    def meta(x: Any) -> Any:
+        if isinstance(x, np.ndarray) and x.dtype != bool:
+            return torch.empty(x.shape, dtype=torch.float32, device="meta")
+        if isinstance(x, np.ndarray):
+            return torch.empty(x.shape, dtype=torch.bool, device="meta")
+        return x
+
+    arrays = (env._qpos, env._qvel, env._act_force, env._cfrc_ext, env._xfrc)
+    s = state_from_arrays(env.idx, *(meta(a) for a in arrays))
+    assert s.foot_pos_w.device.type == "meta" and s.foot_pos_w.shape == (12, 4, 3)
+    inp = dataclasses.replace(env._term_inputs(env._state()), noise={})
+    fields = {f.name: meta(getattr(inp, f.name)) for f in dataclasses.fields(inp)}
+    inp_m = TermInputs(**{**fields, "state": s})
+    for name, fn in TERMS.items():
+        out = fn(inp_m)
+        assert out.device.type == "meta" and out.shape[0] == 12, name
+    rew = R.RewardInputs(inp_m, meta(inp.state.qd), meta(np.zeros((12, 4, 3))),
+                         meta(np.zeros(12, bool)), env.dt)  # fmt: skip
+    for name, fn in R.TERMS.items():
+        assert fn(rew).shape == (12,), name
+    cfg = env.cfg
+    done = terminated(s, meta(env._qpos), env.terrain, cfg.termination_tilt_deg, 0.25)
+    assert done.device.type == "meta" and done.shape == (12,)

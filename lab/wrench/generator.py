@@ -417,9 +417,11 @@ class WrenchSequenceGenerator:
         return _copy(self._knots_world[0])
 
     # ------------------------------------------------------------------ dynamics
-    def _env_ids(self, env_ids: ArrayLike | None) -> NDArray[np.intp] | None:
+    def _env_ids(self, env_ids: Any) -> Any:
         if env_ids is None:
             return None
+        if is_tensor(env_ids) and is_tensor(self._ref):  # the env's own indices, on its
+            return env_ids  # device: not checked on the host (a copy at every reset)
         ids = to_numpy(env_ids) if is_tensor(env_ids) else np.asarray(env_ids)
         if ids.dtype == np.bool_:
             if ids.shape != (self._num_envs,):
@@ -451,7 +453,7 @@ class WrenchSequenceGenerator:
         """
         ids = self._env_ids(env_ids)
         sel: slice | NDArray[np.intp] = slice(None) if ids is None else ids
-        k = self._num_envs if ids is None else int(ids.size)
+        k = self._num_envs if ids is None else int(ids.shape[0])
         if k == 0:
             return
         cfg, ref = self._cfg, self._ref

@@ -161,6 +161,8 @@ class LocomotionEnv(VecEnv):
         self._xipos = self._bind("xipos")
         ref = self._qpos  # every array of the env: of its kind, dtype and device
         self._ref = ref
+        if is_tensor(ref):  # rsl-rl hands the actions on env.device: the physics' device
+            self.device = str(ref.device)
         # the index arrays the per-step code gathers with, where the arrays live (a numpy
         # index into a CUDA tensor would be copied to the device at every use)
         self._sidx = self.idx
@@ -244,7 +246,7 @@ class LocomotionEnv(VecEnv):
         self.ang_acc_w = zeros(ref, (n, 3))
         self.external_wrench_w = zeros(ref, (n, 6))
         self.episode_length_buf = torch.zeros(n, dtype=torch.long)
-        self._index = like(ref, np.arange(n)).long() if is_tensor(ref) else np.arange(n)
+        self._index = torch.arange(n, device=ref.device) if is_tensor(ref) else np.arange(n)
         self._episode_len = self._index * 0  # (N,) int64
         self.level = self._index * 0
         self.column = self._index % (self.grid.num_cols if self.grid else 1)
@@ -523,16 +525,16 @@ class LocomotionEnv(VecEnv):
         self.level[ids] = xp.clip(lvl, 0, top - 1)
 
     def _episode_log(self, ids: Any, terminated: Any) -> dict[str, float]:
-        steps = self.xp.clip(self._episode_len[ids], 1, None) * self.dt
-        log = {
-            f"/episode_reward/{k}": float((v[ids] / steps).mean())
-            for k, v in self._episode_sums.items()
-        }
-        log["/episode/terminated_frac"] = float(as_float(terminated[ids], self._ref).mean())
-        log["/episode/length_s"] = float(steps.mean())
-        log["/curriculum/mean_level"] = float(as_float(self.level, self._ref).mean())
-        log["/curriculum/wrench_level"] = float(self.wrench_level.mean())
-        return log
+        xp, ref = self.xp, self._ref
+        steps = as_float(xp.clip(self._episode_len[ids], 1, None), ref) * self.dt
+        names = [f"/episode_reward/{k}" for k in self._episode_sums]
+        values = [(v[ids] / steps).mean() for v in self._episode_sums.values()]
+        names += ["/episode/terminated_frac", "/episode/length_s", "/curriculum/mean_level",
+                  "/curriculum/wrench_level"]  # fmt: skip
+        values += [as_float(terminated[ids], ref).mean(), steps.mean(),
+                   as_float(self.level, ref).mean(), self.wrench_level.mean()]  # fmt: skip
+        host = to_numpy(xp.stack(values))  # one copy off the device
+        return {k: float(v) for k, v in zip(names, host, strict=True)}
 
     def _reset_envs(self, ids: Any) -> None:
         n = int(ids.shape[0])

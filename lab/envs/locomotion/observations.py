@@ -20,7 +20,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from lab.arrays import Array, as_float, as_float32, like, namespace, uniform
+from lab.arrays import Array, as_float, as_float32, like, namespace, uniform, zeros
 from lab.envs.locomotion.gait import NOMINAL_Q
 from lab.envs.locomotion.state import LocoState
 
@@ -42,12 +42,12 @@ class FlatGround:
         self.z = z
 
     def height_at(self, xy: Array) -> Array:
-        return namespace(xy).zeros_like(xy[..., 0]) + self.z
+        return zeros(xy, tuple(xy.shape[:-1])) + self.z
 
     def normal_at(self, xy: Array) -> Array:
-        xp = namespace(xy)
-        zero = xp.zeros_like(xy[..., 0])
-        return xp.stack([zero, zero, zero + 1.0], axis=-1)
+        out = zeros(xy, (*xy.shape[:-1], 3))
+        out[..., 2] = 1.0
+        return out
 
 
 @dataclass
@@ -126,7 +126,7 @@ def scan_points_w(inp: TermInputs) -> Array:
     yaw = inp.state.yaw
     xp = namespace(yaw)
     c, s = xp.cos(yaw), xp.sin(yaw)
-    off = like(yaw, inp.scan_offsets)
+    off = like(yaw, inp.scan_offsets)  # a tensor already in the env's (device) terms
     ox = c[:, None] * off[None, :, 0] - s[:, None] * off[None, :, 1]
     oy = s[:, None] * off[None, :, 0] + c[:, None] * off[None, :, 1]
     feet = inp.state.foot_pos_w[:, :, None, 0:2]
