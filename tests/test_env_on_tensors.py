@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import torch
 
-from lab.arrays import to_numpy
+from lab.arrays import copy, like, to_numpy
 from lab.envs.locomotion.config import make_env_config
 from lab.envs.locomotion.env import LocomotionEnv
 
@@ -35,7 +35,7 @@ def _env(arrays: str, mode: str, backend: str = "mujoco") -> LocomotionEnv:
     cfg.wrench.curriculum = False
     env = LocomotionEnv(cfg)
     levels = np.array([0, 1, 2, 0, 1, 2])
-    env.level[:] = torch.from_numpy(levels) if arrays == "torch" else levels
+    env.level[:] = like(env.level, levels)
     env._reset_envs(env._index)  # the same tiles in both
     env.commands.hold(np.array([0.3, 0.1, 0.2]))
     env._obs = env._compute_observations()
@@ -79,7 +79,7 @@ def test_the_env_on_tensors_resets_and_curriculum_run_on_tensors():
     cfg.episode_length_s = 1.0  # time-outs every 50 steps
     cfg.termination_tilt_deg = 15.0  # and falls
     env = LocomotionEnv(cfg)
-    level0 = env.level.clone()
+    level0 = copy(env.level)
     g = torch.Generator().manual_seed(1)
     ends = 0
     for _ in range(150):
