@@ -4,7 +4,8 @@ Both run MuJoCo C (``mujoco.batch``); the torch env computes on tensors over the
 own memory. The two draw from different random streams, so the comparison removes every
 draw that would matter: a deterministic spawn on the same tiles, no randomisation or
 noise, no wrench, the command held. Then the same actions give the same observations,
-rewards and states (float64 on both; measured: observations within 1e-12 after 2 s).
+rewards and states (float64 on both; measured over 2 s: the float32 observations equal,
+base and joint positions within 1e-12; the bounds below leave room for other platforms).
 """
 
 from __future__ import annotations
