@@ -14,6 +14,7 @@ and torch may differ in the last bit of a transcendental (``sin``, ``exp``, ``ar
 
 from __future__ import annotations
 
+import sys
 from types import ModuleType
 from typing import Any
 
@@ -23,12 +24,12 @@ Array = Any  # a numpy array or a torch tensor
 
 
 def _torch() -> ModuleType | None:
-    import sys
-
     return sys.modules.get("torch")  # a tensor exists only once torch is imported
 
 
 def is_tensor(x: Any) -> bool:
+    if type(x) is np.ndarray:  # the numpy path's common case, without the module lookup
+        return False
     torch = _torch()
     return torch is not None and isinstance(x, torch.Tensor)
 
@@ -36,7 +37,7 @@ def is_tensor(x: Any) -> bool:
 def namespace(*xs: Any) -> ModuleType:
     """``torch`` when any of ``xs`` is a tensor, else ``numpy``."""
     for x in xs:
-        if is_tensor(x):
+        if type(x) is not np.ndarray and is_tensor(x):
             torch = _torch()
             assert torch is not None
             return torch
@@ -167,20 +168,22 @@ def draw_uniform(rng: Any, low: Any, high: Any, shape: tuple[int, ...], ref: Arr
 
 def draw_normal(rng: Any, shape: tuple[int, ...], ref: Array) -> Array:
     """Standard normal samples of ``shape`` (numpy ``Generator`` or ``torch.Generator``)."""
-    if not is_tensor(ref):
-        return rng.standard_normal(shape)
-    torch = _torch()
-    assert torch is not None
-    return torch.randn(shape, generator=rng, dtype=ref.dtype, device=ref.device)
+    return _draw(rng, shape, ref, "standard_normal", "randn")
 
 
 def draw_random(rng: Any, shape: tuple[int, ...], ref: Array) -> Array:
     """U(0, 1) samples of ``shape`` (numpy ``Generator`` or ``torch.Generator``)."""
+    return _draw(rng, shape, ref, "random", "rand")
+
+
+def _draw(rng: Any, shape: tuple[int, ...], ref: Array, numpy_fn: str, torch_fn: str) -> Array:
+    """``rng.<numpy_fn>(shape)`` for a numpy ``ref``, else ``torch.<torch_fn>`` on ``rng``
+    with ``ref``'s dtype and device."""
     if not is_tensor(ref):
-        return rng.random(shape)
+        return getattr(rng, numpy_fn)(shape)
     torch = _torch()
     assert torch is not None
-    return torch.rand(shape, generator=rng, dtype=ref.dtype, device=ref.device)
+    return getattr(torch, torch_fn)(shape, generator=rng, dtype=ref.dtype, device=ref.device)
 
 
 def flatnonzero(mask: Array) -> Array:

@@ -502,6 +502,29 @@ def test_buffered_solver_equals_a_plain_call(heavy):
         q, _, _ = res.joint_reference(0.1 * k + 0.03)
 
 
+def test_cpu_clock_is_read_only_when_asked(heavy):
+    """The thread's CPU clock is read only with ``measure_cpu_time`` (benchmarks): the
+    plan is the same to the bit either way, ``cpu_time_s`` is NaN without it and within
+    [0, wall time + 1 ms] with it."""
+    desc, mpc = heavy
+    q = np.array(desc.arm.rest_q)
+    plans = []
+    for measure in (False, True):
+        mpc.reset()
+        mpc.measure_cpu_time = measure
+        try:
+            res = mpc.step(LEVEL, q, np.zeros(4), [0.7, 0.3, 1.0], t=0.0)
+        finally:
+            mpc.measure_cpu_time = False
+        assert res.status == MpcStatus.OK and _finite(res)
+        if measure:
+            assert 0.0 <= res.cpu_time_s <= res.solve_time_s + 1e-3
+        else:
+            assert math.isnan(res.cpu_time_s)
+        plans.append(res.q)
+    np.testing.assert_array_equal(plans[0], plans[1])
+
+
 def test_compiled_torque_rows_equal_casadi_s_own():
     """With and without compiling the torque rows to C the plans are the same."""
     desc = build_alma("heavy")

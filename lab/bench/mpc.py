@@ -301,7 +301,8 @@ class MpcBenchArgs:
 
 def _ready(mpc: ArmMpc) -> ArmMpc:
     """``mpc`` with its compiled QP construction installed (the first use of a cold cache
-    builds it), so that every timed tick runs the same code."""
+    builds it), so that every timed tick runs the same code, and its CPU clock read."""
+    mpc.measure_cpu_time = True
     swap = getattr(mpc.solver, "swap_compiled", None)
     if swap is not None:
         swap(None)

@@ -48,8 +48,15 @@ class ArmMpc:
     ``step(base_pose, q, qd, target_w, t)`` takes the measured base pose (6,) (world,
     ``[p, roll, pitch, yaw]``), arm joint positions and velocities (n,), and the target: a
     point (3,) or a trajectory (K+1, 3) sampled at ``mpc.time_grid(t)`` (world frame), and
-    returns an ``MpcResult``. It never raises and never returns non-finite numbers.
+    returns an ``MpcResult``. It never raises, and the plan it returns is finite.
+
+    ``measure_cpu_time`` (default False) fills ``MpcResult.cpu_time_s`` from the thread's
+    CPU clock; otherwise it is NaN. On virtual machines the first read of that clock after
+    a burst of computation can cost a few hundred microseconds (measured here: 210-400 us
+    against 0.7 us for ``perf_counter``), a tenth of a tick, so only benchmarks read it.
     """
+
+    measure_cpu_time: bool = False
 
     def __init__(
         self,
@@ -254,7 +261,7 @@ class ArmMpc:
         prediction). ``command`` (3,): the base command the policy is following now, when
         it is not this MPC's (a manual override); None continues the previous plan's
         command, so the command is continuous from tick to tick."""
-        t_start = (time.perf_counter(), time.thread_time())
+        t_start = (time.perf_counter(), time.thread_time() if self.measure_cpu_time else math.nan)
         try:
             return self._step(base_pose, q, qd, target_w, t, t_start, base_twist, command)
         except Exception as e:  # never raise into the control loop
@@ -501,7 +508,7 @@ class ArmMpc:
             target_w=target.copy(),
             target_error_m=target_err,
             solve_time_s=time.perf_counter() - t_start[0],
-            cpu_time_s=time.thread_time() - t_start[1],
+            cpu_time_s=time.thread_time() - t_start[1] if self.measure_cpu_time else math.nan,
             status=status,
             message=message,
             ee_fn=self._ee_of_plan,

@@ -246,7 +246,7 @@ class MpcResult:
     and ``base_cmd_rate`` (K, 3) its rate, held over each interval; ``solve_time_s`` the
     whole tick (solver and bookkeeping, wall clock) and
     ``cpu_time_s`` the CPU time the tick's thread used (excludes preemption by other
-    processes).
+    processes; NaN unless ``ArmMpc.measure_cpu_time``).
     """
 
     t0: float

@@ -277,29 +277,31 @@ class LocomotionEnv(VecEnv):
 
     def _bind(self, name: str) -> Any:
         """The physics' (N, ...) state array ``name``, as the env's kind of array."""
+        return self._physics_array(name, "bind")
+
+    def _expand(self, name: str) -> Any:
+        """The per-simulation model field ``name``, as the env's kind of array."""
+        return self._physics_array(name, "expand")
+
+    def _physics_array(self, name: str, kind: str) -> Any:
+        """``batch.bind(name)`` (``kind`` "bind") or ``batch.expand(name)`` ("expand") as
+        the env's kind of array: the numpy view itself, a tensor over the device array
+        (MuJoCo Warp's ``bind_tensor`` / ``expand_tensor``), or a tensor over the numpy
+        view's memory (``mujoco.batch``)."""
+        view = getattr(self.batch, kind)
         if self.cfg.arrays == "numpy":
-            return self.batch.bind(name)
-        bind_tensor = getattr(self.batch, "bind_tensor", None)
-        if bind_tensor is not None:  # MuJoCo Warp: a tensor over the device array
-            return bind_tensor(name)
-        view = self.batch.bind(name)  # mujoco.batch: a tensor over the same memory
+            return view(name)
+        on_device = getattr(self.batch, f"{kind}_tensor", None)
+        if on_device is not None:
+            return on_device(name)
         with warnings.catch_warnings():  # outputs (forces) are read-only views; never written
             warnings.simplefilter("ignore", UserWarning)
-            return torch.from_numpy(view)
+            return torch.from_numpy(view(name))
 
     def _batch_ids(self, ids: Any) -> Any:
         """Simulation indices as the physics takes them: MuJoCo Warp takes tensors (its
         device), ``mujoco.batch`` numpy."""
         return ids if hasattr(self.batch, "bind_tensor") else to_numpy(ids)
-
-    def _expand(self, name: str) -> Any:
-        """The per-simulation model field ``name``, as the env's kind of array."""
-        if self.cfg.arrays == "numpy":
-            return self.batch.expand(name)
-        expand_tensor = getattr(self.batch, "expand_tensor", None)
-        if expand_tensor is not None:
-            return expand_tensor(name)
-        return torch.from_numpy(self.batch.expand(name))
 
     # ------------------------------------------------------------------------------------
     # VecEnv API
