@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import tyro
 
@@ -24,6 +25,9 @@ class AppConfig:
     # solve the arm MPC in its own thread beside the loop (plans then start one MPC period,
     # 10 ms, after the state they were planned from); --no-mpc-thread: the experiments' loop
     mpc_thread: bool = True
+    # where that solve runs: "process", its own interpreter (the tick's Python then does
+    # not contend with the loop's for the GIL; the same plans to the bit), or "thread"
+    mpc_worker: Literal["process", "thread"] = "process"
     replay: Path | None = None  # serve a recording directory for playback instead
 
 
@@ -50,6 +54,7 @@ def main(cfg: AppConfig) -> None:
                 policy=policy,
                 record=cfg.record,
                 mpc_thread=cfg.mpc_thread,
+                mpc_worker=cfg.mpc_worker,
             )
         )
     except ValueError as e:  # bad --arm / --scene: say what is allowed

@@ -403,18 +403,21 @@ def test_recording_holds_no_frames_in_memory(tmp_path):
     assert sum(t == "/state" for t, _ in read_signals(tmp_path / "rec" / "signals.mcap")) == 1800
 
 
-def test_cli_rejects_an_unknown_arm_listing_the_valid_ones():
-    out = subprocess.run(
-        [sys.executable, "app.py", "--arm", "foo"],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=120,
+def _app_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "app.py", *args], cwd=REPO, capture_output=True, text=True, timeout=120
     )
+
+
+def test_cli_rejects_an_unknown_arm_listing_the_valid_ones():
+    out = _app_cli("--arm", "foo")
     assert out.returncode != 0
     assert "unknown arm configuration 'foo'" in out.stderr
     assert all(a in out.stderr for a in ARMS), out.stderr
     assert "Traceback" not in out.stderr
+    out = _app_cli("--mpc-worker", "gpu")
+    assert out.returncode != 0 and "Traceback" not in out.stderr
+    assert "--mpc-worker" in out.stderr and "process" in out.stderr and "thread" in out.stderr
 
 
 def test_scene_is_rebuilt_from_the_signal_log_of_a_killed_session(tmp_path):
@@ -536,8 +539,10 @@ def test_the_app_runs_torch_on_one_thread(monkeypatch):
         torch.set_num_threads(before)
 
 
-def _threaded_run(target_offset: np.ndarray) -> tuple[AlmaSim, list[tuple[float, float]]]:
-    sim = AlmaSim("heavy", "flat", mpc_thread=True)
+def _threaded_run(
+    target_offset: np.ndarray, worker: str = "thread"
+) -> tuple[AlmaSim, list[tuple[float, float]]]:
+    sim = AlmaSim("heavy", "flat", mpc_thread=True, mpc_worker=worker)
     sim.step(60)
     sim.set_target(sim.ee_w + target_offset)
     ticks = []  # (sim time at an MPC tick, t0 of the plan in use after it)
@@ -579,3 +584,63 @@ def test_the_mpc_thread_pipelines_plans_one_period_late_and_deterministically():
     _assert_finite(a)
     assert a.plan is not None and a.desc.arm is not None
     assert a.plan.q.shape[1] == len(a.desc.arm.joints)
+
+
+def test_the_mpc_process_gives_the_thread_s_plans_to_the_bit():
+    """The MPC in its own process is the thread's pipelined loop to the bit: the same
+    states, the same plan (its end-effector path and torques from the parent's functions)
+    through a reset, an arm switch with a solve in flight and a switch back; a child
+    that dies leaves the loop solving in a thread, with the status saying so."""
+    offset = np.array([0.1, 0.15, -0.15])
+    runs = []
+    for worker in ("thread", "process"):
+        sim, ticks = _threaded_run(offset, worker)
+        sim.reset()
+        sim.step(30)
+        sim.set_arm("light")
+        sim.step(30)
+        sim.set_arm("heavy")
+        sim.set_target(sim.ee_w + offset)
+        sim.step(40)
+        runs.append((sim, ticks))
+    (a, ticks_a), (b, ticks_b) = runs
+    assert ticks_a == ticks_b
+    np.testing.assert_array_equal(a.data.qpos, b.data.qpos)
+    assert a.plan is not None and b.plan is not None
+    np.testing.assert_array_equal(a.plan.q, b.plan.q)
+    np.testing.assert_array_equal(a.plan.base_cmd, b.plan.base_cmd)
+    np.testing.assert_array_equal(a.plan.ee_w, b.plan.ee_w)
+    np.testing.assert_allclose(a.plan.tau, b.plan.tau, atol=0.0)
+    assert np.all(np.isfinite(b.plan.ee_w)) and np.all(np.isfinite(b.plan.tau))
+    proc = b._mpc_proc
+    assert proc is not None and proc._proc.poll() is None
+    proc._proc.kill()
+    proc._proc.wait()
+    b.step(20)
+    _assert_finite(b)
+    assert b.mpc_worker == "thread" and b._mpc_proc is None
+    assert [kind for _, kind, _ in b.stats.events][-1] == "mpc_process_lost"
+    assert b.plan is not None and b.stats.mpc_status == "ok"  # it solves on in a thread
+    assert abs(b.time - b.plan.t0) < 3 * b.mpc_every * b.model.opt.timestep
+    a.close()
+    b.close()
+    with pytest.raises(ValueError, match="mpc_worker must be one of"):
+        AlmaSim("heavy", "flat", mpc_thread=True, mpc_worker="gpu")
+
+
+def test_closing_the_sim_ends_the_mpc_process():
+    """``close`` ends the child at once; a sim dropped without it ends it too."""
+    sim = AlmaSim("heavy", "flat", mpc_thread=True, mpc_worker="process")
+    sim.step(10)
+    child = sim._mpc_proc._proc  # type: ignore[union-attr]
+    sim.close()
+    assert child.poll() is not None
+    sim = AlmaSim("heavy", "flat", mpc_thread=True, mpc_worker="process")
+    sim.step(10)
+    child = sim._mpc_proc._proc  # type: ignore[union-attr]
+    del sim
+    import gc
+
+    gc.collect()
+    child.wait(10.0)
+    assert child.returncode is not None

@@ -142,6 +142,7 @@ def lab(tmp_path_factory) -> Iterator[Lab]:
             viewer._stop_recording(wait=True)
             browser.close()
             pw.stop()
+            viewer.sim.close()
             viewer.server.stop()
 
 

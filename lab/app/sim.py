@@ -23,6 +23,10 @@ the next solve. Each plan is then used from one MPC period (``mpc_every`` physic
 after the state it was planned from, interpolated at the current time as always. The
 result is deterministic (the tick order does not depend on timing) but not the same
 numbers as the sequential loop, where each plan is used from the state it starts at.
+``mpc_worker`` says where that solve runs: ``"thread"``, or ``"process"``
+(``lab.app.mpc_process``: the same plans to the bit, without the tick's Python contending
+with the loop's for the GIL; the app's default). The process mode ticks the MPC as it was
+built: a later change to the parent's ``stack.mpc`` attributes does not reach it.
 """
 
 from __future__ import annotations
@@ -35,6 +39,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from lab.app.mpc_process import MpcProcess, MpcProcessError
 from lab.control.arm_controller import ArmComputedTorque
 from lab.control.hold import ArmHold
 from lab.control.ik import ArmIk
@@ -51,6 +56,8 @@ from lab.robot.mujoco_model import PAYLOAD_BODY, build_mujoco
 from lab.robot.spatial import base_pose_from
 from lab.terrain import available_scenes, load_scene
 from lab.wrench import HORIZONS_S, N_HORIZONS, wrench_to_com, wrench_world_to_base
+
+MPC_WORKERS = ("thread", "process")  # where a pipelined MPC solves (module docstring)
 
 _UNSTABLE = (
     mujoco.mjtWarning.mjWARN_BADQPOS,
@@ -118,9 +125,15 @@ class AlmaSim:
         mpc_every: int = 2,
         mpc_config: MpcConfig | None = None,
         mpc_thread: bool = False,
+        mpc_worker: str = "thread",
     ):
+        if mpc_worker not in MPC_WORKERS:
+            raise ValueError(f"mpc_worker must be one of {MPC_WORKERS}; got {mpc_worker!r}")
         self.mpc_config = mpc_config  # None: the MPC's defaults (the app's)
         self.mpc_thread = mpc_thread  # module docstring
+        self.mpc_worker = mpc_worker
+        self._mpc_proc: MpcProcess | None = None
+        self._mpc_reset = True  # the MPC was reset since the process's last tick
         self._mpc_pool: ThreadPoolExecutor | None = None
         self._mpc_pending: Future | None = None
         self.push: Push | None = None
@@ -153,6 +166,9 @@ class AlmaSim:
     # -- building --------------------------------------------------------------------------
     def _stack(self, desc: RobotDescription) -> _ArmStack:
         if desc.arm_config not in self._stacks:  # ~1.5 s to build: keep one per config
+            proc = self._mpc_process()
+            if proc is not None:  # the child builds its twin meanwhile
+                self._mpc_call(lambda: proc.prepare(desc.arm_config, wait=False))
             self._stacks[desc.arm_config] = _ArmStack(
                 ArmMpc(desc, self.mpc_config), ArmIk(desc), WrenchPredictor(desc)
             )
@@ -198,6 +214,7 @@ class AlmaSim:
         self.arm_ctrl = ArmComputedTorque(desc, model)
         self.stack = self._stack(desc)
         self.stack.mpc.reset()
+        self._mpc_reset = True
         self.plan = None
         self.arm, self.scene = arm, scene
         self.base_body = model.body("base").id
@@ -383,18 +400,65 @@ class AlmaSim:
         state = (self._base_pose6(), d.qpos[L.arm_q].copy(), d.qvel[L.arm_v].copy())
         job = (self.stack.mpc, own, *state, self.target_w.copy(), self.time,
                self.base_twist_heading(), None if own else self.command.copy())  # fmt: skip
+        proc = self._mpc_process()
         if not self.mpc_thread:
-            if self._mpc_pending is not None:  # the thread was just switched off
-                self._take_plan(*self._mpc_pending.result())
-                self._mpc_pending = None
+            self._drop_mpc(keep=True)  # the pipelining was just switched off
             self._take_plan(*self._solve(*job))
-        else:
+        elif proc is not None:
+            reset, self._mpc_reset = self._mpc_reset, False
+            self._mpc_call(lambda: self._tick_process(proc, reset, job))
+        if self.mpc_thread and self._mpc_proc is None:
             if self._mpc_pending is not None:
                 self._take_plan(*self._mpc_pending.result())
             if self._mpc_pool is None:
                 self._mpc_pool = ThreadPoolExecutor(1, thread_name_prefix="alma-mpc")
             self._mpc_pending = self._mpc_pool.submit(self._solve, *job)
         self.stats.mpc_wait_ms = 1e3 * (time.perf_counter() - t0)
+
+    def _tick_process(self, proc: MpcProcess, reset: bool, job: tuple) -> None:
+        if proc.in_flight:
+            self._take_plan(*proc.take())
+        proc.submit(self.stack.mpc, self.desc.arm_config, reset, *job[1:])
+
+    def _mpc_process(self) -> MpcProcess | None:
+        """The MPC's child process when the pipelined MPC runs in one (started on first
+        use), else None."""
+        if self.mpc_thread and self.mpc_worker == "process" and self._mpc_proc is None:
+            self._mpc_proc = MpcProcess(self.mpc_config)
+            self._mpc_reset = True
+        return self._mpc_proc if self.mpc_thread else None
+
+    def _mpc_call(self, fn) -> None:
+        """``fn()`` on the MPC process; if the process is lost, the MPC solves in a thread
+        from then on (its status says why) and this tick's solve starts there."""
+        try:
+            fn()
+        except MpcProcessError as e:
+            self.close()
+            self.mpc_worker = "thread"
+            self.stats.mpc_status = f"MPC process lost, solving in a thread: {e}"
+            self._event("mpc_process_lost", {"error": str(e)})
+
+    @property
+    def mpc_pid(self) -> int | None:
+        """The process id of the MPC's child process, if one runs."""
+        return None if self._mpc_proc is None else self._mpc_proc.pid
+
+    def install_compiled_mpc(self) -> None:
+        """Install the compiled QP construction of this arm's MPC, and of its twin in the
+        child process, waiting until they are built (benchmarks: every timed tick then runs
+        the same code)."""
+        self.stack.mpc.solver.swap_compiled(None)
+        proc = self._mpc_process()
+        if proc is not None:
+            self._drop_mpc(keep=True)
+            self._mpc_call(lambda: proc.prepare(self.desc.arm_config, wait_compiled=True))
+
+    def close(self) -> None:
+        """End the MPC's child process, if any (a solve in flight is dropped)."""
+        if self._mpc_proc is not None:
+            self._mpc_proc.close()
+            self._mpc_proc = None
 
     @staticmethod
     def _solve(
@@ -420,12 +484,20 @@ class AlmaSim:
         if np.all(np.isfinite(res.q)):
             self.plan = res
 
-    def _drop_mpc(self) -> None:
+    def _drop_mpc(self, keep: bool = False) -> None:
         """Wait for a solve in flight and discard it (before the MPC or the model is
-        rebuilt or reset)."""
+        rebuilt or reset); ``keep``: take its plan instead."""
         if self._mpc_pending is not None:
-            self._mpc_pending.result()
+            res = self._mpc_pending.result()
             self._mpc_pending = None
+            if keep:
+                self._take_plan(*res)
+        proc = self._mpc_proc
+        if proc is not None and proc.in_flight:
+            if keep:
+                self._mpc_call(lambda: self._take_plan(*proc.take()))
+            else:
+                proc.discard()
 
     def _policy_tick(self) -> None:
         d = self.data

@@ -51,12 +51,14 @@ class ViewerConfig:
     policy: str | None = None
     record: Path | None = None
     mpc_thread: bool = True  # the MPC solves beside the loop (``lab.app.sim`` docstring)
+    mpc_worker: str = "process"  # in a child process, or "thread"
 
 
 class LabViewer:
     def __init__(self, cfg: ViewerConfig):
         self.cfg = cfg
-        self.sim = AlmaSim(cfg.arm, cfg.scene, cfg.policy, mpc_thread=cfg.mpc_thread)
+        self.sim = AlmaSim(cfg.arm, cfg.scene, cfg.policy, mpc_thread=cfg.mpc_thread,
+                           mpc_worker=cfg.mpc_worker)  # fmt: skip
         self.commands: queue.Queue[Callable[[], None]] = queue.Queue()
         self.server = viser.ViserServer(
             host=cfg.host, port=cfg.port, label="ALMA Lab", verbose=False
@@ -528,4 +530,5 @@ def run(cfg: ViewerConfig) -> None:
         viewer._stop_recording(wait=True)  # the sim thread is done: finish the files
         for _, job in viewer.scene_jobs:
             job.wait()
+        viewer.sim.close()
         viewer.server.stop()

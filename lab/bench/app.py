@@ -9,17 +9,18 @@
    controller, measured mount wrench, bookkeeping) and the IK of target changes. The
    end-effector target alternates between two reachable points every second, as if a
    gizmo were dragged. The floor is 3x real time, so that experiments can reuse the loop.
-   Run twice: (a) sequential, as the experiments run it, and (b) with the MPC solving in
-   its own thread beside the loop, as the app runs it (``lab.app.sim`` docstring); there
-   the loop's "MPC" part is its wait for the worker, and the worker's solve time is
-   printed beside it.
-2. The app's loop (MPC thread) with the viewer's per-frame streaming to viser (30 frames/s
+   Run three times: (a) sequential, as the experiments run it, and with the MPC solving
+   beside the loop (``lab.app.sim`` docstring) (b) in a thread and (c) in its own process,
+   as the app runs it; there the loop's "MPC" part is its wait for the worker, and the
+   worker's solve time is printed beside it.
+2. The app's loop (MPC process) with the viewer's per-frame streaming to viser (30 frames/s
    of simulated time: batched body poses, wrench arrows, planned path inside
    ``server.atomic()``, plots every third frame), no client connected: the factor the app
    could reach unthrottled.
 3. Server CPU per connected client: the viewer's real, paced ``loop()`` in a thread; the
-   process's CPU time (all its threads: sim loop and viser's websocket) per wall second
-   with 0, 1 and 2 headless chromium pages connected (Debian's ``/usr/bin/chromium``),
+   process's CPU time (all its threads: sim loop and viser's websocket) and the MPC's
+   child process's, per wall second, with 0, 1 and 2 headless chromium pages connected
+   (Debian's ``/usr/bin/chromium``),
    and the real-time factor the loop kept meanwhile.
 4. Time to the first rendered frame in headless chromium (software WebGL): ``page.goto``
    to the GUI being up, and to ``client.get_render()`` returning (which blocks until the
@@ -85,8 +86,8 @@ def instrument(sim, bd: Breakdown) -> None:
     def timed_mpc() -> None:
         mpc_tick()
         if sim.mpc_thread:  # the loop only waits for the worker and starts the next solve
-            bd.add("MPC (waiting for its thread)", 1e-3 * sim.stats.mpc_wait_ms)
-            bd.solo("MPC solve (worker thread)", 1e-3 * sim.stats.mpc_ms)
+            bd.add(f"MPC (waiting for its {sim.mpc_worker})", 1e-3 * sim.stats.mpc_wait_ms)
+            bd.solo("MPC solve (worker)", 1e-3 * sim.stats.mpc_ms)
         else:
             bd.add("MPC", 1e-3 * sim.stats.mpc_ms)
 
@@ -140,8 +141,17 @@ def print_breakdown(bd: Breakdown, wall: float, sim_s: float) -> None:
 
 def thread_cpu_s(native_id: int) -> float:
     """CPU time (user + system, s) of one thread of this process (Linux ``/proc``)."""
+    return _proc_cpu_s(f"/proc/self/task/{native_id}/stat")
+
+
+def process_cpu_s(pid: int | None) -> float:
+    """CPU time (user + system, s) of another process (Linux ``/proc``); 0 for None."""
+    return 0.0 if pid is None else _proc_cpu_s(f"/proc/{pid}/stat")
+
+
+def _proc_cpu_s(stat: str) -> float:
     try:
-        fields = Path(f"/proc/self/task/{native_id}/stat").read_text().rsplit(")", 1)[1].split()
+        fields = Path(stat).read_text().rsplit(")", 1)[1].split()
     except OSError:
         return float("nan")
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
@@ -153,28 +163,34 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def headless(arm: str, policy: str | None, seconds: float, mpc_thread: bool) -> None:
+def headless(arm: str, policy: str | None, seconds: float, worker: str | None) -> None:
+    """Part 1 with the MPC sequential (``worker`` None) or pipelined in a "thread" or a
+    "process"."""
     from lab.app.sim import AlmaSim
 
-    sim = AlmaSim(arm, "flat", policy, mpc_thread=mpc_thread)
-    sim.stack.mpc.solver.swap_compiled(None)  # time the compiled QP construction
+    sim = AlmaSim(arm, "flat", policy, mpc_thread=worker is not None,
+                  mpc_worker=worker or "thread")  # fmt: skip
+    sim.install_compiled_mpc()  # time the compiled QP construction
     sim.step(200)  # settle the spawn drop, warm the solvers
     bd = Breakdown()
     instrument(sim, bd)
     wall, sim_s = run_loop(sim, seconds, bd)
+    sim.close()
     state = "diverged" if sim.diverged else ("fallen" if sim.fallen else "standing")
-    how = "MPC in its own thread (the app's)" if mpc_thread else "sequential (the experiments')"
+    part, how = {
+        None: ("1a", "sequential (the experiments')"),
+        "thread": ("1b", "MPC in its own thread"),
+        "process": ("1c", "MPC in its own process (the app's)"),
+    }[worker]
     print(
-        f"1{'b' if mpc_thread else 'a'}. headless, no streaming, {how}: {sim_s:.1f} s "
+        f"{part}. headless, no streaming, {how}: {sim_s:.1f} s "
         f"simulated in {wall:.2f} s wall = real-time factor {sim_s / wall:.2f} (floor: 3); "
         f"robot {state} at the end"
     )
     print_breakdown(bd, wall, sim_s)
-    if mpc_thread:
-        solve = bd.side.get("MPC solve (worker thread)", 0.0)
-        print(
-            f"    the worker thread solved for {1e3 * solve / sim_s:.1f} ms / sim s beside the loop"
-        )
+    if worker is not None:
+        solve = bd.side.get("MPC solve (worker)", 0.0)
+        print(f"    the {worker} solved for {1e3 * solve / sim_s:.1f} ms / sim s beside the loop")
 
 
 def streamed(arm: str, policy: str | None, seconds: float) -> None:
@@ -183,6 +199,7 @@ def streamed(arm: str, policy: str | None, seconds: float) -> None:
     viewer = LabViewer(ViewerConfig(host="127.0.0.1", port=free_port(), arm=arm, policy=policy))
     try:
         sim = viewer.sim
+        sim.install_compiled_mpc()
         sim.step(200)
         bd = Breakdown()
         instrument(sim, bd)
@@ -201,6 +218,7 @@ def streamed(arm: str, policy: str | None, seconds: float) -> None:
         )
         print_breakdown(bd, wall, sim_s)
     finally:
+        viewer.sim.close()
         viewer.server.stop()
 
 
@@ -228,14 +246,16 @@ def with_browsers(arm: str, policy: str | None, window: float) -> None:
             time.sleep(1.0)  # let a new page settle
             loop_tid = thread.native_id or 0
             sim_t0, t0 = viewer.sim.time, time.perf_counter()
-            cpu0, loop0 = time.process_time(), thread_cpu_s(loop_tid)
+            pid = viewer.sim.mpc_pid
+            cpu0, loop0, mpc0 = time.process_time(), thread_cpu_s(loop_tid), process_cpu_s(pid)
             time.sleep(window)
             wall = time.perf_counter() - t0
             cpu, loop = time.process_time() - cpu0, thread_cpu_s(loop_tid) - loop0
+            mpc = process_cpu_s(pid) - mpc0
             sim_s = viewer.sim.time - sim_t0
             print(
                 f"    {label:<8} {cpu / wall:9.2f} {loop / wall:10.2f} {(cpu - loop) / wall:11.2f} "
-                f"{sim_s / wall:9.2f}"
+                f"{mpc / wall:9.2f} {sim_s / wall:9.2f}"
             )
             return cpu / wall, (cpu - loop) / wall
 
@@ -244,7 +264,8 @@ def with_browsers(arm: str, policy: str | None, window: float) -> None:
             "one chromium, one page per client)"
         )
         print(
-            f"    {'clients':<8} {'process':>9} {'sim loop':>10} {'viser I/O':>11} {'loop RTF':>9}"
+            f"    {'clients':<8} {'process':>9} {'sim loop':>10} {'viser I/O':>11} {'MPC proc':>9}"
+            f" {'loop RTF':>9}"
             "   (CPU s per wall s)"
         )
         cpu = [measure("0")]
@@ -279,6 +300,7 @@ def with_browsers(arm: str, policy: str | None, window: float) -> None:
         viewer.running = False
         thread.join(10.0)
         pw.stop()
+        viewer.sim.close()
         viewer.server.stop()
 
 
@@ -310,8 +332,8 @@ def main() -> None:
     )
     t0 = time.perf_counter()
     try:
-        headless(args.arm, policy, args.seconds, mpc_thread=False)
-        headless(args.arm, policy, args.seconds, mpc_thread=True)
+        for worker in (None, "thread", "process"):
+            headless(args.arm, policy, args.seconds, worker)
         streamed(args.arm, policy, args.seconds)
         if args.browser:
             with_browsers(args.arm, policy, args.window)

@@ -80,6 +80,7 @@ def main() -> None:
     t_stop = time.perf_counter()
     viewer._stop_recording(wait=True)
     draw_s = time.perf_counter() - t_stop
+    viewer.sim.close()
     viewer.server.stop()
     size = {p.name: p.stat().st_size / 1e6 for p in out.iterdir()}
     if rows:
