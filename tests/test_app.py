@@ -628,6 +628,31 @@ def test_the_mpc_process_gives_the_thread_s_plans_to_the_bit():
         AlmaSim("heavy", "flat", mpc_thread=True, mpc_worker="gpu")
 
 
+def test_a_silent_mpc_process_is_killed_and_the_loop_goes_on(monkeypatch):
+    """A child that stops answering (here: stopped by SIGSTOP) is killed after
+    ``ANSWER_TIMEOUT_S`` and the loop solves on in a thread."""
+    import os
+    import signal
+
+    import lab.app.mpc_process as mpc_process
+
+    sim = AlmaSim("heavy", "flat", mpc_thread=True, mpc_worker="process")
+    sim.step(10)
+    child = sim._mpc_proc._proc  # type: ignore[union-attr]
+    monkeypatch.setattr(mpc_process, "ANSWER_TIMEOUT_S", 0.5)
+    os.kill(child.pid, signal.SIGSTOP)
+    t0 = time.perf_counter()
+    sim.step(20)
+    assert time.perf_counter() - t0 < 30.0
+    child.wait(10.0)
+    assert child.returncode is not None  # killed
+    assert sim.mpc_worker == "thread" and [k for _, k, _ in sim.stats.events][-1] == (
+        "mpc_process_lost"
+    )
+    _assert_finite(sim)
+    assert sim.plan is not None
+
+
 def test_closing_the_sim_ends_the_mpc_process():
     """``close`` ends the child at once; a sim dropped without it ends it too."""
     sim = AlmaSim("heavy", "flat", mpc_thread=True, mpc_worker="process")

@@ -15,8 +15,8 @@ tick (with ``reset`` when the parent's MPC was reset since the last one); ``take
 receives its ``MpcResult`` and the solve's wall time, with the parent's functions for
 ``ee_w`` and ``tau`` attached. One tick is in flight at a time.
 
-A child that dies or fails to build raises ``MpcProcessError`` in the parent, which then
-solves in its own process (``lab.app.sim``).
+A child that dies, fails to build, or does not answer within ``ANSWER_TIMEOUT_S`` raises
+``MpcProcessError`` in the parent, which then solves in a thread (``lab.app.sim``).
 """
 
 from __future__ import annotations
@@ -33,6 +33,8 @@ from pathlib import Path
 from typing import Any
 
 from lab.control.mpc import ArmMpc, MpcConfig, MpcResult
+
+ANSWER_TIMEOUT_S = 120.0  # a child silent this long is killed (a first build takes ~5 s)
 
 
 class MpcProcessError(RuntimeError):
@@ -134,6 +136,9 @@ class MpcProcess:
 
     def _recv(self, kind: str) -> Any:
         try:
+            if not self._rx.poll(ANSWER_TIMEOUT_S):
+                self._proc.kill()
+                raise EOFError(f"no answer in {ANSWER_TIMEOUT_S:.0f} s")
             got, payload = self._rx.recv()
         except (EOFError, OSError) as e:
             self._waiting = None
