@@ -25,9 +25,10 @@ class AppConfig:
     # solve the arm MPC in its own thread beside the loop (plans then start one MPC period,
     # 10 ms, after the state they were planned from); --no-mpc-thread: the experiments' loop
     mpc_thread: bool = True
-    # where that solve runs: "process", its own interpreter (the tick's Python then does
-    # not contend with the loop's for the GIL; the same plans to the bit), or "thread"
-    mpc_worker: Literal["process", "thread"] = "process"
+    # where that solve runs: a "thread", or a "process" with its own interpreter (the
+    # tick's Python then does not contend with the loop's for the GIL; the same plans to
+    # the bit, and on this 2-core machine the same real-time factor within the noise)
+    mpc_worker: Literal["thread", "process"] = "thread"
     replay: Path | None = None  # serve a recording directory for playback instead
 
 

@@ -25,8 +25,9 @@ result is deterministic (the tick order does not depend on timing) but not the s
 numbers as the sequential loop, where each plan is used from the state it starts at.
 ``mpc_worker`` says where that solve runs: ``"thread"``, or ``"process"``
 (``lab.app.mpc_process``: the same plans to the bit, without the tick's Python contending
-with the loop's for the GIL; the app's default). The process mode ticks the MPC as it was
-built: a later change to the parent's ``stack.mpc`` attributes does not reach it.
+with the loop's for the GIL, but with the pipe's latency on each tick). The process mode
+ticks the MPC as it was built: a later change to the parent's ``stack.mpc`` attributes
+does not reach it.
 """
 
 from __future__ import annotations

@@ -51,7 +51,7 @@ class ViewerConfig:
     policy: str | None = None
     record: Path | None = None
     mpc_thread: bool = True  # the MPC solves beside the loop (``lab.app.sim`` docstring)
-    mpc_worker: str = "process"  # in a child process, or "thread"
+    mpc_worker: str = "thread"  # or "process": in a child process (``lab.app.sim``)
 
 
 class LabViewer:

@@ -10,10 +10,10 @@
    end-effector target alternates between two reachable points every second, as if a
    gizmo were dragged. The floor is 3x real time, so that experiments can reuse the loop.
    Run three times: (a) sequential, as the experiments run it, and with the MPC solving
-   beside the loop (``lab.app.sim`` docstring) (b) in a thread and (c) in its own process,
-   as the app runs it; there the loop's "MPC" part is its wait for the worker, and the
+   beside the loop (``lab.app.sim`` docstring) (b) in a thread, as the app runs it, and (c)
+   in its own process; there the loop's "MPC" part is its wait for the worker, and the
    worker's solve time is printed beside it.
-2. The app's loop (MPC process) with the viewer's per-frame streaming to viser (30 frames/s
+2. The app's loop (MPC thread) with the viewer's per-frame streaming to viser (30 frames/s
    of simulated time: batched body poses, wrench arrows, planned path inside
    ``server.atomic()``, plots every third frame), no client connected: the factor the app
    could reach unthrottled.
@@ -179,8 +179,8 @@ def headless(arm: str, policy: str | None, seconds: float, worker: str | None) -
     state = "diverged" if sim.diverged else ("fallen" if sim.fallen else "standing")
     part, how = {
         None: ("1a", "sequential (the experiments')"),
-        "thread": ("1b", "MPC in its own thread"),
-        "process": ("1c", "MPC in its own process (the app's)"),
+        "thread": ("1b", "MPC in its own thread (the app's)"),
+        "process": ("1c", "MPC in its own process (app.py --mpc-worker process)"),
     }[worker]
     print(
         f"{part}. headless, no streaming, {how}: {sim_s:.1f} s "
