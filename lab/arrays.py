@@ -37,7 +37,7 @@ def is_tensor(x: Any) -> bool:
 def namespace(*xs: Any) -> ModuleType:
     """``torch`` when any of ``xs`` is a tensor, else ``numpy``."""
     for x in xs:
-        if type(x) is not np.ndarray and is_tensor(x):
+        if is_tensor(x):
             torch = _torch()
             assert torch is not None
             return torch

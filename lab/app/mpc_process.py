@@ -32,9 +32,30 @@ from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from lab.control.mpc import ArmMpc, MpcConfig, MpcResult
 
 ANSWER_TIMEOUT_S = 120.0  # a child silent this long is killed (a first build takes ~5 s)
+
+
+def solve_tick(
+    mpc: ArmMpc,
+    own: bool,
+    base: np.ndarray,
+    q: np.ndarray,
+    qd: np.ndarray,
+    target: np.ndarray,
+    t: float,
+    twist: np.ndarray,
+    command: np.ndarray | None,
+) -> tuple[MpcResult, float]:
+    """One MPC tick on copied inputs (so it may run beside the loop: in the loop, a thread
+    or the child), the base walking when ``own``; the result and its wall time (ms)."""
+    t0 = time.perf_counter()
+    mpc.mobile_base = own
+    res = mpc.step(base, q, qd, target, t, base_twist=twist, command=command)
+    return res, 1e3 * (time.perf_counter() - t0)
 
 
 class MpcProcessError(RuntimeError):
@@ -73,14 +94,11 @@ def _serve(rx: Connection, tx: Connection) -> None:
                 mpc_of(msg[1], msg[2])
                 tx.send(("ready", None))
                 continue
-            _, arm, reset, own, base, q, qd, target, t, twist, command = msg
+            _, arm, reset, *state = msg
             mpc = mpc_of(arm)
             if reset:
                 mpc.reset()
-            t0 = time.perf_counter()
-            mpc.mobile_base = own
-            res = mpc.step(base, q, qd, target, t, base_twist=twist, command=command)
-            ms = 1e3 * (time.perf_counter() - t0)
+            res, ms = solve_tick(mpc, *state)
             tx.send(("plan", (dataclasses.replace(res, ee_fn=None, tau_fn=None), ms)))
         except Exception:  # answer, never die silently
             try:
@@ -159,7 +177,7 @@ class MpcProcess:
 
     def submit(self, twin: ArmMpc, arm: str, reset: bool, own: bool, *state: Any) -> None:
         """Start a tick of ``arm``'s MPC on ``state`` = (base pose, q, qd, target, t,
-        twist, command), as ``lab.app.sim.AlmaSim._solve`` takes them; ``twin`` is the
+        twist, command), as ``solve_tick`` takes them after ``own``; ``twin`` is the
         parent's MPC of that arm."""
         self._send(("tick", arm, reset, own, *state))
         self._waiting, self._twin = "plan", twin
@@ -182,10 +200,7 @@ class MpcProcess:
 
     def close(self) -> None:
         """End the child (a tick in flight is dropped)."""
-        try:
-            self.discard()
-        except (OSError, ValueError, MpcProcessError):
-            pass
+        self.discard()
         self._finalizer()
 
 

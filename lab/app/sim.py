@@ -40,7 +40,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from lab.app.mpc_process import MpcProcess, MpcProcessError
+from lab.app.mpc_process import MpcProcess, MpcProcessError, solve_tick
 from lab.control.arm_controller import ArmComputedTorque
 from lab.control.hold import ArmHold
 from lab.control.ik import ArmIk
@@ -404,7 +404,7 @@ class AlmaSim:
         proc = self._mpc_process()
         if not self.mpc_thread:
             self._drop_mpc(keep=True)  # the pipelining was just switched off
-            self._take_plan(*self._solve(*job))
+            self._take_plan(*solve_tick(*job))
         elif proc is not None:
             reset, self._mpc_reset = self._mpc_reset, False
             self._mpc_call(lambda: self._tick_process(proc, reset, job))
@@ -413,7 +413,7 @@ class AlmaSim:
                 self._take_plan(*self._mpc_pending.result())
             if self._mpc_pool is None:
                 self._mpc_pool = ThreadPoolExecutor(1, thread_name_prefix="alma-mpc")
-            self._mpc_pending = self._mpc_pool.submit(self._solve, *job)
+            self._mpc_pending = self._mpc_pool.submit(solve_tick, *job)
         self.stats.mpc_wait_ms = 1e3 * (time.perf_counter() - t0)
 
     def _tick_process(self, proc: MpcProcess, reset: bool, job: tuple) -> None:
@@ -460,24 +460,6 @@ class AlmaSim:
         if self._mpc_proc is not None:
             self._mpc_proc.close()
             self._mpc_proc = None
-
-    @staticmethod
-    def _solve(
-        mpc: ArmMpc,
-        own: bool,
-        base: np.ndarray,
-        q: np.ndarray,
-        qd: np.ndarray,
-        target: np.ndarray,
-        t: float,
-        twist: np.ndarray,
-        command: np.ndarray | None,
-    ) -> tuple[MpcResult, float]:
-        """One MPC step on copied inputs (so it may run beside the loop); its wall ms."""
-        t0 = time.perf_counter()
-        mpc.mobile_base = own
-        res = mpc.step(base, q, qd, target, t, base_twist=twist, command=command)
-        return res, 1e3 * (time.perf_counter() - t0)
 
     def _take_plan(self, res: MpcResult, ms: float) -> None:
         self.stats.mpc_ms = ms
