@@ -504,7 +504,7 @@ def test_live_plots_show_the_last_window_in_sim_seconds():
     plots.history = __import__("collections").deque(maxlen=1200)
     plots.window = SimpleNamespace(value=10.0)  # type: ignore[assignment]
     for t in np.arange(0.0, 30.0, 0.1):
-        plots.history.append(np.r_[t, np.zeros(22)])
+        plots.history.append(np.r_[t, np.zeros(23)])
     shown = plots.shown()
     assert shown.shape[1] == 23
     assert shown[0, 0] == pytest.approx(19.9, abs=1e-6) and shown[-1, 0] == pytest.approx(29.9)

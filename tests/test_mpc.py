@@ -125,21 +125,30 @@ def test_config_validation_lists_what_is_allowed():
 
 # -- dynamics, kinematics, consistency --------------------------------------------------
 def test_plan_is_consistent_with_the_model_and_pinocchio(heavy):
-    """Discrete dynamics of eq. 3 hold along the plan; the CasADi end-effector of the plan
-    equals Pinocchio's forward kinematics at the planned base pose and joints."""
+    """Discrete dynamics of eq. 3 hold along the plan, the base relaxing to its rest pose:
+    the measured height, roll and pitch low-pass filtered over the ticks
+    (``MpcConfig.base_rest``); the CasADi end-effector of the plan equals Pinocchio's
+    forward kinematics at the planned base pose and joints."""
     desc, mpc = heavy
     mpc.reset()
     mpc.mobile_base = True
+    first = np.array([0.2, -0.1, 0.50, 0.0, 0.02, 0.3])
+    mpc.step(first, np.array(desc.arm.rest_q), np.zeros(4), [1.8, 0.9, 0.8], t=0.0)
     base = np.array([0.2, -0.1, 0.56, 0.04, -0.03, 0.3])
-    res = mpc.step(base, np.array(desc.arm.rest_q), np.zeros(4), [1.8, 0.9, 0.8], t=0.0)
+    res = mpc.step(base, np.array(desc.arm.rest_q), np.zeros(4), [1.8, 0.9, 0.8], t=0.1)
     mpc.mobile_base = False
+    a = 1.0 - np.exp(-0.1 / mpc.config.base_rest_tau_s)
+    rest = first[2:5] + a * (base[2:5] - first[2:5])
+    np.testing.assert_allclose(mpc.base_rest, np.tile(rest, (mpc.K + 1, 1)), atol=1e-12)
     dt, p = mpc.dt, PARAMS
     np.testing.assert_allclose(res.q[1:], res.q[:-1] + dt * res.qd[:-1] + 0.5 * dt**2 * res.qdd)
     np.testing.assert_allclose(res.qd[1:], res.qd[:-1] + dt * res.qdd)
     bp = res.base_pose
-    decay = np.exp(-p.kappa_1 * dt)
-    np.testing.assert_allclose(bp[1:, 2] - p.h_des, (bp[:-1, 2] - p.h_des) * decay, atol=1e-9)
-    np.testing.assert_allclose(bp[1:, 3], bp[:-1, 3] * np.exp(-p.kappa_2 * dt), atol=1e-9)
+    for i, kappa in ((2, p.kappa_1), (3, p.kappa_2), (4, p.kappa_3)):
+        decay = np.exp(-kappa * dt)
+        np.testing.assert_allclose(
+            bp[1:, i] - rest[i - 2], (bp[:-1, i] - rest[i - 2]) * decay, atol=1e-9
+        )  # no gait phase given: no ripple
     assert np.abs(bp[:, 0:2] - base[0:2]).max() > 0.05  # the base was asked to move
     model = build_pinocchio(desc)
     data = model.createData()
@@ -807,3 +816,54 @@ def test_one_point_target_path_equals_the_array_path(heavy):
             mpc.mobile_base = False
     assert 50 < n_adjusted < 2 * len(cases) - 50  # both branches were exercised
     assert mpc._prepare_point(LEVEL, np.array([np.nan, 0.0, 1.0])) is None  # array path
+
+
+def _held_base_error(mpc: ArmMpc, base: np.ndarray, target: np.ndarray, seconds=2.0) -> float:
+    """The arm follows each plan for one tick while the base stays where it is (sagged and
+    tilted, as a standing robot keeps it under the arm's load): the end-effector's
+    distance from the target at the end (m)."""
+    assert mpc.desc.arm is not None
+    q, qd, dt = np.array(mpc.desc.arm.rest_q), np.zeros(4), 0.01
+    for k in range(round(seconds / dt)):
+        res = mpc.step(base, q, qd, target, t=k * dt)
+        q, qd, _ = res.joint_reference(k * dt + dt)
+    return float(np.linalg.norm(np.asarray(mpc.ee_world(base, q)).ravel() - target))
+
+
+def test_a_base_that_does_not_level_is_planned_as_it_is():
+    """Paper eq. 3 as written (``base_rest="nominal"``) plans the base rising to h_des and
+    levelling: on a base that stays sagged and pitched the arm rests short of the target,
+    waiting for a motion that never comes. Resting at the measured pose, it reaches it."""
+    desc = build_alma("heavy")
+    base = np.array([0.0, 0.0, 0.47, 0.01, 0.06, 0.0])  # 3 cm low, pitched 3.4 deg
+    target = base[0:3] + rpy_to_matrix(base[3:6]) @ np.array([0.55, 0.1, 0.35])
+    errs = {}
+    for rest in ("nominal", "measured"):
+        mpc = ArmMpc(desc, MpcConfig(mobile_base=False, base_rest=rest), PARAMS)
+        errs[rest] = _held_base_error(mpc, base, target)
+    assert errs["nominal"] > 0.02, errs
+    assert errs["measured"] < 0.002, errs
+
+
+def test_station_keeping_draws_the_base_back_to_its_anchor(heavy):
+    """With the target within reach and the command settled, the anchor is set where the
+    base stands; a base pushed 10 cm off it is commanded back (and not without station
+    keeping); a target beyond the arm's reach from the anchor drops it."""
+    desc, _ = heavy
+    q = np.array(desc.arm.rest_q)
+    cmds = {}
+    for keep in (True, False):
+        mpc = ArmMpc(desc, MpcConfig(station_keeping=keep), PARAMS)
+        target = np.asarray(mpc.ee_world(LEVEL, q)).ravel() + np.array([0.05, 0.0, 0.0])
+        mpc.step(LEVEL, q, np.zeros(4), target, t=0.0)
+        if keep:
+            np.testing.assert_allclose(mpc.anchor, [0.0, 0.0, 0.0])
+        off = LEVEL + np.array([0.1, 0.0, 0.0, 0.0, 0.0, 0.17])  # 10 cm ahead, turned 10 deg
+        for k in range(1, 20):
+            res = mpc.step(off, q, np.zeros(4), target, t=0.01 * k)
+        cmds[keep] = res.base_cmd
+        if keep:
+            mpc.step(off, q, np.zeros(4), target + np.array([2.0, 0.0, 0.0]), t=0.3)
+            assert mpc.anchor is None
+    assert cmds[True][0] < -0.01 and cmds[True][2] < -0.01, cmds
+    assert abs(cmds[False][0]) < 0.005 and abs(cmds[False][2]) < 0.005, cmds

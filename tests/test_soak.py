@@ -153,7 +153,9 @@ def test_walking_plan_penalises_arm_accelerations_and_shakes_the_base_less():
     from lab.eval import soak as S
 
     def mount_std(alpha_walking: float) -> np.ndarray:
-        cfg = MpcConfig(weights=MpcWeights(alpha_walking=alpha_walking))
+        cfg = MpcConfig(
+            weights=MpcWeights(alpha_walking=alpha_walking, alpha_station=alpha_walking)
+        )
         sim = AlmaSim(arm="heavy", scene="flat", mpc_config=cfg)
         sim.set_policy("teacher")
         rng = np.random.default_rng(0)

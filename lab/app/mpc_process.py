@@ -49,12 +49,14 @@ def solve_tick(
     t: float,
     twist: np.ndarray,
     command: np.ndarray | None,
+    gait_phase: float | None = None,
 ) -> tuple[MpcResult, float]:
     """One MPC tick on copied inputs (so it may run beside the loop: in the loop, a thread
     or the child), the base walking when ``own``; the result and its wall time (ms)."""
     t0 = time.perf_counter()
     mpc.mobile_base = own
-    res = mpc.step(base, q, qd, target, t, base_twist=twist, command=command)
+    res = mpc.step(base, q, qd, target, t, base_twist=twist, command=command,
+                   gait_phase=gait_phase)  # fmt: skip
     return res, 1e3 * (time.perf_counter() - t0)
 
 
@@ -177,7 +179,7 @@ class MpcProcess:
 
     def submit(self, twin: ArmMpc, arm: str, reset: bool, own: bool, *state: Any) -> None:
         """Start a tick of ``arm``'s MPC on ``state`` = (base pose, q, qd, target, t,
-        twist, command), as ``solve_tick`` takes them after ``own``; ``twin`` is the
+        twist, command, gait phase), as ``solve_tick`` takes them after ``own``; ``twin`` is the
         parent's MPC of that arm."""
         self._send(("tick", arm, reset, own, *state))
         self._waiting, self._twin = "plan", twin

@@ -112,6 +112,15 @@ UP_HOLD_S = 1.0  # ...held this long
 
 COMMAND_SLEW = np.array([1.0, 1.0, 2.0])  # m/s^2, m/s^2, rad/s^2: base command rate limit
 
+# The target's preview (``AlmaSim.target_preview``): its velocity, estimated from the
+# targets set, low-pass filtered with TARGET_VEL_TAU_S, carried forward with
+# p(t + s) = p + v tau (1 - exp(-s / tau)), tau = PREVIEW_TAU_S; a target that moved faster
+# than TARGET_JUMP_M_S was set, not dragged, and one not set for TARGET_STILL_S stands still.
+TARGET_VEL_TAU_S = 0.1
+PREVIEW_TAU_S = 0.3
+TARGET_JUMP_M_S = 3.0
+TARGET_STILL_S = 0.15
+
 
 class AlmaSim:
     """ALMA with arm configuration ``arm`` on scene ``scene``, driven by ``policy``."""
@@ -232,6 +241,9 @@ class AlmaSim:
         # the target starts where the end-effector is
         self.target_asked_w = data.site_xpos[self.ee_site].copy()
         self.target_w = self.target_asked_w.copy()
+        self.target_vel_w = np.zeros(3)  # the target's estimated velocity (world, m/s)
+        self._target_set_t: float | None = None
+        self._target_ref: tuple[float, np.ndarray, np.ndarray] | None = None
 
     def set_arm(self, arm: str) -> None:
         """Rebuild model, controllers and MPC for another arm configuration, keeping the
@@ -323,9 +335,44 @@ class AlmaSim:
             if far.distance_m < res.distance_m:
                 res = far
         self.target_asked_w = p
-        self.target_w = np.asarray(res.reachable_w, dtype=float)
+        reachable = np.asarray(res.reachable_w, dtype=float)
+        self._estimate_target_velocity(reachable)
+        self.target_w = reachable
         self.stats.target_distance_m = float(res.distance_m)
         return float(res.distance_m)
+
+    def _estimate_target_velocity(self, new_w: np.ndarray) -> None:
+        """Update ``target_vel_w`` from the target's move to ``new_w`` (the constants above
+        ``AlmaSim``): from the target and velocity in force at the last earlier instant,
+        so several targets set at one sim time count as one move, the last one's."""
+        t_last = self._target_set_t
+        if t_last is None or self.time - t_last > TARGET_STILL_S:
+            self.target_vel_w = np.zeros(3)
+            self._target_ref = None
+        else:
+            if self.time - t_last > 1e-9 or self._target_ref is None:  # a new instant
+                self._target_ref = (t_last, self.target_w.copy(), self.target_vel_w.copy())
+            t_ref, p_ref, v_ref = self._target_ref
+            dt = self.time - t_ref
+            if dt > 1e-9:
+                v = (new_w - p_ref) / dt
+                if float(np.linalg.norm(v)) > TARGET_JUMP_M_S:  # set, not dragged: at rest
+                    self.target_vel_w = np.zeros(3)
+                else:
+                    a = 1.0 - math.exp(-dt / TARGET_VEL_TAU_S)
+                    self.target_vel_w = v_ref + a * (v - v_ref)
+        self._target_set_t = self.time
+
+    def target_preview(self) -> np.ndarray:
+        """The target over the MPC's horizon, (K+1, 3) world: the target carried on at its
+        estimated velocity, damped (the constants above ``AlmaSim``); a point (3,) when it
+        stands still."""
+        still = self._target_set_t is None or self.time - self._target_set_t > TARGET_STILL_S
+        if still or not np.any(self.target_vel_w):
+            return self.target_w.copy()
+        s = self.stack.mpc.t_grid[:, None]
+        reach = PREVIEW_TAU_S * (1.0 - np.exp(-s / PREVIEW_TAU_S))
+        return self.target_w + reach * self.target_vel_w
 
     PAYLOAD_MAX_KG = 5.0
 
@@ -399,8 +446,9 @@ class AlmaSim:
         # without the base walking, the plan keeps the base where it is
         own = self.base_can_walk
         state = (self._base_pose6(), d.qpos[L.arm_q].copy(), d.qvel[L.arm_v].copy())
-        job = (self.stack.mpc, own, *state, self.target_w.copy(), self.time,
-               self.base_twist_heading(), None if own else self.command.copy())  # fmt: skip
+        job = (self.stack.mpc, own, *state, self.target_preview(), self.time,
+               self.base_twist_heading(), None if own else self.command.copy(),
+               self.gait_phase())  # fmt: skip
         proc = self._mpc_process()
         if not self.mpc_thread:
             self._drop_mpc(keep=True)  # the pipelining was just switched off
@@ -415,6 +463,10 @@ class AlmaSim:
                 self._mpc_pool = ThreadPoolExecutor(1, thread_name_prefix="alma-mpc")
             self._mpc_pending = self._mpc_pool.submit(solve_tick, *job)
         self.stats.mpc_wait_ms = 1e3 * (time.perf_counter() - t0)
+
+    def gait_phase(self) -> float | None:
+        """The walking policy's gait phase (rad, its first leg's), None with no policy."""
+        return None if self.policy is None else float(self.loco.tg.phase[0, 0])
 
     def _tick_process(self, proc: MpcProcess, reset: bool, job: tuple) -> None:
         if proc.in_flight:
@@ -606,6 +658,11 @@ class AlmaSim:
     @property
     def ee_w(self) -> np.ndarray:
         return self.data.site_xpos[self.ee_site].copy()
+
+    @property
+    def ee_error_m(self) -> float:
+        """|p_ee - p_target| (m): the end-effector's distance from the reachable target."""
+        return float(np.linalg.norm(self.data.site_xpos[self.ee_site] - self.target_w))
 
     def base_frame(self) -> tuple[np.ndarray, np.ndarray]:
         """Base origin (3,) and R_world_base (3, 3)."""

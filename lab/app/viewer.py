@@ -11,6 +11,7 @@ drawing is ``lab.app.drawing``, the plots ``lab.app.plots``, recording
 
 from __future__ import annotations
 
+import math
 import queue
 import threading
 import time
@@ -122,6 +123,7 @@ class LabViewer:
             )
             self.arm_text = gui.add_markdown(self._arm_text(self.cfg.arm))
             self.target_text = gui.add_markdown("drag the gizmo to move the end-effector target")
+            self.ee_text = gui.add_markdown(ee_text(self.sim))
             self.payload = gui.add_slider(
                 "hidden payload (kg)", 0.0, self.sim.PAYLOAD_MAX_KG, 0.5, self.sim.payload_kg,
                 hint="a mass at the end-effector in MuJoCo only: the MPC and the wrench "
@@ -490,6 +492,8 @@ class LabViewer:
                 f"MPC {st.mpc_ms:.2f} ms ({st.mpc_status}), wrench {st.wrench_ms:.2f} ms"
             )
             self.falls_md.content = falls_text(self.sim.falls, self.sim.time - self.sim.reset_time)
+            if frame % 3 == 0:
+                self.ee_text.content = ee_text(self.sim)
             if not self.sim.diverged:
                 fallen = " (fallen: press Reset)" if self.sim.fallen else ""
                 self.status.content = (
@@ -507,6 +511,20 @@ def falls_text(falls: list[float], since_s: float) -> str:
     when = ", ".join(f"{t:.1f} s" for t in falls[-5:])
     more = f" (last 5 of {len(falls)})" if len(falls) > 5 else ""
     return f"falls since reset: **{len(falls)}** in {since_s:.0f} s, at {when}{more}"
+
+
+def ee_text(sim: AlmaSim) -> str:
+    """The Control tab's end-effector readout: its distance from the target, and whether
+    the MPC holds the base at its station-keeping anchor."""
+    anchor = None if sim.plan is None else sim.plan.anchor
+    if not sim.base_can_walk:
+        base = "base pinned (no walking policy or a manual command)"
+    elif anchor is None:
+        base = "base free to walk"
+    else:
+        p, _ = sim.base_frame()
+        base = f"base held, {100 * math.dist(p[0:2], anchor[0:2]):.1f} cm from its anchor"
+    return f"end-effector error: **{100 * sim.ee_error_m:.1f} cm**; {base}"
 
 
 def run(cfg: ViewerConfig) -> None:

@@ -51,6 +51,7 @@ import torch
 import tyro
 
 from lab.app.sim import AlmaSim
+from lab.control.mpc import MpcConfig
 from lab.eval.command_stats import count_reversals, max_change
 from lab.learning.policy import LoadedPolicy
 from lab.paths import git_commit
@@ -188,15 +189,17 @@ def run_soak(
     hold_s: float = 5.0,
     progress: bool = True,
     payload_kg: float = 0.0,
+    mpc_config: MpcConfig | None = None,
 ) -> SoakResult:
     """Run a soak (module docstring) and return its figures; ``payload_kg`` is a hidden
-    payload at the end-effector (``AlmaSim.set_payload``)."""
+    payload at the end-effector (``AlmaSim.set_payload``); ``mpc_config`` the MPC's
+    (None: the app's defaults)."""
     _check(reference, minutes, hold_s)
     from tqdm import tqdm
 
     commit = git_commit(short=True)  # before the run: what it runs, not what changed since
 
-    sim = AlmaSim(arm=arm, scene=scene)
+    sim = AlmaSim(arm=arm, scene=scene, mpc_config=mpc_config)
     name = _deploy(sim, policy)
     if payload_kg:
         sim.set_payload(payload_kg)

@@ -316,6 +316,12 @@ EVAL_FIELDS = (
     *("soak_falls_per_hour", "soak_ee_err_median_m", "soak_ee_err_p90_m", "soak_tilt_deg"),
     *("soak_reversals_per_min", "soak_max_change_lin", "soak_max_change_yaw", "soak_commit"),
     "soak_wrench_input",  # what filled the wrench observation: "prediction" or "decoded"
+    # end-effector tracking (``lab.eval.tracking``): rows of kind "tracking" fill only these
+    *("track_settle_1cm_s", "track_settle_3cm_s", "track_final_m"),
+    *(f"track_moving_{v}_{m}_m" for v in ("0.2", "0.5", "0.8") for m in ("mean", "p95")),
+    *("track_idle_m_per_min", "track_idle_deg_per_min", "track_idle_ee_m", "track_reach_s"),
+    *("track_exp1_median_m", "track_exp1_p90_m", "track_falls", "track_commit"),
+    *(f"track_split_{k}_m" for k in ("total", "preview", "plan", "base", "execution")),
 )
 _PUSH_COLS = ("push_announced_N", "push_reactive_N", "push_hidden_N")
 
@@ -469,6 +475,16 @@ def log_soak(res, policy: LoadedPolicy) -> Path | None:
         "soak_wrench_input": policy.wrench_input,
     }
     return _append_row(run / "evals.csv", row)
+
+
+def log_tracking(figures: dict, policy: LoadedPolicy) -> Path | None:
+    """Append a tracking evaluation's columns (``lab.eval.tracking.summary_row``) to the
+    policy's run's ``evals.csv`` as a row of kind "tracking"; None without a run."""
+    found = _run_row(policy)
+    if found is None:
+        return None
+    run, row = found
+    return _append_row(run / "evals.csv", row | figures | {"kind": "tracking"})
 
 
 def _push_line(mode: str, r: dict) -> str:

@@ -20,9 +20,12 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from lab.control.mpc.base_motion import BaseMotion
 from lab.control.mpc.config import (
     I_C,
     I_V,
+    N_ANCHOR_PARAMS,
+    N_BASE_PARAMS,
     NB,
     NB_U,
     NXB,
@@ -92,6 +95,7 @@ class ArmMpc:
         self.nu = NB_U + self.n + self.n_slack
         self._build()
         self._pvec = np.zeros(self._np)  # parameter vector, filled in place each tick
+        self.motion = BaseMotion(cfg.base_rest_tau_s)  # the base's rest pose and gait ripple
         self.reset()
 
     # -- construction ---------------------------------------------------------------------
@@ -116,8 +120,10 @@ class ArmMpc:
         self._nw = nw = (K + 1) * nx + K * nu
         # Parameters: measured state x_0 (nx,), target trajectory (K+1, 3) row-major
         # (CasADi reshapes column-major, so its columns are p_ref,k), nominal posture (n,),
-        # base model (6,).
-        self._np = n_p = nx + 3 * (K + 1) + n + 6
+        # base model and rest pose (N_BASE_PARAMS,), station-keeping anchor (N_ANCHOR_PARAMS,).
+        self._o_base = nx + 3 * (K + 1) + n
+        self._o_anchor = self._o_base + N_BASE_PARAMS + 3 * (K + 1)
+        self._np = n_p = self._o_anchor + N_ANCHOR_PARAMS
         p = ca.SX.sym("p", n_p)
 
         # Bounds on the full stacked (K+1, nx+nu) layout; x_0 is fixed per tick.
@@ -217,6 +223,49 @@ class ArmMpc:
         self._w_prev: np.ndarray | None = None
         self._t_prev: float | None = None
         self._target_prev: np.ndarray | None = None
+        self.motion.reset()
+        self.anchor: np.ndarray | None = None  # (3,) [x, y, yaw] the base is held at, or None
+        self._short_m = 0.0  # how far the last plan's end stops short of its target (m)
+
+    def within_reach(self, base_pose: np.ndarray, point_w: np.ndarray) -> bool:
+        """Whether the arm alone reaches ``point_w`` (world) from ``base_pose`` (6,): the
+        workspace clamp leaves it where it is (within 1 mm)."""
+        b = np.asarray(base_pose, dtype=float)
+        R = rpy_to_matrix(b[3:6])
+        p_b = R.T @ (np.asarray(point_w, dtype=float) - b[0:3])
+        c = self.workspace.clamp_point(float(p_b[0]), float(p_b[1]), float(p_b[2]), 0.0)
+        return math.dist(c, p_b) < 1e-3
+
+    def _update_anchor(
+        self, b: np.ndarray, target0: np.ndarray | None, command: np.ndarray, mobile: bool
+    ) -> np.ndarray | None:
+        """The station-keeping anchor of this tick (``MpcConfig.station_keeping``): kept
+        while the target stays within reach from it and the last plan reaches it, set where
+        the base stands once the target is within reach and the command has settled; its
+        yaw unwrapped next to the measured one."""
+        cfg = self.config
+        if not (cfg.station_keeping and mobile):
+            self.anchor = None
+            return None
+        if self.anchor is not None:
+            held = np.array([*self.anchor[0:2], b[2], b[3], b[4], self.anchor[2]])
+            if not self.within_reach(held, target0) or self._short_m > cfg.anchor_short_m:
+                self.anchor = None
+        settled = bool(np.all(np.abs(command) < cfg.settle_command))
+        if self.anchor is None and settled and self.within_reach(b, target0):
+            self.anchor = np.array([b[0], b[1], b[5]])
+        if self.anchor is None:
+            return None
+        self.anchor[2] = b[5] + math.remainder(self.anchor[2] - b[5], 2.0 * math.pi)
+        return self.anchor
+
+    @property
+    def base_rest(self) -> np.ndarray:
+        """(K+1, 3) the pose ``[p_z, roll, pitch]`` the last plan's base model relaxes to at
+        each node (``MpcConfig.base_rest``)."""
+        if self.config.base_rest == "nominal":
+            return np.tile([self.base_params.h_des, 0.0, 0.0], (self.K + 1, 1))
+        return self.motion.forecast(self.t_grid)
 
     def time_grid(self, t: float) -> np.ndarray:
         """Absolute times (K+1,) at which ``step(..., t)`` expects the target trajectory."""
@@ -254,16 +303,21 @@ class ArmMpc:
         t: float | None = None,
         base_twist: np.ndarray | None = None,
         command: np.ndarray | None = None,
+        gait_phase: float | None = None,
     ) -> MpcResult:
         """One MPC tick (see the class doc). ``t`` is the absolute time (s); when None the
         tick is one node after the previous one. ``base_twist`` (3,): the measured base
         velocity ``(v_x, v_y, w_z)`` in the heading frame (None: the previous plan's
         prediction). ``command`` (3,): the base command the policy is following now, when
         it is not this MPC's (a manual override); None continues the previous plan's
-        command, so the command is continuous from tick to tick."""
+        command, so the command is continuous from tick to tick. ``gait_phase`` (rad): the
+        locomotion policy's gait phase now (its first leg's), which clocks the base's gait
+        ripple (``base_motion``); None without a gait."""
         t_start = (time.perf_counter(), time.thread_time() if self.measure_cpu_time else math.nan)
         try:
-            return self._step(base_pose, q, qd, target_w, t, t_start, base_twist, command)
+            return self._step(
+                base_pose, q, qd, target_w, t, t_start, base_twist, command, gait_phase
+            )
         except Exception as e:  # never raise into the control loop
             return self._fallback(t, t_start, MpcStatus.FALLBACK, f"internal error: {e!r}")
 
@@ -296,6 +350,7 @@ class ArmMpc:
         t_start: tuple[float, float],
         base_twist: Any = None,
         command: Any = None,
+        gait_phase: float | None = None,
     ) -> MpcResult:
         n = self.n
         t_now = self._time(t)
@@ -330,7 +385,21 @@ class ArmMpc:
         pvec[NXB + n : nx] = qd_c
         pvec[nx : nx + target.size] = target.ravel()
         pvec[nx + target.size : nx + target.size + n] = self.q_nominal
-        pvec[-6:] = self.base_params.as_array()
+        o = self._o_base
+        pvec[o : o + N_BASE_PARAMS] = self.base_params.as_array()
+        self.motion.update(t_now, b[2:5], gait_phase if self.config.gait_ripple else None)
+        pvec[o + N_BASE_PARAMS : self._o_anchor] = self.base_rest.ravel()
+        o = self._o_anchor
+        # a target clamped at t0 (too near the shoulder, inside the trunk) is out of reach
+        reach0 = target[0] if target_err < 1e-3 else None
+        anchor = self._update_anchor(b, reach0, pvec[I_C:NXB], mobile)
+        W = self.config.weights
+        if anchor is None:
+            pvec[o : o + 5] = 0.0
+            pvec[o + 5] = W.alpha_walking
+        else:
+            pvec[o : o + 3] = anchor
+            pvec[o + 3], pvec[o + 4], pvec[o + 5] = W.anchor_xy, W.anchor_yaw, W.alpha_station
         # Initial guess: the previous plan shifted by the elapsed time (by the solver for
         # less than a node, the usual case).
         shift = 0.0
@@ -354,6 +423,10 @@ class ArmMpc:
         if self.n_slack and w[nx + self.nu - 1] > 1e-2:  # the first interval's slack
             notes.append(f"torque bound exceeded by {w[nx + self.nu - 1]:.2f} Nm")
         self._w_prev, self._t_prev, self._target_prev = w, t_now, target
+        if self.config.station_keeping and mobile:
+            X = w[self.K * (nx + self.nu) :]  # the last node's state
+            ee_K = np.asarray(self.ee_world(X[0:NB], X[NXB : NXB + n])).ravel()
+            self._short_m = float(np.linalg.norm(ee_K - target[-1]))
         res = self._result(w, t_now, target, target_err, t_start, status, "; ".join(notes))
         return res
 
@@ -511,6 +584,7 @@ class ArmMpc:
             cpu_time_s=time.thread_time() - t_start[1] if self.measure_cpu_time else math.nan,
             status=status,
             message=message,
+            anchor=None if self.anchor is None else self.anchor.copy(),
             ee_fn=self._ee_of_plan,
             tau_fn=self._tau_of_plan,
         )

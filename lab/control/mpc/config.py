@@ -28,7 +28,15 @@ I_V = 6  # base velocity block [v_x, v_y, w_z] (heading frame), states I_V..I_V+
 I_C = 9  # base command block [c_x, c_y, c_wz] (heading frame), states I_C..I_C+3
 NXB = 12  # base states: pose, velocity, command; the joints follow
 NB_U = 3  # base command-rate inputs [c_x', c_y', c_wz']
+# The parameter vector after the state, the target (K+1, 3) and the nominal posture (n,):
+# the base model (``BaseModelParams.as_array``, 6), the pose the base relaxes to at each
+# node (K+1, 3: p_z, roll, pitch; ``base_motion``), the station-keeping anchor [x, y, yaw]
+# (world) and its weights [w_xy, w_yaw] (zero: no anchor), then the arm's acceleration
+# weight of the mobile variant (alpha_walking, or alpha_station with an anchor).
+N_BASE_PARAMS = 6
+N_ANCHOR_PARAMS = 6
 SOLVERS = ("rti", "ipopt")
+BASE_RESTS = ("measured", "nominal")
 _DOC_KEYS = ("source", "date", "notes")  # documentation entries of base_model.json
 
 
@@ -131,19 +139,18 @@ class MpcWeights:
     omega: float = 0.5  # 1/((rad/s)^2 s)
     omega_terminal: float = 2.0  # 1/(rad/s)^2
     alpha: float = 2e-3  # 1/((rad/s^2)^2 s), the pinned base (welded, or no walking policy)
-    # 1/((rad/s^2)^2 s), the walking base (the mobile variant). The arm's accelerations
-    # are what shake a walking base: at 2e-3 the heavy arm, walking on rough ground to
-    # Exp. 1 targets, put a yaw torque of 13.6-13.8 Nm std and a lateral force of 22-23 N
-    # std on the base; at 0.2, 6.3-8.3 Nm and 14-15 N, with the end-effector error at the
-    # end of each 5-s hold inside the run-to-run spread (median 28-40 mm against 31-32, two
-    # 3-min runs each). The price is a moving target's lag: the Exp. 2 sine (0.8 m/s at
-    # its fastest) is planned with an RMS error of 17 mm instead of 4.6 on a base that may
-    # walk; on the pinned base, which keeps 2e-3, it would be 27 mm instead of 5.4.
+    # 1/((rad/s^2)^2 s), a base that may walk: while it walks (alpha_walking), the arm's
+    # accelerations are what shake it, so they cost more; while station keeping holds it
+    # (alpha_station), the arm moves as fast as on a pinned base
     alpha_walking: float = 0.2
+    alpha_station: float = 2e-3
     v_xy: float = 20.0  # 1/((m/s)^2 s): the base moves when the arm alone falls short
     w_z: float = 10.0  # 1/((rad/s)^2 s)
     cmd_rate_xy: float = 80.0  # 1/((m/s^2)^2 s): the command's rate, c_xy'
     cmd_rate_wz: float = 40.0  # 1/((rad/s^2)^2 s): c_wz'
+    # Station keeping (``MpcConfig.station_keeping``): the base's distance from its anchor
+    anchor_xy: float = 200.0  # 1/(m^2 s)
+    anchor_yaw: float = 50.0  # 1/(rad^2 s)
 
 
 @dataclass(frozen=True)
@@ -156,7 +163,24 @@ class MpcConfig:
     ``compile_torque``: compile its rows to C (falls back to CasADi's virtual machine
     without a compiler); ``compile_qp``: the same for the QP's construction, built in a
     background thread while the virtual machine runs (``solvers.RtiSolver``); ``qp_*``:
-    HPIPM's options."""
+    HPIPM's options.
+
+    ``base_rest``: the pose the base model relaxes to (``ocp`` module docstring).
+    ``"measured"``: the measured base height, roll and pitch, low-pass filtered with time
+    constant ``base_rest_tau_s``, plus, with ``gait_ripple`` and a gait phase given to
+    ``ArmMpc.step``, the ripple the gait adds at each phase (``base_motion``);
+    ``"nominal"``: paper eq. 3 as written, ``h_des`` and a level base.
+
+    ``station_keeping``: while the target is within the arm's reach, the walking base
+    holds its place: the plan's base position and yaw are drawn to an anchor
+    (``MpcWeights.anchor_xy``, ``anchor_yaw``). The anchor is set where the base stands once
+    the target is within reach of the arm from there and the command has settled
+    (``|c_xy|, |c_wz| < settle_command``), and dropped when the target leaves the arm's
+    reach from the anchor or the plan's end stops more than ``anchor_short_m`` short of it
+    (a stretched arm whose torque bound holds it back): then the base walks, as without
+    it. A locomotion policy that
+    creeps at a zero command is so brought back, instead of wandering off while the arm
+    makes up for it."""
 
     horizon_s: float = 1.0
     nodes: int = 20
@@ -183,6 +207,12 @@ class MpcConfig:
     torque_penalty: float = 1e4  # 1/(Nm s): L1 weight of the torque-bound slack
     compile_torque: bool = True  # compile the torque rows' RNEA + Jacobian to C (cached)
     compile_qp: bool = True  # compile the QP's construction to C, in the background (cached)
+    base_rest: str = "measured"
+    base_rest_tau_s: float = 0.5
+    gait_ripple: bool = True
+    station_keeping: bool = True
+    settle_command: float = 0.05  # m/s and rad/s
+    anchor_short_m: float = 0.02
 
     def __post_init__(self) -> None:
         if not self.horizon_s >= 1.0:
@@ -192,6 +222,12 @@ class MpcConfig:
             )
         if not 4 <= self.nodes <= 200:
             raise ValueError(f"nodes must be in [4, 200], got {self.nodes}")
+        if self.base_rest not in BASE_RESTS:
+            raise ValueError(
+                f"unknown base_rest {self.base_rest!r}; choose one of {list(BASE_RESTS)}"
+            )
+        if not 0.0 < self.base_rest_tau_s <= 60.0:
+            raise ValueError(f"base_rest_tau_s must be in (0, 60] s, got {self.base_rest_tau_s}")
         if self.solver not in SOLVERS:
             raise ValueError(f"unknown solver {self.solver!r}; choose one of {list(SOLVERS)}")
         bounds = ("v_max", "w_z_max", "cmd_acc_max", "cmd_yaw_acc_max", "omega_max", "alpha_max")
@@ -265,6 +301,7 @@ class MpcResult:
     cpu_time_s: float
     status: MpcStatus
     message: str = ""
+    anchor: np.ndarray | None = None  # (3,) the station-keeping anchor [x, y, yaw], if held
     ee_fn: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = field(
         default=None, repr=False, compare=False
     )

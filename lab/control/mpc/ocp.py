@@ -8,8 +8,8 @@ command), for an arm of ``n`` joints on ALMA's base::
          theta_1..n, omega_1..n]                                     (12 + 2n,)
     u = [c_x', c_y', c_wz', alpha_1..n (, s)]                        (3 + n (+ 1),)
 
-    (p_x, p_y)' = R_z(r_z) (v_x, v_y)      p_z' = -kappa_1 (p_z - h_des)
-    r_x' = -kappa_2 r_x     r_y' = -kappa_3 r_y     r_z' = w_z
+    (p_x, p_y)' = R_z(r_z) (v_x, v_y)      r_z' = w_z
+    (p_z, r_x, r_y)(t) = y_rest(t) + (y(t0) - y_rest(t0)) exp(-(kappa_1, kappa_2, kappa_3) t)
     (v_x, v_y)' = kappa_v ((c_x, c_y) - (v_x, v_y))    w_z' = kappa_w (c_wz - w_z)
     c' = u_c                theta' = omega          omega' = alpha
 
@@ -36,7 +36,15 @@ exact for piecewise-constant inputs except the planar rotation (mid-interval hea
 (integral of the velocity) in closed form::
 
     p_xy+ = p_xy + R_z(r_z + D_wz / 2) D_xy,   r_z+ = r_z + D_wz,   c+ = c + dt u_c
-    p_z+  = h_des + (p_z - h_des) exp(-kappa_1 dt),   r_x+ = r_x exp(-kappa_2 dt), ...
+    (p_z, r_x, r_y)_k = y_rest,k + ((p_z, r_x, r_y)_0 - y_rest,0) exp(-kappa k dt)
+
+The pose the base rests at, ``y_rest,k`` at each node, is a parameter of each tick
+(``lab.control.mpc.base_motion``: the measured pose filtered, plus the gait's ripple).
+Paper eq. 3 relaxes the base to a nominal pose (``h_des``, level): ``y_rest = (h_des, 0,
+0)``. A base carrying an arm does not level: under the arm's load the policy keeps it
+sagged and tilted, and a plan that expects it to level puts the end-effector on the
+target by a base motion that never comes, with the arm short of it by the difference
+(``MpcConfig.base_rest`` chooses).
     theta+ = theta + dt omega + dt^2 alpha / 2,        omega+ = omega + dt alpha
 
 Cost (a sum of squares, so Gauss-Newton applies); ``p_ee(x)`` is the end-effector position
@@ -47,7 +55,10 @@ without it a moving target is tracked ~10x worse)::
     J = sum_{k=1}^{K} dt [ w_ee |p_ee(x_k) - p_ref,k|^2 + w_q |theta_k - theta_nom|^2
                            + w_omega |omega_k|^2 + w_v |c_xy,k|^2 + w_wz c_wz,k^2 ]
       + sum_{k=0}^{K-1} dt [ w_dv |c_xy,k'|^2 + w_dw c_wz,k'^2 + w_alpha |alpha_k|^2 ]
-                                  (w_alpha: MpcWeights.alpha_walking in the mobile variant)
+                                  (w_alpha in the mobile variant: MpcWeights.alpha_walking,
+                                   or alpha_station while the base is held at an anchor)
+      + sum_{k=1}^{K} dt [ w_a |p_xy,k - a_xy|^2 + w_ay (r_z,k - a_yaw)^2 ]
+                                  (station keeping, mobile variant; w_a = 0 without anchor)
       + w_ee_terminal |p_ee(x_K) - p_ref,K|^2 + w_omega_terminal |omega_K|^2
       + sum_{k=0}^{K-1} dt [ rho s_k + s_k^2 ]                 (with the torque bound)
 
@@ -93,7 +104,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from lab.control.mpc.config import I_V, NB, NB_U, NXB, MpcConfig
+from lab.control.mpc.config import I_V, N_BASE_PARAMS, NB, NB_U, NXB, MpcConfig
 
 _SLACK_QUADRATIC = 1.0  # 1/(Nm^2 s): quadratic weight on the torque slack (strict convexity)
 
@@ -191,7 +202,13 @@ def transcribe(prob: ArmProblem, mobile: bool, p: Any, torque_inputs: bool = Fal
     o = nx
     target = ca.reshape(p[o : o + 3 * (K + 1)], 3, K + 1)
     q_nom = p[o + 3 * (K + 1) : o + 3 * (K + 1) + n]
-    k1, k2, k3, h_des, k_v, k_w = (p[o + 3 * (K + 1) + n + i] for i in range(6))
+    o_b = o + 3 * (K + 1) + n
+    k1, k2, k3, _, k_v, k_w = (p[o_b + i] for i in range(N_BASE_PARAMS))
+    o_r = o_b + N_BASE_PARAMS
+    rest = ca.reshape(p[o_r : o_r + 3 * (K + 1)], 3, K + 1)  # column k: (p_z, r_x, r_y)
+    o_a = o_r + 3 * (K + 1)
+    anchor, w_anchor = p[o_a : o_a + 3], p[o_a + 3 : o_a + 5]
+    w_alpha = p[o_a + 5]  # the arm's acceleration weight on a base that may walk
     # Index of each solver variable in the full layout w = [x_0, u_0, x_1, ...].
     stride = nx + nu
     x_idx = ([0, 1, 5, *range(I_V, NXB)] if mobile else []) + list(range(NXB, nx))
@@ -206,8 +223,9 @@ def transcribe(prob: ArmProblem, mobile: bool, p: Any, torque_inputs: bool = Fal
     full: list[Any] = []  # the full-layout plan as expressions of (z, p)
     base: list[Any] = []
     for k in range(K + 1):
-        pz = h_des + (x0[2] - h_des) * ca.exp(-k1 * dt * k)
-        rx, ry = x0[3] * ca.exp(-k2 * dt * k), x0[4] * ca.exp(-k3 * dt * k)
+        pz = rest[0, k] + (x0[2] - rest[0, 0]) * ca.exp(-k1 * dt * k)
+        rx = rest[1, k] + (x0[3] - rest[1, 0]) * ca.exp(-k2 * dt * k)
+        ry = rest[2, k] + (x0[4] - rest[2, 0]) * ca.exp(-k3 * dt * k)
         px, py, yaw = (Xq[k][0], Xq[k][1], Xq[k][2]) if mobile else (x0[0], x0[1], x0[5])
         base.append(ca.vertcat(px, py, pz, rx, ry, yaw))
         full += [base[k], Xq[k][3:9] if mobile else ca.DM.zeros(NXB - NB), Xq[k][nbx:]]
@@ -294,7 +312,10 @@ def transcribe(prob: ArmProblem, mobile: bool, p: Any, torque_inputs: bool = Fal
             slack_rows += [(c0 + nt + i, i_s, 1.0) for i in range(nt)]
             lin[i_s] = cfg.torque_penalty * dt
             res.append(math.sqrt(_SLACK_QUADRATIC * dt) * z[i_s])
-        res.append(math.sqrt((W.alpha_walking if mobile else W.alpha) * dt) * al)
+        if mobile:  # the walking base's weight, or the held base's (station keeping)
+            res.append(ca.sqrt(w_alpha * dt) * al)
+        else:
+            res.append(math.sqrt(W.alpha * dt) * al)
         ncon[k] = len(lbg) - n_before - nxq
     for k in range(1, K + 1):
         x = Xq[k]
@@ -307,6 +328,8 @@ def transcribe(prob: ArmProblem, mobile: bool, p: Any, torque_inputs: bool = Fal
         if mobile:  # the command itself: the base moves when the arm alone falls short
             res.append(math.sqrt(W.v_xy * dt) * x[6:8])
             res.append(math.sqrt(W.w_z * dt) * x[8])
+            res.append(ca.sqrt(w_anchor[0] * dt) * (x[0:2] - anchor[0:2]))
+            res.append(ca.sqrt(w_anchor[1] * dt) * (x[2] - anchor[2]))
     lbw, ubw = prob.bounds[mobile]
     # g = P g_core + S z: P repeats the torque rows, S adds the slack.
     g_core = ca.vertcat(*g)

@@ -1,0 +1,63 @@
+"""The end-effector tracking evaluation (``lab.eval.tracking``) and the loop pieces it
+measures: the target's preview and the error split."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from lab.app.sim import PREVIEW_TAU_S, TARGET_STILL_S, AlmaSim
+from lab.eval.tracking import run_tracking
+
+
+@pytest.fixture(scope="module")
+def sim() -> AlmaSim:
+    return AlmaSim(arm="heavy", scene="flat")
+
+
+def test_a_dragged_target_is_previewed_at_its_velocity(sim):
+    """A target moved at 0.3 m/s by one call per MPC tick is carried on at that velocity,
+    damped: p + v tau (1 - exp(-s / tau)); a jump, or a target left alone, is a point."""
+    sim.reset()
+    p0, v = sim.target_w.copy(), np.array([0.0, 0.3, 0.0])
+    for k in range(60):
+        sim.set_target(p0 + v * (0.01 * k))
+        sim.step(2)
+    prev = sim.target_preview()
+    s = sim.stack.mpc.t_grid[:, None]
+    expect = sim.target_w + v * PREVIEW_TAU_S * (1.0 - np.exp(-s / PREVIEW_TAU_S))
+    np.testing.assert_allclose(prev, expect, atol=2e-3)
+    np.testing.assert_allclose(sim.target_vel_w, v, atol=1e-2)
+    sim.set_target(sim.target_w + np.array([0.0, -0.3, 0.0]))  # a jump: set, not dragged
+    assert sim.target_preview().shape == (3,)
+    sim.step(round(TARGET_STILL_S / sim.model.opt.timestep) + 2)
+    assert sim.target_preview().shape == (3,)
+
+
+@pytest.mark.slow
+def test_tracking_steps_on_the_stance_split_the_error_by_cause():
+    """The stance PD (no policy) after a step within reach: the forward, up and down steps
+    end within 1 cm; the split's four terms bound the total error (their vector sum is
+    it, so their mean norms add up to at least its mean)."""
+    res = run_tracking(None, "heavy", ("steps",))
+    final = res.steps["final_m"]
+    assert len(final) == 6 and max(final[:3]) < 0.01, final
+    s = res.split
+    parts = s["split_preview_m"] + s["split_plan_m"] + s["split_base_m"] + s["split_execution_m"]
+    assert s["split_total_m"] <= parts + 1e-9
+    assert 0.0 < s["split_total_m"] < 0.1
+    assert res.falls == 0
+
+
+def test_the_cli_rejects_an_unknown_policy_and_a_bad_mpc_value():
+    def cli(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "lab.eval.tracking", *args],
+                              capture_output=True, text=True, timeout=120)  # fmt: skip
+
+    r = cli("--policy", "nope", "--references", "steps")
+    assert r.returncode != 0 and "not a policy name" in r.stderr and "'stand'" in r.stderr
+    r = cli("--policy", "stand", "--mpc.torque-margin", "1.5")
+    assert r.returncode != 0 and "torque_margin must be in (0, 1]" in r.stderr
