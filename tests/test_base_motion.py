@@ -44,6 +44,7 @@ def test_the_gait_ripple_is_forecast_over_the_horizon():
     assert np.all(err < 0.15 * AMP), (err, AMP)
     assert np.all(np.abs(truth - REST).max(axis=0) > 0.9 * AMP)
     np.testing.assert_allclose(m.omega, 2 * math.pi * F_GAIT, rtol=0.02)
+    assert m.rest is not None
     np.testing.assert_allclose(m.rest, REST, atol=0.1 * AMP.max())
 
 

@@ -857,6 +857,7 @@ def test_station_keeping_draws_the_base_back_to_its_anchor(heavy):
         target = np.asarray(mpc.ee_world(LEVEL, q)).ravel() + np.array([0.05, 0.0, 0.0])
         mpc.step(LEVEL, q, np.zeros(4), target, t=0.0)
         if keep:
+            assert mpc.anchor is not None
             np.testing.assert_allclose(mpc.anchor, [0.0, 0.0, 0.0])
         off = LEVEL + np.array([0.1, 0.0, 0.0, 0.0, 0.0, 0.17])  # 10 cm ahead, turned 10 deg
         for k in range(1, 20):

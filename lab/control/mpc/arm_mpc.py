@@ -242,9 +242,10 @@ class ArmMpc:
         """The station-keeping anchor of this tick (``MpcConfig.station_keeping``): kept
         while the target stays within reach from it and the last plan reaches it, set where
         the base stands once the target is within reach and the command has settled; its
-        yaw unwrapped next to the measured one."""
+        yaw unwrapped next to the measured one. ``target0``: the target at t0, None when
+        the workspace clamp moved it (too near the shoulder, inside the trunk)."""
         cfg = self.config
-        if not (cfg.station_keeping and mobile):
+        if not (cfg.station_keeping and mobile) or target0 is None:
             self.anchor = None
             return None
         if self.anchor is not None:
