@@ -498,15 +498,15 @@ def test_hidden_payload_is_felt_at_the_mount_but_not_predicted():
 def test_live_plots_show_the_last_window_in_sim_seconds():
     from types import SimpleNamespace
 
-    from lab.app.plots import LivePlots
+    from lab.app.plots import NCOL, LivePlots
 
     plots = object.__new__(LivePlots)
     plots.history = __import__("collections").deque(maxlen=1200)
     plots.window = SimpleNamespace(value=10.0)  # type: ignore[assignment]
     for t in np.arange(0.0, 30.0, 0.1):
-        plots.history.append(np.r_[t, np.zeros(23)])
+        plots.history.append(np.r_[t, np.zeros(NCOL - 1)])
     shown = plots.shown()
-    assert shown.shape[1] == 23
+    assert shown.shape[1] == NCOL == 24
     assert shown[0, 0] == pytest.approx(19.9, abs=1e-6) and shown[-1, 0] == pytest.approx(29.9)
     plots.window = SimpleNamespace(value=2.0)  # type: ignore[assignment]
     assert plots.shown().shape[0] == 21

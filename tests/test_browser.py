@@ -226,6 +226,24 @@ def test_dragging_the_gizmo_moves_the_mpc_target(lab: Lab):
     np.testing.assert_allclose(viewer.gizmo.position, viewer.sim.target_asked_w, atol=1e-6)
 
 
+def test_the_control_tab_reads_out_the_end_effector_error(lab: Lab):
+    """After the drag, the page shows the end-effector's distance from the target as the
+    server computes it, and it falls under 3 cm as the arm gets there."""
+    import re
+
+    viewer, page = lab.viewer, lab.page
+
+    def shown_cm() -> float | None:
+        text = page.get_by_text("end-effector error:").first.inner_text(timeout=60_000)
+        m = re.search(r"end-effector error:\s*([0-9.]+) cm", text)
+        return float(m.group(1)) if m else None
+
+    wait_for(lambda: (shown_cm() or 99.0) < 3.0, 60, "the end-effector error under 3 cm")
+    cm = shown_cm()
+    server_cm = 100 * viewer.sim.ee_error_m
+    assert cm is not None and abs(cm - server_cm) < 1.5, (cm, server_cm)
+
+
 def test_policy_and_arm_switch_from_the_dropdowns(lab: Lab):
     from playwright.sync_api import expect
 

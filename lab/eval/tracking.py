@@ -76,6 +76,7 @@ class SplitLog:
     plan: list[float] = field(default_factory=list)
     base: list[float] = field(default_factory=list)
     execution: list[float] = field(default_factory=list)
+    fallbacks: int = 0  # plans that were not solved (``MpcResult.ok`` false)
     _plans: deque = field(default_factory=lambda: deque(maxlen=200), repr=False)
 
     def sample(self, sim: AlmaSim) -> float:
@@ -83,6 +84,7 @@ class SplitLog:
         plan = sim.plan
         if plan is not None and (not self._plans or self._plans[-1] is not plan):
             self._plans.append(plan)
+            self.fallbacks += not plan.ok
         err = sim.ee_w - sim.target_w
         old = self._plan_at(sim.time - self.lookahead_s)
         if old is not None:
@@ -108,10 +110,11 @@ class SplitLog:
         return None
 
     def means(self) -> dict[str, float]:
-        return {
+        out = {
             f"split_{k}_m": float(np.mean(getattr(self, k))) if self.total else math.nan
             for k in ("total", "preview", "plan", "base", "execution")
         }
+        return out | {"mpc_fallbacks": float(self.fallbacks)}
 
 
 def _base_at(plan: MpcResult, t_abs: float) -> np.ndarray:
@@ -252,7 +255,8 @@ class TrackingResult:
                 f"  split (steps + moving, mean |.|): total {100 * s['split_total_m']:.2f} cm; "
                 f"preview {100 * s['split_preview_m']:.2f}, plan {100 * s['split_plan_m']:.2f}, "
                 f"base model {100 * s['split_base_m']:.2f}, "
-                f"execution {100 * s['split_execution_m']:.2f} cm"
+                f"execution {100 * s['split_execution_m']:.2f} cm; "
+                f"{s['mpc_fallbacks']:.0f} MPC fallbacks"
             )
         lines.append(f"  falls: {self.falls}")
         return "\n".join(lines)
@@ -334,7 +338,8 @@ def summary_row(res: TrackingResult) -> dict:
         row["track_exp1_median_m"] = round(res.exp1["median_m"], 4)
         row["track_exp1_p90_m"] = round(res.exp1["p90_m"], 4)
     for k, v in res.split.items():
-        row[f"track_{k}"] = round(v, 4)
+        if k.startswith("split_"):
+            row[f"track_{k}"] = round(v, 4)
     return row
 
 

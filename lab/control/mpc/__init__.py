@@ -3,12 +3,14 @@
 Modules:
     config    ``MpcConfig``, ``MpcWeights``, ``BaseModelParams`` (the fitted base model of
               eq. 3), ``MpcResult`` (one tick's plan), ``MpcStatus``; the state layout
+    base_motion  ``BaseMotion``: the base's rest pose and gait ripple, estimated online
     ocp       the optimal control problem: model, cost, constraints, transcription
     solvers   the real-time iteration on HPIPM, IPOPT for comparisons, code generation
     arm_mpc   ``ArmMpc``: build once per arm configuration, ``step`` every tick
 """
 
 from lab.control.mpc.arm_mpc import ArmMpc
+from lab.control.mpc.base_motion import BaseMotion
 from lab.control.mpc.config import (
     I_C,
     I_V,
@@ -33,6 +35,7 @@ __all__ = [
     "SOLVERS",
     "ArmMpc",
     "BaseModelParams",
+    "BaseMotion",
     "MpcConfig",
     "MpcResult",
     "MpcStatus",

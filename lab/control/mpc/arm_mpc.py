@@ -36,6 +36,7 @@ from lab.control.mpc.config import (
 )  # fmt: skip
 from lab.control.mpc.ocp import ArmProblem, shift_expr, transcribe
 from lab.control.mpc.solvers import IpoptSolver, RtiSolver, ipopt_parts, rti_parts, tau_jac_map
+from lab.control.mpc.station import StationKeeping
 from lab.control.workspace import Workspace
 from lab.dynamics.arm_rnea import arm_inverse_dynamics_function
 from lab.robot.arm import require_arm
@@ -96,6 +97,7 @@ class ArmMpc:
         self._build()
         self._pvec = np.zeros(self._np)  # parameter vector, filled in place each tick
         self.motion = BaseMotion(cfg.base_rest_tau_s)  # the base's rest pose and gait ripple
+        self.station = StationKeeping(self.workspace, cfg.settle_command, cfg.anchor_short_m)
         self.reset()
 
     # -- construction ---------------------------------------------------------------------
@@ -224,41 +226,13 @@ class ArmMpc:
         self._t_prev: float | None = None
         self._target_prev: np.ndarray | None = None
         self.motion.reset()
-        self.anchor: np.ndarray | None = None  # (3,) [x, y, yaw] the base is held at, or None
+        self.station.reset()
         self._short_m = 0.0  # how far the last plan's end stops short of its target (m)
 
-    def within_reach(self, base_pose: np.ndarray, point_w: np.ndarray) -> bool:
-        """Whether the arm alone reaches ``point_w`` (world) from ``base_pose`` (6,): the
-        workspace clamp leaves it where it is (within 1 mm)."""
-        b = np.asarray(base_pose, dtype=float)
-        R = rpy_to_matrix(b[3:6])
-        p_b = R.T @ (np.asarray(point_w, dtype=float) - b[0:3])
-        c = self.workspace.clamp_point(float(p_b[0]), float(p_b[1]), float(p_b[2]), 0.0)
-        return math.dist(c, p_b) < 1e-3
-
-    def _update_anchor(
-        self, b: np.ndarray, target0: np.ndarray | None, command: np.ndarray, mobile: bool
-    ) -> np.ndarray | None:
-        """The station-keeping anchor of this tick (``MpcConfig.station_keeping``): kept
-        while the target stays within reach from it and the last plan reaches it, set where
-        the base stands once the target is within reach and the command has settled; its
-        yaw unwrapped next to the measured one. ``target0``: the target at t0, None when
-        the workspace clamp moved it (too near the shoulder, inside the trunk)."""
-        cfg = self.config
-        if not (cfg.station_keeping and mobile) or target0 is None:
-            self.anchor = None
-            return None
-        if self.anchor is not None:
-            held = np.array([*self.anchor[0:2], b[2], b[3], b[4], self.anchor[2]])
-            if not self.within_reach(held, target0) or self._short_m > cfg.anchor_short_m:
-                self.anchor = None
-        settled = bool(np.all(np.abs(command) < cfg.settle_command))
-        if self.anchor is None and settled and self.within_reach(b, target0):
-            self.anchor = np.array([b[0], b[1], b[5]])
-        if self.anchor is None:
-            return None
-        self.anchor[2] = b[5] + math.remainder(self.anchor[2] - b[5], 2.0 * math.pi)
-        return self.anchor
+    @property
+    def anchor(self) -> np.ndarray | None:
+        """(3,) the station-keeping anchor ``[x, y, yaw]`` of the last tick, or None."""
+        return self.station.anchor
 
     @property
     def base_rest(self) -> np.ndarray:
@@ -379,28 +353,8 @@ class ArmMpc:
         nx = self.nx
         mobile = bool(self.mobile_base)
         lbw, ubw = self._bounds[mobile]
-        pvec = self._pvec
-        pvec[0:NB] = b
-        pvec[I_V:I_C], pvec[I_C:NXB] = self._base_motion(t_now, base_twist, command)
-        pvec[NXB : NXB + n] = q_c
-        pvec[NXB + n : nx] = qd_c
-        pvec[nx : nx + target.size] = target.ravel()
-        pvec[nx + target.size : nx + target.size + n] = self.q_nominal
-        o = self._o_base
-        pvec[o : o + N_BASE_PARAMS] = self.base_params.as_array()
-        self.motion.update(t_now, b[2:5], gait_phase if self.config.gait_ripple else None)
-        pvec[o + N_BASE_PARAMS : self._o_anchor] = self.base_rest.ravel()
-        o = self._o_anchor
-        # a target clamped at t0 (too near the shoulder, inside the trunk) is out of reach
-        reach0 = target[0] if target_err < 1e-3 else None
-        anchor = self._update_anchor(b, reach0, pvec[I_C:NXB], mobile)
-        W = self.config.weights
-        if anchor is None:
-            pvec[o : o + 5] = 0.0
-            pvec[o + 5] = W.alpha_walking
-        else:
-            pvec[o : o + 3] = anchor
-            pvec[o + 3], pvec[o + 4], pvec[o + 5] = W.anchor_xy, W.anchor_yaw, W.alpha_station
+        pvec = self._fill_params(b, q_c, qd_c, target, target_err, t_now, base_twist,
+                                 command, gait_phase, mobile)  # fmt: skip
         # Initial guess: the previous plan shifted by the elapsed time (by the solver for
         # less than a node, the usual case).
         shift = 0.0
@@ -430,6 +384,44 @@ class ArmMpc:
             self._short_m = float(np.linalg.norm(ee_K - target[-1]))
         res = self._result(w, t_now, target, target_err, t_start, status, "; ".join(notes))
         return res
+
+    def _fill_params(
+        self,
+        b: np.ndarray,
+        q_c: np.ndarray,
+        qd_c: np.ndarray,
+        target: np.ndarray,
+        target_err: float,
+        t_now: float,
+        base_twist: Any,
+        command: Any,
+        gait_phase: float | None,
+        mobile: bool,
+    ) -> np.ndarray:
+        """The tick's parameter vector (``config`` module: its layout), filled in place."""
+        n, nx, W = self.n, self.nx, self.config.weights
+        pvec = self._pvec
+        pvec[0:NB] = b
+        pvec[I_V:I_C], pvec[I_C:NXB] = self._base_motion(t_now, base_twist, command)
+        pvec[NXB : NXB + n] = q_c
+        pvec[NXB + n : nx] = qd_c
+        pvec[nx : nx + target.size] = target.ravel()
+        pvec[nx + target.size : nx + target.size + n] = self.q_nominal
+        o = self._o_base
+        pvec[o : o + N_BASE_PARAMS] = self.base_params.as_array()
+        self.motion.update(t_now, b[2:5], gait_phase if self.config.gait_ripple else None)
+        pvec[o + N_BASE_PARAMS : self._o_anchor] = self.base_rest.ravel()
+        o = self._o_anchor
+        may_walk = self.config.station_keeping and mobile
+        reach0 = target[0] if target_err < 1e-3 else None  # None: clamped, out of reach
+        anchor = self.station.update(b, reach0, pvec[I_C:NXB], self._short_m, may_walk)
+        if anchor is None:
+            pvec[o : o + 5] = 0.0
+            pvec[o + 5] = W.alpha_walking
+        else:
+            pvec[o : o + 3] = anchor
+            pvec[o + 3], pvec[o + 4], pvec[o + 5] = W.anchor_xy, W.anchor_yaw, W.alpha_station
+        return pvec
 
     def _vector3(self, v: Any) -> np.ndarray | None:
         try:
@@ -585,7 +577,7 @@ class ArmMpc:
             cpu_time_s=time.thread_time() - t_start[1] if self.measure_cpu_time else math.nan,
             status=status,
             message=message,
-            anchor=None if self.anchor is None else self.anchor.copy(),
+            anchor=None if self.station.anchor is None else self.station.anchor.copy(),
             ee_fn=self._ee_of_plan,
             tau_fn=self._tau_of_plan,
         )

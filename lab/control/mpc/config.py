@@ -171,16 +171,9 @@ class MpcConfig:
     ``ArmMpc.step``, the ripple the gait adds at each phase (``base_motion``);
     ``"nominal"``: paper eq. 3 as written, ``h_des`` and a level base.
 
-    ``station_keeping``: while the target is within the arm's reach, the walking base
-    holds its place: the plan's base position and yaw are drawn to an anchor
-    (``MpcWeights.anchor_xy``, ``anchor_yaw``). The anchor is set where the base stands once
-    the target is within reach of the arm from there and the command has settled
-    (``|c_xy|, |c_wz| < settle_command``), and dropped when the target leaves the arm's
-    reach from the anchor or the plan's end stops more than ``anchor_short_m`` short of it
-    (a stretched arm whose torque bound holds it back): then the base walks, as without
-    it. A locomotion policy that
-    creeps at a zero command is so brought back, instead of wandering off while the arm
-    makes up for it."""
+    ``station_keeping``: while the target is within the arm's reach, a base that may walk
+    is held at an anchor (``station``; ``settle_command``, ``anchor_short_m``), with the
+    arm's acceleration weight ``MpcWeights.alpha_station``."""
 
     horizon_s: float = 1.0
     nodes: int = 20
