@@ -49,7 +49,7 @@ def test_tracking_steps_on_the_stance_split_the_error_by_cause():
     parts = s["split_preview_m"] + s["split_plan_m"] + s["split_base_m"] + s["split_execution_m"]
     assert s["split_total_m"] <= parts + 1e-9
     assert 0.0 < s["split_total_m"] < 0.1
-    assert res.falls == 0 and s["mpc_fallbacks"] == 0
+    assert res.falls == 0 and res.mpc_fallbacks == 0
 
 
 def test_the_cli_rejects_an_unknown_policy_and_a_bad_mpc_value():

@@ -110,11 +110,10 @@ class SplitLog:
         return None
 
     def means(self) -> dict[str, float]:
-        out = {
+        return {
             f"split_{k}_m": float(np.mean(getattr(self, k))) if self.total else math.nan
             for k in ("total", "preview", "plan", "base", "execution")
         }
-        return out | {"mpc_fallbacks": float(self.fallbacks)}
 
 
 def _base_at(plan: MpcResult, t_abs: float) -> np.ndarray:
@@ -217,6 +216,7 @@ class TrackingResult:
     exp1: dict = field(default_factory=dict)
     split: dict = field(default_factory=dict)
     falls: int = 0
+    mpc_fallbacks: int = 0  # ticks whose plan was not solved (steps and moving)
     wall_s: float = 0.0
     commit: str = "unknown"
 
@@ -255,10 +255,9 @@ class TrackingResult:
                 f"  split (steps + moving, mean |.|): total {100 * s['split_total_m']:.2f} cm; "
                 f"preview {100 * s['split_preview_m']:.2f}, plan {100 * s['split_plan_m']:.2f}, "
                 f"base model {100 * s['split_base_m']:.2f}, "
-                f"execution {100 * s['split_execution_m']:.2f} cm; "
-                f"{s['mpc_fallbacks']:.0f} MPC fallbacks"
+                f"execution {100 * s['split_execution_m']:.2f} cm"
             )
-        lines.append(f"  falls: {self.falls}")
+        lines.append(f"  falls: {self.falls}; MPC fallbacks: {self.mpc_fallbacks}")
         return "\n".join(lines)
 
 
@@ -299,7 +298,7 @@ def run_tracking(
         res.steps = run.steps()
     if "moving" in references:
         res.moving = run.moving()
-    res.split = split.means()
+    res.split, res.mpc_fallbacks = split.means(), split.fallbacks
     if "idle" in references:
         run.sim.set_target(run.home_w)
         res.idle = run.idle(idle_s)
@@ -338,8 +337,7 @@ def summary_row(res: TrackingResult) -> dict:
         row["track_exp1_median_m"] = round(res.exp1["median_m"], 4)
         row["track_exp1_p90_m"] = round(res.exp1["p90_m"], 4)
     for k, v in res.split.items():
-        if k.startswith("split_"):
-            row[f"track_{k}"] = round(v, 4)
+        row[f"track_{k}"] = round(v, 4)
     return row
 
 
