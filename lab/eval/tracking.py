@@ -205,7 +205,7 @@ class _Run:
 
 @dataclass
 class TrackingResult:
-    """Figures of one tracking evaluation (module docstring); NaN for a reference not run."""
+    """Figures of one tracking evaluation (module docstring); empty for a reference not run."""
 
     policy: str
     arm: str
