@@ -9,13 +9,18 @@ gait-locked ripple plus a transient that decays at the fitted rates ``kappa``::
 - ``y_rest``: the measured ``y`` less the ripple, low-pass filtered with time constant
   ``tau_rest``: ``y_rest += (y - r(phi) - y_rest) (1 - exp(-dt / tau_rest))``. A base
   carrying an arm keeps the sag and tilt of the arm's load, not the nominal pose.
-- ``r(phi)``: the ripple, a function of the gait phase ``phi`` (the trajectory generator's
-  phase of the first leg, in [0, 2 pi)) held in ``bins`` equal bins, each the running
-  mean of ``y - y_rest`` measured in it, ``r_b += beta (y - y_rest - r_b)`` at every visit,
-  read with linear interpolation between bin centres. A trot rocks the base by the same
-  amounts at the same phase of every cycle, so the arm can make up for it in advance.
-- ``phi(t0 + s) = phi(t0) + omega s`` over the horizon, with ``omega`` (rad/s) the phase's
-  rate, low-pass filtered like the rest pose.
+- ``r(phi)``: the ripple, a function of the cycle phase ``phi`` in [0, 2 pi), held in
+  ``bins`` equal bins, each the running mean of ``y - y_rest`` measured in it,
+  ``r_b += beta (y - y_rest - r_b)`` at every visit, read with linear interpolation
+  between bin centres. A trot rocks the base by the same amounts at the same point of
+  every cycle, so the arm can make up for it in advance.
+- The clock: a cycle starts when the gait phase given (the trajectory generator's phase
+  of the first leg) wraps from 2 pi to 0; ``phi(t) = omega (t - t_start)`` with
+  ``omega = 2 pi / T`` and ``T`` the cycle's period, averaged over cycles
+  (``omega += 0.3 (2 pi / T_last - omega)`` at each start); over the horizon
+  ``phi(t0 + s) = phi(t0) + omega s``. The policy varies its legs' frequencies within a
+  cycle, so time since the cycle's start forecasts the rocking better than the leg's
+  phase itself does.
 
 Without a gait phase (a standing robot, the stance PD, a welded base) the ripple is zero.
 """
@@ -43,7 +48,7 @@ class BaseMotion:
     def reset(self) -> None:
         self.rest: np.ndarray | None = None  # (3,) [p_z, roll, pitch]
         self.table = np.zeros((self.bins, 3))  # ripple per phase bin
-        self.omega = 0.0  # rad/s, the gait phase's rate
+        self.omega = 0.0  # rad/s, 2 pi over the gait cycle's period
         self._t: float | None = None
         self._phase: float | None = None  # the clock's phase (below)
         self._raw: float | None = None  # the gait's last phase
