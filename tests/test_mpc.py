@@ -868,3 +868,38 @@ def test_station_keeping_draws_the_base_back_to_its_anchor(heavy):
             assert mpc.anchor is None
     assert cmds[True][0] < -0.01 and cmds[True][2] < -0.01, cmds
     assert abs(cmds[False][0]) < 0.005 and abs(cmds[False][2]) < 0.005, cmds
+
+
+def test_reseed_frees_an_arm_folded_the_wrong_way(heavy):
+    """The arm folded the wrong way under a target above the shoulder (the pose measured
+    in an Experiment 1 soak: shoulder turned by ~pi, elbow at its limit): without the
+    re-seed every plan stops > 10 cm short for 2 s; with it the plan reaches the target
+    within 1 cm, after one re-seed."""
+    desc, _ = heavy
+    q0 = np.array([2.9, 1.82, 3.08, -1.28])
+    target = LEVEL[0:3] + np.array([0.26, -0.04, 0.43])
+    short = {}
+    for reseed in (False, True):
+        mpc = ArmMpc(desc, MpcConfig(mobile_base=False, reseed=reseed), PARAMS)
+        q, qd = q0.copy(), np.zeros(4)
+        for k in range(200):
+            res = mpc.step(LEVEL, q, qd, target, t=0.01 * k)
+            q, qd, _ = res.joint_reference(0.01 * k + 0.01)
+        ee_end = np.asarray(mpc.ee_world(res.base_pose[-1], res.q[-1])).ravel()
+        short[reseed] = (float(np.linalg.norm(ee_end - target)), mpc.reseed.count)
+    assert short[False][0] > 0.1 and short[False][1] == 0, short
+    assert short[True][0] < 0.01 and short[True][1] >= 1, short
+
+
+def test_reseed_rule_waits_and_cools_down():
+    from lab.control.mpc.reseed import Reseed
+
+    r = Reseed(short_m=0.04, after_s=0.3, cooldown_s=1.0, reach_m=0.01)
+    assert not r.due(0.0, 0.1) and not r.due(0.2, 0.1)  # short, but not for long enough
+    assert r.due(0.3, 0.1)
+    r.fired(0.3)
+    assert not r.due(0.7, 0.1) and not r.due(1.2, 0.1)  # cooling down (and a new wait)
+    assert not r.due(1.25, 0.01)  # on target: the wait restarts
+    assert not r.due(1.3, 0.1) and r.due(1.6, 0.1)
+    with pytest.raises(ValueError, match="reseed_short_m"):
+        MpcConfig(reseed_short_m=0.0)

@@ -35,6 +35,7 @@ from lab.control.mpc.config import (
     MpcStatus,
 )  # fmt: skip
 from lab.control.mpc.ocp import ArmProblem, shift_expr, transcribe
+from lab.control.mpc.reseed import Reseed
 from lab.control.mpc.solvers import IpoptSolver, RtiSolver, ipopt_parts, rti_parts, tau_jac_map
 from lab.control.mpc.station import StationKeeping
 from lab.control.workspace import Workspace
@@ -44,6 +45,8 @@ from lab.robot.casadi_kinematics import arm_fk_function, ee_world_function
 from lab.robot.description import RobotDescription
 from lab.robot.pinocchio_model import build_pinocchio
 from lab.robot.spatial import rpy_to_matrix
+
+RESEED_BASIN_RAD = 0.5  # a re-seed posture this far from the plan's (any joint) is another basin
 
 
 class ArmMpc:
@@ -98,6 +101,9 @@ class ArmMpc:
         self._pvec = np.zeros(self._np)  # parameter vector, filled in place each tick
         self.motion = BaseMotion(cfg.base_rest_tau_s)  # the base's rest pose and gait ripple
         self.station = StationKeeping(self.workspace, cfg.settle_command, cfg.anchor_short_m)
+        self.reseed = Reseed(cfg.reseed_short_m, cfg.reseed_after_s, cfg.reseed_cooldown_s,
+                             cfg.reseed_reach_m)  # fmt: skip
+        self._ik: Any = None  # lab.control.ik.ArmIk, built on the first re-seed
         self.reset()
 
     # -- construction ---------------------------------------------------------------------
@@ -227,6 +233,7 @@ class ArmMpc:
         self._target_prev: np.ndarray | None = None
         self.motion.reset()
         self.station.reset()
+        self.reseed.reset()
         self._short_m = 0.0  # how far the last plan's end stops short of its target (m)
 
     @property
@@ -246,9 +253,14 @@ class ArmMpc:
         """Absolute times (K+1,) at which ``step(..., t)`` expects the target trajectory."""
         return t + self.t_grid
 
-    def warm_start(self, base_pose: np.ndarray, q: np.ndarray, q_goal: np.ndarray) -> None:
+    def warm_start(
+        self, base_pose: np.ndarray, q: np.ndarray, q_goal: np.ndarray, keep_base: bool = False
+    ) -> None:
         """Seed the next solve with a rest-to-rest minimum-jerk joint path from ``q`` to
-        ``q_goal`` (e.g. the IK solution of the target, ``lab.control.ik``)."""
+        ``q_goal`` (e.g. the IK solution of the target, ``lab.control.ik``), no faster
+        than the joints' speed bound allows. The base's
+        part of the guess is a base at rest at ``base_pose``, or with ``keep_base`` (and a
+        previous plan) that plan's, so a walking base keeps walking."""
         b = np.asarray(base_pose, dtype=float).ravel()
         q = np.asarray(q, dtype=float).ravel()
         q_goal = np.asarray(q_goal, dtype=float).ravel()
@@ -257,16 +269,23 @@ class ArmMpc:
         if not (np.all(np.isfinite(b)) and np.all(np.isfinite(q)) and np.all(np.isfinite(q_goal))):
             return
         dq = np.clip(q_goal, self.q_lower_mpc, self.q_upper_mpc) - q
-        T = self.t_grid[-1]
+        # The path's duration: the horizon, or longer where its peak joint speed
+        # (15/8 |dq| / T) would pass 90 % of omega_max; the guess is its first part then.
+        T = max(
+            float(self.t_grid[-1]), 1.875 * float(np.abs(dq).max()) / (0.9 * self.config.omega_max)
+        )
         s = (self.t_grid / T)[:, None]
-        X, U = self._split(self._resting(b, q))
+        keep = keep_base and self._w_prev is not None
+        X, U = self._split(self._w_prev.copy() if keep else self._resting(b, q))
         X[:, NXB : NXB + self.n] = q + (10 * s**3 - 15 * s**4 + 6 * s**5) * dq
         X[:, NXB + self.n :] = (30 * s**2 - 60 * s**3 + 30 * s**4) / T * dq
         acc = (60 * s - 180 * s**2 + 120 * s**3) / T**2 * dq
         U[:, NB_U : NB_U + self.n] = np.clip(
             acc[:-1], -self.config.alpha_max, self.config.alpha_max
         )
-        self._w_prev, self._t_prev = self._join(X, U), None
+        self._w_prev = self._join(X, U)
+        if not keep:
+            self._t_prev = None
 
     # -- per tick -------------------------------------------------------------------------
     def step(
@@ -378,12 +397,45 @@ class ArmMpc:
         if self.n_slack and w[nx + self.nu - 1] > 1e-2:  # the first interval's slack
             notes.append(f"torque bound exceeded by {w[nx + self.nu - 1]:.2f} Nm")
         self._w_prev, self._t_prev, self._target_prev = w, t_now, target
-        if self.config.station_keeping and mobile:
-            X = w[self.K * (nx + self.nu) :]  # the last node's state
-            ee_K = np.asarray(self.ee_world(X[0:NB], X[NXB : NXB + n])).ravel()
-            self._short_m = float(np.linalg.norm(ee_K - target[-1]))
+        X = w[self.K * (nx + self.nu) :]  # the last node's state
+        ee_K = np.asarray(self.ee_world(X[0:NB], X[NXB : NXB + n])).ravel()
+        self._short_m = float(np.linalg.norm(ee_K - target[-1]))
+        if self.config.reseed and self.reseed.due(t_now, self._short_m):
+            if self._reseed(b, q_c, X[0:NB], X[NXB : NXB + n], target[-1]):
+                self.reseed.fired(t_now)
+                notes.append("re-seeded from the inverse kinematics")
         res = self._result(w, t_now, target, target_err, t_start, status, "; ".join(notes))
         return res
+
+    def _reseed(
+        self,
+        b: np.ndarray,
+        q: np.ndarray,
+        base_end: np.ndarray,
+        q_end: np.ndarray,
+        target_end: np.ndarray,
+    ) -> bool:
+        """Seed the next tick with a joint path to the posture that reaches ``target_end``
+        from the plan's final base pose ``base_end`` (``reseed`` module), if the inverse
+        kinematics finds one within ``reseed_reach_m`` in another basin than the plan's
+        final posture ``q_end`` (a joint more than ``RESEED_BASIN_RAD`` away; in the same
+        basin the plan is held back by its torque bound, not stuck) and that the arm can
+        hold within its torque bound; whether it did."""
+        if self._ik is None:
+            from lab.control.ik import ArmIk
+
+            self._ik = ArmIk(self.desc)
+        sol = self._ik.solve(target_end, base_end)  # from the rest posture, not from q
+        if not sol.distance_m <= self.config.reseed_reach_m:
+            return False
+        if not np.max(np.abs(sol.q - q_end)) > RESEED_BASIN_RAD:
+            return False
+        z = np.zeros(self.n)
+        tau = np.asarray(self.arm_rnea(base_end[3:5], sol.q, z, z)).ravel()
+        if np.any(np.abs(tau) > self.tau_max):  # the arm could not hold it there
+            return False
+        self.warm_start(b, q, sol.q, keep_base=True)
+        return True
 
     def _fill_params(
         self,

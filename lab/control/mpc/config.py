@@ -173,7 +173,12 @@ class MpcConfig:
 
     ``station_keeping``: while the target is within the arm's reach, a base that may walk
     is held at an anchor (``station``; ``settle_command``, ``anchor_short_m``), with the
-    arm's acceleration weight ``MpcWeights.alpha_station``."""
+    arm's acceleration weight ``MpcWeights.alpha_station``.
+
+    ``reseed``: when the plan's end stops more than ``reseed_short_m`` short of its target
+    for ``reseed_after_s`` while the inverse kinematics reaches it (within
+    ``reseed_reach_m``) from the plan's final base pose, the next tick starts from a joint
+    path to that posture (``reseed``); at most once per ``reseed_cooldown_s``."""
 
     horizon_s: float = 1.0
     nodes: int = 20
@@ -206,6 +211,11 @@ class MpcConfig:
     station_keeping: bool = True
     settle_command: float = 0.05  # m/s and rad/s
     anchor_short_m: float = 0.02
+    reseed: bool = True
+    reseed_short_m: float = 0.04
+    reseed_after_s: float = 0.8
+    reseed_cooldown_s: float = 1.0
+    reseed_reach_m: float = 0.01
 
     def __post_init__(self) -> None:
         if not self.horizon_s >= 1.0:
@@ -235,6 +245,12 @@ class MpcConfig:
             raise ValueError(f"torque_penalty must be > 0, got {self.torque_penalty}")
         if not 1 <= self.qp_iter_max <= 1000:
             raise ValueError(f"qp_iter_max must be in [1, 1000], got {self.qp_iter_max}")
+        for name in ("reseed_short_m", "reseed_reach_m"):
+            if not 0.0 < getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in (0, 1] m, got {getattr(self, name)}")
+        for name in ("reseed_after_s", "reseed_cooldown_s"):
+            if not 0.0 <= getattr(self, name) <= 60.0:
+                raise ValueError(f"{name} must be in [0, 60] s, got {getattr(self, name)}")
         for name in ("qp_mu0", "qp_tol"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
