@@ -30,6 +30,9 @@ class AppConfig:
     # the bit, and on this 2-core machine the same real-time factor within the noise)
     mpc_worker: Literal["thread", "process"] = "thread"
     replay: Path | None = None  # serve a recording directory for playback instead
+    # compare mode: a second robot with this policy (e.g. no_wrench) beside the first,
+    # under the same drags, pushes, payload and occlusion; "" off
+    compare: str = ""
 
 
 def main(cfg: AppConfig) -> None:
@@ -56,6 +59,7 @@ def main(cfg: AppConfig) -> None:
                 record=cfg.record,
                 mpc_thread=cfg.mpc_thread,
                 mpc_worker=cfg.mpc_worker,
+                compare=cfg.compare or None,
             )
         )
     except ValueError as e:  # bad --arm / --scene: say what is allowed

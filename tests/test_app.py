@@ -506,7 +506,7 @@ def test_live_plots_show_the_last_window_in_sim_seconds():
     for t in np.arange(0.0, 30.0, 0.1):
         plots.history.append(np.r_[t, np.zeros(NCOL - 1)])
     shown = plots.shown()
-    assert shown.shape[1] == NCOL == 24
+    assert shown.shape[1] == NCOL == 28
     assert shown[0, 0] == pytest.approx(19.9, abs=1e-6) and shown[-1, 0] == pytest.approx(29.9)
     plots.window = SimpleNamespace(value=2.0)  # type: ignore[assignment]
     assert plots.shown().shape[0] == 21

@@ -374,6 +374,137 @@ def test_a_bad_value_in_a_number_box_leaves_the_value_in_force_in_sight(lab: Lab
     assert push.duration == pytest.approx(0.5)
 
 
+def _checkbox(page, label: str):
+    return page.locator(
+        f"xpath=//label[text()='{label}']/ancestor::div[contains(@class,'mantine-Flex-root')]"
+        "[1]//input[@type='checkbox']"
+    )
+
+
+def _red_pixels(png: bytes) -> int:
+    """Pixels of a screenshot that are red (the tilt series' stroke, anti-aliased)."""
+    import io
+
+    from PIL import Image
+
+    a = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
+    return int(np.sum((a[..., 0] > 180) & (a[..., 1] < 110) & (a[..., 2] < 110)))
+
+
+def test_compare_mode_shows_two_robots_under_one_push(lab: Lab):
+    """Compare mode switched on from the Control tab: the second robot runs the variant
+    picked in the dropdown, the panel's table names both policies, one Push acts on both
+    with the same force in each base frame, the twin's meshes are drawn 3 m aside, its
+    series reach the plots (red tilt pixels in the first plot's canvas), and switching it
+    off removes it. Screenshots for humans: ``compare_push.png``, ``compare_plots.png``."""
+    from playwright.sync_api import expect
+
+    from lab.app.compare import OFFSET_W
+
+    viewer, page = lab.viewer, lab.page
+    page.get_by_role("tab", name="Control").click()
+    page.get_by_text("its variant", exact=True).click()
+    page.get_by_role("option", name=TINY, exact=True).click()
+    wait_for(lambda: viewer.compare_dd.value == TINY, 30, "the variant pick")
+    _checkbox(page, "second robot").click()
+    wait_for(lambda: viewer.twin is not None and viewer.twin.policy_name == TINY, 90,
+             "the second robot")  # fmt: skip
+    twin = viewer.twin
+    expect(page.get_by_role("cell", name=TINY, exact=True)).to_be_visible()
+    expect(page.get_by_role("cell", name=viewer.sim.policy_name, exact=True)).to_be_visible()
+    wait_for(lambda: twin.time > 1.0, 60, "the second robot stepping")
+    since = [s.time - s.reset_time for s in (viewer.sim, twin)]
+    assert abs(since[0] - since[1]) < 0.05, since  # lockstep since both were reset
+    viewer.push_force.value, viewer.push_dur.value = 60.0, 1.0
+    page.get_by_role("button", name="Push", exact=True).click()
+    wait_for(lambda: viewer.sim.push is not None and twin.push is not None, 30, "the pushes")
+    pushes = []
+    for sim in (viewer.sim, twin):
+        _, R = sim.base_frame()
+        f_b = R.T @ sim.push.force_world
+        pushes.append(np.arctan2(f_b[1], f_b[0]))
+        assert np.linalg.norm(sim.push.force_world) == pytest.approx(60.0, abs=1e-6)
+    assert abs(np.angle(np.exp(1j * (pushes[0] - pushes[1])))) < np.radians(5), pushes
+    base_id = twin.base_body
+    node = viewer.twin_handles[base_id]
+    want = twin.base_frame()[0] + OFFSET_W
+    wait_for(lambda: np.linalg.norm(np.asarray(node.position) - (twin.base_frame()[0] + OFFSET_W))
+             < 0.05, 10, "the twin's base node 3 m aside")  # fmt: skip
+    assert np.linalg.norm(np.asarray(node.position)[1] - want[1]) < 0.1
+    lab.client.camera.look_at = (0.0, 1.5, 0.3)
+    lab.client.camera.position = (3.4, -1.4, 1.9)
+    notice = page.locator(".mantine-Notification-closeButton")
+    if notice.count():
+        notice.first.click()
+    time.sleep(2.0)
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / "compare_push.png"))
+    page.get_by_role("tab", name="Plots").click()
+    page.locator(".uplot canvas").first.wait_for()
+    wait_for(lambda: len(viewer.plots.shown()) > 20, 30, "samples in the window")
+    b = viewer.plots.shown()[:, 24:]
+    assert np.isfinite(b[-10:]).all() and abs(b[-1, 0] - twin.tilt_deg) < 5.0
+    tilt = "base tilt and roll/pitch rate"
+    wait_for(lambda: len(_charts(page).get(tilt, {}).get("labels", [])) == 5, 30,
+             "the second robot's series in the tilt plot")  # fmt: skip
+    assert _charts(page)[tilt]["labels"][3:] == ["B tilt (deg)", "B roll/pitch rate (rad/s)"]
+    plot = page.locator(".uplot canvas").first
+    wait_for(lambda: _red_pixels(plot.screenshot()) > 30, 30, "red tilt series in the plot")
+    time.sleep(1.0)
+    page.screenshot(path=str(ARTIFACTS / "compare_plots.png"))
+    page.get_by_role("tab", name="Control").click()
+    _checkbox(page, "second robot").click()
+    wait_for(lambda: viewer.twin is None, 30, "compare mode off")
+    assert not viewer.twin_handles
+
+
+def _charts(page) -> dict[str, dict]:
+    """What the page's uPlot charts hold, by title: series labels, x range shown (xmin,
+    xmax), samples (n) and their first and last x (x0, x1)."""
+    return page.evaluate(
+        """() => {
+        const u = window.__viserTestpoints?.uplots;
+        if (!u) return {};
+        const out = {};
+        for (const e of (u instanceof Map ? [...u.values()] : Object.values(u))) {
+            const c = e.chart, title = c.root.querySelector('.u-title')?.textContent ?? '';
+            const xs = c.data[0];
+            out[title] = {labels: c.series.map(s => s.label), xmin: c.scales.x.min,
+                          xmax: c.scales.x.max, n: xs.length, x0: xs[0],
+                          x1: xs[xs.length - 1]};
+        }
+        return out;
+    }"""
+    )
+
+
+def test_the_plots_draw_their_series_in_the_canvas(lab: Lab):
+    """Without a decoded wrench (the stance policy) and without a second robot, every
+    plot carries only series with data: the first plot's canvas holds red pixels (its
+    tilt series), the charts' x ranges cover the server's last samples, and the wrench
+    plot has no "decoded" series (an all-NaN series blanks a whole uPlot chart)."""
+    viewer, page = lab.viewer, lab.page
+    page.get_by_role("tab", name="Plots").click()
+    plot = page.locator(".uplot canvas").first
+    plot.wait_for()
+    wait_for(lambda: len(viewer.plots.shown()) > 20, 30, "samples in the window")
+    try:
+        wait_for(lambda: _red_pixels(plot.screenshot()) > 30, 30, "red tilt series")
+        charts = _charts(page)
+        wrench = charts["wrench on the base: predicted (t+0), measured, decoded"]
+        assert not any("decoded" in label for label in wrench["labels"]), wrench
+        tilt = charts["base tilt and roll/pitch rate"]
+        assert tilt["labels"] == ["t (s)", "tilt (deg)", "roll/pitch rate (rad/s)"], tilt
+        w = float(viewer.plots.window.value)
+        # the x axis: sim seconds before now, the whole window, the samples filling it
+        assert (tilt["xmin"], tilt["xmax"], tilt["x1"]) == (-w, 0, 0), tilt
+        assert tilt["x0"] < -0.8 * w and tilt["n"] > 20, tilt
+    finally:
+        ARTIFACTS.mkdir(exist_ok=True)
+        page.screenshot(path=str(ARTIFACTS / "plots.png"))
+        page.get_by_role("tab", name="Control").click()
+
+
 def test_a_recording_replays_in_the_browser(lab: Lab, tmp_path):
     """``python app.py --replay`` on a recording without ``scene.viser`` (as a killed
     session leaves it) draws the scene, serves it, and viser's player in chromium plays

@@ -21,6 +21,22 @@ DECODED_COLOR = np.array([170, 60, 200])  # a student's decoded external force
 ARROW_SCALE = 0.004  # default arrow length per N (forces) and per Nm (torques), m
 
 
+def legend_html(items: list[tuple[tuple[np.ndarray, ...], str]]) -> str:
+    """An HTML legend: per item, a swatch of each of its colours (RGB 0-255) drawn by
+    the page as a coloured box (no font needed, unlike emoji squares), then its text."""
+
+    def swatch(c: np.ndarray) -> str:
+        r, g, b = (int(v) for v in c)
+        box = "display:inline-block;width:0.9em;height:0.9em;vertical-align:-0.1em"
+        return f'<span style="{box};margin-right:1px;background:rgb({r},{g},{b})"></span>'
+
+    rows = [
+        f'<div style="margin:2px 0">{"".join(swatch(c) for c in cols)}&nbsp;{text}</div>'
+        for cols, text in items
+    ]
+    return '<div style="font-size:0.85em">' + "".join(rows) + "</div>"
+
+
 def terrain_mesh(hf) -> trimesh.Trimesh:
     """The heightfield as a triangle mesh in world coordinates (MuJoCo's diagonals)."""
     ny, nx = hf.heights.shape
@@ -128,7 +144,7 @@ class Overlay:
         self.handle, self.count = None, -1
 
 
-def wrench_overlay(scene) -> Overlay:
-    """The ``/wrench`` arrows of ``scene`` (the points and colours of ``wrench_segments``,
+def wrench_overlay(scene, name: str = "/wrench") -> Overlay:
+    """The ``name`` arrows of ``scene`` (the points and colours of ``wrench_segments``,
     ``ARROW_STYLE``) as an ``Overlay``."""
-    return Overlay(lambda p, c, v: scene.add_arrows("/wrench", p, c, visible=v, **ARROW_STYLE))
+    return Overlay(lambda p, c, v: scene.add_arrows(name, p, c, visible=v, **ARROW_STYLE))

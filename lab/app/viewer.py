@@ -22,11 +22,17 @@ from pathlib import Path
 import numpy as np
 import viser
 
+from lab.app.compare import OFFSET_W, CompareRow, compare_table, label_position, twin_target
 from lab.app.drawing import (
     ARROW_SCALE,
+    DECODED_COLOR,
+    HORIZON_COLORS,
+    MEASURED_COLOR,
     PLAN_COLOR,
     PLAN_THICKNESS,
+    TORQUE_COLORS,
     Overlay,
+    legend_html,
     terrain_mesh,
     wrench_overlay,
     wrench_segments,
@@ -53,6 +59,7 @@ class ViewerConfig:
     record: Path | None = None
     mpc_thread: bool = True  # the MPC solves beside the loop (``lab.app.sim`` docstring)
     mpc_worker: str = "thread"  # or "process": in a child process (``lab.app.sim``)
+    compare: str | None = None  # a second robot with this policy beside the first
 
 
 class LabViewer:
@@ -71,6 +78,17 @@ class LabViewer:
         self.step_once = False
         self.recorder: Recorder | None = None
         self.scene_jobs: list = []  # scene.viser builds of stopped recordings
+        self.twin: AlmaSim | None = None  # compare mode's second robot (``lab.app.compare``)
+        self.twin_handles: dict = {}
+        if cfg.compare == "stand":
+            cfg.compare = AlmaSim.STAND
+        if cfg.compare is not None and cfg.compare not in self.sim.policy_names():
+            self.sim.close()
+            self.server.stop()
+            raise ValueError(
+                f"--compare {cfg.compare!r}: unknown policy; valid: "
+                f"{['stand', *self.sim.policy_names()[1:]]}"
+            )
 
         @self.server.on_client_connect
         def _(client: viser.ClientHandle) -> None:
@@ -80,6 +98,8 @@ class LabViewer:
 
         self._build_gui()
         self._build_scene()
+        if cfg.compare is not None:
+            self._start_twin(cfg.compare)
         if cfg.record is not None:
             self._start_recording(cfg.record)
 
@@ -99,8 +119,8 @@ class LabViewer:
             self._wrench_tab(gui)
         with tabs.add_tab("Sim"):
             self._sim_tab(gui)
-        with tabs.add_tab("Plots"):
-            self._plots_tab(gui)
+        with tabs.add_tab("Plots") as plots_tab:
+            self._plots_tab(gui, plots_tab)
         with tabs.add_tab("Record"):
             self._record_tab(gui)
 
@@ -168,16 +188,33 @@ class LabViewer:
             btn = gui.add_button("Push")
             btn.on_click(lambda _: self._enqueue(self._push))
 
+        with gui.add_folder("Compare"):
+            names = self.sim.policy_names()
+            first = self.cfg.compare or ("no_wrench" if "no_wrench" in names else names[0])
+            self.compare_cb = gui.add_checkbox(
+                "second robot", self.cfg.compare is not None,
+                hint="a second robot 3 m to the left with the variant below; switching it on "
+                "resets both, then every drag, push, payload and occlusion acts on both",
+            )  # fmt: skip
+            self.compare_dd = gui.add_dropdown("its variant", names, initial_value=first)
+            self.compare_md = gui.add_markdown("compare mode off")
+            for h in (self.compare_cb, self.compare_dd):
+                h.on_update(lambda _: self._enqueue(self._apply_compare))
+
     def _wrench_tab(self, gui: viser.GuiApi) -> None:
         """Arrow scales, per-horizon occlusion of the wrench observation, contacts."""
-        gui.add_markdown(
-            "Arrows above the base (half a metre over its origin):\n\n"
-            "- 🟥 predicted force at t+0 ... t+0.8 s (dark to light)\n"
-            "- 🟦 predicted torque (right-hand axis; behind the forces)\n"
-            "- 🟩 measured arm force at the mount (MuJoCo)\n"
-            "- 🟪 a student's decoded external force: what it estimates from "
-            "proprioception and the scan alone"
-        )
+        gui.add_markdown("Arrows above the base (half a metre over its origin):")
+        self.legend = gui.add_html(
+            legend_html(
+                [
+                    (tuple(HORIZON_COLORS), "predicted force at t+0 ... t+0.8 s"),
+                    (tuple(TORQUE_COLORS), "predicted torque (right-hand axis)"),
+                    ((MEASURED_COLOR,), "measured arm force at the mount (MuJoCo)"),
+                    ((DECODED_COLOR,), "a student's decoded external force: its estimate "
+                     "from proprioception and the scan alone"),
+                ]
+            )
+        )  # fmt: skip
         self.show_wrench = gui.add_checkbox("show wrench arrows", True)
         self.f_scale = gui.add_slider("force scale (m/N)", 0.001, 0.02, 0.001, ARROW_SCALE)
         self.t_scale = gui.add_slider("torque scale (m/Nm)", 0.001, 0.02, 0.001, ARROW_SCALE)
@@ -198,8 +235,8 @@ class LabViewer:
         self.timing = gui.add_markdown("")
         self.falls_md = gui.add_markdown("falls since reset: 0")
 
-    def _plots_tab(self, gui: viser.GuiApi) -> None:
-        self.plots = LivePlots(gui)
+    def _plots_tab(self, gui: viser.GuiApi, tab) -> None:
+        self.plots = LivePlots(gui, tab)
         export = gui.add_button("export plots (PNG)")
         export.on_click(lambda _: self._enqueue(self._export_plots))
 
@@ -272,23 +309,32 @@ class LabViewer:
         self.arm_text.content = self._arm_text(name)
         self._build_robot()
         self.gizmo.position = tuple(self.sim.target_w)
+        if self.twin is not None:
+            self.twin.set_arm(name)
+            self._build_twin()
 
     def _set_scene(self, name: str) -> None:
         self.sim.set_scene(name)
         self._build_scene()
+        if self.twin is not None:
+            self.twin.set_scene(name)
+            self._build_twin()
 
     def _reset(self) -> None:
-        self.sim.reset()
+        for sim in self.sims():
+            sim.reset()
         self._build_robot()
+        if self.twin is not None:
+            self._build_twin()
         self.gizmo.position = tuple(self.sim.target_w)
         self.pause.value = False
 
     def _apply_command(self) -> None:
+        c = None
         if self.manual.value:
-            v = [self._in_range(h) for h in (self.v_x, self.v_y, self.w_z)]
-            self.sim.set_manual_command(np.array(v))
-        else:
-            self.sim.set_manual_command(None)
+            c = np.array([self._in_range(h) for h in (self.v_x, self.v_y, self.w_z)])
+        for sim in self.sims():
+            sim.set_manual_command(c)
         self.command_text.content = self._command_text()
 
     def _apply_payload(self) -> None:
@@ -299,18 +345,24 @@ class LabViewer:
             raise
         finally:
             self.payload_text.content = self._payload_text()
+        if self.twin is not None:
+            self.twin.set_payload(self.sim.payload_kg)
 
     def _apply_occlusion(self) -> None:
-        self.sim.set_occlusion(np.array([h.value for h in self.occ]))
+        for sim in self.sims():
+            sim.set_occlusion(np.array([h.value for h in self.occ]))
 
     def _push(self) -> None:
-        _, R = self.sim.base_frame()
         a = np.radians(self._in_range(self.push_dir))
         f_b = np.array([np.cos(a), np.sin(a), 0.0]) * self._in_range(self.push_force)
         ann = self._in_range(self.push_ann)
-        self.sim.start_push(R @ f_b, self._in_range(self.push_dur), announce_s=ann, delay_s=ann)
+        for sim in self.sims():  # the same push in each robot's base frame
+            _, R = sim.base_frame()
+            sim.start_push(R @ f_b, self._in_range(self.push_dur), announce_s=ann, delay_s=ann)
 
     def _set_target(self, p: np.ndarray) -> None:
+        if self.twin is not None:  # the same offset from its base (``lab.app.compare``)
+            self.twin.set_target(twin_target(self.sim, self.twin, p))
         d = self.sim.set_target(p)
         if d > 0.01:
             self.target_text.content = (
@@ -318,6 +370,98 @@ class LabViewer:
             )
         else:
             self.target_text.content = "target reachable"
+
+    # -- compare mode (``lab.app.compare``) ---------------------------------------------
+    def sims(self) -> list[AlmaSim]:
+        """The robots the GUI acts on: the first, and the twin in compare mode."""
+        return [self.sim] if self.twin is None else [self.sim, self.twin]
+
+    def _apply_compare(self) -> None:
+        want = str(self.compare_dd.value) if self.compare_cb.value else None
+        if want is None:
+            self._stop_twin()
+        elif self.twin is None or self.twin.policy_name != want:
+            self._start_twin(want)
+
+    def _start_twin(self, policy: str) -> None:
+        """Compare mode on with ``policy`` on the twin: both robots restart at the spawn
+        point with the same payload, occlusion and base command."""
+        names = self.sim.policy_names()
+        if policy not in names:
+            raise ValueError(f"compare: unknown policy {policy!r}; valid: {names}")
+        self._stop_twin()
+        twin = AlmaSim(self.sim.arm, self.sim.scene, None, mpc_thread=self.cfg.mpc_thread,
+                       mpc_worker=self.cfg.mpc_worker)  # fmt: skip
+        twin.set_policy(policy)
+        self.sim.reset()
+        twin.set_payload(self.sim.payload_kg)
+        twin.set_occlusion(self.sim.occlusion)
+        twin.set_manual_command(self.sim.manual_command)
+        self.twin = twin
+        self.compare_cb.value, self.compare_dd.value = True, policy
+        self._build_robot()
+        self._build_twin()
+        self.gizmo.position = tuple(self.sim.target_w)
+
+    def _stop_twin(self) -> None:
+        if self.twin is None:
+            return
+        for h in self.twin_handles.values():
+            h.remove()
+        self.twin_handles = {}
+        self._twin_overlay.remove()
+        self.twin.close()
+        self.twin = None
+        self.compare_cb.value = False
+        self.compare_md.content = "compare mode off"
+
+    def _build_twin(self) -> None:
+        """The twin's meshes (``/twin/...``), its terrain copy, the two robots' labels and
+        the twin's wrench arrows, drawn ``OFFSET_W`` from where it simulates."""
+        assert self.twin is not None
+        sc, twin = self.server.scene, self.twin
+        for h in self.twin_handles.values():
+            h.remove()
+        self.twin_handles = {}
+        for name, mesh in body_meshes(twin.desc, use_meshes=self.cfg.use_meshes).items():
+            self.twin_handles[twin.model.body(name).id] = sc.add_mesh_trimesh(
+                f"/twin/{name}", mesh, cast_shadow=False, receive_shadow=False
+            )
+        if twin.terrain is not None:
+            self.twin_handles["ground"] = sc.add_mesh_trimesh(
+                "/twin_ground", terrain_mesh(twin.terrain), position=tuple(OFFSET_W)
+            )
+        for key, sim, off in (("label_a", self.sim, np.zeros(3)), ("label_b", twin, OFFSET_W)):
+            tag = "A" if key == "label_a" else "B"
+            self.twin_handles[key] = sc.add_label(
+                f"/{key}", f"{tag}: {sim.policy_name}", position=tuple(label_position(sim, off))
+            )
+        if not hasattr(self, "_twin_overlay"):
+            self._twin_overlay = wrench_overlay(sc, "/twin_wrench")
+        self._stream()
+
+    def _stream_twin(self) -> None:
+        twin, hs = self.twin, self.twin_handles
+        assert twin is not None
+        pos, quat = twin.body_poses()
+        for bid, h in hs.items():
+            if isinstance(bid, int):
+                h.position = pos[bid] + OFFSET_W
+                h.wxyz = quat[bid]
+        hs["label_a"].position = tuple(label_position(self.sim, np.zeros(3)))
+        hs["label_b"].position = tuple(label_position(twin, OFFSET_W))
+        origin, R = twin.base_frame()
+        pts, cols = wrench_segments(origin + OFFSET_W, R, twin.wrench_pred_b,
+                                    twin.wrench_meas_b, self.f_scale.value, self.t_scale.value,
+                                    twin.wrench_decoded_b)  # fmt: skip
+        self._twin_overlay.draw(pts, cols, self.show_wrench.value)
+
+    def compare_rows(self) -> list[CompareRow]:
+        """The compare panel's rows: robot A (the first) and B (the twin)."""
+        rows = [CompareRow.of("A", self.sim)]
+        if self.twin is not None:
+            rows.append(CompareRow.of("B", self.twin))
+        return rows
 
     # -- scene ----------------------------------------------------------------------------
     def _build_scene(self) -> None:
@@ -397,6 +541,8 @@ class LabViewer:
                 h.wxyz = quat[bid]
             if hasattr(self, "gizmo"):
                 self._draw_overlays()
+            if self.twin is not None and self.twin_handles:
+                self._stream_twin()
 
     def _export_plots(self) -> None:
         out = self.plots.export(Path(self.rec_path.value).with_suffix("") / "plots.png")
@@ -465,15 +611,18 @@ class LabViewer:
             debt -= steps
             if (not self.pause.value and steps > 0) or self.step_once:
                 self.step_once = False
-                self.sim.step(max(steps, 1))
-                if self.sim.diverged:
+                for sim in self.sims():  # lockstep
+                    sim.step(max(steps, 1))
+                if any(sim.diverged for sim in self.sims()):
                     self.status.content = "**simulation diverged**: press Reset"
                     self.pause.value = True
                 if self.recorder is not None:
                     self.recorder.log()
             self._stream()
             if frame % 3 == 0:
-                self.plots.update(self.sim)
+                self.plots.update(self.sim, self.twin)
+                if self.twin is not None:
+                    self.compare_md.content = compare_table(self.compare_rows())
             if frame % 30 == 0 and self.scene_jobs:
                 self._poll_scene_jobs()
             frame += 1
@@ -549,4 +698,6 @@ def run(cfg: ViewerConfig) -> None:
         for _, job in viewer.scene_jobs:
             job.wait()
         viewer.sim.close()
+        if viewer.twin is not None:
+            viewer.twin.close()
         viewer.server.stop()

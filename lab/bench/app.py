@@ -101,10 +101,16 @@ def instrument(sim, bd: Breakdown) -> None:
 
 
 def run_loop(
-    sim, seconds: float, bd: Breakdown, per_frame: Callable[[int], None] | None = None
+    sim,
+    seconds: float,
+    bd: Breakdown,
+    per_frame: Callable[[int], None] | None = None,
+    twin=None,
 ) -> tuple[float, float]:
     """Step ``seconds`` of simulated time in frames of 1/FPS, one physics step per call
-    (so ``stats.physics_ms`` is that step's); ``per_frame(frame)`` runs after each frame.
+    (so ``stats.physics_ms`` is that step's); ``per_frame(frame)`` runs after each frame;
+    compare mode's ``twin`` (an ``AlmaSim``) is stepped in lockstep, its target set as
+    the viewer sets it (``lab.app.compare.twin_target``).
     Returns (wall time, simulated time) in s: a frame is a whole number of physics steps
     (7 x 5 ms at 30 frames/s, as in the viewer), so the simulated time is not ``seconds``."""
     dt = sim.model.opt.timestep
@@ -116,11 +122,20 @@ def run_loop(
         k = int(f / FPS)  # a new target every second
         if f % round(FPS) == 0:
             t = time.perf_counter()
-            sim.set_target(ee0 + TARGET_OFFSETS_W[k % 2])
+            p = ee0 + TARGET_OFFSETS_W[k % 2]
+            if twin is not None:
+                from lab.app.compare import twin_target
+
+                twin.set_target(twin_target(sim, twin, p))
+            sim.set_target(p)
             bd.add("target (IK)", time.perf_counter() - t)
         for _ in range(steps_per_frame):
             sim.step(1)
             bd.add("physics", 1e-3 * sim.stats.physics_ms)
+            if twin is not None:
+                t = time.perf_counter()
+                twin.step(1)
+                bd.add("the second robot (all of its loop)", time.perf_counter() - t)
         if per_frame is not None:
             per_frame(f)
         if sim.diverged:
@@ -193,14 +208,18 @@ def headless(arm: str, policy: str | None, seconds: float, worker: str | None) -
         print(f"    the {worker} solved for {1e3 * solve / sim_s:.1f} ms / sim s beside the loop")
 
 
-def streamed(arm: str, policy: str | None, seconds: float) -> None:
+def streamed(arm: str, policy: str | None, seconds: float, compare: str | None = None) -> None:
+    """Part 2 (one robot), or 2b with compare mode's second robot running ``compare``."""
     from lab.app.viewer import LabViewer, ViewerConfig
 
-    viewer = LabViewer(ViewerConfig(host="127.0.0.1", port=free_port(), arm=arm, policy=policy))
+    cfg = ViewerConfig(host="127.0.0.1", port=free_port(), arm=arm, policy=policy,
+                       compare=compare)  # fmt: skip
+    viewer = LabViewer(cfg)
     try:
-        sim = viewer.sim
-        sim.install_compiled_mpc()
-        sim.step(200)
+        sim, twin = viewer.sim, viewer.twin
+        for s in viewer.sims():
+            s.install_compiled_mpc()
+            s.step(200)
         bd = Breakdown()
         instrument(sim, bd)
 
@@ -208,18 +227,59 @@ def streamed(arm: str, policy: str | None, seconds: float) -> None:
             t = time.perf_counter()
             viewer._stream()
             if f % 3 == 0:
-                viewer.plots.update(viewer.sim)
+                viewer.plots.update(viewer.sim, viewer.twin)
             bd.add("streaming to viser (poses, arrows, plots)", time.perf_counter() - t)
 
-        wall, sim_s = run_loop(sim, seconds, bd, per_frame)
+        wall, sim_s = run_loop(sim, seconds, bd, per_frame, twin)
+        what = "one robot" if twin is None else f"two robots ({policy} and {compare})"
         print(
-            f"2. with the viewer's streaming (a frame every {round(1 / FPS / 0.005)} physics "
-            f"steps, no client): real-time factor {sim_s / wall:.2f}"
+            f"{'2' if twin is None else '2b'}. with the viewer's streaming (a frame every "
+            f"{round(1 / FPS / 0.005)} physics steps, no client), {what}: real-time factor "
+            f"{sim_s / wall:.2f}"
         )
         print_breakdown(bd, wall, sim_s)
     finally:
-        viewer.sim.close()
+        for s in viewer.sims():
+            s.close()
         viewer.server.stop()
+
+
+def physics_layouts(arm: str, steps: int = 2000) -> None:
+    """Part 2c: the physics alone (MuJoCo ``mj_step``, both robots standing at the spawn
+    pose, zero torques) for compare mode's two layouts: two models stepped in lockstep
+    (what the app does: each robot is an ``AlmaSim``) against one model holding both
+    robots (the second attached 3 m aside with ``MjSpec``)."""
+    import mujoco
+
+    from lab.robot import build_alma
+    from lab.robot.mujoco_model import stand_qpos, to_mjcf
+
+    desc = build_alma(arm)
+    xml = to_mjcf(desc, None)
+    m1 = mujoco.MjSpec.from_string(xml).compile()
+    both = mujoco.MjSpec.from_string(xml)
+    other = mujoco.MjSpec.from_string(xml)
+    both.worldbody.add_frame(pos=[0.0, 3.0, 0.0]).attach_body(other.body(desc.root.name), "b_", "")
+    m2 = both.compile()
+    q = stand_qpos(desc)
+    datas = [mujoco.MjData(m1), mujoco.MjData(m1)]
+    for d in datas:
+        d.qpos[:] = q
+    d2 = mujoco.MjData(m2)
+    d2.qpos[:] = np.concatenate([q, q])
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        for d in datas:
+            mujoco.mj_step(m1, d)
+    two_models = (time.perf_counter() - t0) / steps
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        mujoco.mj_step(m2, d2)
+    one_model = (time.perf_counter() - t0) / steps
+    print(
+        f"2c. physics of two robots, {steps} steps: two models in lockstep "
+        f"{1e3 * two_models:.3f} ms/step, one model with both {1e3 * one_model:.3f} ms/step"
+    )
 
 
 def with_browsers(arm: str, policy: str | None, window: float) -> None:
@@ -313,6 +373,7 @@ class AppBenchArgs:
     seconds: float = 10.0  # simulated seconds, parts 1-2
     window: float = 6.0  # CPU window per client count (s)
     browser: bool = True  # run parts 3 and 4 (--no-browser skips them)
+    compare: str = "no_wrench"  # part 2b's second robot ("" skips 2b and 2c)
 
 
 def main() -> None:
@@ -335,6 +396,9 @@ def main() -> None:
         for worker in (None, "thread", "process"):
             headless(args.arm, policy, args.seconds, worker)
         streamed(args.arm, policy, args.seconds)
+        if args.compare:
+            streamed(args.arm, policy, args.seconds, args.compare)
+            physics_layouts(args.arm)
         if args.browser:
             with_browsers(args.arm, policy, args.window)
     except ValueError as e:  # an unknown --arm / --policy: say what is allowed

@@ -1,0 +1,79 @@
+"""Compare mode: a second robot under the same manipulation, beside the first.
+
+The second robot (the *twin*) is a second ``AlmaSim`` with the same arm and terrain, its
+own MuJoCo data, MPC and policy, stepped in lockstep with the first. Both simulate in
+their own world at the same spawn point, so both stand on the same terrain; the viewer
+draws the twin shifted by ``OFFSET_W``. Every manipulation is applied to both in each
+robot's own base frame:
+
+- a target ``p`` (world, asked of the first robot at base pose ``(b_1, R_1)``) becomes
+  ``b_2 + R_2 R_1^T (p - b_1)`` for the twin: the same offset from its base;
+- a push of force ``f_b`` (base frame) acts on each as ``R_i f_b``;
+- payload, occlusion, base command, policy resets, arm and terrain switches are the same.
+
+``CompareRow`` is one robot's line of the panel's side-by-side table.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from lab.app.sim import AlmaSim
+
+OFFSET_W = np.array([0.0, 3.0, 0.0])  # m: where the twin is drawn, from the first robot
+
+
+def twin_target(main: AlmaSim, twin: AlmaSim, p_w: np.ndarray) -> np.ndarray:
+    """The twin's target for the first robot's target ``p_w`` (module docstring)."""
+    b1, R1 = main.base_frame()
+    b2, R2 = twin.base_frame()
+    return b2 + R2 @ (R1.T @ (np.asarray(p_w, dtype=float) - b1))
+
+
+@dataclass
+class CompareRow:
+    """One robot's figures in the side-by-side table."""
+
+    label: str
+    policy: str
+    falls: int
+    tilt_deg: float
+    ee_error_cm: float
+    force_pred_n: float  # |F| predicted at t+0
+    force_meas_n: float  # |F| measured at the mount
+
+    @staticmethod
+    def of(label: str, sim: AlmaSim) -> CompareRow:
+        return CompareRow(
+            label=label,
+            policy=sim.policy_name,
+            falls=len(sim.falls),
+            tilt_deg=float(sim.tilt_deg),
+            ee_error_cm=100.0 * float(sim.ee_error_m),
+            force_pred_n=float(np.linalg.norm(sim.wrench_pred_b[0, 0:3])),
+            force_meas_n=float(np.linalg.norm(sim.wrench_meas_b[0:3])),
+        )
+
+
+def compare_table(rows: list[CompareRow]) -> str:
+    """The markdown table of the compare panel: one column per robot."""
+    head = "| | " + " | ".join(f"**{r.label}**" for r in rows) + " |"
+    sep = "|---|" + "---|" * len(rows)
+    lines = [
+        ("policy", [r.policy for r in rows]),
+        ("falls", [str(r.falls) for r in rows]),
+        ("tilt", [f"{r.tilt_deg:.1f}°" for r in rows]),
+        ("EE error", [f"{r.ee_error_cm:.1f} cm" for r in rows]),
+        ("force predicted (t+0)", [f"{r.force_pred_n:.0f} N" for r in rows]),
+        ("force measured", [f"{r.force_meas_n:.0f} N" for r in rows]),
+    ]
+    body = ["| " + name + " | " + " | ".join(v) + " |" for name, v in lines]
+    return "\n".join([head, sep, *body])
+
+
+def label_position(sim: AlmaSim, offset_w: np.ndarray) -> np.ndarray:
+    """Where a robot's label floats: 0.6 m above its base, shifted by ``offset_w``."""
+    p, _ = sim.base_frame()
+    return p + np.array([0.0, 0.0, 0.6]) + offset_w

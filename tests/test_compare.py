@@ -1,0 +1,76 @@
+"""Compare mode's pieces that need no browser: the twin's target, the panel's table, and
+the viewer's lockstep of two robots under one push."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from lab.app.compare import CompareRow, compare_table, twin_target
+from lab.robot.spatial import rpy_to_matrix
+
+
+class _Base:
+    def __init__(self, p, yaw):
+        self.p, self.R = np.asarray(p, float), rpy_to_matrix([0.0, 0.0, yaw])
+
+    def base_frame(self):
+        return self.p, self.R
+
+
+def test_the_twin_target_keeps_the_offset_from_its_base():
+    """A target 0.5 m ahead of the first robot (facing +x) is 0.5 m ahead of a twin facing
+    +y, from the twin's own base."""
+    a, b = _Base([1.0, 2.0, 0.5], 0.0), _Base([-3.0, 0.0, 0.55], math.pi / 2)
+    p = twin_target(a, b, np.array([1.5, 2.0, 0.9]))  # type: ignore[arg-type]
+    np.testing.assert_allclose(p, [-3.0, 0.5, 0.95], atol=1e-12)
+
+
+def test_the_table_has_one_column_per_robot():
+    rows = [CompareRow("A", "ours", 0, 2.5, 1.3, 101.0, 111.0),
+            CompareRow("B", "no_wrench", 1, 4.0, 2.0, 99.0, 120.0)]  # fmt: skip
+    md = compare_table(rows)
+    lines = md.splitlines()
+    assert lines[0] == "| | **A** | **B** |"
+    assert "| policy | ours | no_wrench |" in lines
+    assert "| falls | 0 | 1 |" in lines
+    assert "| EE error | 1.3 cm | 2.0 cm |" in lines
+    assert all(line.count("|") == 4 for line in lines)  # no cell breaks the columns
+
+
+@pytest.mark.slow
+def test_the_viewer_steps_two_robots_in_lockstep_under_one_push():
+    """``LabViewer`` with ``compare``: both robots advance together, a push acts on both
+    with the same base-frame force, a target drag moves both targets by the same offset
+    from each base, and the plots hold the twin's columns."""
+    from lab.app.reconstruct import free_port
+    from lab.app.viewer import LabViewer, ViewerConfig
+
+    v = LabViewer(ViewerConfig(host="127.0.0.1", port=free_port(), compare="stand"))
+    try:
+        twin = v.twin
+        assert twin is not None and len(v.sims()) == 2
+        for _ in range(20):
+            for sim in v.sims():
+                sim.step(7)
+            v._stream()
+            v.plots.update(v.sim, v.twin)
+        assert twin.time == pytest.approx(v.sim.time)
+        v._push()
+        f = [sim.base_frame()[1].T @ sim.push.force_world for sim in v.sims()]
+        np.testing.assert_allclose(f[0], f[1], atol=1e-9)
+        p = v.sim.ee_w + np.array([0.05, 0.1, 0.0])
+        v._set_target(p)
+        b1, R1 = v.sim.base_frame()
+        b2, R2 = twin.base_frame()
+        np.testing.assert_allclose(R1.T @ (v.sim.target_asked_w - b1),
+                                   R2.T @ (twin.target_asked_w - b2), atol=1e-9)  # fmt: skip
+        assert np.isfinite(v.plots.shown()[:, 24:]).all()
+        v._stop_twin()
+        assert v.twin is None and len(v.sims()) == 1
+    finally:
+        for sim in v.sims():
+            sim.close()
+        v.server.stop()
