@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 import lab.app.sim as sim_module
-from lab.app.recording import TOPICS, read_signals
+from lab.app.recording import ROBOT_TOPICS, read_signals
 from lab.app.sim import AlmaSim
 from lab.learning.manifest import available_policies, snapshot_name
 from lab.robot import ARM_CONFIG_NAMES
@@ -343,7 +343,7 @@ def test_recorder_writes_a_readable_session(tmp_path):
     with open(tmp_path / "rec" / "signals.mcap", "rb") as f:
         summary = make_reader(f).get_summary()
     assert summary is not None and summary.statistics is not None
-    assert summary.statistics.message_count == 12 * (len(TOPICS) - 1) + 1
+    assert summary.statistics.message_count == 12 * len(ROBOT_TOPICS) + 1
     scene = read_viser(tmp_path / "rec" / "scene.viser")
     msgs = [m for _, m in scene["messages"]]
     assert sum(m["type"] == "ArrowMessage" and m["name"] == "/wrench" for m in msgs) == 12
@@ -357,8 +357,8 @@ def test_recorder_writes_a_readable_session(tmp_path):
     by_topic: dict[str, list[dict]] = {}
     for topic, m in msgs:
         by_topic.setdefault(topic, []).append(m)
-    assert set(by_topic) == set(TOPICS)
-    for topic in TOPICS[:-1]:  # one message per frame, in time order
+    assert set(by_topic) == {*ROBOT_TOPICS, "/event"}
+    for topic in ROBOT_TOPICS:  # one message per frame, in time order
         times = [m["t"] for m in by_topic[topic]]
         assert len(times) == 12 and np.all(np.diff(times) > 0), topic
     assert by_topic["/event"] == [

@@ -284,7 +284,7 @@ def test_policy_and_arm_switch_from_the_dropdowns(lab: Lab):
 def test_record_tab_records_a_session_that_reads_back(lab: Lab, tmp_path):
     from playwright.sync_api import expect
 
-    from lab.app.recording import TOPICS, read_signals
+    from lab.app.recording import ROBOT_TOPICS, read_signals
 
     viewer, page = lab.viewer, lab.page
     rec = tmp_path / "session"
@@ -310,7 +310,7 @@ def test_record_tab_records_a_session_that_reads_back(lab: Lab, tmp_path):
     by_topic: dict[str, list[dict]] = {}
     for topic, m in read_signals(rec / "signals.mcap"):
         by_topic.setdefault(topic, []).append(m)
-    assert set(TOPICS) - {"/event"} <= set(by_topic)
+    assert set(ROBOT_TOPICS) <= set(by_topic)
     t = np.array([m["t"] for m in by_topic["/state"]])
     assert np.all(np.diff(t) > 0) and t[-1] - t[0] >= 2.5, (len(t), t[0], t[-1])
     assert len(by_topic["/wrench/measured"]) == len(t)

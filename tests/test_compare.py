@@ -3,6 +3,7 @@ the viewer's lockstep of two robots under one push."""
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -14,7 +15,7 @@ from lab.robot.spatial import rpy_to_matrix
 
 class _Base:
     def __init__(self, p, yaw):
-        self.p, self.R = np.asarray(p, float), rpy_to_matrix([0.0, 0.0, yaw])
+        self.p, self.R = np.asarray(p, float), rpy_to_matrix((0.0, 0.0, float(yaw)))
 
     def base_frame(self):
         return self.p, self.R
@@ -59,7 +60,9 @@ def test_the_viewer_steps_two_robots_in_lockstep_under_one_push():
             v.plots.update(v.sim, v.twin)
         assert twin.time == pytest.approx(v.sim.time)
         v._push()
-        f = [sim.base_frame()[1].T @ sim.push.force_world for sim in v.sims()]
+        pushes = [(sim.base_frame()[1], sim.push) for sim in v.sims()]
+        f = [R.T @ push.force_world for R, push in pushes if push is not None]
+        assert len(f) == 2
         np.testing.assert_allclose(f[0], f[1], atol=1e-9)
         p = v.sim.ee_w + np.array([0.05, 0.1, 0.0])
         v._set_target(p)
@@ -74,3 +77,42 @@ def test_the_viewer_steps_two_robots_in_lockstep_under_one_push():
         for sim in v.sims():
             sim.close()
         v.server.stop()
+
+
+@pytest.mark.slow
+def test_a_recording_holds_both_robots_and_draws_the_second_aside(tmp_path):
+    """A recording made in compare mode holds the second robot's channels under
+    ``/twin`` (one message per frame each), ``meta.json`` names its policy and offset,
+    and the scene drawn from it moves the twin's bodies 3 m aside of where it simulated,
+    with its own wrench arrows."""
+    from lab.app.compare import OFFSET_W
+    from lab.app.reconstruct import frames_of
+    from lab.app.recorder import Recorder
+    from lab.app.recording import ROBOT_TOPICS, TWIN_PREFIX, read_signals
+    from lab.app.scene_file import read_viser
+    from lab.app.sim import AlmaSim
+
+    sim, twin = AlmaSim("heavy", "flat"), AlmaSim("heavy", "flat")
+    rec = Recorder(tmp_path / "rec", sim)
+    rec.set_twin(twin, OFFSET_W)
+    bases = []
+    for _ in range(8):
+        for s in (sim, twin):
+            s.step(7)
+        rec.log()
+        bases.append(twin.base_frame()[0].copy())
+    assert rec.close(wait=True).returncode == 0
+    counts: dict[str, int] = {}
+    for topic, _ in read_signals(tmp_path / "rec" / "signals.mcap"):
+        counts[topic] = counts.get(topic, 0) + 1
+    assert all(counts[TWIN_PREFIX + t] == 8 for t in ROBOT_TOPICS), counts
+    meta = json.loads((tmp_path / "rec" / "meta.json").read_text())
+    assert meta["twin"] == {"policy": AlmaSim.STAND, "offset_w": [0.0, 3.0, 0.0]}
+    frames = list(frames_of(tmp_path / "rec" / "signals.mcap"))
+    assert len(frames) == 8 and all(f.twin is not None for f in frames)
+    msgs = [m for _, m in read_viser(tmp_path / "rec" / "scene.viser")["messages"]]
+    base = [m["position"] for m in msgs
+            if m["type"] == "SetPositionMessage" and m["name"] == "/twin/robot/base"]  # fmt: skip
+    assert len(base) >= 2
+    np.testing.assert_allclose(base[-1], bases[-1] + OFFSET_W, atol=1e-6)
+    assert sum(m["type"] == "ArrowMessage" and m["name"] == "/twin/wrench" for m in msgs) == 8

@@ -21,6 +21,7 @@ the kinematics.
 
 from __future__ import annotations
 
+import itertools
 import json
 import socket
 import sys
@@ -32,7 +33,7 @@ import numpy as np
 import tyro
 from tqdm import tqdm
 
-from lab.app.recording import message_counts, read_signals, repair_signals
+from lab.app.recording import TWIN_PREFIX, message_counts, read_signals, repair_signals
 from lab.app.scene_file import SceneFileWriter
 
 
@@ -48,6 +49,7 @@ class Frame:
     decoded: dict | None = None
     mpc: dict | None = None
     events: list[dict] = field(default_factory=list)
+    twin: Frame | None = None  # compare mode's second robot's messages of this frame
 
 
 def frames_of(path: Path) -> Iterator[Frame]:
@@ -59,6 +61,14 @@ def frames_of(path: Path) -> Iterator[Frame]:
     frame: Frame | None = None
     early: list[dict] = []
     for topic, m in read_signals(path):
+        if topic.startswith(TWIN_PREFIX + "/"):
+            if frame is not None:
+                sub = topic[len(TWIN_PREFIX) :]
+                if sub == "/state":
+                    frame.twin = Frame(t=float(m["t"]), state=m)
+                elif frame.twin is not None:
+                    _attach(frame.twin, sub, m)
+            continue
         if topic == "/state":
             if frame is not None:
                 yield frame
@@ -66,18 +76,21 @@ def frames_of(path: Path) -> Iterator[Frame]:
             early = []
         elif topic == "/event":
             (frame.events if frame is not None else early).append(m)
-        elif frame is not None and topic == "/target":
-            frame.target = m
-        elif frame is not None and topic == "/wrench/predicted":
-            frame.predicted = m
-        elif frame is not None and topic == "/wrench/measured":
-            frame.measured = m
-        elif frame is not None and topic == "/wrench/decoded":
-            frame.decoded = m
-        elif frame is not None and topic == "/mpc":
-            frame.mpc = m
+        elif frame is not None:
+            _attach(frame, topic, m)
     if frame is not None:
         yield frame
+
+
+_FIELDS = {"/target": "target", "/wrench/predicted": "predicted",
+           "/wrench/measured": "measured", "/wrench/decoded": "decoded", "/mpc": "mpc"}  # fmt: skip
+
+
+def _attach(frame: Frame, topic: str, m: dict) -> None:
+    """Put a robot channel's message (not ``/state``) on ``frame``."""
+    name = _FIELDS.get(topic)
+    if name is not None:
+        setattr(frame, name, m)
 
 
 def free_port() -> int:
@@ -90,19 +103,31 @@ def free_port() -> int:
 class _Drawer:
     """Draws recorded frames into a viser scene (no simulation, kinematics only)."""
 
-    def __init__(self, server, arm: str, scene: str, use_meshes: bool):
+    def __init__(
+        self,
+        server,
+        arm: str,
+        scene: str,
+        use_meshes: bool,
+        prefix: str = "",
+        offset_w: np.ndarray | None = None,
+    ):
+        """``prefix`` goes before every node name (``/twin`` for compare mode's second
+        robot, which draws no grid) and ``offset_w`` is added to every position."""
         import mujoco
 
         from lab.robot.conventions import JointLayout
 
         self._mj = mujoco
         self.server, self.use_meshes = server, use_meshes
+        self.prefix = prefix
+        self.offset = np.zeros(3) if offset_w is None else np.asarray(offset_w, dtype=float)
         self._JointLayout = JointLayout
         self.handles: dict[int, object] = {}
         self.arm = self.scene = ""
         self.set_scene(scene)
         self.set_arm(arm)
-        self.reach = server.scene.add_icosphere("/target_reachable", radius=0.03,
+        self.reach = server.scene.add_icosphere(f"{prefix}/target_reachable", radius=0.03,
                                                 color=(30, 180, 80))  # fmt: skip
         self.target_sent = np.full(3, np.nan)
 
@@ -113,10 +138,15 @@ class _Drawer:
         sc = load_scene(scene)
         self.terrain = sc.build_grid().heightfield if sc.kind == "curriculum" else sc.build()
         if self.terrain is None:
-            self.server.scene.add_grid("/ground", width=20.0, height=20.0, plane_opacity=0.6,
-                                       plane_color=(200, 210, 200))  # fmt: skip
+            if not self.prefix:  # the one grid is wide enough for both robots
+                self.server.scene.add_grid(
+                    "/ground", width=20.0, height=20.0, plane_opacity=0.6,
+                    plane_color=(200, 210, 200),
+                )  # fmt: skip
         else:
-            self.server.scene.add_mesh_trimesh("/ground", terrain_mesh(self.terrain))
+            self.server.scene.add_mesh_trimesh(f"{self.prefix}/ground",
+                                               terrain_mesh(self.terrain),
+                                               position=tuple(self.offset))  # fmt: skip
         self.scene = scene
         if self.arm:
             self.set_arm(self.arm)  # the model carries the terrain
@@ -135,7 +165,7 @@ class _Drawer:
         self.base_body = self.model.body("base").id
         self.handles = {
             self.model.body(name).id: self.server.scene.add_mesh_trimesh(
-                f"/robot/{name}", mesh, cast_shadow=False, receive_shadow=False
+                f"{self.prefix}/robot/{name}", mesh, cast_shadow=False, receive_shadow=False
             )
             for name, mesh in body_meshes(desc, use_meshes=self.use_meshes).items()
         }
@@ -143,6 +173,13 @@ class _Drawer:
         self.body_names = [h.name for h in self.handles.values()]  # type: ignore[attr-defined]
         self.sent = np.full((len(self.body_ids), 7), np.nan)  # last pose written per body
         self.arm = arm
+
+    def sync(self, other: _Drawer) -> None:
+        """Take ``other``'s arm and scene (the second robot's follow the first's)."""
+        if other.scene != self.scene:
+            self.set_scene(other.scene)
+        if other.arm != self.arm:
+            self.set_arm(other.arm)
 
     def draw(self, f: Frame, f_scale: float, t_scale: float, writer: SceneFileWriter) -> None:
         """Draw frame ``f``: its events first (an arm or scene change), then the bodies'
@@ -164,13 +201,13 @@ class _Drawer:
         if L.arm_q.stop > L.arm_q.start and len(s["q_arm"]) == L.arm_q.stop - L.arm_q.start:
             d.qpos[L.arm_q] = s["q_arm"]
         self._mj.mj_kinematics(self.model, d)
-        pose = np.concatenate([d.xpos[self.body_ids], d.xquat[self.body_ids]], axis=1)
+        pose = np.concatenate([d.xpos[self.body_ids] + self.offset, d.xquat[self.body_ids]], 1)
         moved = ~np.all(np.isclose(pose, self.sent), axis=1)
         if moved.any():
             writer.set_poses([n for n, m in zip(self.body_names, moved, strict=True) if m],
                              pose[moved, :3], pose[moved, 3:])  # fmt: skip
             self.sent[moved] = pose[moved]
-        origin = d.xpos[self.base_body].copy()
+        origin = d.xpos[self.base_body] + self.offset
         R = d.xmat[self.base_body].reshape(3, 3).copy()
         if f.predicted is not None:
             pred = np.asarray(f.predicted["wrench_base"], dtype=float)
@@ -183,18 +220,20 @@ class _Drawer:
             pts, cols = wrench_segments(origin, R, pred, meas, f_scale, t_scale, dec)
             props = M.ArrowProps(points=pts.astype(np.float32), colors=cols.astype(np.uint8),
                                  scale=1.0, **ARROW_STYLE)  # fmt: skip
-            writer.add_node(M.ArrowMessage("/wrench", props=props))
+            writer.add_node(M.ArrowMessage(f"{self.prefix}/wrench", props=props))
         plan = np.asarray((f.mpc or {}).get("ee_plan_world") or [], dtype=float)
         if plan.ndim == 2 and plan.shape[0] > 1 and plan.shape[1] == 3:
+            plan = plan + self.offset
             seg = np.stack([plan[:-1], plan[1:]], axis=1).astype(np.float32)
             props = M.LineSegmentsProps(points=seg, colors=np.array(PLAN_COLOR, dtype=np.uint8),
                                         thickness=PLAN_THICKNESS, thickness_units="world",
                                         scale=1.0)  # fmt: skip
-            writer.add_node(M.LineSegmentsMessage("/plan", props=props))
+            writer.add_node(M.LineSegmentsMessage(f"{self.prefix}/plan", props=props))
         if f.target is not None:
-            p = np.asarray(f.target["ee_target_world"], dtype=float)
+            p = np.asarray(f.target["ee_target_world"], dtype=float) + self.offset
             if not np.allclose(p, self.target_sent):
-                writer.set_poses(["/target_reachable"], p[None], np.array([[1.0, 0, 0, 0]]))
+                writer.set_poses([f"{self.prefix}/target_reachable"], p[None],
+                                 np.array([[1.0, 0, 0, 0]]))  # fmt: skip
                 self.target_sent = p
 
 
@@ -234,15 +273,23 @@ def reconstruct(
     try:
         # the model starts as meta.json says; each frame applies its events first
         drawer = _Drawer(server, arm, str(meta.get("scene", "flat")), use_meshes)
+        twin_meta = meta.get("twin") or {}
+        twin: _Drawer | None = None  # compare mode's second robot, from its first frame
         total = message_counts(signals).get("/state")
         bar = tqdm(total=total, unit="frame", desc=f"drawing {out.name}", disable=not progress)
         with SceneFileWriter(server, out) as writer, bar:
-            prev = first
-            drawer.draw(first, f_scale, t_scale, writer)
-            bar.update()
-            for f in frames:  # one frame in memory at a time
-                writer.sleep(max(0.0, f.t - prev.t))
+            prev = None
+            for f in itertools.chain([first], frames):  # one frame in memory at a time
+                if prev is not None:
+                    writer.sleep(max(0.0, f.t - prev.t))
                 drawer.draw(f, f_scale, t_scale, writer)
+                if f.twin is not None:
+                    if twin is None:
+                        off = np.asarray(twin_meta.get("offset_w", [0.0, 3.0, 0.0]), float)
+                        twin = _Drawer(server, drawer.arm, drawer.scene, use_meshes,
+                                       TWIN_PREFIX, off)  # fmt: skip
+                    twin.sync(drawer)
+                    twin.draw(f.twin, f_scale, t_scale, writer)
                 bar.update()
                 prev = f
     finally:

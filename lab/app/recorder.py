@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lab.app.recording import SignalLog
+from lab.app.recording import TWIN_PREFIX, SignalLog
 from lab.app.sim import AlmaSim
 from lab.wrench import HORIZONS_S
 
@@ -46,42 +46,68 @@ class Recorder:
         self.signals = SignalLog(self.path / "signals.mcap", flush_every_s=flush_every_s)
         self._events_seen = len(sim.stats.events)
         self.scene_job: subprocess.Popen | None = None
-        meta = {"arm": sim.arm, "scene": sim.scene, "policy": sim.policy_name,
-                "started": time.strftime("%Y-%m-%dT%H:%M:%S"), "sim_time": sim.time,
-                "f_scale": f_scale, "t_scale": t_scale}  # fmt: skip
-        (self.path / "meta.json").write_text(json.dumps(meta, indent=1))
+        self.meta = {"arm": sim.arm, "scene": sim.scene, "policy": sim.policy_name,
+                     "started": time.strftime("%Y-%m-%dT%H:%M:%S"), "sim_time": sim.time,
+                     "f_scale": f_scale, "t_scale": t_scale}  # fmt: skip
+        self.twin: AlmaSim | None = None
+        self._write_meta()
+
+    def _write_meta(self) -> None:
+        (self.path / "meta.json").write_text(json.dumps(self.meta, indent=1))
+
+    def set_twin(self, twin: AlmaSim | None, offset_w: np.ndarray | None = None) -> None:
+        """Record compare mode's second robot from now on (None: no longer), under the
+        ``/twin`` topics; ``meta.json`` says its policy and where it is drawn."""
+        self.twin = twin
+        if twin is not None:
+            off = [0.0, 0.0, 0.0] if offset_w is None else [float(v) for v in offset_w]
+            self.meta["twin"] = {"policy": twin.policy_name, "offset_w": off}
+            self._write_meta()
 
     def log(self) -> None:
         """Write the sim's current frame (state, command, target, wrenches, MPC, the plan's
-        end-effector path, and the events since the last frame)."""
-        sim, d = self.sim, self.sim.data
-        t = sim.time
+        end-effector path, and the events since the last frame), then compare mode's
+        second robot's under ``/twin``."""
+        self._log_robot(self.sim, "")
+        sim = self.sim
+        for te, kind, detail in sim.stats.events[self._events_seen :]:
+            self.signals.write("/event", te, kind=kind, detail=detail)
+        self._events_seen = len(sim.stats.events)
+        if self.twin is not None:
+            self._log_robot(self.twin, TWIN_PREFIX, sim.time)
+
+    def _log_robot(self, sim: AlmaSim, prefix: str, stamp: float | None = None) -> None:
+        """One robot's channels, stamped ``stamp`` (default: its own sim time)."""
+        d = sim.data
+        t = sim.time if stamp is None else stamp
         st, L, b = sim.loco.state(d), sim.layout, sim.base_body
         self.signals.write(
-            "/state", t, base_pos=d.xpos[b], base_quat_wxyz=d.xquat[b],
+            prefix + "/state", t, base_pos=d.xpos[b], base_quat_wxyz=d.xquat[b],
             base_lin_vel_world=st.lin_vel_w[0], base_ang_vel_base=st.ang_vel_b[0],
             q_legs=d.qpos[L.leg_q], q_arm=d.qpos[L.arm_q], qd_legs=d.qvel[L.leg_v],
             qd_arm=d.qvel[L.arm_v],
         )  # fmt: skip
         source = "manual" if sim.manual_command is not None else "mpc"
         self.signals.write(
-            "/command", t, v_x=sim.command[0], v_y=sim.command[1], w_z=sim.command[2],
+            prefix + "/command", t, v_x=sim.command[0], v_y=sim.command[1], w_z=sim.command[2],
             source=source,
         )  # fmt: skip
         self.signals.write(
-            "/target", t, ee_target_world=sim.target_w, asked=sim.target_asked_w, ee_world=sim.ee_w
+            prefix + "/target",
+            t,
+            ee_target_world=sim.target_w,
+            asked=sim.target_asked_w,
+            ee_world=sim.ee_w,
         )
-        self.signals.write("/wrench/predicted", t, horizons=list(HORIZONS_S),
+        self.signals.write(prefix + "/wrench/predicted", t, horizons=list(HORIZONS_S),
                            wrench_base=sim.wrench_pred_b)  # fmt: skip
-        self.signals.write("/wrench/measured", t, wrench_base=sim.wrench_meas_b)
-        self.signals.write("/wrench/decoded", t, wrench_base=sim.wrench_decoded_b)
+        self.signals.write(prefix + "/wrench/measured", t, wrench_base=sim.wrench_meas_b)
+        self.signals.write(prefix + "/wrench/decoded", t, wrench_base=sim.wrench_decoded_b)
         ee = sim.plan.ee_w if sim.plan is not None else None
         plan = ee.tolist() if ee is not None and np.isfinite(ee).all() else []
-        self.signals.write("/mpc", t, solve_ms=sim.stats.mpc_ms, status=sim.stats.mpc_status,
+        stats = sim.stats
+        self.signals.write(prefix + "/mpc", t, solve_ms=stats.mpc_ms, status=stats.mpc_status,
                            ee_plan_world=plan)  # fmt: skip
-        for te, kind, detail in sim.stats.events[self._events_seen :]:
-            self.signals.write("/event", te, kind=kind, detail=detail)
-        self._events_seen = len(sim.stats.events)
 
     def close(self, wait: bool = False) -> subprocess.Popen:
         """Finish the signal log and start building ``scene.viser`` from it in another

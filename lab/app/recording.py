@@ -14,7 +14,9 @@ A recording ``PATH`` (a directory) holds:
     wrench_base 6), ``/wrench/decoded`` (t, wrench_base 6: a student's decoded external
     wrench, null while no student drives), ``/mpc`` (t, solve_ms, status, ee_plan_world:
     the plan's end-effector path, (K+1) x 3 or empty), ``/event`` (t, kind, detail:
-    policy and arm changes, pushes, resets). Why MCAP: it is self-describing (each channel carries a
+    policy and arm changes, pushes, resets); in compare mode the second robot's channels
+    are the same under ``/twin`` (``/twin/state``, ``/twin/target``, ...), drawn
+    ``meta.json``'s ``twin.offset_w`` aside. Why MCAP: it is self-describing (each channel carries a
     JSON schema), indexed for seeking, and written in chunks, so a crash loses only the
     chunk in progress: we close a chunk every second, and ``read_signals`` reads a
     truncated file up to its last complete chunk.
@@ -40,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-TOPICS = (
+ROBOT_TOPICS = (
     "/state",
     "/command",
     "/target",
@@ -48,8 +50,9 @@ TOPICS = (
     "/wrench/measured",
     "/wrench/decoded",
     "/mpc",
-    "/event",
 )
+TWIN_PREFIX = "/twin"  # compare mode's second robot: its robot topics under this prefix
+TOPICS = (*ROBOT_TOPICS, "/event", *(TWIN_PREFIX + t for t in ROBOT_TOPICS))
 
 
 def _jsonable(v: Any) -> Any:

@@ -398,6 +398,8 @@ class LabViewer:
         twin.set_occlusion(self.sim.occlusion)
         twin.set_manual_command(self.sim.manual_command)
         self.twin = twin
+        if self.recorder is not None:
+            self.recorder.set_twin(twin, OFFSET_W)
         self.compare_cb.value, self.compare_dd.value = True, policy
         self._build_robot()
         self._build_twin()
@@ -410,6 +412,8 @@ class LabViewer:
             h.remove()
         self.twin_handles = {}
         self._twin_overlay.remove()
+        if self.recorder is not None:
+            self.recorder.set_twin(None)
         self.twin.close()
         self.twin = None
         self.compare_cb.value = False
@@ -557,6 +561,8 @@ class LabViewer:
 
     def _start_recording(self, path: Path) -> None:
         self.recorder = Recorder(path, self.sim, self.f_scale.value, self.t_scale.value)
+        if self.twin is not None:
+            self.recorder.set_twin(self.twin, OFFSET_W)
         self.rec_btn.label = "Stop recording"
         self.rec_text.content = f"recording to `{path}`"
 

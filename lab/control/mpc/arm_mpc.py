@@ -275,8 +275,9 @@ class ArmMpc:
             float(self.t_grid[-1]), 1.875 * float(np.abs(dq).max()) / (0.9 * self.config.omega_max)
         )
         s = (self.t_grid / T)[:, None]
-        keep = keep_base and self._w_prev is not None
-        X, U = self._split(self._w_prev.copy() if keep else self._resting(b, q))
+        prev = self._w_prev if keep_base else None
+        keep = prev is not None
+        X, U = self._split(prev.copy() if prev is not None else self._resting(b, q))
         X[:, NXB : NXB + self.n] = q + (10 * s**3 - 15 * s**4 + 6 * s**5) * dq
         X[:, NXB + self.n :] = (30 * s**2 - 60 * s**3 + 30 * s**4) / T * dq
         acc = (60 * s - 180 * s**2 + 120 * s**3) / T**2 * dq
