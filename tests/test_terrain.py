@@ -479,3 +479,22 @@ def test_load_scene_errors_and_explicit_paths(tmp_path: Path) -> None:
         load_scene("x", scenes_dir=tmp_path / "nowhere")
     with pytest.raises(ValueError, match=r"scene kind must be one of"):
         Scene(kind="lava")
+
+
+def test_the_drawn_terrain_is_capped_and_exact_at_its_samples():
+    """The browser's terrain mesh: a grid over the cap is drawn from every k-th sample
+    (the curriculum's 1681 x 721 from 421 x 181), whose heights are the heightfield's
+    own; a small grid (rough, 81 x 81) is drawn whole."""
+    from lab.app.drawing import TERRAIN_MAX_VERTICES, terrain_mesh
+    from lab.terrain import load_scene
+
+    cur = load_scene("curriculum").build_grid().heightfield
+    m = terrain_mesh(cur)
+    assert len(m.vertices) == 421 * 181 <= TERRAIN_MAX_VERTICES
+    np.testing.assert_allclose(m.vertices[:, 2], cur.heights[::4, ::4].ravel())
+    assert m.bounds.tolist()[0][:2] == [-18.0, -42.0] and m.bounds.tolist()[1][:2] == [18.0, 42.0]
+    rough = load_scene("rough").build()
+    assert rough is not None
+    r = terrain_mesh(rough)
+    assert len(r.vertices) == rough.heights.size == 81 * 81
+    np.testing.assert_allclose(r.vertices[:, 2], rough.heights.ravel())

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -37,13 +38,25 @@ def legend_html(items: list[tuple[tuple[np.ndarray, ...], str]]) -> str:
     return '<div style="font-size:0.85em">' + "".join(rows) + "</div>"
 
 
-def terrain_mesh(hf) -> trimesh.Trimesh:
-    """The heightfield as a triangle mesh in world coordinates (MuJoCo's diagonals)."""
+TERRAIN_MAX_VERTICES = 100_000  # what the browser is sent (the physics keeps every sample)
+
+
+def terrain_mesh(hf, max_vertices: int = TERRAIN_MAX_VERTICES) -> trimesh.Trimesh:
+    """The heightfield as a triangle mesh in world coordinates (MuJoCo's diagonals). A
+    grid of more than ``max_vertices`` samples is drawn from every k-th sample in x and y
+    (the smallest k under the cap, the last row and column kept): the curriculum grid's
+    1681 x 721 samples every 5 cm (1.2M vertices, 87 MB of mesh, more than headless
+    chromium drew in two minutes) are drawn from 421 x 181 (every 20 cm, 5.5 MB)."""
     ny, nx = hf.heights.shape
+    k = max(1, math.ceil(math.sqrt(nx * ny / max_vertices)))
+    rows = np.unique(np.r_[np.arange(0, ny, k), ny - 1])
+    cols = np.unique(np.r_[np.arange(0, nx, k), nx - 1])
     (x0, x1), (y0, y1) = hf.bounds_xy
-    xs, ys = np.linspace(x0, x1, nx), np.linspace(y0, y1, ny)
+    xs, ys = np.linspace(x0, x1, nx)[cols], np.linspace(y0, y1, ny)[rows]
+    heights = hf.heights[np.ix_(rows, cols)]
+    ny, nx = heights.shape
     X, Y = np.meshgrid(xs, ys)
-    verts = np.stack([X.ravel(), Y.ravel(), hf.heights.ravel()], axis=-1)
+    verts = np.stack([X.ravel(), Y.ravel(), heights.ravel()], axis=-1)
     i, j = np.meshgrid(np.arange(ny - 1), np.arange(nx - 1), indexing="ij")
     v00 = (i * nx + j).ravel()
     v01, v10, v11 = v00 + 1, v00 + nx, v00 + nx + 1

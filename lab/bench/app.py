@@ -16,7 +16,8 @@
 2. The app's loop (MPC thread) with the viewer's per-frame streaming to viser (30 frames/s
    of simulated time: batched body poses, wrench arrows, planned path inside
    ``server.atomic()``, plots every third frame), no client connected: the factor the app
-   could reach unthrottled.
+   could reach unthrottled; 2b the same in compare mode (a second robot, ``--compare``,
+   stepped in lockstep); 2c the physics alone of two robots as two models against one.
 3. Server CPU per connected client: the viewer's real, paced ``loop()`` in a thread; the
    process's CPU time (all its threads: sim loop and viser's websocket) and the MPC's
    child process's, per wall second, with 0, 1 and 2 headless chromium pages connected
@@ -24,7 +25,8 @@
    and the real-time factor the loop kept meanwhile.
 4. Time to the first rendered frame in headless chromium (software WebGL): ``page.goto``
    to the GUI being up, and to ``client.get_render()`` returning (which blocks until the
-   browser drew a frame).
+   browser drew a frame); 4b the same with a fresh server and browser on flat ground and
+   on the largest terrain (the curriculum grid).
 
 The locomotion policy is the newest ``policies/runs/*/latest.pt`` if any, else "stand".
 Timings depend on what else runs on the machine (the header prints the load average):
@@ -364,6 +366,42 @@ def with_browsers(arm: str, policy: str | None, window: float) -> None:
         viewer.server.stop()
 
 
+def first_frame(arm: str, policy: str | None, scene: str) -> None:
+    """Part 4b: a fresh server on ``scene`` and a fresh chromium page: ``page.goto`` to
+    the first rendered frame (``client.get_render`` returns once the browser drew one)."""
+    if not CHROMIUM.is_file():
+        return
+    from playwright.sync_api import sync_playwright
+
+    from lab.app.viewer import LabViewer, ViewerConfig
+
+    port = free_port()
+    viewer = LabViewer(ViewerConfig(host="127.0.0.1", port=port, arm=arm, scene=scene,
+                                    policy=policy))  # fmt: skip
+    thread = threading.Thread(target=viewer.loop, daemon=True)
+    thread.start()
+    pw = sync_playwright().start()
+    try:
+        browser = pw.chromium.launch(executable_path=str(CHROMIUM), headless=True,
+                                     args=CHROMIUM_ARGS)  # fmt: skip
+        page = browser.new_page(viewport={"width": 1024, "height": 640})
+        t0 = time.perf_counter()
+        page.goto(f"http://127.0.0.1:{port}")
+        while not viewer.server.get_clients():
+            time.sleep(0.01)
+        client = next(iter(viewer.server.get_clients().values()))
+        client.get_render(240, 320, timeout=120)
+        drawn = time.perf_counter() - t0
+        print(f"4b. first rendered frame on {scene}: {drawn:.1f} s after page.goto")
+        browser.close()
+    finally:
+        viewer.running = False
+        thread.join(10.0)
+        pw.stop()
+        viewer.sim.close()
+        viewer.server.stop()
+
+
 @dataclass
 class AppBenchArgs:
     """Benchmark: the app's live loop, headless and in the browser (prints figures)."""
@@ -374,6 +412,7 @@ class AppBenchArgs:
     window: float = 6.0  # CPU window per client count (s)
     browser: bool = True  # run parts 3 and 4 (--no-browser skips them)
     compare: str = "no_wrench"  # part 2b's second robot ("" skips 2b and 2c)
+    first_frame_scenes: tuple[str, ...] = ("flat", "curriculum")  # part 4b's scenes
 
 
 def main() -> None:
@@ -401,6 +440,8 @@ def main() -> None:
             physics_layouts(args.arm)
         if args.browser:
             with_browsers(args.arm, policy, args.window)
+            for scene in args.first_frame_scenes:
+                first_frame(args.arm, policy, scene)
     except ValueError as e:  # an unknown --arm / --policy: say what is allowed
         raise SystemExit(f"error: {e}") from None
     print(f"total {time.perf_counter() - t0:.1f} s")
