@@ -325,6 +325,30 @@ def test_a_far_target_is_reachable_by_walking_only_when_a_policy_walks(tiny_poli
     assert sim.stats.target_distance_m > 0.8
 
 
+def test_a_clamped_target_is_projected_again_as_the_base_walks(tiny_policies):
+    """With a walking policy, a target the IK clamped (here: 1.5 m above the arm's band)
+    gets its reachable point found again every 0.5 s from where the base is, without
+    counting as a move of the target; without a walking policy, or once reachable, not."""
+    from lab.app.sim import REPROJECT_S
+
+    sim = AlmaSim("heavy", "flat")
+    sim.set_policy(TINY)
+    calls = []
+    real = sim._reachable
+    sim._reachable = lambda p: calls.append(sim.time) or real(p)  # type: ignore[method-assign]
+    high = sim.base_frame()[0] + np.array([1.0, 0.0, 1.5])
+    assert sim.set_target(high) > 0.3
+    calls.clear()
+    sim.step(round(1.2 / sim.model.opt.timestep))
+    assert len(calls) == 2 and np.all(np.diff(calls) >= REPROJECT_S - 1e-9), calls
+    assert not np.any(sim.target_vel_w)  # not a drag: no preview
+    assert sim.stats.target_distance_m > 0.3
+    sim.set_policy(AlmaSim.STAND)
+    calls.clear()
+    sim.step(round(1.2 / sim.model.opt.timestep))
+    assert calls == []
+
+
 def test_recorder_writes_a_readable_session(tmp_path):
     from mcap.reader import make_reader
 

@@ -320,10 +320,11 @@ def test_record_tab_records_a_session_that_reads_back(lab: Lab, tmp_path):
 
 
 def test_a_bad_value_in_a_number_box_leaves_the_value_in_force_in_sight(lab: Lab):
-    """Text the push-force box cannot parse ("abc", "NaN", "") leaves the box blank and
-    never reaches the server; the Push folder's "in force" line keeps saying what the sim
-    uses, and a push then uses it. "1e9" arrives as 19 (the box drops the "e") and "-5"
-    as 0 (clamped to the slider's range), and the line follows."""
+    """Text the push-force box cannot parse ("abc", "NaN", "") never reaches the server
+    as a change, and once the box loses focus it shows the value in force again (100); the
+    Push folder's "in force" line keeps saying what the sim uses, and a push then uses it.
+    "1e9" arrives as 19 (the box drops the "e") and "-5" as 0 (clamped to the slider's
+    range), and the line follows."""
     import re
 
     from playwright.sync_api import expect
@@ -350,8 +351,8 @@ def test_a_bad_value_in_a_number_box_leaves_the_value_in_force_in_sight(lab: Lab
             box.type(text)
         box.press("Tab")
         if want == 100:
-            time.sleep(1.5)  # what could arrive, would have
-            assert box.input_value() == "", (text, box.input_value())
+            expect(box).to_have_value("100")  # the value in force, back in the box
+            time.sleep(1.0)  # what could arrive, would have
         else:
             wait_for(lambda w=want: viewer.push_force.value == w, 30, f"{text!r} -> {want}")
         expect(line).to_contain_text(f"{want} N toward")
@@ -363,8 +364,7 @@ def test_a_bad_value_in_a_number_box_leaves_the_value_in_force_in_sight(lab: Lab
     box.press("Control+a")
     box.type("abc")
     box.press("Tab")
-    time.sleep(1.0)
-    assert box.input_value() == ""
+    expect(box).to_have_value("40")
     expect(line).to_contain_text("40 N toward")
     page.get_by_role("button", name="Push", exact=True).click()
     wait_for(lambda: viewer.sim.push is not None, 30, "the push")
@@ -397,9 +397,6 @@ def test_compare_mode_shows_two_robots_under_one_push(lab: Lab):
     with the same force in each base frame, the twin's meshes are drawn 3 m aside, its
     series reach the plots (red tilt pixels in the first plot's canvas), and switching it
     off removes it. Screenshots for humans: ``compare_push.png``, ``compare_plots.png``."""
-    from playwright.sync_api import expect
-
-    from lab.app.compare import OFFSET_W
 
     viewer, page = lab.viewer, lab.page
     page.get_by_role("tab", name="Control").click()
@@ -410,8 +407,22 @@ def test_compare_mode_shows_two_robots_under_one_push(lab: Lab):
     wait_for(lambda: viewer.twin is not None and viewer.twin.policy_name == TINY, 90,
              "the second robot")  # fmt: skip
     twin = viewer.twin
-    expect(page.get_by_role("cell", name=TINY, exact=True)).to_be_visible()
-    expect(page.get_by_role("cell", name=viewer.sim.policy_name, exact=True)).to_be_visible()
+    try:
+        _compare_checks(lab, twin)
+    finally:
+        if viewer.twin is not None:  # off, as found, whatever failed
+            viewer._enqueue(viewer._stop_twin)
+            wait_for(lambda: viewer.twin is None, 30, "compare mode off")
+
+
+def _compare_checks(lab: Lab, twin) -> None:
+    from playwright.sync_api import expect
+
+    from lab.app.compare import OFFSET_W
+
+    viewer, page = lab.viewer, lab.page
+    row = page.get_by_role("row").filter(has=page.get_by_role("cell", name="policy", exact=True))
+    expect(row.get_by_role("cell")).to_have_text(["policy", viewer.sim.policy_name, TINY])
     wait_for(lambda: twin.time > 1.0, 60, "the second robot stepping")
     since = [s.time - s.reset_time for s in (viewer.sim, twin)]
     assert abs(since[0] - since[1]) < 0.05, since  # lockstep since both were reset
@@ -456,6 +467,7 @@ def test_compare_mode_shows_two_robots_under_one_push(lab: Lab):
     _checkbox(page, "second robot").click()
     wait_for(lambda: viewer.twin is None, 30, "compare mode off")
     assert not viewer.twin_handles
+    expect(page.get_by_text("compare mode off")).to_be_visible()
 
 
 def _charts(page) -> dict[str, dict]:

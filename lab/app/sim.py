@@ -120,6 +120,7 @@ TARGET_VEL_TAU_S = 0.1
 PREVIEW_TAU_S = 0.3
 TARGET_JUMP_M_S = 3.0
 TARGET_STILL_S = 0.15
+REPROJECT_S = 0.5  # a clamped target's reachable point is found again this often (walking)
 
 
 class AlmaSim:
@@ -244,6 +245,7 @@ class AlmaSim:
         self.target_vel_w = np.zeros(3)  # the target's estimated velocity (world, m/s)
         self._target_set_t: float | None = None
         self._target_ref: tuple[float, np.ndarray, np.ndarray] | None = None
+        self._projected_t = self.time  # when the reachable target was last found
 
     def set_arm(self, arm: str) -> None:
         """Rebuild model, controllers and MPC for another arm configuration, keeping the
@@ -325,6 +327,17 @@ class AlmaSim:
         p = np.asarray(target_w, dtype=float).reshape(-1)
         if p.shape != (3,) or not np.all(np.isfinite(p)):
             raise ValueError(f"a target is 3 finite numbers (world x, y, z), got {target_w!r}")
+        res = self._reachable(p)
+        self.target_asked_w = p
+        reachable = np.asarray(res.reachable_w, dtype=float)
+        self._estimate_target_velocity(reachable)
+        self.target_w = reachable
+        self.stats.target_distance_m = float(res.distance_m)
+        self._projected_t = self.time
+        return float(res.distance_m)
+
+    def _reachable(self, p: np.ndarray):
+        """The IK's reachable point for ``p`` from the base where it is now (``set_target``)."""
         base6 = self._base_pose6()
         q_arm = self.data.qpos[self.layout.arm_q]
         res = self.stack.ik.solve(p, base6, q_init=q_arm)
@@ -334,12 +347,22 @@ class AlmaSim:
             far = self.stack.ik.solve(p, moved, q_init=q_arm)
             if far.distance_m < res.distance_m:
                 res = far
-        self.target_asked_w = p
-        reachable = np.asarray(res.reachable_w, dtype=float)
-        self._estimate_target_velocity(reachable)
-        self.target_w = reachable
+        return res
+
+    def _reproject(self) -> None:
+        """While the base may walk, the reachable point of a target that was clamped is
+        found again every ``REPROJECT_S`` from where the base has got to (the first one,
+        found from where the base was when the target was set, can be a local minimum of
+        the IK that the walk no longer needs). Not a move of the target: its velocity
+        estimate and preview are left as they are."""
+        if not (self.base_can_walk and self.stats.target_distance_m > 0.01):
+            return
+        if self.time - self._projected_t < REPROJECT_S:
+            return
+        res = self._reachable(self.target_asked_w)
+        self.target_w = np.asarray(res.reachable_w, dtype=float)
         self.stats.target_distance_m = float(res.distance_m)
-        return float(res.distance_m)
+        self._projected_t = self.time
 
     def _estimate_target_velocity(self, new_w: np.ndarray) -> None:
         """Update ``target_vel_w`` from the target's move to ``new_w`` (the constants above
@@ -581,6 +604,7 @@ class AlmaSim:
             if self._substep % self.mpc_every == 0:
                 self._mpc_tick()
             if self._substep % self.decimation == 0:
+                self._reproject()
                 self._policy_tick()
             self._substep += 1
             if self.plan is not None:

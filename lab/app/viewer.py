@@ -37,6 +37,7 @@ from lab.app.drawing import (
     wrench_overlay,
     wrench_segments,
 )
+from lab.app.number_boxes import NUMBER_BOX_FIX
 from lab.app.plots import LivePlots
 from lab.app.recorder import Recorder
 from lab.app.sim import AlmaSim
@@ -109,6 +110,7 @@ class LabViewer:
 
     def _build_gui(self) -> None:
         gui = self.server.gui
+        gui.add_html(NUMBER_BOX_FIX)  # a bad entry in a number box shows the value in force
         gui.add_markdown("**ALMA Lab**: ANYmal C + DynaArm-like arm in MuJoCo (Ma et al. 2022)")
         self.status = gui.add_markdown("starting ...")
         self.message = gui.add_markdown("")
@@ -249,11 +251,10 @@ class LabViewer:
         def _(_) -> None:
             self._enqueue(self._toggle_recording)
 
-    # A number box given text it cannot parse ("abc", "NaN", "") is left blank by the
-    # browser and sends nothing, so the server never learns of it; "1e9" arrives as "19"
-    # (the box drops the "e") and "-5" or "400" arrive, then clamped to the slider's range.
-    # Each folder therefore says, under its sliders, the values in force: what the sim
-    # uses, whatever a box shows.
+    # A number box given text it cannot parse ("abc", "NaN", "") sends nothing, and the
+    # page puts the value in force back into it (``lab.app.number_boxes``); "1e9" arrives
+    # as "19" (the box drops the "e") and "-5" or "400" arrive, then clamped to the
+    # slider's range. Each folder also says, under its sliders, the values in force.
     @staticmethod
     def _in_range(h) -> float:
         """``h.value`` clamped to the slider's [min, max] (the server can see a typed value
