@@ -6,6 +6,7 @@ RUNS_DIR          training runs, one directory each (``config.json``, checkpoint
 SCENES_DIR        scene descriptions, ``*.toml``
 BASE_MODEL_PATH   the MPC's fitted base model (``lab.eval.fit_base_model`` writes it)
 RESULTS_DIR       the experiments' results and ``REPORT.md``
+QUICK_RESULTS_DIR where a quick run of the experiments writes (git-ignored, never RESULTS_DIR)
 jit_cache()       compiled CasADi functions, in the user's own cache directory
 git_commit()      the commit the code runs from
 """
@@ -22,6 +23,7 @@ RUNS_DIR: Path = POLICIES_DIR / "runs"
 SCENES_DIR: Path = REPO / "scenes"
 BASE_MODEL_PATH: Path = POLICIES_DIR / "base_model.json"
 RESULTS_DIR: Path = REPO / "results"
+QUICK_RESULTS_DIR: Path = REPO / "runs" / "experiments_quick"
 
 
 def jit_cache() -> Path:

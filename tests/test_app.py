@@ -191,7 +191,16 @@ def test_policy_switch_runs_a_checkpoint_and_back_to_stand(tiny_policies):
     assert sim.policy is None and sim.loco.policy is None
     sim.step(20)
     _assert_finite(sim)
-    np.testing.assert_allclose(sim.data.ctrl[legs], NOMINAL_Q)
+    # the stance PD with its added damping, applied at every physics step:
+    # q* = q_nom - (d / k_p) q'
+    from lab.control.locomotion import STAND_DAMPING
+    from lab.robot import constants as C
+
+    gain = STAND_DAMPING / C.LEG_KP
+    for _ in range(3):
+        qd = sim.data.qvel[sim.loco.idx.layout.leg_v].copy()
+        sim.step(1)
+        np.testing.assert_allclose(sim.data.ctrl[legs], NOMINAL_Q - gain * qd, atol=1e-12)
 
 
 @pytest.mark.parametrize(

@@ -64,3 +64,55 @@ def test_bad_settings_say_what_is_allowed():
         BaseMotion(tau_rest=0.0)
     with pytest.raises(ValueError, match=r"bins must be in \[4, 1024\]"):
         BaseMotion(bins=2)
+
+
+SWAY = np.array([0.004, 0.006, 0.010])  # x, y (m), yaw (rad): a trot's sway
+
+
+def _sway(t: float) -> np.ndarray:
+    w = 2 * math.pi * F_GAIT
+    return SWAY * np.array([math.sin(2 * w * t + 0.3), math.sin(w * t), math.sin(w * t + 1.2)])
+
+
+def test_the_sway_still_to_come_is_forecast_in_the_world_frame():
+    """A standing base turned by 0.7 rad, swaying in x, y and yaw at the gait's frequency:
+    after 6 s the forecast of the sway still to come over 0.5 s, relative to now, is
+    within 20 % of the sway's amplitude, where no forecast misses by up to twice it; over
+    the next second the sway's velocity (heading frame) is within 20 % of its peak on
+    average."""
+    dt, seconds, yaw0 = 0.01, 6.0, 0.7
+    c, s = math.cos(yaw0), math.sin(yaw0)
+
+    def planar(t: float) -> np.ndarray:
+        sw = _sway(t)
+        return np.array([c * sw[0] - s * sw[1], s * sw[0] + c * sw[1], yaw0 + sw[2]])
+
+    m = BaseMotion(tau_rest=0.5)
+    rate_err = []
+    for k in range(round((seconds + 1.0) / dt)):
+        t = k * dt
+        m.update(t, _pose(t), (2 * math.pi * F_GAIT * t + 1.0) % (2 * math.pi), planar(t))
+        if k == round(seconds / dt):
+            ahead = np.linspace(0.0, 0.5, 11)
+            truth = np.array([planar(t + a) - planar(t) for a in ahead])
+            err = np.abs(m.sway_ahead(ahead) - truth).max(axis=0)
+            assert np.all(err < 0.2 * SWAY), (err, SWAY)
+            assert np.abs(truth).max(axis=0)[1] > 1.5 * SWAY[1]
+        if k > round(seconds / dt):
+            h = 1e-4  # the truth's velocity by central differences
+            rate_err.append(np.abs(m.sway_rate() - (_sway(t + h) - _sway(t - h)) / (2 * h)))
+    peak = 2 * math.pi * F_GAIT * SWAY * np.array([2.0, 1.0, 1.0])
+    assert np.all(np.mean(rate_err, axis=0) < 0.2 * peak), (np.mean(rate_err, axis=0), peak)
+
+
+def test_without_the_planar_pose_the_sway_restarts_and_without_a_gait_it_is_zero():
+    m = BaseMotion(tau_rest=0.5)
+    for k in range(400):
+        t = k * 0.01
+        m.update(t, _pose(t), (2 * math.pi * F_GAIT * t) % (2 * math.pi), np.r_[_sway(t)])
+    assert np.abs(m.sway_ahead(np.array([0.2]))).max() > 0.0
+    m.update(4.0, _pose(4.0), 0.1, None)
+    assert m.centre is None and m.sway.any()  # the table is kept, the centre restarts
+    m.update(4.01, _pose(4.01), None, np.r_[_sway(4.01)])
+    assert not m.sway.any() and not m.sway_ahead(np.linspace(0, 1, 5)).any()
+    assert not m.sway_rate().any()

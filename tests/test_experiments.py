@@ -232,3 +232,32 @@ def test_all_experiments_run_quick_and_write_their_results(tmp_path):
         assert (out / name / "plot.png").stat().st_size > 5000, name
         assert f"## {name}:" in report, name
     assert "Not run yet" not in report
+
+
+def _digests(root) -> dict[str, str]:
+    import hashlib
+
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file()}  # fmt: skip
+
+
+def test_a_quick_run_leaves_the_committed_results_untouched():
+    """``--quick`` without ``--out`` writes its result and report under
+    ``QUICK_RESULTS_DIR``; every file under ``results/`` keeps its bytes; ``--quick --out
+    results`` is refused with a message naming the default."""
+    from lab.experiments.__main__ import output_dir
+    from lab.paths import QUICK_RESULTS_DIR, RESULTS_DIR
+
+    before = _digests(RESULTS_DIR)
+    r = subprocess.run([sys.executable, "-m", "lab.experiments", "teacher_curves", "--quick"],
+                       capture_output=True, text=True, timeout=600)  # fmt: skip
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    assert _digests(RESULTS_DIR) == before
+    doc = json.loads((QUICK_RESULTS_DIR / "teacher_curves" / "result.json").read_text())
+    assert doc["quick"] and (QUICK_RESULTS_DIR / "REPORT.md").exists()
+    assert output_dir(False, None) == RESULTS_DIR and output_dir(True, None) == QUICK_RESULTS_DIR
+    r = subprocess.run(
+        [sys.executable, "-m", "lab.experiments", "teacher_curves", "--quick", "--out",
+         str(RESULTS_DIR)], capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert r.returncode != 0 and "never replaces the full results" in r.stderr, r.stderr

@@ -163,6 +163,38 @@ def test_plan_is_consistent_with_the_model_and_pinocchio(heavy):
         np.testing.assert_allclose(res.ee_w[k], data.oMf[ee].translation, atol=1e-12)
 
 
+def test_the_plan_moves_the_arm_against_the_gaits_sway(heavy):
+    """A pinned base swaying sideways (1 cm) and in yaw (15 mrad) at a 1.45 Hz gait, for
+    4 s, holding a target ahead: the plan's base poses are the measured one plus the sway
+    still to come (``ArmMpc.base_sway``, more than 1.5 cm peak to peak over the horizon),
+    and its joints move against it: the planned end-effector, at the swaying base, stays
+    within a third of the distance it would drift with the joints held at the plan's
+    start."""
+    desc, mpc = heavy
+    mpc.reset()
+    f, dt = 1.45, 0.01
+    target = LEVEL[0:3] + np.array([0.55, 0.05, 0.25])
+    q = np.array(desc.arm.rest_q)
+    qd = np.zeros_like(q)
+    res = None
+    for k in range(400):
+        t = k * dt
+        ph = 2 * math.pi * f * t
+        b = LEVEL + np.array([0.0, 0.01 * math.sin(ph), 0, 0, 0, 0.015 * math.sin(ph + 0.5)])
+        res = mpc.step(b, q, qd, target, t=t, gait_phase=ph % (2 * math.pi))
+        q, qd, _ = res.joint_reference(t + dt)
+    assert res is not None and res.ok
+    sway = mpc.base_sway
+    np.testing.assert_allclose(res.base_pose[:, [0, 1, 5]] - b[[0, 1, 5]], sway, atol=1e-12)
+    np.testing.assert_allclose(res.base_pose[:, 2:5], np.tile(res.base_pose[0, 2:5], (21, 1)),
+                               atol=1e-3)  # fmt: skip
+    assert np.ptp(sway[:, 1]) > 0.015, sway
+    held = np.array([np.asarray(mpc.ee_world(bk, res.q[0])).ravel() for bk in res.base_pose])
+    drift = np.linalg.norm(held - held[0], axis=1).max()
+    planned = np.linalg.norm(res.ee_w - res.ee_w[0], axis=1).max()
+    assert drift > 0.01 and planned < drift / 3, (planned, drift)
+
+
 def test_joint_reference_interpolates_exactly(heavy):
     desc, mpc = heavy
     mpc.reset()

@@ -39,17 +39,35 @@ def test_a_dragged_target_is_previewed_at_its_velocity(sim):
 
 @pytest.mark.slow
 def test_tracking_steps_on_the_stance_split_the_error_by_cause():
-    """The stance PD (no policy) after a step within reach: the forward, up and down steps
-    end within 1 cm; the split's four terms bound the total error (their vector sum is
-    it, so their mean norms add up to at least its mean)."""
+    """The stance PD (no policy) after each of the six steps within reach: the end-effector
+    is within 1 cm to stay after less than 1.5 s and ends within 5 mm (the stance's added
+    leg damping keeps the loaded base from rocking); the split's four terms bound the
+    total error (their vector sum is it, so their mean norms add up to at least its
+    mean)."""
     res = run_tracking(None, "heavy", ("steps",))
-    final = res.steps["final_m"]
-    assert len(final) == 6 and max(final[:3]) < 0.01, final
+    final, settle = res.steps["final_m"], res.steps["settle_1cm_s"]
+    assert len(final) == 6 and max(final) < 0.005, final
+    assert max(settle) < 1.5, settle
     s = res.split
     parts = s["split_preview_m"] + s["split_plan_m"] + s["split_base_m"] + s["split_execution_m"]
     assert s["split_total_m"] <= parts + 1e-9
     assert 0.0 < s["split_total_m"] < 0.1
     assert res.falls == 0 and res.mpc_fallbacks == 0
+
+
+@pytest.mark.slow
+def test_the_trotting_student_holds_still_targets_within_a_centimetre():
+    """``ours`` after each of the six steps within reach: it ends within 1 cm of every
+    target and, on the median step, is within 1 cm to stay after less than 2 s (the
+    trot's rocking is made up for by the sway in the base model and the learned gait
+    offset)."""
+    from lab.learning.manifest import available_policies
+
+    res = run_tracking(available_policies()["ours"].load(), "heavy", ("steps",))
+    final, settle = res.steps["final_m"], res.steps["settle_1cm_s"]
+    assert max(final) < 0.01, final
+    assert float(np.median(settle)) < 2.0, settle
+    assert res.falls == 0
 
 
 def test_the_cli_rejects_an_unknown_policy_and_a_bad_mpc_value():

@@ -584,9 +584,7 @@ class AlmaSim:
         cmd = self.command + np.clip(cmd - self.command, -step, step)
         self.command = cmd
         t0 = time.perf_counter()
-        if self.policy is None:
-            self.loco.stand(d)
-        else:
+        if self.policy is not None:  # (the stance PD runs at every physics step: ``step``)
             shown = np.where(self.occlusion[:, None], np.nan, pred)  # NaN rows: occluded
             ext = self.wrench_meas_b + self.external_wrench_b()  # what the teacher's env reports
             self.loco.step(
@@ -607,6 +605,8 @@ class AlmaSim:
                 self._reproject()
                 self._policy_tick()
             self._substep += 1
+            if self.policy is None:
+                self.loco.stand(d)
             if self.plan is not None:
                 self.arm_ctrl.apply(d, self.plan, self.time)
             else:

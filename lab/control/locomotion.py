@@ -41,9 +41,14 @@ from lab.envs.locomotion.observations import (
 from lab.envs.locomotion.state import LocoState, ModelIndex, state_from_arrays
 from lab.learning.occlusion import occlude_wrench
 from lab.learning.policy import PolicyLoadError
+from lab.robot import constants as C
 from lab.robot.conventions import JointLayout
 from lab.robot.description import RobotDescription
 from lab.wrench import N_HORIZONS, wrench_world_to_base
+
+# Nm s/rad the stance PD adds to the leg actuators' own damping (``C.LEG_KD``): with the
+# actuators' 2 alone the loaded base rocks at about 1.7 Hz while the arm holds a target.
+STAND_DAMPING = 8.0
 
 
 @dataclass
@@ -264,6 +269,10 @@ class LocomotionController:
         data.ctrl[self.idx.leg_actuators] = q_target[0]
         return self.action[0].copy()
 
-    def stand(self, data: mujoco.MjData) -> None:
-        """No policy: hold the nominal stance with the joint PD."""
-        data.ctrl[self.idx.leg_actuators] = NOMINAL_Q
+    def stand(self, data: mujoco.MjData, damping: float = STAND_DAMPING) -> None:
+        """No policy: hold the nominal stance with the joint PD, with ``damping`` (Nm s/rad)
+        added to the actuators' own through the position target,
+        ``q* = q_nom - (d / k_p) q'``, so that ``tau = k_p (q_nom - q) - (k_v + d) q'``.
+        Called at every physics step (the target follows the joint velocity)."""
+        qd = data.qvel[self.idx.layout.leg_v]
+        data.ctrl[self.idx.leg_actuators] = NOMINAL_Q - (damping / C.LEG_KP) * qd

@@ -26,6 +26,7 @@ from lab.control.mpc.config import (
     I_V,
     N_ANCHOR_PARAMS,
     N_BASE_PARAMS,
+    N_REST,
     NB,
     NB_U,
     NXB,
@@ -34,6 +35,7 @@ from lab.control.mpc.config import (
     MpcResult,
     MpcStatus,
 )  # fmt: skip
+from lab.control.mpc.gait_offset import GaitOffset
 from lab.control.mpc.ocp import ArmProblem, shift_expr, transcribe
 from lab.control.mpc.reseed import Reseed
 from lab.control.mpc.solvers import IpoptSolver, RtiSolver, ipopt_parts, rti_parts, tau_jac_map
@@ -47,6 +49,7 @@ from lab.robot.pinocchio_model import build_pinocchio
 from lab.robot.spatial import rpy_to_matrix
 
 RESEED_BASIN_RAD = 0.5  # a re-seed posture this far from the plan's (any joint) is another basin
+STILL_TARGET_M = 1e-3  # m, the target's spread over the horizon below which it stands still
 
 
 class ArmMpc:
@@ -100,6 +103,7 @@ class ArmMpc:
         self._build()
         self._pvec = np.zeros(self._np)  # parameter vector, filled in place each tick
         self.motion = BaseMotion(cfg.base_rest_tau_s)  # the base's rest pose and gait ripple
+        self.gait_offset = GaitOffset(gain=cfg.gait_offset_gain)  # the gait's residual error
         self.station = StationKeeping(self.workspace, cfg.settle_command, cfg.anchor_short_m)
         self.reseed = Reseed(cfg.reseed_short_m, cfg.reseed_after_s, cfg.reseed_cooldown_s,
                              cfg.reseed_reach_m)  # fmt: skip
@@ -130,7 +134,7 @@ class ArmMpc:
         # (CasADi reshapes column-major, so its columns are p_ref,k), nominal posture (n,),
         # base model and rest pose (N_BASE_PARAMS,), station-keeping anchor (N_ANCHOR_PARAMS,).
         self._o_base = nx + 3 * (K + 1) + n
-        self._o_anchor = self._o_base + N_BASE_PARAMS + 3 * (K + 1)
+        self._o_anchor = self._o_base + N_BASE_PARAMS + N_REST * (K + 1)
         self._np = n_p = self._o_anchor + N_ANCHOR_PARAMS
         p = ca.SX.sym("p", n_p)
 
@@ -232,9 +236,11 @@ class ArmMpc:
         self._t_prev: float | None = None
         self._target_prev: np.ndarray | None = None
         self.motion.reset()
+        self.gait_offset.reset()
         self.station.reset()
         self.reseed.reset()
         self._short_m = 0.0  # how far the last plan's end stops short of its target (m)
+        self._sway = np.zeros((self.K + 1, 3))  # the last tick's sway ahead (``base_sway``)
 
     @property
     def anchor(self) -> np.ndarray | None:
@@ -248,6 +254,15 @@ class ArmMpc:
         if self.config.base_rest == "nominal":
             return np.tile([self.base_params.h_des, 0.0, 0.0], (self.K + 1, 1))
         return self.motion.forecast(self.t_grid)
+
+    @property
+    def base_sway(self) -> np.ndarray:
+        """(K+1, 3) the gait's sway ``(dx, dy, dyaw)`` (world) still to come at each node,
+        under the end-effector of the last plan (``base_motion``); zeros with
+        ``base_rest="nominal"``."""
+        if self.config.base_rest == "nominal":
+            return np.zeros((self.K + 1, 3))
+        return self.motion.sway_ahead(self.t_grid)
 
     def time_grid(self, t: float) -> np.ndarray:
         """Absolute times (K+1,) at which ``step(..., t)`` expects the target trajectory."""
@@ -375,6 +390,7 @@ class ArmMpc:
         lbw, ubw = self._bounds[mobile]
         pvec = self._fill_params(b, q_c, qd_c, target, target_err, t_now, base_twist,
                                  command, gait_phase, mobile)  # fmt: skip
+        target = self._aim(b, q_c, target, pvec, mobile)
         # Initial guess: the previous plan shifted by the elapsed time (by the solver for
         # less than a node, the usual case).
         shift = 0.0
@@ -455,15 +471,22 @@ class ArmMpc:
         n, nx, W = self.n, self.nx, self.config.weights
         pvec = self._pvec
         pvec[0:NB] = b
-        pvec[I_V:I_C], pvec[I_C:NXB] = self._base_motion(t_now, base_twist, command)
+        phase = gait_phase if self.config.gait_ripple else None
+        # the sway is learned and forecast while the base stands (held, or pinned)
+        standing = self.config.gait_sway and (not mobile or self.station.anchor is not None)
+        self.motion.update(t_now, b[2:5], phase, planar=b[[0, 1, 5]] if standing else None)
+        v0, pvec[I_C:NXB] = self._base_motion(t_now, base_twist, command)
+        if standing and self._vector3(base_twist) is not None:  # the smooth motion
+            v0 = v0 - self.motion.sway_rate()
+        pvec[I_V:I_C] = v0
         pvec[NXB : NXB + n] = q_c
         pvec[NXB + n : nx] = qd_c
         pvec[nx : nx + target.size] = target.ravel()
         pvec[nx + target.size : nx + target.size + n] = self.q_nominal
         o = self._o_base
         pvec[o : o + N_BASE_PARAMS] = self.base_params.as_array()
-        self.motion.update(t_now, b[2:5], gait_phase if self.config.gait_ripple else None)
-        pvec[o + N_BASE_PARAMS : self._o_anchor] = self.base_rest.ravel()
+        self._sway = self.base_sway if standing else np.zeros((self.K + 1, 3))
+        pvec[o + N_BASE_PARAMS : self._o_anchor] = np.hstack([self.base_rest, self._sway]).ravel()
         o = self._o_anchor
         may_walk = self.config.station_keeping and mobile
         reach0 = target[0] if target_err < 1e-3 else None  # None: clamped, out of reach
@@ -475,6 +498,29 @@ class ArmMpc:
             pvec[o : o + 3] = anchor
             pvec[o + 3], pvec[o + 4], pvec[o + 5] = W.anchor_xy, W.anchor_yaw, W.alpha_station
         return pvec
+
+    def _aim(
+        self, b: np.ndarray, q: np.ndarray, target: np.ndarray, pvec: np.ndarray, mobile: bool
+    ) -> np.ndarray:
+        """The target (K+1, 3) the plan aims at, written into ``pvec``: ``target`` less the
+        gait offset (``gait_offset``) while a gait clock runs, the base stands (held at
+        its anchor, or pinned) and the target stands still (within ``STILL_TARGET_M``
+        over the horizon), after learning the measured error at the clock's phase;
+        ``target`` itself otherwise."""
+        phase = self.motion.phase
+        if not self.config.gait_offset or phase is None:
+            return target
+        if mobile and self.station.anchor is None:  # walking: another gait, not learned
+            return target
+        if np.ptp(target, axis=0).max() > STILL_TARGET_M:  # a moving target's lag is not
+            return target  # the gait's
+        c, s = math.cos(b[5]), math.sin(b[5])
+        e = np.asarray(self.ee_world(b, q)).ravel() - target[0]
+        self.gait_offset.learn(phase, np.array([c * e[0] + s * e[1], -s * e[0] + c * e[1], e[2]]))
+        ahead = phase + self.motion.omega * self.t_grid
+        aim = target - self.gait_offset.offset_w(ahead, b[5])
+        pvec[self.nx : self.nx + aim.size] = aim.ravel()
+        return aim
 
     def _vector3(self, v: Any) -> np.ndarray | None:
         try:
@@ -619,7 +665,7 @@ class ArmMpc:
             q=X[:, NXB : NXB + n].copy(),
             qd=X[:, NXB + n :].copy(),
             qdd=U[:, NB_U : NB_U + n].copy(),
-            base_pose=X[:, 0:NB].copy(),
+            base_pose=self._swaying(X[:, 0:NB]),
             base_cmd=cmd,
             base_vel=X[:, I_V:I_C].copy(),
             base_cmd_plan=X[:, I_C:NXB].copy(),
@@ -634,6 +680,12 @@ class ArmMpc:
             ee_fn=self._ee_of_plan,
             tau_fn=self._tau_of_plan,
         )
+
+    def _swaying(self, pose: np.ndarray) -> np.ndarray:
+        """The plan's smooth base poses (K+1, 6) with the tick's sway added (``ocp``)."""
+        out = pose.copy()
+        out[:, [0, 1, 5]] += self._sway
+        return out
 
     def _fallback(
         self, t: float | None, t_start: tuple[float, float], status: MpcStatus, msg: str

@@ -30,10 +30,12 @@ NXB = 12  # base states: pose, velocity, command; the joints follow
 NB_U = 3  # base command-rate inputs [c_x', c_y', c_wz']
 # The parameter vector after the state, the target (K+1, 3) and the nominal posture (n,):
 # the base model (``BaseModelParams.as_array``, 6), the pose the base relaxes to at each
-# node (K+1, 3: p_z, roll, pitch; ``base_motion``), the station-keeping anchor [x, y, yaw]
+# node and the gait's sway still to come there (K+1, N_REST: p_z, roll, pitch, dx, dy, dyaw;
+# ``base_motion``), the station-keeping anchor [x, y, yaw]
 # (world) and its weights [w_xy, w_yaw] (zero: no anchor), then the arm's acceleration
 # weight of the mobile variant (alpha_walking, or alpha_station with an anchor).
 N_BASE_PARAMS = 6
+N_REST = 6
 N_ANCHOR_PARAMS = 6
 SOLVERS = ("rti", "ipopt")
 BASE_RESTS = ("measured", "nominal")
@@ -169,7 +171,9 @@ class MpcConfig:
     ``"measured"``: the measured base height, roll and pitch, low-pass filtered with time
     constant ``base_rest_tau_s``, plus, with ``gait_ripple`` and a gait phase given to
     ``ArmMpc.step``, the ripple the gait adds at each phase (``base_motion``);
-    ``"nominal"``: paper eq. 3 as written, ``h_des`` and a level base.
+    ``"nominal"``: paper eq. 3 as written, ``h_des`` and a level base. ``gait_sway``:
+    while the base stands (held at its anchor, or pinned), the end-effector sees it sway
+    in x, y and yaw as the gait rocks it (``base_motion``; needs ``gait_ripple``).
 
     ``station_keeping``: while the target is within the arm's reach, a base that may walk
     is held at an anchor (``station``; ``settle_command``, ``anchor_short_m``), with the
@@ -178,7 +182,11 @@ class MpcConfig:
     ``reseed``: when the plan's end stops more than ``reseed_short_m`` short of its target
     for ``reseed_after_s`` while the inverse kinematics reaches it (within
     ``reseed_reach_m``) from the plan's final base pose, the next tick starts from a joint
-    path to that posture (``reseed``); at most once per ``reseed_cooldown_s``."""
+    path to that posture (``reseed``); at most once per ``reseed_cooldown_s``.
+
+    ``gait_offset``: while a gait clock runs and the base stands (held at its anchor, or
+    pinned), the plan aims at the target less the end-effector error it left at the same
+    point of earlier gait cycles (``gait_offset``), learned with ``gait_offset_gain``."""
 
     horizon_s: float = 1.0
     nodes: int = 20
@@ -208,6 +216,7 @@ class MpcConfig:
     base_rest: str = "measured"
     base_rest_tau_s: float = 0.5
     gait_ripple: bool = True
+    gait_sway: bool = True
     station_keeping: bool = True
     settle_command: float = 0.05  # m/s and rad/s
     anchor_short_m: float = 0.02
@@ -216,6 +225,8 @@ class MpcConfig:
     reseed_after_s: float = 0.8
     reseed_cooldown_s: float = 1.0
     reseed_reach_m: float = 0.01
+    gait_offset: bool = True
+    gait_offset_gain: float = 0.1
 
     def __post_init__(self) -> None:
         if not self.horizon_s >= 1.0:
@@ -251,6 +262,8 @@ class MpcConfig:
         for name in ("reseed_after_s", "reseed_cooldown_s"):
             if not 0.0 <= getattr(self, name) <= 60.0:
                 raise ValueError(f"{name} must be in [0, 60] s, got {getattr(self, name)}")
+        if not 0.0 < self.gait_offset_gain <= 1.0:
+            raise ValueError(f"gait_offset_gain must be in (0, 1], got {self.gait_offset_gain}")
         for name in ("qp_mu0", "qp_tol"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")

@@ -37,6 +37,7 @@ exact for piecewise-constant inputs except the planar rotation (mid-interval hea
 
     p_xy+ = p_xy + R_z(r_z + D_wz / 2) D_xy,   r_z+ = r_z + D_wz,   c+ = c + dt u_c
     (p_z, r_x, r_y)_k = y_rest,k + ((p_z, r_x, r_y)_0 - y_rest,0) exp(-kappa k dt)
+    theta+ = theta + dt omega + dt^2 alpha / 2,        omega+ = omega + dt alpha
 
 The pose the base rests at, ``y_rest,k`` at each node, is a parameter of each tick
 (``lab.control.mpc.base_motion``: the measured pose filtered, plus the gait's ripple).
@@ -45,7 +46,11 @@ Paper eq. 3 relaxes the base to a nominal pose (``h_des``, level): ``y_rest = (h
 sagged and tilted, and a plan that expects it to level puts the end-effector on the
 target by a base motion that never comes, with the arm short of it by the difference
 (``MpcConfig.base_rest`` chooses).
-    theta+ = theta + dt omega + dt^2 alpha / 2,        omega+ = omega + dt alpha
+
+The end-effector sees the base swaying as the gait rocks it, ``(p_x, p_y, r_z)_k +
+delta_k``, with ``delta_k`` the sway still to come at node ``k`` (a parameter,
+``base_motion``; zero without a gait); the plan's states and the station-keeping anchor
+are the smooth motion.
 
 Cost (a sum of squares, so Gauss-Newton applies); ``p_ee(x)`` is the end-effector position
 in the world frame (``lab.robot.casadi_kinematics.ee_world_function``) and ``p_ref,k`` the
@@ -104,7 +109,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from lab.control.mpc.config import I_V, N_BASE_PARAMS, NB, NB_U, NXB, MpcConfig
+from lab.control.mpc.config import I_V, N_BASE_PARAMS, N_REST, NB, NB_U, NXB, MpcConfig
 
 _SLACK_QUADRATIC = 1.0  # 1/(Nm^2 s): quadratic weight on the torque slack (strict convexity)
 
@@ -205,8 +210,9 @@ def transcribe(prob: ArmProblem, mobile: bool, p: Any, torque_inputs: bool = Fal
     o_b = o + 3 * (K + 1) + n
     k1, k2, k3, _, k_v, k_w = (p[o_b + i] for i in range(N_BASE_PARAMS))
     o_r = o_b + N_BASE_PARAMS
-    rest = ca.reshape(p[o_r : o_r + 3 * (K + 1)], 3, K + 1)  # column k: (p_z, r_x, r_y)
-    o_a = o_r + 3 * (K + 1)
+    # column k: the rest pose (p_z, r_x, r_y) and the sway still to come (dx, dy, dyaw)
+    rest = ca.reshape(p[o_r : o_r + N_REST * (K + 1)], N_REST, K + 1)
+    o_a = o_r + N_REST * (K + 1)
     anchor, w_anchor = p[o_a : o_a + 3], p[o_a + 3 : o_a + 5]
     w_alpha = p[o_a + 5]  # the arm's acceleration weight on a base that may walk
     # Index of each solver variable in the full layout w = [x_0, u_0, x_1, ...].
@@ -227,8 +233,10 @@ def transcribe(prob: ArmProblem, mobile: bool, p: Any, torque_inputs: bool = Fal
         rx = rest[1, k] + (x0[3] - rest[1, 0]) * ca.exp(-k2 * dt * k)
         ry = rest[2, k] + (x0[4] - rest[2, 0]) * ca.exp(-k3 * dt * k)
         px, py, yaw = (Xq[k][0], Xq[k][1], Xq[k][2]) if mobile else (x0[0], x0[1], x0[5])
-        base.append(ca.vertcat(px, py, pz, rx, ry, yaw))
-        full += [base[k], Xq[k][3:9] if mobile else ca.DM.zeros(NXB - NB), Xq[k][nbx:]]
+        # the smooth base (the solver's states) in the plan, the swaying one under the arm
+        base.append(ca.vertcat(px + rest[3, k], py + rest[4, k], pz, rx, ry, yaw + rest[5, k]))
+        smooth = ca.vertcat(px, py, pz, rx, ry, yaw)
+        full += [smooth, Xq[k][3:9] if mobile else ca.DM.zeros(NXB - NB), Xq[k][nbx:]]
         if k < K:
             full += [Uq[k][0:nbu] if mobile else ca.DM.zeros(NB_U), Uq[k][nbu:]]
     g: list[Any] = []  # constraints without the slack, torque rows once
