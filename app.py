@@ -40,7 +40,7 @@ def main(cfg: AppConfig) -> None:
         raise SystemExit(f"--port must be in 1..65535, got {cfg.port}")
     try:
         if cfg.replay is not None:
-            from lab.app.replay import replay
+            from lab.recording.replay import replay
 
             replay(cfg.replay, cfg.host, cfg.port)
             return

@@ -17,10 +17,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import lab.app.sim as sim_module
-from lab.app.recording import ROBOT_TOPICS, read_signals
-from lab.app.sim import AlmaSim
+import lab.deploy.sim as sim_module
+from lab.deploy.sim import AlmaSim
 from lab.learning.manifest import available_policies, snapshot_name
+from lab.recording.signals import ROBOT_TOPICS, read_signals
 from lab.robot import ARM_CONFIG_NAMES
 
 REPO = Path(__file__).resolve().parent.parent
@@ -313,7 +313,7 @@ def test_a_far_target_is_reachable_by_walking_only_when_a_policy_walks(tiny_poli
     np.testing.assert_allclose(sim.target_w, far, atol=0.05)
     assert np.linalg.norm(sim.target_w - near) > 0.8
     # the MPC asks the policy to walk towards it
-    from lab.app.sim import COMMAND_SLEW
+    from lab.deploy.sim import COMMAND_SLEW
 
     cmds = []
     for _ in range(25):  # 25 policy steps (0.5 s)
@@ -338,7 +338,7 @@ def test_a_clamped_target_is_projected_again_as_the_base_walks(tiny_policies):
     """With a walking policy, a target the IK clamped (here: 1.5 m above the arm's band)
     gets its reachable point found again every 0.5 s from where the base is, without
     counting as a move of the target; without a walking policy, or once reachable, not."""
-    from lab.app.sim import REPROJECT_S
+    from lab.deploy.sim import REPROJECT_S
 
     sim = AlmaSim("heavy", "flat")
     sim.set_policy(TINY)
@@ -361,8 +361,8 @@ def test_a_clamped_target_is_projected_again_as_the_base_walks(tiny_policies):
 def test_recorder_writes_a_readable_session(tmp_path):
     from mcap.reader import make_reader
 
-    from lab.app.recorder import Recorder
-    from lab.app.scene_file import read_viser
+    from lab.recording.recorder import Recorder
+    from lab.recording.scene_file import read_viser
 
     sim = AlmaSim("heavy", "flat")
     rec = Recorder(tmp_path / "rec", sim, f_scale=0.01, t_scale=0.002)
@@ -411,7 +411,7 @@ def test_recording_holds_no_frames_in_memory(tmp_path):
     chunk indexes would make the figure depend on this machine's frame rate."""
     import tracemalloc
 
-    from lab.app.recorder import Recorder
+    from lab.recording.recorder import Recorder
 
     sim = AlmaSim("heavy", "flat")
     rec = Recorder(tmp_path / "rec", sim, flush_every_s=1e9)
@@ -455,9 +455,9 @@ def test_cli_rejects_an_unknown_arm_listing_the_valid_ones():
 
 def test_scene_is_rebuilt_from_the_signal_log_of_a_killed_session(tmp_path):
     """A hard kill leaves signals.mcap without scene.viser; the scene comes back from it."""
-    from lab.app.reconstruct import frames_of, reconstruct
-    from lab.app.recorder import Recorder
-    from lab.app.scene_file import read_viser
+    from lab.recording.reconstruct import frames_of, reconstruct
+    from lab.recording.recorder import Recorder
+    from lab.recording.scene_file import read_viser
 
     rec_dir = tmp_path / "rec"
     sim = AlmaSim("heavy", "flat")
@@ -496,7 +496,7 @@ def test_hidden_payload_is_felt_at_the_mount_but_not_predicted():
     the arm sags and the MPC keeps replanning, so within 25 %), while the prediction
     for a given plan and base attitude is unchanged: it uses the arm's nominal model. The
     setting survives a reset; bad values are refused and the payload stays."""
-    from lab.app.sim import AlmaSim
+    from lab.deploy.sim import AlmaSim
 
     sim = AlmaSim(arm="heavy", scene="flat")
     sim.step(300)  # settle in the stance, the arm holding its posture
@@ -667,7 +667,7 @@ def test_a_silent_mpc_process_is_killed_and_the_loop_goes_on(monkeypatch):
     import os
     import signal
 
-    import lab.app.mpc_process as mpc_process
+    import lab.deploy.mpc_process as mpc_process
 
     sim = AlmaSim("heavy", "flat", mpc_thread=True, mpc_worker="process")
     sim.step(10)

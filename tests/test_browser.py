@@ -105,10 +105,10 @@ def lab(tmp_path_factory) -> Iterator[Lab]:
     from playwright.sync_api import expect, sync_playwright
     from test_app import make_tiny_policy
 
-    import lab.app.sim as sim_module
-    from lab.app.reconstruct import free_port
+    import lab.deploy.sim as sim_module
     from lab.app.viewer import LabViewer, ViewerConfig
     from lab.learning.manifest import available_policies
+    from lab.recording.reconstruct import free_port
 
     root = tmp_path_factory.mktemp("policies")
     make_tiny_policy(root)
@@ -284,7 +284,7 @@ def test_policy_and_arm_switch_from_the_dropdowns(lab: Lab):
 def test_record_tab_records_a_session_that_reads_back(lab: Lab, tmp_path):
     from playwright.sync_api import expect
 
-    from lab.app.recording import ROBOT_TOPICS, read_signals
+    from lab.recording.signals import ROBOT_TOPICS, read_signals
 
     viewer, page = lab.viewer, lab.page
     rec = tmp_path / "session"
@@ -527,7 +527,7 @@ def test_a_recording_replays_in_the_browser(lab: Lab, tmp_path):
 
     from test_scene_file import _fake_recording
 
-    from lab.app.reconstruct import free_port
+    from lab.recording.reconstruct import free_port
 
     rec = tmp_path / "rec"
     _fake_recording(rec, 900)  # 30 s

@@ -46,8 +46,8 @@ def test_the_viewer_steps_two_robots_in_lockstep_under_one_push():
     """``LabViewer`` with ``compare``: both robots advance together, a push acts on both
     with the same base-frame force, a target drag moves both targets by the same offset
     from each base, and the plots hold the twin's columns."""
-    from lab.app.reconstruct import free_port
     from lab.app.viewer import LabViewer, ViewerConfig
+    from lab.recording.reconstruct import free_port
 
     v = LabViewer(ViewerConfig(host="127.0.0.1", port=free_port(), compare="stand"))
     try:
@@ -86,11 +86,11 @@ def test_a_recording_holds_both_robots_and_draws_the_second_aside(tmp_path):
     and the scene drawn from it moves the twin's bodies 3 m aside of where it simulated,
     with its own wrench arrows."""
     from lab.app.compare import OFFSET_W
-    from lab.app.reconstruct import frames_of
-    from lab.app.recorder import Recorder
-    from lab.app.recording import ROBOT_TOPICS, TWIN_PREFIX, read_signals
-    from lab.app.scene_file import read_viser
-    from lab.app.sim import AlmaSim
+    from lab.deploy.sim import AlmaSim
+    from lab.recording.reconstruct import frames_of
+    from lab.recording.recorder import Recorder
+    from lab.recording.scene_file import read_viser
+    from lab.recording.signals import ROBOT_TOPICS, TWIN_PREFIX, read_signals
 
     sim, twin = AlmaSim("heavy", "flat"), AlmaSim("heavy", "flat")
     rec = Recorder(tmp_path / "rec", sim)

@@ -346,7 +346,7 @@ def test_the_controller_runs_a_policy_under_its_recorded_config(tmp_path):
 
 
 def test_the_sim_keeps_its_policy_when_a_checkpoint_breaks_the_contract(tmp_path):
-    from lab.app.sim import AlmaSim
+    from lab.deploy.sim import AlmaSim
 
     sim = AlmaSim(arm="heavy", scene="flat")
     good = load_policy(make_tiny_policy(tmp_path / "ok"))

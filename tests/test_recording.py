@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from lab.app.recording import SignalLog, is_indexed, read_signals, repair_signals
+from lab.recording.signals import SignalLog, is_indexed, read_signals, repair_signals
 
 
 def test_signal_log_round_trip_with_the_standard_reader(tmp_path):

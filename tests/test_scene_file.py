@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import viser
 
-from lab.app.reconstruct import free_port, reconstruct
-from lab.app.recording import SignalLog
-from lab.app.scene_file import SceneFileWriter, read_viser, read_viser_buffers
+from lab.recording.reconstruct import free_port, reconstruct
+from lab.recording.scene_file import SceneFileWriter, read_viser, read_viser_buffers
+from lab.recording.signals import SignalLog
 
 
 def _resolved(path: Path) -> tuple[float, list]:

@@ -8,8 +8,8 @@ import shutil
 import numpy as np
 import pytest
 
-from lab.app.sim import AlmaSim
 from lab.app.viewer import falls_text
+from lab.deploy.sim import AlmaSim
 from lab.eval.command_stats import count_reversals, max_change
 from lab.eval.soak import _Trace
 from lab.learning.manifest import POLICIES_DIR

@@ -151,7 +151,7 @@ def test_distillation_reduces_the_losses(tmp_path):
     assert mean.shape == (WIDTHS["wrench_noisy"],) and torch.all(std > 0)
     assert pol.group_stats("wrench") is None  # the teacher's group: not the student's
     # the student drives the app's loop under its recorded config: a moving target, no NaN
-    from lab.app.sim import AlmaSim
+    from lab.deploy.sim import AlmaSim
 
     sim = AlmaSim(arm="heavy", scene="flat")
     sim.use_policy(pol, "student")

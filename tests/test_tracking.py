@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from lab.app.sim import PREVIEW_TAU_S, TARGET_STILL_S, AlmaSim
+from lab.deploy.sim import PREVIEW_TAU_S, TARGET_STILL_S, AlmaSim
 from lab.eval.tracking import run_tracking
 
 

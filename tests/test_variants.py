@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from lab.app.sim import AlmaSim
+from lab.deploy.sim import AlmaSim
 from lab.learning.manifest import available_policies, default_policy
 
 ENTRIES = available_policies()

@@ -1,2 +1,4 @@
-"""The interactive lab: a headless ALMA simulation (``sim``) and its viser front end
-(``viewer``). ``app.py`` at the repo root only parses the CLI and calls ``viewer.run``."""
+"""The interactive lab's viser front end (``viewer``) and its pieces: drawing, plots, compare
+mode, the browser helpers. The loop it shows is ``lab.deploy``; recordings are
+``lab.recording``. ``app.py`` at the repo root only parses the CLI and calls
+``viewer.run``."""

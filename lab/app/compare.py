@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lab.app.sim import AlmaSim
+from lab.deploy.sim import AlmaSim
 
 OFFSET_W = np.array([0.0, 3.0, 0.0])  # m: where the twin is drawn, from the first robot
 

@@ -1,5 +1,5 @@
 """Scene drawing shared by the live viewer and the recordings' scenes
-(``lab.app.reconstruct``): the terrain as a mesh and the wrench arrows. No GUI here."""
+(``lab.recording.reconstruct``): the terrain as a mesh and the wrench arrows. No GUI here."""
 
 from __future__ import annotations
 

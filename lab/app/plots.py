@@ -20,7 +20,7 @@ import numpy as np
 import viser
 import viser.uplot
 
-from lab.app.sim import AlmaSim
+from lab.deploy.sim import AlmaSim
 
 WRENCH_NAMES = ("Fx", "Fy", "Fz", "Tx", "Ty", "Tz")
 WRENCH_COLORS = ("red", "orange", "brown", "blue", "navy", "purple")

@@ -6,7 +6,7 @@ serialised. Each frame streams body poses, the predicted and measured wrench arr
 planned end-effector path and the plots inside ``server.atomic()``. The GUI is one tab per
 function (Control, Wrench, Sim, Plots, Record), each built by its own method; scene
 drawing is ``lab.app.drawing``, the plots ``lab.app.plots``, recording
-``lab.app.recorder``.
+``lab.recording.recorder``.
 """
 
 from __future__ import annotations
@@ -39,9 +39,9 @@ from lab.app.drawing import (
 )
 from lab.app.number_boxes import NUMBER_BOX_FIX
 from lab.app.plots import LivePlots
-from lab.app.recorder import Recorder
-from lab.app.sim import AlmaSim
+from lab.deploy.sim import AlmaSim
 from lab.learning.manifest import available_policies
+from lab.recording.recorder import Recorder
 from lab.robot import ARM_CONFIGS, ARMED_CONFIG_NAMES
 from lab.robot.meshes import body_meshes
 from lab.terrain import available_scenes
@@ -58,8 +58,8 @@ class ViewerConfig:
     use_meshes: bool = True
     policy: str | None = None
     record: Path | None = None
-    mpc_thread: bool = True  # the MPC solves beside the loop (``lab.app.sim`` docstring)
-    mpc_worker: str = "thread"  # or "process": in a child process (``lab.app.sim``)
+    mpc_thread: bool = True  # the MPC solves beside the loop (``lab.deploy.sim`` docstring)
+    mpc_worker: str = "thread"  # or "process": in a child process (``lab.deploy.sim``)
     compare: str | None = None  # a second robot with this policy beside the first
 
 

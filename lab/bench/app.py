@@ -10,7 +10,7 @@
    end-effector target alternates between two reachable points every second, as if a
    gizmo were dragged. The floor is 3x real time, so that experiments can reuse the loop.
    Run three times: (a) sequential, as the experiments run it, and with the MPC solving
-   beside the loop (``lab.app.sim`` docstring) (b) in a thread, as the app runs it, and (c)
+   beside the loop (``lab.deploy.sim`` docstring) (b) in a thread, as the app runs it, and (c)
    in its own process; there the loop's "MPC" part is its wait for the worker, and the
    worker's solve time is printed beside it.
 2. The app's loop (MPC thread) with the viewer's per-frame streaming to viser (30 frames/s
@@ -183,7 +183,7 @@ def free_port() -> int:
 def headless(arm: str, policy: str | None, seconds: float, worker: str | None) -> None:
     """Part 1 with the MPC sequential (``worker`` None) or pipelined in a "thread" or a
     "process"."""
-    from lab.app.sim import AlmaSim
+    from lab.deploy.sim import AlmaSim
 
     sim = AlmaSim(arm, "flat", policy, mpc_thread=worker is not None,
                   mpc_worker=worker or "thread")  # fmt: skip
@@ -420,7 +420,7 @@ def main() -> None:
     import torch
 
     torch.set_num_threads(1)  # as in training: the other core is busy
-    from lab.app.sim import AlmaSim
+    from lab.deploy.sim import AlmaSim
 
     policy = args.policy or newest_policy()
     if policy == AlmaSim.STAND:

@@ -50,8 +50,8 @@ import numpy as np
 import torch
 import tyro
 
-from lab.app.sim import AlmaSim
 from lab.control.mpc import MpcConfig
+from lab.deploy.sim import AlmaSim
 from lab.eval.command_stats import count_reversals, max_change
 from lab.learning.policy import LoadedPolicy
 from lab.paths import git_commit

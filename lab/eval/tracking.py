@@ -48,8 +48,8 @@ from pathlib import Path
 
 import numpy as np
 
-from lab.app.sim import AlmaSim
 from lab.control.mpc import MpcConfig, MpcResult
+from lab.deploy.sim import AlmaSim
 
 REFERENCES = ("steps", "moving", "reach", "idle", "exp1")
 STEP_OFFSETS_B = (

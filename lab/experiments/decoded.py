@@ -36,8 +36,8 @@ def shoulder_job(policy: str, mode: str, omega: float, seconds: float) -> dict:
     of frequency ``omega`` for ``seconds`` (module docstring)."""
     import dataclasses
 
-    from lab.app.sim import AlmaSim
     from lab.control.mpc import MpcConfig, MpcWeights
+    from lab.deploy.sim import AlmaSim
     from lab.eval.soak import base_angular_velocity_b
     from lab.learning.manifest import available_policies
 

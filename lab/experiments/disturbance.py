@@ -24,7 +24,7 @@ PAPER_REDUCTION = 0.57
 
 
 def disturbance_job(seconds: float) -> dict:
-    from lab.app.sim import AlmaSim
+    from lab.deploy.sim import AlmaSim
 
     sim = AlmaSim("heavy", "flat", policy=None)
     base0 = sim.base_frame()[0]

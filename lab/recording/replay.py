@@ -2,7 +2,7 @@
 
 Only the standard library and viser's prebuilt client are used (no simulation stack), so a
 replay starts in a second. A recording without ``scene.viser`` (a hard-killed session) gets
-one rebuilt from its signal log first (``lab.app.reconstruct``, which does import the
+one rebuilt from its signal log first (``lab.recording.reconstruct``, which does import the
 robot model and MuJoCo, for the kinematics). The page is
 ``/?playbackPath=/recording.viser`` (viser's client plays a serialized scene with a
 timeline).
@@ -24,14 +24,14 @@ def replay(path: Path, host: str, port: int) -> None:
 
     scene = Path(path) / "scene.viser"
     if (Path(path) / "signals.mcap").is_file():
-        from lab.app.recording import repair_signals
+        from lab.recording.signals import repair_signals
 
         if repair_signals(Path(path) / "signals.mcap") is not None:
             print(f"{path}: signals.mcap was cut short; rewrote it with its index", flush=True)
     if not scene.is_file():
         if not (Path(path) / "signals.mcap").is_file():
             raise ValueError(f"{path}: no scene.viser or signals.mcap here (is it a recording?)")
-        from lab.app.reconstruct import reconstruct
+        from lab.recording.reconstruct import reconstruct
 
         print(f"{path}: no scene.viser (the session was killed?): rebuilding it from "
               "signals.mcap", flush=True)  # fmt: skip

@@ -23,9 +23,9 @@ A recording ``PATH`` (a directory) holds:
 ``scene.viser``
     The 3-D scene as viser's scene serialization, played back by ``python app.py --replay
     PATH`` with a timeline (GUI panels are not part of it). It is drawn from the signal
-    log (``lab.app.reconstruct``) when the recording stops (button, Ctrl-C, normal exit);
+    log (``lab.recording.reconstruct``) when the recording stops (button, Ctrl-C, normal exit);
     after a hard kill only the signal log remains, and ``--replay`` (or ``python -m
-    lab.app.reconstruct PATH``) draws it then. A log cut short by a kill has no summary
+    lab.recording.reconstruct PATH``) draws it then. A log cut short by a kill has no summary
     or index; ``repair_signals`` (run by both) rewrites it from its complete chunks so that
     indexed MCAP readers open it.
 ``meta.json``

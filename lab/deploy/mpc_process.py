@@ -16,7 +16,7 @@ receives its ``MpcResult`` and the solve's wall time, with the parent's function
 ``ee_w`` and ``tau`` attached. One tick is in flight at a time.
 
 A child that dies, fails to build, or does not answer within ``ANSWER_TIMEOUT_S`` raises
-``MpcProcessError`` in the parent, which then solves in a thread (``lab.app.sim``).
+``MpcProcessError`` in the parent, which then solves in a thread (``lab.deploy.sim``).
 """
 
 from __future__ import annotations
@@ -29,12 +29,12 @@ import time
 import traceback
 import weakref
 from multiprocessing.connection import Connection
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from lab.control.mpc import ArmMpc, MpcConfig, MpcResult
+from lab.paths import REPO
 
 ANSWER_TIMEOUT_S = 120.0  # a child silent this long is killed (a first build takes ~5 s)
 
@@ -113,16 +113,16 @@ class MpcProcess:
     """A child process that runs ``ArmMpc`` ticks (module docstring)."""
 
     def __init__(self, config: MpcConfig | None) -> None:
-        # A fresh interpreter (``python -m lab.app.mpc_process``), not a fork of this
+        # A fresh interpreter (``python -m lab.deploy.mpc_process``), not a fork of this
         # threaded process (viser, torch) nor a multiprocessing spawn, which re-imports the
         # caller's main script; two pipes carry the pickled messages.
         down_r, down_w = os.pipe()
         up_r, up_w = os.pipe()
         env = dict(os.environ)
-        root = str(Path(__file__).resolve().parents[2])  # the directory holding ``lab``
+        root = str(REPO)
         env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
         self._proc = subprocess.Popen(
-            [sys.executable, "-m", "lab.app.mpc_process", str(down_r), str(up_w)],
+            [sys.executable, "-m", "lab.deploy.mpc_process", str(down_r), str(up_w)],
             pass_fds=(down_r, up_w), stdin=subprocess.DEVNULL, env=env,
         )  # fmt: skip
         os.close(down_r)

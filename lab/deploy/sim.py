@@ -24,7 +24,7 @@ after the state it was planned from, interpolated at the current time as always.
 result is deterministic (the tick order does not depend on timing) but not the same
 numbers as the sequential loop, where each plan is used from the state it starts at.
 ``mpc_worker`` says where that solve runs: ``"thread"``, or ``"process"``
-(``lab.app.mpc_process``: the same plans to the bit, without the tick's Python contending
+(``lab.deploy.mpc_process``: the same plans to the bit, without the tick's Python contending
 with the loop's for the GIL, but with the pipe's latency on each tick). The process mode
 ticks the MPC as it was built: a later change to the parent's ``stack.mpc`` attributes
 does not reach it.
@@ -40,12 +40,12 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from lab.app.mpc_process import MpcProcess, MpcProcessError, solve_tick
 from lab.control.arm_controller import ArmComputedTorque
 from lab.control.hold import ArmHold
 from lab.control.ik import ArmIk
 from lab.control.locomotion import LocomotionController, LocomotionInputs
 from lab.control.mpc import ArmMpc, MpcConfig, MpcResult
+from lab.deploy.mpc_process import MpcProcess, MpcProcessError, solve_tick
 from lab.dynamics.wrench_prediction import MountSensor, WrenchPredictor
 from lab.learning.manifest import available_policies
 from lab.learning.policy import LoadedPolicy

@@ -4,7 +4,7 @@
 (``recording.SignalLog``, flushed every second) and keeps nothing of the session in
 memory, so a recording of any length costs the server the same memory. ``close`` finishes
 the log (its summary and index) and builds ``scene.viser`` from it in a separate process
-(``python -m lab.app.reconstruct PATH --force``), the one writer of scenes: the
+(``python -m lab.recording.reconstruct PATH --force``), the one writer of scenes: the
 server's memory does not carry the scene's messages either. A hard-killed session leaves
 ``signals.mcap`` readable up to its last flushed chunk, and ``--replay`` rebuilds the rest.
 """
@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from lab.app.recording import TWIN_PREFIX, SignalLog
-from lab.app.sim import AlmaSim
+from lab.deploy.sim import AlmaSim
+from lab.recording.signals import TWIN_PREFIX, SignalLog
 from lab.wrench import HORIZONS_S
 
 
@@ -116,7 +116,7 @@ class Recorder:
         writes it never blocks on a full pipe)."""
         self.signals.close()
         if self.scene_job is None:
-            cmd = [sys.executable, "-m", "lab.app.reconstruct", str(self.path), "--force"]
+            cmd = [sys.executable, "-m", "lab.recording.reconstruct", str(self.path), "--force"]
             with open(self.path / "scene.log", "w") as log:
                 self.scene_job = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
         if wait:

@@ -1,8 +1,8 @@
 """Draw a recording's ``scene.viser`` from its signal log: the one writer of scenes.
 
-    python -m lab.app.reconstruct PATH [--force]
+    python -m lab.recording.reconstruct PATH [--force]
 
-The live recorder (``lab.app.recorder``) only streams ``signals.mcap``; when a recording
+The live recorder (``lab.recording.recorder``) only streams ``signals.mcap``; when a recording
 stops it runs this in a separate process. A session killed hard (``kill -9``, power loss)
 leaves ``signals.mcap`` flushed up to its last second and no ``scene.viser``;
 ``python app.py --replay PATH`` runs this by itself then. The signal log holds the whole
@@ -33,8 +33,8 @@ import numpy as np
 import tyro
 from tqdm import tqdm
 
-from lab.app.recording import TWIN_PREFIX, message_counts, read_signals, repair_signals
-from lab.app.scene_file import SceneFileWriter
+from lab.recording.scene_file import SceneFileWriter
+from lab.recording.signals import TWIN_PREFIX, message_counts, read_signals, repair_signals
 
 
 @dataclass
