@@ -30,81 +30,29 @@ from pathlib import Path
 import torch
 import tyro
 
-from lab.learning.policy import LoadedPolicy, PolicyLoadError, load_policy
-from lab.learning.student import TwoStreamStudent, _Gru
+from lab.learning.policy import STEP_INPUTS, LoadedPolicy, PolicyLoadError, load_policy
+from lab.learning.student import TwoStreamStudent
 
-INPUTS = ("proprio", "height_scan_noisy", "wrench_noisy")
-
-
-class StudentStep(torch.nn.Module):
-    """``TwoStreamStudent.step`` with tensors in and out (module docstring)."""
-
-    def __init__(self, student: TwoStreamStudent) -> None:
-        super().__init__()
-        self.student = student
-        self.recurrent_wrench = isinstance(student.wrench, _Gru)
-
-    def forward(
-        self,
-        proprio: torch.Tensor,
-        height_scan_noisy: torch.Tensor,
-        wrench_noisy: torch.Tensor,
-        h_belief: torch.Tensor,
-        h_wrench: torch.Tensor,
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        s = self.student
-        groups = {"proprio": proprio, "height_scan_noisy": height_scan_noisy}
-        if s.has_wrench:
-            groups["wrench_noisy"] = wrench_noisy
-        out, extras, h_b, h_w = s.step(
-            groups, h_belief, h_wrench if self.recurrent_wrench else None
-        )
-        action = out if s.distribution is None else s.distribution.deterministic_output(out)
-        h_w = h_wrench if h_w is None else h_w
-        return action, s.decoded_wrench(extras["decoded"]), h_b, h_w
-
-
-def hidden_sizes(student: TwoStreamStudent) -> tuple[int, int]:
-    """(belief hidden, wrench hidden); the wrench one is 1 (a placeholder the step passes
-    through) when stream (b) is not recurrent."""
-    w = student.wrench.hidden_dim if isinstance(student.wrench, _Gru) else 1
-    return student.belief.hidden_dim, w
-
-
-def input_widths(policy: LoadedPolicy) -> dict[str, int]:
-    """The width of each input of ``INPUTS`` in the policy's layout (1: a group the
-    policy does not read, a placeholder)."""
-    widths = {g: sum(w for _, w in terms) for g, terms in policy.layout.items()}
-    return {g: widths.get(g, 1) for g in INPUTS}
-
-
-def example_inputs(policy: LoadedPolicy, n: int = 1) -> tuple[torch.Tensor, ...]:
-    """Zero inputs of the policy's widths for ``n`` robots, hidden states included."""
-    student = policy.actor
-    assert isinstance(student, TwoStreamStudent)
-    hb, hw = hidden_sizes(student)
-    obs = [torch.zeros(n, w) for w in input_widths(policy).values()]
-    return (*obs, torch.zeros(1, n, hb), torch.zeros(1, n, hw))
+INPUTS = STEP_INPUTS
 
 
 def export_student(policy: LoadedPolicy) -> torch.jit.ScriptModule:
-    """Trace the student of ``policy`` into a TorchScript step (module docstring)."""
+    """The student of ``policy`` as a TorchScript step (``TwoStreamStudent.traced_step``) with
+    its ``meta`` (module docstring)."""
     student = policy.actor
     if not isinstance(student, TwoStreamStudent):
         raise PolicyLoadError(f"{policy.path}: not a student policy (a teacher has no export)")
-    step = StudentStep(student).eval()
-    with torch.no_grad():
-        traced = torch.jit.trace(step, example_inputs(policy), check_trace=False)
-    hb, hw = hidden_sizes(student)
+    widths = policy.input_widths()
+    traced = student.traced_step(widths)
+    hb, hw = student.hidden_sizes
     meta = {
         "variant": student.variant,
-        "inputs": input_widths(policy),
+        "inputs": dict(zip(INPUTS, widths, strict=True)),
         "h_belief": hb,
         "h_wrench": hw,
         "source": str(policy.path),
         "iteration": policy.iteration,
     }
-    assert isinstance(traced, torch.jit.ScriptModule)
     traced.meta = json.dumps(meta)  # pyright: ignore[reportAttributeAccessIssue]
     return traced
 

@@ -21,6 +21,9 @@ class PolicyLoadError(ValueError):
     """A checkpoint that cannot be used, with the reason."""
 
 
+STEP_INPUTS = ("proprio", "height_scan_noisy", "wrench_noisy")  # a student step's groups
+
+
 @dataclass
 class LoadedPolicy:
     actor: torch.nn.Module
@@ -47,6 +50,13 @@ class LoadedPolicy:
         if self.scripted is not None:
             return self.scripted(obs)
         return self.actor(obs)
+
+    def input_widths(self) -> tuple[int, int, int]:
+        """The widths of a student step's inputs ``STEP_INPUTS`` in this policy's layout
+        (1 for a group the policy does not read: a placeholder)."""
+        widths = {g: sum(w for _, w in terms) for g, terms in self.layout.items()}
+        a, b, c = (widths.get(g, 1) for g in STEP_INPUTS)
+        return a, b, c
 
     @property
     def is_student(self) -> bool:
@@ -132,12 +142,16 @@ def script_student(policy: LoadedPolicy) -> ScriptedStudent:
     """The student of ``policy`` traced, frozen and optimised for inference."""
     import warnings
 
-    from lab.learning.export import export_student, hidden_sizes
+    from lab.learning.student import TwoStreamStudent
 
+    student = policy.actor
+    if not isinstance(student, TwoStreamStudent):
+        raise PolicyLoadError(f"{policy.path}: not a student policy")
     with warnings.catch_warnings():  # freeze is deprecated in favour of torch.compile
         warnings.simplefilter("ignore", DeprecationWarning)
-        step = torch.jit.optimize_for_inference(torch.jit.freeze(export_student(policy)))
-    return ScriptedStudent(step, hidden_sizes(policy.actor))  # pyright: ignore[reportArgumentType]
+        traced = student.traced_step(policy.input_widths())
+        step = torch.jit.optimize_for_inference(torch.jit.freeze(traced))
+    return ScriptedStudent(step, student.hidden_sizes)
 
 
 def load_policy(path: str | Path, wrench_input: str = "prediction") -> LoadedPolicy:
