@@ -146,6 +146,7 @@ def test_heavy_arm_stands_and_predicts_the_wrench_it_exerts():
     np.testing.assert_allclose(sim.wrench_pred_b[0, 3:6], sim.wrench_meas_b[3:6], atol=1.5)
 
 
+@pytest.mark.slow
 def test_arm_switch_rebuilds_live_and_keeps_the_base_in_place():
     sim = AlmaSim("heavy", "flat")
     sim.step(600)  # settle the spawn drop
@@ -358,6 +359,7 @@ def test_a_clamped_target_is_projected_again_as_the_base_walks(tiny_policies):
     assert calls == []
 
 
+@pytest.mark.slow
 def test_recorder_writes_a_readable_session(tmp_path):
     from mcap.reader import make_reader
 
@@ -403,6 +405,7 @@ def test_recorder_writes_a_readable_session(tmp_path):
     assert np.array(by_topic["/wrench/predicted"][-1]["wrench_base"]).shape == (5, 6)
 
 
+@pytest.mark.slow
 def test_recording_holds_no_frames_in_memory(tmp_path):
     """The live recorder streams every frame to disk: the Python memory of a recording
     session (sim step + recorder frame) grows by less than 100 bytes per frame over 1500
@@ -442,6 +445,7 @@ def _app_cli(*args: str) -> subprocess.CompletedProcess:
     )
 
 
+@pytest.mark.slow
 def test_cli_rejects_an_unknown_arm_listing_the_valid_ones():
     out = _app_cli("--arm", "foo")
     assert out.returncode != 0
@@ -619,6 +623,7 @@ def test_the_mpc_thread_pipelines_plans_one_period_late_and_deterministically():
     assert a.plan.q.shape[1] == len(a.desc.arm.joints)
 
 
+@pytest.mark.slow
 def test_the_mpc_process_gives_the_thread_s_plans_to_the_bit():
     """The MPC in its own process is the thread's pipelined loop to the bit: the same
     states, the same plan (its end-effector path and torques from the parent's functions)
@@ -661,6 +666,7 @@ def test_the_mpc_process_gives_the_thread_s_plans_to_the_bit():
         AlmaSim("heavy", "flat", mpc_thread=True, mpc_worker="gpu")
 
 
+@pytest.mark.slow
 def test_a_silent_mpc_process_is_killed_and_the_loop_goes_on(monkeypatch):
     """A child that stops answering (here: stopped by SIGSTOP) is killed after
     ``ANSWER_TIMEOUT_S`` and the loop solves on in a thread."""
@@ -686,6 +692,7 @@ def test_a_silent_mpc_process_is_killed_and_the_loop_goes_on(monkeypatch):
     assert sim.plan is not None
 
 
+@pytest.mark.slow
 def test_closing_the_sim_ends_the_mpc_process():
     """``close`` ends the child at once; a sim dropped without it ends it too."""
     sim = AlmaSim("heavy", "flat", mpc_thread=True, mpc_worker="process")

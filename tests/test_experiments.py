@@ -241,6 +241,7 @@ def _digests(root) -> dict[str, str]:
             for p in sorted(root.rglob("*")) if p.is_file()}  # fmt: skip
 
 
+@pytest.mark.slow
 def test_a_quick_run_leaves_the_committed_results_untouched():
     """``--quick`` without ``--out`` writes its result and report under
     ``QUICK_RESULTS_DIR``; every file under ``results/`` keeps its bytes; ``--quick --out

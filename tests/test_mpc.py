@@ -245,6 +245,7 @@ def test_converges_to_reachable_static_target(arm):
     assert np.abs(res.qd[0]).max() < 0.05  # at rest
 
 
+@pytest.mark.slow
 def test_rti_matches_converged_ipopt_on_a_static_target(heavy):
     desc, rti = heavy
     target = np.array([0.75, -0.25, 0.95])
@@ -328,6 +329,7 @@ UNDAMPED = MpcConfig(
 )
 
 
+@pytest.mark.slow
 def test_walking_command_on_target_jumps_is_smooth():
     """Targets jumping 3 m from side to side every 3 s (a gizmo dragged to and fro), the
     base a lagged stand-in for the walking robot: the command changes by at most its rate

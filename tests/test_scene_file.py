@@ -133,6 +133,7 @@ def _fake_recording(path: Path, n_frames: int) -> None:
     log.close()
 
 
+@pytest.mark.slow
 def test_drawing_a_recording_costs_memory_independent_of_its_length(tmp_path):
     """The Python memory peak of drawing a recording's scene grows by less than 1 kB per
     frame from 300 to 1500 frames (a 60-minute recording has 108000 frames: < 108 MB). It

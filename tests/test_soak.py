@@ -75,6 +75,7 @@ def test_falls_are_counted_once_each_and_reset_clears_them():
     assert falls_text(sim.falls, 0.0).startswith("falls since reset: **0**")
 
 
+@pytest.mark.slow
 def test_soak_rows_go_to_the_runs_evals(tmp_path):
     """``log_soak`` appends a row of kind "soak" to the run's evals.csv, after upgrading
     the file's older rows (kind "criteria", their figures kept)."""

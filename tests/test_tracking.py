@@ -9,7 +9,8 @@ import sys
 import numpy as np
 import pytest
 
-from lab.deploy.sim import PREVIEW_TAU_S, TARGET_STILL_S, AlmaSim
+from lab.deploy.sim import AlmaSim
+from lab.deploy.target import PREVIEW_TAU_S, TARGET_STILL_S
 from lab.eval.tracking import run_tracking
 
 
@@ -70,6 +71,7 @@ def test_the_trotting_student_holds_still_targets_within_a_centimetre():
     assert res.falls == 0
 
 
+@pytest.mark.slow
 def test_the_cli_rejects_an_unknown_policy_and_a_bad_mpc_value():
     def cli(*args: str) -> subprocess.CompletedProcess:
         return subprocess.run([sys.executable, "-m", "lab.eval.tracking", *args],

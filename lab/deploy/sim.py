@@ -46,6 +46,7 @@ from lab.control.ik import ArmIk
 from lab.control.locomotion import LocomotionController, LocomotionInputs
 from lab.control.mpc import ArmMpc, MpcConfig, MpcResult
 from lab.deploy.mpc_process import MpcProcess, MpcProcessError, solve_tick
+from lab.deploy.target import TargetMotion
 from lab.dynamics.wrench_prediction import MountSensor, WrenchPredictor
 from lab.learning.manifest import available_policies
 from lab.learning.policy import LoadedPolicy
@@ -112,14 +113,6 @@ UP_HOLD_S = 1.0  # ...held this long
 
 COMMAND_SLEW = np.array([1.0, 1.0, 2.0])  # m/s^2, m/s^2, rad/s^2: base command rate limit
 
-# The target's preview (``AlmaSim.target_preview``): its velocity, estimated from the
-# targets set, low-pass filtered with TARGET_VEL_TAU_S, carried forward with
-# p(t + s) = p + v tau (1 - exp(-s / tau)), tau = PREVIEW_TAU_S; a target that moved faster
-# than TARGET_JUMP_M_S was set, not dragged, and one not set for TARGET_STILL_S stands still.
-TARGET_VEL_TAU_S = 0.1
-PREVIEW_TAU_S = 0.3
-TARGET_JUMP_M_S = 3.0
-TARGET_STILL_S = 0.15
 REPROJECT_S = 0.5  # a clamped target's reachable point is found again this often (walking)
 
 
@@ -242,9 +235,7 @@ class AlmaSim:
         # the target starts where the end-effector is
         self.target_asked_w = data.site_xpos[self.ee_site].copy()
         self.target_w = self.target_asked_w.copy()
-        self.target_vel_w = np.zeros(3)  # the target's estimated velocity (world, m/s)
-        self._target_set_t: float | None = None
-        self._target_ref: tuple[float, np.ndarray, np.ndarray] | None = None
+        self.target_motion = TargetMotion()  # its velocity and preview
         self._projected_t = self.time  # when the reachable target was last found
 
     def set_arm(self, arm: str) -> None:
@@ -330,7 +321,7 @@ class AlmaSim:
         res = self._reachable(p)
         self.target_asked_w = p
         reachable = np.asarray(res.reachable_w, dtype=float)
-        self._estimate_target_velocity(reachable)
+        self.target_motion.moved(self.time, self.target_w, reachable)
         self.target_w = reachable
         self.stats.target_distance_m = float(res.distance_m)
         self._projected_t = self.time
@@ -364,38 +355,15 @@ class AlmaSim:
         self.stats.target_distance_m = float(res.distance_m)
         self._projected_t = self.time
 
-    def _estimate_target_velocity(self, new_w: np.ndarray) -> None:
-        """Update ``target_vel_w`` from the target's move to ``new_w`` (the constants above
-        ``AlmaSim``): from the target and velocity in force at the last earlier instant,
-        so several targets set at one sim time count as one move, the last one's."""
-        t_last = self._target_set_t
-        if t_last is None or self.time - t_last > TARGET_STILL_S:
-            self.target_vel_w = np.zeros(3)
-            self._target_ref = None
-        else:
-            if self.time - t_last > 1e-9 or self._target_ref is None:  # a new instant
-                self._target_ref = (t_last, self.target_w.copy(), self.target_vel_w.copy())
-            t_ref, p_ref, v_ref = self._target_ref
-            dt = self.time - t_ref
-            if dt > 1e-9:
-                v = (new_w - p_ref) / dt
-                if float(np.linalg.norm(v)) > TARGET_JUMP_M_S:  # set, not dragged: at rest
-                    self.target_vel_w = np.zeros(3)
-                else:
-                    a = 1.0 - math.exp(-dt / TARGET_VEL_TAU_S)
-                    self.target_vel_w = v_ref + a * (v - v_ref)
-        self._target_set_t = self.time
+    @property
+    def target_vel_w(self) -> np.ndarray:
+        """The target's estimated velocity (world, m/s; ``lab.deploy.target``)."""
+        return self.target_motion.vel_w
 
     def target_preview(self) -> np.ndarray:
-        """The target over the MPC's horizon, (K+1, 3) world: the target carried on at its
-        estimated velocity, damped (the constants above ``AlmaSim``); a point (3,) when it
-        stands still."""
-        still = self._target_set_t is None or self.time - self._target_set_t > TARGET_STILL_S
-        if still or not np.any(self.target_vel_w):
-            return self.target_w.copy()
-        s = self.stack.mpc.t_grid[:, None]
-        reach = PREVIEW_TAU_S * (1.0 - np.exp(-s / PREVIEW_TAU_S))
-        return self.target_w + reach * self.target_vel_w
+        """The target over the MPC's horizon, (K+1, 3) world, carried on at its estimated
+        velocity (``lab.deploy.target``); a point (3,) when it stands still."""
+        return self.target_motion.preview(self.time, self.target_w, self.stack.mpc.t_grid)
 
     PAYLOAD_MAX_KG = 5.0
 
