@@ -614,9 +614,9 @@ def test_the_mpc_thread_pipelines_plans_one_period_late_and_deterministically():
     gap_s = float(np.linalg.norm(seq.ee_w - seq.target_w))
     assert gap_a < 0.05 and gap_s < 0.05, (gap_a, gap_s)
     assert not np.array_equal(a.data.qpos, seq.data.qpos)  # a different loop, as documented
-    assert a._mpc_pending is not None
+    assert a.mpc_runner.pending is not None
     a.set_arm("light")  # with a solve in flight
-    assert a._mpc_pending is None and a.plan is None
+    assert a.mpc_runner.pending is None and a.plan is None
     a.step(20)
     _assert_finite(a)
     assert a.plan is not None and a.desc.arm is not None
@@ -650,13 +650,13 @@ def test_the_mpc_process_gives_the_thread_s_plans_to_the_bit():
     np.testing.assert_array_equal(a.plan.ee_w, b.plan.ee_w)
     np.testing.assert_allclose(a.plan.tau, b.plan.tau, atol=0.0)
     assert np.all(np.isfinite(b.plan.ee_w)) and np.all(np.isfinite(b.plan.tau))
-    proc = b._mpc_proc
+    proc = b.mpc_runner.proc
     assert proc is not None and proc._proc.poll() is None
     proc._proc.kill()
     proc._proc.wait()
     b.step(20)
     _assert_finite(b)
-    assert b.mpc_worker == "thread" and b._mpc_proc is None
+    assert b.mpc_worker == "thread" and b.mpc_runner.proc is None
     assert [kind for _, kind, _ in b.stats.events][-1] == "mpc_process_lost"
     assert b.plan is not None and b.stats.mpc_status == "ok"  # it solves on in a thread
     assert abs(b.time - b.plan.t0) < 3 * b.mpc_every * b.model.opt.timestep
@@ -677,7 +677,7 @@ def test_a_silent_mpc_process_is_killed_and_the_loop_goes_on(monkeypatch):
 
     sim = AlmaSim("heavy", "flat", mpc_thread=True, mpc_worker="process")
     sim.step(10)
-    child = sim._mpc_proc._proc  # type: ignore[union-attr]
+    child = sim.mpc_runner.proc._proc  # type: ignore[union-attr]
     monkeypatch.setattr(mpc_process, "ANSWER_TIMEOUT_S", 0.5)
     os.kill(child.pid, signal.SIGSTOP)
     t0 = time.perf_counter()
@@ -697,12 +697,12 @@ def test_closing_the_sim_ends_the_mpc_process():
     """``close`` ends the child at once; a sim dropped without it ends it too."""
     sim = AlmaSim("heavy", "flat", mpc_thread=True, mpc_worker="process")
     sim.step(10)
-    child = sim._mpc_proc._proc  # type: ignore[union-attr]
+    child = sim.mpc_runner.proc._proc  # type: ignore[union-attr]
     sim.close()
     assert child.poll() is not None
     sim = AlmaSim("heavy", "flat", mpc_thread=True, mpc_worker="process")
     sim.step(10)
-    child = sim._mpc_proc._proc  # type: ignore[union-attr]
+    child = sim.mpc_runner.proc._proc  # type: ignore[union-attr]
     del sim
     import gc
 

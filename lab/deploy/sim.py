@@ -15,26 +15,18 @@ Per physics step (200 Hz) of the full ALMA in MuJoCo:
 All mutation goes through ``AlmaSim`` methods called from one thread (the viewer's GUI
 callbacks only enqueue them), so the state is never touched concurrently.
 
-``mpc_thread`` (the app's choice; the experiments run without it) pipelines the MPC as a
-robot's MPC thread does: the solve started at an MPC tick, from the state copied then,
-runs in a worker thread (CasADi and HPIPM release the GIL) while the main thread runs the
-policy, the arm controller and the physics; the next MPC tick takes its plan and starts
-the next solve. Each plan is then used from one MPC period (``mpc_every`` physics steps)
-after the state it was planned from, interpolated at the current time as always. The
-result is deterministic (the tick order does not depend on timing) but not the same
-numbers as the sequential loop, where each plan is used from the state it starts at.
-``mpc_worker`` says where that solve runs: ``"thread"``, or ``"process"``
-(``lab.deploy.mpc_process``: the same plans to the bit, without the tick's Python contending
-with the loop's for the GIL, but with the pipe's latency on each tick). The process mode
-ticks the MPC as it was built: a later change to the parent's ``stack.mpc`` attributes
-does not reach it.
+``mpc_thread`` (the app's choice; the experiments run without it) pipelines the MPC one
+MPC period behind the loop, and ``mpc_worker`` says where that solve runs, a thread or a
+child process (``lab.deploy.mpc_runner``). The result is deterministic (the tick order
+does not depend on timing) but not the same numbers as the sequential loop, where each
+plan is used from the state it starts at. The process mode ticks the MPC as it was built:
+a later change to the parent's ``stack.mpc`` attributes does not reach it.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import mujoco
@@ -45,7 +37,7 @@ from lab.control.hold import ArmHold
 from lab.control.ik import ArmIk
 from lab.control.locomotion import LocomotionController, LocomotionInputs
 from lab.control.mpc import ArmMpc, MpcConfig, MpcResult
-from lab.deploy.mpc_process import MpcProcess, MpcProcessError, solve_tick
+from lab.deploy.mpc_runner import MpcRunner
 from lab.deploy.target import TargetMotion
 from lab.dynamics.wrench_prediction import MountSensor, WrenchPredictor
 from lab.learning.manifest import available_policies
@@ -58,8 +50,6 @@ from lab.robot.mujoco_model import PAYLOAD_BODY, build_mujoco
 from lab.robot.spatial import base_pose_from
 from lab.terrain import available_scenes, load_scene
 from lab.wrench import HORIZONS_S, N_HORIZONS, wrench_to_com, wrench_world_to_base
-
-MPC_WORKERS = ("thread", "process")  # where a pipelined MPC solves (module docstring)
 
 _UNSTABLE = (
     mujoco.mjtWarning.mjWARN_BADQPOS,
@@ -131,15 +121,8 @@ class AlmaSim:
         mpc_thread: bool = False,
         mpc_worker: str = "thread",
     ):
-        if mpc_worker not in MPC_WORKERS:
-            raise ValueError(f"mpc_worker must be one of {MPC_WORKERS}; got {mpc_worker!r}")
         self.mpc_config = mpc_config  # None: the MPC's defaults (the app's)
-        self.mpc_thread = mpc_thread  # module docstring
-        self.mpc_worker = mpc_worker
-        self._mpc_proc: MpcProcess | None = None
-        self._mpc_reset = True  # the MPC was reset since the process's last tick
-        self._mpc_pool: ThreadPoolExecutor | None = None
-        self._mpc_pending: Future | None = None
+        self.mpc_runner = MpcRunner(mpc_config, mpc_thread, mpc_worker)  # module docstring
         self.push: Push | None = None
         self.time = 0.0
         self.diverged = False
@@ -170,9 +153,8 @@ class AlmaSim:
     # -- building --------------------------------------------------------------------------
     def _stack(self, desc: RobotDescription) -> _ArmStack:
         if desc.arm_config not in self._stacks:  # ~1.5 s to build: keep one per config
-            proc = self._mpc_process()
-            if proc is not None:  # the child builds its twin meanwhile
-                self._mpc_call(lambda: proc.prepare(desc.arm_config, wait=False))
+            self.mpc_runner.prepare(desc.arm_config)  # a child process builds its twin meanwhile
+            self._note_lost_process()
             self._stacks[desc.arm_config] = _ArmStack(
                 ArmMpc(desc, self.mpc_config), ArmIk(desc), WrenchPredictor(desc)
             )
@@ -218,7 +200,7 @@ class AlmaSim:
         self.arm_ctrl = ArmComputedTorque(desc, model)
         self.stack = self._stack(desc)
         self.stack.mpc.reset()
-        self._mpc_reset = True
+        self.mpc_runner.mark_reset()
         self.plan = None
         self.arm, self.scene = arm, scene
         self.base_body = model.body("base").id
@@ -440,69 +422,53 @@ class AlmaSim:
         job = (self.stack.mpc, own, *state, self.target_preview(), self.time,
                self.base_twist_heading(), None if own else self.command.copy(),
                self.gait_phase())  # fmt: skip
-        proc = self._mpc_process()
-        if not self.mpc_thread:
-            self._drop_mpc(keep=True)  # the pipelining was just switched off
-            self._take_plan(*solve_tick(*job))
-        elif proc is not None:
-            reset, self._mpc_reset = self._mpc_reset, False
-            self._mpc_call(lambda: self._tick_process(proc, reset, job))
-        if self.mpc_thread and self._mpc_proc is None:
-            if self._mpc_pending is not None:
-                self._take_plan(*self._mpc_pending.result())
-            if self._mpc_pool is None:
-                self._mpc_pool = ThreadPoolExecutor(1, thread_name_prefix="alma-mpc")
-            self._mpc_pending = self._mpc_pool.submit(solve_tick, *job)
+        for plan in self.mpc_runner.tick(job, self.desc.arm_config):
+            self._take_plan(*plan)
+        self._note_lost_process()
         self.stats.mpc_wait_ms = 1e3 * (time.perf_counter() - t0)
 
     def gait_phase(self) -> float | None:
         """The walking policy's gait phase (rad, its first leg's), None with no policy."""
         return None if self.policy is None else float(self.loco.tg.phase[0, 0])
 
-    def _tick_process(self, proc: MpcProcess, reset: bool, job: tuple) -> None:
-        if proc.in_flight:
-            self._take_plan(*proc.take())
-        proc.submit(self.stack.mpc, self.desc.arm_config, reset, *job[1:])
+    @property
+    def mpc_thread(self) -> bool:
+        """Whether the MPC is pipelined beside the loop (module docstring)."""
+        return self.mpc_runner.pipelined
 
-    def _mpc_process(self) -> MpcProcess | None:
-        """The MPC's child process when the pipelined MPC runs in one (started on first
-        use), else None."""
-        if self.mpc_thread and self.mpc_worker == "process" and self._mpc_proc is None:
-            self._mpc_proc = MpcProcess(self.mpc_config)
-            self._mpc_reset = True
-        return self._mpc_proc if self.mpc_thread else None
+    @mpc_thread.setter
+    def mpc_thread(self, on: bool) -> None:
+        self.mpc_runner.pipelined = bool(on)
 
-    def _mpc_call(self, fn) -> None:
-        """``fn()`` on the MPC process; if the process is lost, the MPC solves in a thread
-        from then on (its status says why) and this tick's solve starts there."""
-        try:
-            fn()
-        except MpcProcessError as e:
-            self.close()
-            self.mpc_worker = "thread"
-            self.stats.mpc_status = f"MPC process lost, solving in a thread: {e}"
-            self._event("mpc_process_lost", {"error": str(e)})
+    @property
+    def mpc_worker(self) -> str:
+        """Where a pipelined MPC solves: ``"thread"`` or ``"process"``."""
+        return self.mpc_runner.worker
 
     @property
     def mpc_pid(self) -> int | None:
         """The process id of the MPC's child process, if one runs."""
-        return None if self._mpc_proc is None else self._mpc_proc.pid
+        return self.mpc_runner.pid
+
+    def _note_lost_process(self) -> None:
+        """Report a lost MPC child process once: the status and an event."""
+        if self.mpc_runner.lost is not None:
+            e, self.mpc_runner.lost = self.mpc_runner.lost, None
+            self.stats.mpc_status = f"MPC process lost, solving in a thread: {e}"
+            self._event("mpc_process_lost", {"error": e})
 
     def install_compiled_mpc(self) -> None:
         """Install the compiled QP construction of this arm's MPC, and of its twin in the
         child process, waiting until they are built (benchmarks: every timed tick then runs
         the same code)."""
         self.stack.mpc.solver.swap_compiled(None)
-        proc = self._mpc_process()
-        if proc is not None:
-            self._drop_mpc(keep=True)
-            self._mpc_call(lambda: proc.prepare(self.desc.arm_config, wait_compiled=True))
+        for plan in self.mpc_runner.prepare(self.desc.arm_config, wait_compiled=True):
+            self._take_plan(*plan)
+        self._note_lost_process()
 
     def close(self) -> None:
         """End the MPC's child process, if any (a solve in flight is dropped)."""
-        if self._mpc_proc is not None:
-            self._mpc_proc.close()
-            self._mpc_proc = None
+        self.mpc_runner.close()
 
     def _take_plan(self, res: MpcResult, ms: float) -> None:
         self.stats.mpc_ms = ms
@@ -511,19 +477,10 @@ class AlmaSim:
             self.plan = res
 
     def _drop_mpc(self, keep: bool = False) -> None:
-        """Wait for a solve in flight and discard it (before the MPC or the model is
-        rebuilt or reset); ``keep``: take its plan instead."""
-        if self._mpc_pending is not None:
-            res = self._mpc_pending.result()
-            self._mpc_pending = None
-            if keep:
-                self._take_plan(*res)
-        proc = self._mpc_proc
-        if proc is not None and proc.in_flight:
-            if keep:
-                self._mpc_call(lambda: self._take_plan(*proc.take()))
-            else:
-                proc.discard()
+        """Wait for a solve in flight and discard it (``keep``: take its plan instead)."""
+        for plan in self.mpc_runner.drop(keep):
+            self._take_plan(*plan)
+        self._note_lost_process()
 
     def _policy_tick(self) -> None:
         d = self.data
