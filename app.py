@@ -27,7 +27,7 @@ class AppConfig:
     mpc_thread: bool = True
     # where that solve runs: a "thread", or a "process" with its own interpreter (the
     # tick's Python then does not contend with the loop's for the GIL; the same plans to
-    # the bit, and on this 2-core machine the same real-time factor within the noise)
+    # the bit)
     mpc_worker: Literal["thread", "process"] = "thread"
     replay: Path | None = None  # serve a recording directory for playback instead
     # compare mode: a second robot with this policy (e.g. no_wrench) beside the first,
