@@ -40,6 +40,7 @@ from lab.control.mpc import ArmMpc, MpcConfig, MpcResult
 from lab.deploy.mpc_runner import MpcRunner
 from lab.deploy.target import TargetMotion
 from lab.dynamics.wrench_prediction import MountSensor, WrenchPredictor
+from lab.envs.locomotion.terminations import tilted, too_low
 from lab.learning.manifest import available_policies
 from lab.learning.policy import LoadedPolicy
 from lab.robot import ARMED_CONFIG_NAMES, build_alma
@@ -96,8 +97,6 @@ class SimStats:
     events: list[tuple[float, str, dict]] = field(default_factory=list)
 
 
-FALL_TILT_DEG = 60.0  # a fall: base tilt above this (the training env's termination)...
-FALL_HEIGHT_M = 0.25  # ...or the base lower than this over the ground under it
 UP_TILT_DEG = 30.0  # a fallen robot counts as up again below this tilt...
 UP_HOLD_S = 1.0  # ...held this long
 
@@ -571,13 +570,20 @@ class AlmaSim:
         return self._meas_b
 
     def _count_fall(self) -> None:
-        """Log a fall (time and event) when the robot goes down; it counts again only after
-        it has been up (tilt below ``UP_TILT_DEG``) for ``UP_HOLD_S``, or a reset (a robot
-        rolling over passes upright for an instant)."""
+        """Log a fall (time and event) when the robot goes down: the training env's tilt
+        and height terminations, at the thresholds of the policy's recorded config (the
+        default config without a policy), or a diverged simulation. It counts again only
+        after the robot has been up (tilt below ``UP_TILT_DEG``) for ``UP_HOLD_S``, or a
+        reset (a robot rolling over passes upright for an instant)."""
         tilt = self.tilt_deg
         p, _ = self.base_frame()
         ground = 0.0 if self.terrain is None else float(self.terrain.height_at(p[None, 0:2])[0])
-        down = self.diverged or tilt > FALL_TILT_DEG or p[2] - ground < FALL_HEIGHT_M
+        cfg, s = self.loco.cfg, self.loco.state(self.data)
+        down = (
+            self.diverged
+            or bool(tilted(s, cfg.termination_tilt_deg)[0])
+            or bool(too_low(s, self.loco.terrain, cfg.termination_height)[0])
+        )
         if down and not self._down:
             self.falls.append(round(self.time, 3))
             self._event("fall", {"tilt_deg": round(tilt, 1), "height_m": round(p[2] - ground, 3)})
