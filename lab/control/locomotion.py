@@ -28,7 +28,7 @@ from lab.envs.locomotion.config import (
     env_config_from_dict,
     make_env_config,
 )
-from lab.envs.locomotion.gait import NOMINAL_Q, TrajectoryGenerator, swing_height
+from lab.envs.locomotion.gait import ACTION_DIM, NOMINAL_Q, TrajectoryGenerator, swing_height
 from lab.envs.locomotion.observations import (
     TERMS,
     FlatGround,
@@ -59,7 +59,7 @@ class LocomotionInputs:
     wrench_pred_b: np.ndarray  # (5, 6) predicted wrench on the base, base frame, N / Nm
     # horizons whose prediction the policy does not see (paper Sec. IV-H): their inputs
     # are replaced by samples of the policy normaliser's running mean and variance
-    occlusion: np.ndarray = field(default_factory=lambda: np.zeros(5, dtype=bool))
+    occlusion: np.ndarray = field(default_factory=lambda: np.zeros(N_HORIZONS, dtype=bool))
     # (6,) the true external wrench on the base (base frame, about the base origin) for the
     # teacher's privileged "external_wrench" term, as the training env reports the wrench
     # it applies. The full ALMA model feels its arm through the joint, not through
@@ -84,9 +84,9 @@ class LocomotionController:
         self.idx = ModelIndex.of(model, JointLayout.of(desc))
         self.terrain = terrain if terrain is not None else FlatGround()
         self.rng = np.random.default_rng(0)
-        self.action = np.zeros((1, 16))
-        self.prev_action = np.zeros((1, 16))
-        self.prev_prev_action = np.zeros((1, 16))
+        self.action = np.zeros((1, ACTION_DIM))
+        self.prev_action = np.zeros((1, ACTION_DIM))
+        self.prev_prev_action = np.zeros((1, ACTION_DIM))
         self._default_cfg = env_cfg
         self._configure(policy, self.config_for(policy))
 
@@ -152,9 +152,9 @@ class LocomotionController:
     def reset(self) -> None:
         """Forget the action history and restart the gait (and any recurrent state)."""
         self.decoded_wrench_b: np.ndarray | None = None
-        self.action = np.zeros((1, 16))
-        self.prev_action = np.zeros((1, 16))
-        self.prev_prev_action = np.zeros((1, 16))
+        self.action = np.zeros((1, ACTION_DIM))
+        self.prev_action = np.zeros((1, ACTION_DIM))
+        self.prev_prev_action = np.zeros((1, ACTION_DIM))
         self.tg.reset(np.array([0]), np.zeros(1))
         reset = getattr(self.policy, "reset", None)
         if callable(reset):
@@ -260,8 +260,8 @@ class LocomotionController:
         self.decoded_wrench_b = None
         if isinstance(w_dec, torch.Tensor) and bool(torch.isfinite(w_dec).all()):
             self.decoded_wrench_b = w_dec[0].numpy().astype(np.float64)
-        if a.shape != (1, 16) or not np.all(np.isfinite(a)):
-            a = np.zeros((1, 16))  # a broken policy output never reaches the motors
+        if a.shape != (1, ACTION_DIM) or not np.all(np.isfinite(a)):
+            a = np.zeros((1, ACTION_DIM))  # a broken policy output never reaches the motors
         self.prev_prev_action[:] = self.prev_action
         self.prev_action[:] = self.action
         self.action[:] = np.clip(a, -self.cfg.gait.action_clip, self.cfg.gait.action_clip)

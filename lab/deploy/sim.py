@@ -130,7 +130,7 @@ class AlmaSim:
         self.manual_command: np.ndarray | None = None
         self.mpc_drives_base = True
         self.mpc_every = mpc_every
-        self.occlusion = np.zeros(5, dtype=bool)
+        self.occlusion = np.zeros(N_HORIZONS, dtype=bool)
         self.stats = SimStats()
         self._stacks: dict[str, _ArmStack] = {}
         self.plan: MpcResult | None = None

@@ -52,7 +52,7 @@ from lab.arrays import (
 from lab.envs.locomotion import rewards as R
 from lab.envs.locomotion.commands import CommandStream
 from lab.envs.locomotion.config import LocomotionEnvConfig
-from lab.envs.locomotion.gait import NOMINAL_Q, TrajectoryGenerator, swing_height
+from lab.envs.locomotion.gait import ACTION_DIM, NOMINAL_Q, TrajectoryGenerator, swing_height
 from lab.envs.locomotion.observations import (
     FlatGround,
     HeightLookup,
@@ -115,7 +115,7 @@ class LocomotionEnv(VecEnv):
         self.cfg = cfg
         self.device = device
         self.num_envs = cfg.num_envs
-        self.num_actions = 16
+        self.num_actions = ACTION_DIM
         self.max_episode_length = cfg.max_episode_length
         self.dt = cfg.policy_dt
         n = cfg.num_envs
@@ -235,9 +235,9 @@ class LocomotionEnv(VecEnv):
         self.commands = CommandStream(cfg.commands, n, self.dt, self.rng, tensor_like)
 
         # -- buffers ---------------------------------------------------------------------
-        self.action = zeros(ref, (n, 16))
-        self.prev_action = zeros(ref, (n, 16))
-        self.prev_prev_action = zeros(ref, (n, 16))
+        self.action = zeros(ref, (n, ACTION_DIM))
+        self.prev_action = zeros(ref, (n, ACTION_DIM))
+        self.prev_prev_action = zeros(ref, (n, ACTION_DIM))
         self.prev_qd = zeros(ref, (n, 12))
         self.prev_foot_pos = zeros(ref, (n, 4, 3))
         self.prev_lin_vel_w = zeros(ref, (n, 3))

@@ -33,6 +33,7 @@ from lab.arrays import Array, copy, like, namespace
 from lab.robot import constants as C
 
 TWO_PI = 2.0 * np.pi
+ACTION_DIM = len(C.LEGS) + len(C.LEG_JOINTS)  # 4 phase-frequency offsets, 12 joint residuals
 NOMINAL_Q = np.concatenate([C.NOMINAL_LEG_Q[leg] for leg in C.LEGS])  # (12,) stance joints
 
 
