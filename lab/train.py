@@ -29,6 +29,7 @@ import shutil
 import signal
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal, cast
@@ -37,23 +38,41 @@ import numpy as np
 import tyro
 
 from lab.arrays import like, to_numpy
+from lab.learning.progress import ProgressWriter
+from lab.learning.variants import StudentVariant
 from lab.paths import REPO, RUNS_DIR, git_commit
 
 
 @dataclass
-class TeacherArgs:
-    """Train a PPO teacher (paper Sec. III-D, Fig. 7a)."""
+class RunArgs:
+    """What every training run takes: its name and seed, the rollout's size, how long it
+    runs and how often it saves, where the physics and the terms run, and where files go."""
 
-    run_name: str = "teacher_wrench_s0"
-    wrench_obs: bool = True  # feed the wrench observation o_w (False: paper Fig. 8 baseline)
+    run_name: str = "run"
     seed: int = 0
     num_envs: int = 256
-    iterations: int = 3000  # total PPO iterations of the run (resumes count towards it)
+    iterations: int = 1000  # total iterations of the run (resumes count towards it)
     steps_per_env: int = 24
     save_interval: int = 25
     threads: int = 1  # MuJoCo batch threads (torch always uses 1)
     terrain: Literal["grid", "plane"] = "grid"
     resume: bool = True
+    max_minutes: float = 0.0  # stop cleanly after this wall time (0: no limit)
+    # of the policy, and with --backend warp of the whole env (physics and terms)
+    device: Literal["cpu", "cuda"] = "cpu"
+    arrays: Literal["numpy", "torch"] = "numpy"  # the env's terms on the CPU (cuda: torch)
+    backend: Literal["mujoco", "warp"] = "mujoco"  # physics: MuJoCo C or MuJoCo Warp (CPU)
+    policies_dir: Path = RUNS_DIR
+    log_dir: Path = REPO / "runs"
+
+
+@dataclass
+class TeacherArgs(RunArgs):
+    """Train a PPO teacher (paper Sec. III-D, Fig. 7a)."""
+
+    run_name: str = "teacher_wrench_s0"
+    iterations: int = 3000
+    wrench_obs: bool = True  # feed the wrench observation o_w (False: paper Fig. 8 baseline)
     # announced step pushes per second and robot (lab/envs/locomotion/pushes.py; 0: off)
     step_pushes: float = 0.0
     # the command process: "changing" (held episodes and the MPC's changing stream, as the
@@ -65,31 +84,6 @@ class TeacherArgs:
     # branch a new run from another run's checkpoint (weights, optimiser, curriculum
     # levels, iteration count, progress and evaluation rows); ignored once the run has its own
     init_from: Path | None = None
-    max_minutes: float = 0.0  # stop cleanly after this wall time (0: no limit)
-    # of the policy, and with --backend warp of the whole env (physics and terms)
-    device: Literal["cpu", "cuda"] = "cpu"
-    arrays: Literal["numpy", "torch"] = "numpy"  # the env's terms on the CPU (cuda: torch)
-    backend: Literal["mujoco", "warp"] = "mujoco"  # physics: MuJoCo C or MuJoCo Warp (CPU)
-    policies_dir: Path = RUNS_DIR
-    log_dir: Path = REPO / "runs"
-
-
-def _trim_progress(path: Path, last_iteration: int) -> None:
-    """Keep the complete rows of ``progress.csv`` up to ``last_iteration`` (what the
-    checkpoint holds): after a hard kill the file can hold later or half-written rows."""
-    with open(path, newline="") as f:
-        rows = list(csv.reader(f))
-    if not rows:
-        return
-    header, keep = rows[0], [rows[0]]
-    for r in rows[1:]:
-        if len(r) == len(header) and all(r) and int(r[0]) <= last_iteration:
-            keep.append(r)
-    if len(keep) != len(rows):
-        tmp = path.with_suffix(".tmp")
-        with open(tmp, "w", newline="") as f:
-            csv.writer(f).writerows(keep)
-        os.replace(tmp, path)
 
 
 def _branch(source: Path, progress: Path, copy_rows: bool = True) -> dict:
@@ -122,29 +116,13 @@ def _branch(source: Path, progress: Path, copy_rows: bool = True) -> dict:
 
 
 @dataclass
-class StudentArgs:
+class StudentArgs(RunArgs):
     """Distil a recurrent student from a teacher, DAgger-style (paper Sec. III-D, Fig. 7b)."""
 
     run_name: str = "student_ours_s0"
-    variant: Literal[
-        "ours", "current_prediction", "instantaneous", "no_wrench", "no_unobserved"
-    ] = "ours"
+    iterations: int = 1500
+    variant: StudentVariant = "ours"
     teacher: Path = REPO / "policies" / "teacher"  # a shipped teacher or a run directory
-    seed: int = 0
-    num_envs: int = 256
-    iterations: int = 1500  # total distillation iterations (resumes count towards it)
-    steps_per_env: int = 24
-    save_interval: int = 25
-    threads: int = 1
-    terrain: Literal["grid", "plane"] = "grid"
-    resume: bool = True
-    max_minutes: float = 0.0
-    # of the student and teacher, and with --backend warp of the whole env
-    device: Literal["cpu", "cuda"] = "cpu"
-    arrays: Literal["numpy", "torch"] = "numpy"  # the env's terms on the CPU (cuda: torch)
-    backend: Literal["mujoco", "warp"] = "mujoco"  # physics: MuJoCo C or MuJoCo Warp (CPU)
-    policies_dir: Path = RUNS_DIR
-    log_dir: Path = REPO / "runs"
 
 
 def _env_config(args, seed: int, step_pushes: float, base_inertia: tuple[float, float, float]):
@@ -292,6 +270,135 @@ def train_teacher(args: TeacherArgs) -> Path:
     return _train(args, "teacher", build)
 
 
+def _start(args, progress: Path, main_rank: bool) -> tuple[int, dict | None]:
+    """(first iteration, saved checkpoint or None): resume from ``latest.pt`` with
+    ``--resume``, branch from ``--init-from``, or start afresh."""
+    import torch
+
+    latest = args.policies_dir / args.run_name / "latest.pt"
+    if args.resume and latest.exists():
+        saved = torch.load(latest, weights_only=False, map_location="cpu")
+        return int(saved["iter"]) + 1, saved
+    if getattr(args, "init_from", None) is not None:
+        saved = _branch(args.init_from, progress, copy_rows=main_rank)
+        return int(saved["iter"]) + 1, saved
+    return 0, None
+
+
+def _quiet(runner, logfile) -> Callable[[], None]:
+    """One TensorBoard writer for the whole run, opened now (rank 0's; rsl-rl gives the
+    others none): the runner's per-``learn`` init and stop of the writer, and its own
+    checkpointing, become no-ops (the loop saves). Returns the writer's stop."""
+    with contextlib.redirect_stdout(logfile):
+        runner.logger.init_logging_writer()
+    stop_writer = runner.logger.stop_logging_writer
+    runner.logger.init_logging_writer = lambda: None  # type: ignore[method-assign]
+    runner.logger.stop_logging_writer = lambda: None  # type: ignore[method-assign]
+    runner.save = lambda path, infos=None: None  # type: ignore[method-assign]
+    return stop_writer
+
+
+class _Checkpoints:
+    """``latest.pt`` of a run: the algorithm's state, the iteration, the curricula's
+    levels and the episode buffers (rank 0 writes it, atomically); ``check_ranks``
+    records the ranks' weight spread and rollout reward sums before each save."""
+
+    def __init__(self, latest: Path, runner, env, world, env_steps: int) -> None:
+        self.latest, self.runner, self.env, self.world = latest, runner, env, world
+        self.env_steps = env_steps
+        self.it = 0  # the iteration the run has reached
+        self.ranks: dict = {"world_size": world.size}
+
+    def check_ranks(self) -> None:
+        """Collective: every rank calls it."""
+        from lab.learning import distributed as dist
+
+        if self.world.distributed:
+            self.ranks["weight_spread"] = dist.weight_spread(dist.modules_of(self.runner.alg))
+            rewards = getattr(self.runner.alg.storage, "rewards", None)
+            total = float(rewards.sum()) if rewards is not None else float("nan")
+            self.ranks["rollout_reward_sum"] = dist.gather_floats(total)
+        if self.ranks.get("weight_spread", 0.0) != 0.0:
+            raise RuntimeError(
+                f"ranks out of step: weights differ by up to {self.ranks['weight_spread']:.3g}"
+            )
+
+    def save(self, it: int) -> None:
+        import torch
+
+        if not self.world.is_main:
+            return
+        runner, env = self.runner, self.env
+        d = runner.alg.save()
+        d["iter"] = it
+        d["infos"] = {
+            "env_levels": to_numpy(env.level),
+            "wrench_level": to_numpy(env.wrench_level),
+            "env_steps": self.env_steps,
+            # the last 100 episodes' returns and lengths, so a resumed run's curves do not
+            # dip while the buffers refill with the first (short, fallen) episodes
+            "reward_buffer": list(runner.logger.rewbuffer),
+            "length_buffer": list(runner.logger.lenbuffer),
+            "ranks": dict(self.ranks),
+        }
+        tmp = self.latest.with_suffix(".tmp")
+        torch.save(d, tmp)
+        os.replace(tmp, self.latest)
+
+
+def _iterate(args, runner, env, ckpt: _Checkpoints, progress_rows: ProgressWriter | None,
+             logfile, steps_per_it: int, bar) -> int:  # fmt: skip
+    """Learn one iteration at a time up to ``args.iterations`` (or ``max_minutes``),
+    writing a progress row each and a checkpoint every ``save_interval``; the iteration
+    reached (``ckpt.it`` follows it, for an interrupted run)."""
+    from lab.learning import distributed as dist
+
+    t0 = time.time()
+    wall0 = progress_rows.wall0 if progress_rows is not None else 0.0
+    it = ckpt.it
+    while it < args.iterations:
+        t_it = time.time()
+        with contextlib.redirect_stdout(logfile):
+            runner.learn(num_learning_iterations=1)
+        it = ckpt.it = runner.current_learning_iteration + 1
+        runner.current_learning_iteration = it
+        ckpt.env_steps += steps_per_it
+        fps = steps_per_it / max(time.time() - t_it, 1e-9)
+        if progress_rows is not None:
+            wall = wall0 + time.time() - t0
+            progress_rows.row(it, ckpt.env_steps, wall, runner, env, fps, bar)
+        out_of_time = args.max_minutes > 0 and time.time() - t0 > 60.0 * args.max_minutes
+        stop = dist.agree(out_of_time)  # rank 0's clock decides for all
+        if it % args.save_interval == 0 or it >= args.iterations or stop:
+            ckpt.check_ranks()
+            ckpt.save(it - 1)
+            if progress_rows is not None:
+                progress_rows.flush()
+            logfile.flush()
+        if stop:
+            break
+    return it
+
+
+def _write_config(path: Path, args, kind: str, extra: dict, world, env, env_cfg,
+                  train_cfg) -> None:  # fmt: skip
+    """The run's ``config.json``: what was trained (``kind``, the builder's ``extra``), the
+    arguments, the env's and the runner's configurations, the observation layout, the
+    command line and the code's commit, so that the checkpoint can be loaded and played."""
+    config = {
+        "kind": kind,
+        **extra,
+        "args": {k: str(v) for k, v in dataclasses.asdict(args).items()},
+        "world_size": world.size,
+        "env": env_cfg.to_dict(),
+        "runner": train_cfg,
+        "observation_layout": env.observation_layout(),
+        "command": _command_line(kind, world),
+        "commit": git_commit(),
+    }
+    path.write_text(json.dumps(config, indent=1, default=str))
+
+
 def _train(args, kind: str, build) -> Path:
     """The training loop shared by teachers and students: resume or branch, config.json,
     progress bar and ``progress.csv``, TensorBoard, checkpoints every ``save_interval``
@@ -313,16 +420,8 @@ def _train(args, kind: str, build) -> Path:
     if main_rank:
         ckpt_dir.mkdir(parents=True, exist_ok=True)
         log_dir.mkdir(parents=True, exist_ok=True)
-
-    start_it = 0
-    saved = None
     progress = ckpt_dir / "progress.csv"
-    if args.resume and latest.exists():
-        saved = torch.load(latest, weights_only=False, map_location="cpu")
-        start_it = int(saved["iter"]) + 1
-    elif getattr(args, "init_from", None) is not None:
-        saved = _branch(args.init_from, progress, copy_rows=main_rank)
-        start_it = int(saved["iter"]) + 1
+    start_it, saved = _start(args, progress, main_rank)
     if start_it >= args.iterations:
         if main_rank:
             print(f"{args.run_name}: already at iteration {start_it} >= {args.iterations}")
@@ -334,107 +433,31 @@ def _train(args, kind: str, build) -> Path:
         runner.logger.rewbuffer.extend(infos.get("reward_buffer", []))
         runner.logger.lenbuffer.extend(infos.get("length_buffer", []))
     steps_per_it = world.size * args.num_envs * args.steps_per_env  # over all ranks
-
     if main_rank:
-        config = {
-            "kind": kind,
-            **extra,
-            "args": {k: str(v) for k, v in dataclasses.asdict(args).items()},
-            "world_size": world.size,
-            "env": env_cfg.to_dict(),
-            "runner": train_cfg,
-            "observation_layout": env.observation_layout(),
-            "command": _command_line(kind, world),
-            "commit": git_commit(),
-        }
-        (ckpt_dir / "config.json").write_text(json.dumps(config, indent=1, default=str))
+        _write_config(ckpt_dir / "config.json", args, kind, extra, world, env, env_cfg, train_cfg)
 
-    # One TensorBoard writer for the whole run (rank 0's; rsl-rl gives the others none);
-    # rsl-rl's per-call init/stop become no-ops.
     logfile = open(log_dir / "train.log" if main_rank else os.devnull, "a")
-    with contextlib.redirect_stdout(logfile):
-        runner.logger.init_logging_writer()
-    runner.logger.init_logging_writer = lambda: None  # type: ignore[method-assign]
-    stop_writer = runner.logger.stop_logging_writer
-    runner.logger.stop_logging_writer = lambda: None  # type: ignore[method-assign]
-    runner.save = lambda path, infos=None: None  # type: ignore[method-assign]  # we save below
-
-    progress_rows = _ProgressWriter(progress, start_it) if main_rank else None
-    t0 = time.time()
-    wall0 = progress_rows.wall0 if progress_rows is not None else 0.0
-    env_steps = start_it * steps_per_it
+    stop_writer = _quiet(runner, logfile)
+    progress_rows = ProgressWriter(progress, start_it) if main_rank else None
+    ckpt = _Checkpoints(latest, runner, env, world, start_it * steps_per_it)
+    ckpt.it = start_it
     bar = tqdm(
         total=args.iterations, initial=start_it, desc=args.run_name, file=sys.stderr,
         disable=not main_rank,
     )  # fmt: skip
-    ranks: dict = {"world_size": world.size}
-
-    def check_ranks() -> None:
-        """The ranks' weight spread, and each rank's sum of the last rollout's rewards,
-        which differ when the ranks step different envs (collective: all ranks call it)."""
-        if world.distributed:
-            ranks["weight_spread"] = dist.weight_spread(dist.modules_of(runner.alg))
-            rewards = getattr(runner.alg.storage, "rewards", None)
-            total = float(rewards.sum()) if rewards is not None else float("nan")
-            ranks["rollout_reward_sum"] = dist.gather_floats(total)
-
-    def save(it: int) -> None:
-        if not main_rank:
-            return
-        d = runner.alg.save()
-        d["iter"] = it
-        d["infos"] = {
-            "env_levels": to_numpy(env.level),
-            "wrench_level": to_numpy(env.wrench_level),
-            "env_steps": env_steps,
-            # the last 100 episodes' returns and lengths, so a resumed run's curves do not
-            # dip while the buffers refill with the first (short, fallen) episodes
-            "reward_buffer": list(runner.logger.rewbuffer),
-            "length_buffer": list(runner.logger.lenbuffer),
-            "ranks": dict(ranks),
-        }
-        tmp = latest.with_suffix(".tmp")
-        torch.save(d, tmp)
-        os.replace(tmp, latest)
 
     def on_term(signum, frame):  # `kill` saves like Ctrl-C does
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, on_term)
-    it = start_it
     try:
-        while it < args.iterations:
-            t_it = time.time()
-            with contextlib.redirect_stdout(logfile):
-                runner.learn(num_learning_iterations=1)
-            it = runner.current_learning_iteration + 1
-            runner.current_learning_iteration = it
-            env_steps += steps_per_it
-            fps = steps_per_it / max(time.time() - t_it, 1e-9)
-            if progress_rows is not None:
-                progress_rows.row(it, env_steps, wall0 + time.time() - t0, runner, env, fps, bar)
-            last = it >= args.iterations
-            out_of_time = args.max_minutes > 0 and time.time() - t0 > 60.0 * args.max_minutes
-            stop = dist.agree(out_of_time)  # rank 0's clock decides for all
-            if it % args.save_interval == 0 or last or stop:
-                check_ranks()
-                if ranks.get("weight_spread", 0.0) != 0.0:
-                    raise RuntimeError(
-                        f"ranks out of step at iteration {it}: weights differ by up to "
-                        f"{ranks['weight_spread']:.3g}"
-                    )
-                save(it - 1)
-                if progress_rows is not None:
-                    progress_rows.flush()
-                logfile.flush()
-            if stop:
-                break
+        _iterate(args, runner, env, ckpt, progress_rows, logfile, steps_per_it, bar)
     except KeyboardInterrupt:
         if main_rank:
             print("\ninterrupted: saving", file=sys.stderr)
     finally:
         signal.signal(signal.SIGTERM, signal.SIG_IGN)  # a second kill must not cut the save
-        save(it - 1)
+        ckpt.save(ckpt.it - 1)  # the last completed iteration
         if progress_rows is not None:
             progress_rows.close()
         bar.close()
@@ -448,49 +471,6 @@ def _command_line(kind: str, world) -> str:
     """The command that started (and resumes) the run, torchrun's launcher included."""
     launcher = f"torchrun --nproc-per-node {world.size}" if world.distributed else "python"
     return f"{launcher} -m lab.train {kind} " + shlex.join(sys.argv[2:])
-
-
-class _ProgressWriter:
-    """``progress.csv``: one row per iteration (trimmed back to the checkpoint on resume),
-    and the wall-clock of the run before this process (``wall0``, which the rows continue)."""
-
-    HEADER = (
-        "iteration", "env_steps", "wall_s", "mean_reward", "mean_episode_len_s", "level",
-        "wrench_level", "fps",
-    )  # fmt: skip
-
-    def __init__(self, path: Path, start_it: int) -> None:
-        if start_it > 0 and path.exists():
-            _trim_progress(path, start_it)  # rows past the checkpoint (a hard kill) go
-        new_file = not path.exists() or start_it == 0
-        self.wall0 = 0.0
-        if start_it > 0 and not new_file:
-            with open(path, newline="") as f:
-                last = list(csv.DictReader(f))
-            self.wall0 = float(last[-1]["wall_s"]) if last else 0.0
-        self._file = open(path, "w" if start_it == 0 else "a", newline="")
-        self._writer = csv.writer(self._file)
-        if new_file:
-            self._writer.writerow(self.HEADER)
-
-    def row(self, it: int, env_steps: int, wall_s: float, runner, env, fps: float, bar) -> None:
-        lb = runner.logger
-        rew = float(sum(lb.rewbuffer) / len(lb.rewbuffer)) if lb.rewbuffer else float("nan")
-        ep_len = float(sum(lb.lenbuffer) / len(lb.lenbuffer)) * env.dt if lb.lenbuffer else 0.0
-        lvl, wl = float(to_numpy(env.level).mean()), float(env.wrench_level.mean())
-        self._writer.writerow(
-            [it, env_steps, round(wall_s, 2), round(rew, 4), round(ep_len, 3),
-             round(lvl, 3), round(wl, 3), round(fps)]
-        )  # fmt: skip
-        bar.set_postfix(rew=f"{rew:.2f}", ep_s=f"{ep_len:.1f}", lvl=f"{lvl:.2f}",
-                        wl=f"{wl:.2f}", fps=f"{fps:.0f}")  # fmt: skip
-        bar.update(1)
-
-    def flush(self) -> None:
-        self._file.flush()
-
-    def close(self) -> None:
-        self._file.close()
 
 
 def main() -> None:

@@ -171,20 +171,20 @@ def test_the_wrench_arrows_show_in_the_default_view(lab: Lab):
     visible patch of the rendered frame: they are drawn above the trunk, not buried in
     it."""
     viewer, client = lab.viewer, lab.client
-    viewer.pause.value = True
+    viewer.simp.pause.value = True
     time.sleep(1.0)
     shown = client.get_render(480, 640, timeout=60).astype(int)
-    viewer.show_wrench.value = False
+    viewer.wrench.show_wrench.value = False
     time.sleep(1.0)
     hidden = client.get_render(480, 640, timeout=60).astype(int)
-    viewer.show_wrench.value = True
+    viewer.wrench.show_wrench.value = True
     # the arrows are one node updated in place: a longer force scale redraws them longer
-    scale = viewer.f_scale.value
-    viewer.f_scale.value = 3.0 * scale
+    scale = viewer.wrench.f_scale.value
+    viewer.wrench.f_scale.value = 3.0 * scale
     time.sleep(1.0)
     longer = client.get_render(480, 640, timeout=60).astype(int)
-    viewer.f_scale.value = scale
-    viewer.pause.value = False
+    viewer.wrench.f_scale.value = scale
+    viewer.simp.pause.value = False
     changed = int((np.abs(shown - hidden).sum(axis=-1) > 60).sum())
     moved = int((np.abs(longer - shown).sum(axis=-1) > 60).sum())
     print(f"wrench arrows: {changed} of {480 * 640} pixels in the default view, "
@@ -294,7 +294,7 @@ def test_record_tab_records_a_session_that_reads_back(lab: Lab, tmp_path):
         "xpath=//label[text()='path']/ancestor::div[contains(@class,'mantine-Flex-root')][1]//input"
     )
     path_box.fill(str(rec))
-    wait_for(lambda: viewer.rec_path.value == str(rec), 30, "the path to reach the server")
+    wait_for(lambda: viewer.record.path.value == str(rec), 30, "the path to reach the server")
     page.get_by_role("button", name="Start recording").click()
     wait_for(lambda: viewer.recorder is not None, 30, "the recording to start")
     t_start = viewer.sim.time
@@ -339,9 +339,9 @@ def test_a_bad_value_in_a_number_box_leaves_the_value_in_force_in_sight(lab: Lab
     for text, want in (("abc", 100), ("NaN", 100), ("", 100), ("1e9", 19), ("-5", 0)):
         # a blank box keeps its text until the value it holds changes: 100 again after a
         # blank would not refill it, 90 and then 100 does
-        viewer.push_force.value = 90.0
+        viewer.push.force.value = 90.0
         expect(box).to_have_value("90")
-        viewer.push_force.value = 100.0
+        viewer.push.force.value = 100.0
         expect(box).to_have_value("100")
         expect(line).to_contain_text("100 N toward")
         box.click()
@@ -354,11 +354,11 @@ def test_a_bad_value_in_a_number_box_leaves_the_value_in_force_in_sight(lab: Lab
             expect(box).to_have_value("100")  # the value in force, back in the box
             time.sleep(1.0)  # what could arrive, would have
         else:
-            wait_for(lambda w=want: viewer.push_force.value == w, 30, f"{text!r} -> {want}")
+            wait_for(lambda w=want: viewer.push.force.value == w, 30, f"{text!r} -> {want}")
         expect(line).to_contain_text(f"{want} N toward")
-        assert viewer.push_force.value == want, (text, viewer.push_force.value)
+        assert viewer.push.force.value == want, (text, viewer.push.force.value)
     # a blank box, and the push is the one in force
-    viewer.push_force.value, viewer.push_dur.value = 40.0, 0.5  # a gentle push
+    viewer.push.force.value, viewer.push.duration.value = 40.0, 0.5  # a gentle push
     expect(box).to_have_value("40")
     box.click()
     box.press("Control+a")
@@ -402,7 +402,7 @@ def test_compare_mode_shows_two_robots_under_one_push(lab: Lab):
     page.get_by_role("tab", name="Control").click()
     page.get_by_text("its variant", exact=True).click()
     page.get_by_role("option", name=TINY, exact=True).click()
-    wait_for(lambda: viewer.compare_dd.value == TINY, 30, "the variant pick")
+    wait_for(lambda: viewer.compare.policy.value == TINY, 30, "the variant pick")
     _checkbox(page, "second robot").click()
     wait_for(lambda: viewer.twin is not None and viewer.twin.policy_name == TINY, 90,
              "the second robot")  # fmt: skip
@@ -426,7 +426,7 @@ def _compare_checks(lab: Lab, twin) -> None:
     wait_for(lambda: twin.time > 1.0, 60, "the second robot stepping")
     since = [s.time - s.reset_time for s in (viewer.sim, twin)]
     assert abs(since[0] - since[1]) < 0.05, since  # lockstep since both were reset
-    viewer.push_force.value, viewer.push_dur.value = 60.0, 1.0
+    viewer.push.force.value, viewer.push.duration.value = 60.0, 1.0
     page.get_by_role("button", name="Push", exact=True).click()
     wait_for(lambda: viewer.sim.push is not None and twin.push is not None, 30, "the pushes")
     pushes = []
@@ -437,7 +437,7 @@ def _compare_checks(lab: Lab, twin) -> None:
         assert np.linalg.norm(sim.push.force_world) == pytest.approx(60.0, abs=1e-6)
     assert abs(np.angle(np.exp(1j * (pushes[0] - pushes[1])))) < np.radians(5), pushes
     base_id = twin.base_body
-    node = viewer.twin_handles[base_id]
+    node = viewer.twin_view.handles[base_id]
     want = twin.base_frame()[0] + OFFSET_W
     wait_for(lambda: np.linalg.norm(np.asarray(node.position) - (twin.base_frame()[0] + OFFSET_W))
              < 0.05, 10, "the twin's base node 3 m aside")  # fmt: skip
@@ -466,7 +466,7 @@ def _compare_checks(lab: Lab, twin) -> None:
     page.get_by_role("tab", name="Control").click()
     _checkbox(page, "second robot").click()
     wait_for(lambda: viewer.twin is None, 30, "compare mode off")
-    assert not viewer.twin_handles
+    assert not viewer.twin_view.handles
     expect(page.get_by_text("compare mode off")).to_be_visible()
 
 

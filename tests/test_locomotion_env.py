@@ -310,11 +310,13 @@ def test_added_base_inertia_is_drawn_per_episode_about_the_base_axes():
         return np.einsum("ij,nj,ij->ni", R, principal, R)  # diag(R diag(I) R^T)
 
     i0 = base_frame_diag(env.model.body_inertia[b][None])[0]
-    np.testing.assert_allclose(base_frame_diag(env._inertia[:, b]), np.tile(i0, (64, 1)))
+    np.testing.assert_allclose(
+        base_frame_diag(env.randomization.inertia[:, b]), np.tile(i0, (64, 1))
+    )
 
     env.cfg.randomization.base_inertia_add = tuple(added)
     env._reset_envs(np.arange(64))
-    extra = base_frame_diag(env._inertia[:, b]) - i0
+    extra = base_frame_diag(env.randomization.inertia[:, b]) - i0
     # U(0, added) per axis; the base's principal axes are 2 deg off its own, so an axis
     # takes up to 0.2 % of another's draw
     assert np.all(extra >= -1e-9) and np.all(extra <= added * 1.002 + 1e-9)

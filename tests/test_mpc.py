@@ -31,6 +31,8 @@ from lab.control.mpc import (
     MpcWeights,
 )
 from lab.control.mpc.ocp import shift_expr
+from lab.control.mpc.plan import clamp_command
+from lab.control.mpc.targets import prepare_point, prepare_target
 from lab.dynamics.arm_rnea import arm_inverse_dynamics_function
 from lab.envs.locomotion.config import CommandConfig
 from lab.paths import BASE_MODEL_PATH
@@ -224,7 +226,9 @@ def test_solver_shift_equals_the_numpy_shift(heavy):
     w_s, s_s = ca.SX.sym("w", mpc._nw), ca.SX.sym("s")
     shift = ca.Function("shift", [w_s, s_s], [shift_expr(mpc.problem, w_s, s_s)])
     for s in (0.0, 0.01, 0.033, mpc.dt - 1e-6):
-        np.testing.assert_allclose(np.asarray(shift(w, s)).ravel(), mpc._shifted(w, s), atol=1e-14)
+        np.testing.assert_allclose(
+            np.asarray(shift(w, s)).ravel(), mpc.plan_layout.shifted(w, s), atol=1e-14
+        )
 
 
 # -- tracking ---------------------------------------------------------------------------
@@ -353,8 +357,9 @@ def test_walking_command_on_target_jumps_is_smooth():
 
 def test_every_plan_starts_at_the_measured_state_and_the_command_is_continuous():
     """x_0 is not a QP variable, so each plan starts exactly at the state it was given
-    (joints, base pose, velocity) and at the command the previous plan had reached, also
-    in the ticks after a target jump where HPIPM stops at its iteration cap."""
+    (joints, base pose, velocity) and at the command the previous plan had reached (within
+    the command's bounds, which a linearised plan can pass by 1e-6), also in the ticks
+    after a target jump where HPIPM stops at its iteration cap."""
     from lab.bench.mpc import BASE_POSE, piecewise_reference
 
     mpc = ArmMpc(build_alma("heavy"), MpcConfig(), BaseModelParams.load())
@@ -373,7 +378,8 @@ def test_every_plan_starts_at_the_measured_state_and_the_command_is_continuous()
         np.testing.assert_array_equal(res.base_pose[0], b)
         np.testing.assert_array_equal(res.base_vel[0], twist)
         if prev is not None:
-            np.testing.assert_allclose(res.base_cmd_plan[0], prev.base_cmd_at(t), atol=1e-12)
+            reached = clamp_command(prev.base_cmd_at(t), mpc.config.v_max, mpc.config.w_z_max)
+            np.testing.assert_allclose(res.base_cmd_plan[0], reached, atol=1e-12)
         prev = res
         q, qd, _ = res.joint_reference(t + 0.01)
         b[0:2] += 0.01 * twist[0:2]
@@ -832,24 +838,23 @@ def test_one_point_target_path_equals_the_array_path(heavy):
     rng = np.random.default_rng(11)
     cases = [ws.shoulder_b + LEVEL[0:3], np.array([0.0, 0.0, 0.5]), np.array([9.0, -4.0, 0.3])]
     cases += list(rng.uniform([-2.0, -2.0, -0.5], [2.0, 2.0, 2.0], (200, 3)))
-    n_adjusted = 0
-    for mobile in (False, True):
-        mpc.mobile_base = mobile
-        try:
-            for k, target in enumerate(cases):
-                b = LEVEL.copy()
-                if k % 2:
-                    b = b + np.concatenate([rng.uniform(-1, 1, 3), rng.uniform(-0.4, 0.4, 3)])
-                fast = mpc._prepare_point(b, target)
-                assert fast is not None
-                slow = mpc._prepare_target(b, None, np.tile(target, (mpc.K + 1, 1)))
-                np.testing.assert_allclose(fast[0], slow[0], rtol=0, atol=1e-12)
-                assert abs(fast[1] - slow[1]) < 1e-12 and fast[2] == slow[2]
-                n_adjusted += fast[2]
-        finally:
-            mpc.mobile_base = False
+    n_adjusted, K = 0, mpc.K
+    for extra in (0.0, mpc.config.v_max * mpc.config.horizon_s):  # pinned, mobile
+        for k, target in enumerate(cases):
+            b = LEVEL.copy()
+            if k % 2:
+                b = b + np.concatenate([rng.uniform(-1, 1, 3), rng.uniform(-0.4, 0.4, 3)])
+            floor_z = b[2] - mpc.base_params.h_des + mpc.config.ground_clearance
+            fast = prepare_point(ws, b, target, K, floor_z, extra)
+            assert fast is not None
+            tile = np.tile(target, (K + 1, 1))
+            slow = prepare_target(ws, b, tile, K, floor_z, extra, fill=lambda t=tile: t)
+            np.testing.assert_allclose(fast[0], slow[0], rtol=0, atol=1e-12)
+            assert abs(fast[1] - slow[1]) < 1e-12 and fast[2] == slow[2]
+            n_adjusted += fast[2]
     assert 50 < n_adjusted < 2 * len(cases) - 50  # both branches were exercised
-    assert mpc._prepare_point(LEVEL, np.array([np.nan, 0.0, 1.0])) is None  # array path
+    nan_point = np.array([np.nan, 0.0, 1.0])
+    assert prepare_point(ws, LEVEL, nan_point, K, 0.0, 0.0) is None  # array path
 
 
 def _held_base_error(mpc: ArmMpc, base: np.ndarray, target: np.ndarray, seconds=2.0) -> float:

@@ -76,7 +76,8 @@ def test_success_criteria_are_judged_by_each_threshold():
 
 
 def test_evaluations_log_the_cumulative_training_time(tmp_path):
-    from lab.eval.teacher import EVAL_FIELDS, criteria, log_evaluation
+    from lab.eval.evals_csv import EVAL_FIELDS, log_evaluation
+    from lab.eval.teacher import criteria
     from lab.learning.progress import cumulative_wall_s
 
     # two resumed segments (the older clock restarted at each resume)
@@ -119,11 +120,11 @@ def test_evaluations_log_the_cumulative_training_time(tmp_path):
 
 
 def test_resume_trims_progress_rows_past_the_checkpoint(tmp_path):
-    from lab.train import _trim_progress
+    from lab.learning.progress import trim_progress
 
     path = tmp_path / "progress.csv"
     path.write_text("iteration,env_steps,wall_s\n1,10,1.0\n2,20,2.0\n3,30,3.0\n4,4")
-    _trim_progress(path, 2)  # the checkpoint holds 2 iterations; 3 and a torn row go
+    trim_progress(path, 2)  # the checkpoint holds 2 iterations; 3 and a torn row go
     assert path.read_text().splitlines() == ["iteration,env_steps,wall_s", "1,10,1.0", "2,20,2.0"]
 
 

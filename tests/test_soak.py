@@ -8,7 +8,7 @@ import shutil
 import numpy as np
 import pytest
 
-from lab.app.viewer import falls_text
+from lab.app.panels import falls_text
 from lab.deploy.sim import AlmaSim
 from lab.eval.command_stats import count_reversals, max_change
 from lab.eval.soak import _Trace
@@ -79,8 +79,8 @@ def test_falls_are_counted_once_each_and_reset_clears_them():
 def test_soak_rows_go_to_the_runs_evals(tmp_path):
     """``log_soak`` appends a row of kind "soak" to the run's evals.csv, after upgrading
     the file's older rows (kind "criteria", their figures kept)."""
+    from lab.eval.evals_csv import EVAL_FIELDS, log_soak
     from lab.eval.soak import run_soak
-    from lab.eval.teacher import EVAL_FIELDS, log_soak
     from lab.learning.policy import load_policy
 
     run = tmp_path / "run"
@@ -182,8 +182,8 @@ def test_a_rough_only_rerun_is_logged_and_outranks_fewer_episodes(tmp_path):
     """``log_rough`` appends a row of kind "rough" (survival and episodes only), which the
     students table's ``rough_row`` prefers over a criteria row with fewer episodes, while
     ``criteria_row`` still returns the criteria row."""
+    from lab.eval.evals_csv import log_rough
     from lab.eval.students import criteria_row, rough_row
-    from lab.eval.teacher import log_rough
     from lab.learning.policy import load_policy
 
     run = tmp_path / "run"

@@ -11,7 +11,8 @@ robot's own base frame:
 - a push of force ``f_b`` (base frame) acts on each as ``R_i f_b``;
 - payload, occlusion, base command, policy resets, arm and terrain switches are the same.
 
-``CompareRow`` is one robot's line of the panel's side-by-side table.
+``CompareRow`` is one robot's line of the panel's side-by-side table; ``TwinView`` draws
+the twin.
 """
 
 from __future__ import annotations
@@ -19,8 +20,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import viser
 
+from lab.app.drawing import Overlay, terrain_mesh, wrench_overlay, wrench_segments
 from lab.deploy.sim import AlmaSim
+from lab.robot.meshes import body_meshes
 
 OFFSET_W = np.array([0.0, 3.0, 0.0])  # m: where the twin is drawn, from the first robot
 
@@ -77,3 +81,57 @@ def label_position(sim: AlmaSim, offset_w: np.ndarray) -> np.ndarray:
     """Where a robot's label floats: 0.6 m above its base, shifted by ``offset_w``."""
     p, _ = sim.base_frame()
     return p + np.array([0.0, 0.0, 0.6]) + offset_w
+
+
+class TwinView:
+    """The twin's nodes in the scene: its meshes (``/twin/...``), its terrain copy, the
+    two robots' labels and its wrench arrows, all drawn ``OFFSET_W`` from where it
+    simulates. ``build`` draws them anew (after a switch of arm or terrain), ``stream``
+    moves them each frame, ``remove`` takes them away."""
+
+    def __init__(self, scene: viser.SceneApi, use_meshes: bool) -> None:
+        self.scene = scene
+        self.use_meshes = use_meshes
+        self.handles: dict = {}  # body id -> mesh node; "ground", "label_a", "label_b"
+        self.overlay: Overlay = wrench_overlay(scene, "/twin_wrench")
+
+    def build(self, main: AlmaSim, twin: AlmaSim) -> None:
+        sc = self.scene
+        self.remove()
+        for name, mesh in body_meshes(twin.desc, use_meshes=self.use_meshes).items():
+            self.handles[twin.model.body(name).id] = sc.add_mesh_trimesh(
+                f"/twin/{name}", mesh, cast_shadow=False, receive_shadow=False
+            )
+        if twin.terrain is not None:
+            self.handles["ground"] = sc.add_mesh_trimesh(
+                "/twin_ground", terrain_mesh(twin.terrain), position=tuple(OFFSET_W)
+            )
+        for key, sim, off in (("label_a", main, np.zeros(3)), ("label_b", twin, OFFSET_W)):
+            tag = "A" if key == "label_a" else "B"
+            self.handles[key] = sc.add_label(
+                f"/{key}", f"{tag}: {sim.policy_name}", position=tuple(label_position(sim, off))
+            )
+
+    def stream(self, main: AlmaSim, twin: AlmaSim, scales: tuple[float, float],
+               show_wrench: bool) -> None:  # fmt: skip
+        hs = self.handles
+        if not hs:
+            return
+        pos, quat = twin.body_poses()
+        for bid, h in hs.items():
+            if isinstance(bid, int):
+                h.position = pos[bid] + OFFSET_W
+                h.wxyz = quat[bid]
+        hs["label_a"].position = tuple(label_position(main, np.zeros(3)))
+        hs["label_b"].position = tuple(label_position(twin, OFFSET_W))
+        origin, R = twin.base_frame()
+        pts, cols = wrench_segments(origin + OFFSET_W, R, twin.wrench_pred_b,
+                                    twin.wrench_meas_b, *scales,
+                                    twin.wrench_decoded_b)  # fmt: skip
+        self.overlay.draw(pts, cols, show_wrench)
+
+    def remove(self) -> None:
+        for h in self.handles.values():
+            h.remove()
+        self.handles = {}
+        self.overlay.remove()

@@ -161,3 +161,37 @@ def wrench_overlay(scene, name: str = "/wrench") -> Overlay:
     """The ``name`` arrows of ``scene`` (the points and colours of ``wrench_segments``,
     ``ARROW_STYLE``) as an ``Overlay``."""
     return Overlay(lambda p, c, v: scene.add_arrows(name, p, c, visible=v, **ARROW_STYLE))
+
+
+class RobotOverlays:
+    """The per-frame nodes of a robot: its wrench arrows, the plan's end-effector path and
+    the feet's contact forces, created on first use and then updated in place."""
+
+    def __init__(self, scene) -> None:
+        sc = scene
+        self.wrench = wrench_overlay(sc)
+        self.plan = Overlay(lambda p, c, v: sc.add_line_segments(
+            "/plan", p, c, thickness=PLAN_THICKNESS, visible=v))  # fmt: skip
+        self.contacts = Overlay(lambda p, c, v: sc.add_arrows(
+            "/contacts", p, c, visible=v, shaft_radius=0.006, head_radius=0.015,
+            head_length=0.03))  # fmt: skip
+
+    def draw(self, sim, scales: tuple[float, float], show_wrench: bool,
+             show_contacts: bool) -> None:  # fmt: skip
+        """Draw ``sim`` (an ``AlmaSim``) at arrow ``scales`` (m/N, m/Nm)."""
+        origin, R = sim.base_frame()
+        pts, cols = wrench_segments(origin, R, sim.wrench_pred_b, sim.wrench_meas_b,
+                                    *scales, sim.wrench_decoded_b)  # fmt: skip
+        self.wrench.draw(pts, cols, show_wrench)
+        if sim.plan is not None:
+            ee = sim.plan.ee_w
+            if np.all(np.isfinite(ee)):
+                seg = np.stack([ee[:-1], ee[1:]], axis=1)
+                self.plan.draw(seg, np.broadcast_to(np.array(PLAN_COLOR), seg.shape))
+        if show_contacts:
+            s = sim.loco.state(sim.data)
+            p0 = s.foot_pos_w[0]
+            f = s.foot_force_w[0] * scales[0]
+            self.contacts.draw(np.stack([p0, p0 + f + 1e-4], 1), np.full((4, 3), 90))
+        else:
+            self.contacts.remove()

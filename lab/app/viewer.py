@@ -11,7 +11,7 @@ drawing is ``lab.app.drawing``, the plots ``lab.app.plots``, recording
 
 from __future__ import annotations
 
-import math
+import functools
 import queue
 import threading
 import time
@@ -22,30 +22,29 @@ from pathlib import Path
 import numpy as np
 import viser
 
-from lab.app.compare import OFFSET_W, CompareRow, compare_table, label_position, twin_target
+from lab.app.compare import OFFSET_W, CompareRow, TwinView, compare_table, twin_target
 from lab.app.drawing import (
-    ARROW_SCALE,
-    DECODED_COLOR,
-    HORIZON_COLORS,
-    MEASURED_COLOR,
-    PLAN_COLOR,
-    PLAN_THICKNESS,
-    TORQUE_COLORS,
-    Overlay,
-    legend_html,
+    RobotOverlays,
     terrain_mesh,
-    wrench_overlay,
-    wrench_segments,
 )
 from lab.app.number_boxes import NUMBER_BOX_FIX
+from lab.app.panels import (
+    BasePanel,
+    ComparePanel,
+    PushPanel,
+    SimPanel,
+    WrenchPanel,
+    ee_text,
+    in_range,
+)
 from lab.app.plots import LivePlots
+from lab.app.record_panel import RecordPanel
 from lab.deploy.sim import AlmaSim
 from lab.learning.manifest import available_policies
 from lab.recording.recorder import Recorder
 from lab.robot import ARM_CONFIGS, ARMED_CONFIG_NAMES
 from lab.robot.meshes import body_meshes
 from lab.terrain import available_scenes
-from lab.wrench import HORIZONS_S
 
 
 @dataclass
@@ -75,12 +74,9 @@ class LabViewer:
         self.server.scene.set_up_direction("+z")
         self.server.scene.configure_environment_map(hdri=None)
         self.running = True
-        self.speed = 1.0
         self.step_once = False
-        self.recorder: Recorder | None = None
-        self.scene_jobs: list = []  # scene.viser builds of stopped recordings
         self.twin: AlmaSim | None = None  # compare mode's second robot (``lab.app.compare``)
-        self.twin_handles: dict = {}
+        self.twin_view = TwinView(self.server.scene, cfg.use_meshes)
         if cfg.compare == "stand":
             cfg.compare = AlmaSim.STAND
         if cfg.compare is not None and cfg.compare not in self.sim.policy_names():
@@ -108,6 +104,10 @@ class LabViewer:
     def _enqueue(self, fn: Callable[[], None]) -> None:
         self.commands.put(fn)
 
+    def _bind(self, handle, fn: Callable[[str], None]) -> None:
+        """On an edit of ``handle``, queue ``fn`` with the value it has then."""
+        handle.on_update(lambda _: self._enqueue(functools.partial(fn, str(handle.value))))
+
     def _build_gui(self) -> None:
         gui = self.server.gui
         gui.add_html(NUMBER_BOX_FIX)  # a bad entry in a number box shows the value in force
@@ -118,13 +118,13 @@ class LabViewer:
         with tabs.add_tab("Control"):
             self._control_tab(gui)
         with tabs.add_tab("Wrench"):
-            self._wrench_tab(gui)
+            self.wrench = WrenchPanel(gui, lambda: self._enqueue(self._apply_occlusion))
         with tabs.add_tab("Sim"):
-            self._sim_tab(gui)
+            self.simp = SimPanel(gui, lambda: setattr(self, "step_once", True))
         with tabs.add_tab("Plots") as plots_tab:
             self._plots_tab(gui, plots_tab)
         with tabs.add_tab("Record"):
-            self._record_tab(gui)
+            self.record = RecordPanel(gui, lambda: self._enqueue(self._toggle_recording))
 
     def _control_tab(self, gui: viser.GuiApi) -> None:
         """Policy, arm configuration, base command and terrain, push."""
@@ -133,11 +133,7 @@ class LabViewer:
                 "variant", self.sim.policy_names(), initial_value=self.sim.policy_name
             )
             self.policy_text = gui.add_markdown(self._policy_blurb())
-
-            @self.policy_dd.on_update
-            def _(_) -> None:
-                name = self.policy_dd.value
-                self._enqueue(lambda: self._set_policy(name))
+            self._bind(self.policy_dd, self._set_policy)
 
         with gui.add_folder("Arm"):
             self.arm_dd = gui.add_dropdown(
@@ -153,131 +149,28 @@ class LabViewer:
             )  # fmt: skip
             self.payload_text = gui.add_markdown(self._payload_text())
             self.payload.on_update(lambda _: self._enqueue(self._apply_payload))
-
-            @self.arm_dd.on_update
-            def _(_) -> None:
-                name = self.arm_dd.value
-                self._enqueue(lambda: self._set_arm(name))
+            self._bind(self.arm_dd, self._set_arm)
 
         with gui.add_folder("Base"):
-            self.manual = gui.add_checkbox("manual command (overrides the MPC)", False)
-            self.v_x = gui.add_slider("v_x (m/s)", -0.5, 0.5, 0.05, 0.0)
-            self.v_y = gui.add_slider("v_y (m/s)", -0.5, 0.5, 0.05, 0.0)
-            self.w_z = gui.add_slider("w_z (rad/s)", -0.5, 0.5, 0.05, 0.0)
-            self.command_text = gui.add_markdown(self._command_text())
-            for h in (self.manual, self.v_x, self.v_y, self.w_z):
-                h.on_update(lambda _: self._enqueue(self._apply_command))
-            self.scene_dd = gui.add_dropdown(
-                "terrain", available_scenes(), initial_value=self.cfg.scene
-            )
-
-            @self.scene_dd.on_update
-            def _(_) -> None:
-                name = self.scene_dd.value
-                self._enqueue(lambda: self._set_scene(name))
-
-            reset = gui.add_button("Reset")
-            reset.on_click(lambda _: self._enqueue(self._reset))
-
+            q = self._enqueue
+            self.base = BasePanel(gui, available_scenes(), self.cfg.scene,
+                                  on_command=lambda: q(self._apply_command),
+                                  on_scene=lambda name: q(lambda: self._set_scene(name)),
+                                  on_reset=lambda: q(self._reset))  # fmt: skip
         with gui.add_folder("Push"):
-            self.push_force = gui.add_slider("force (N)", 0.0, 300.0, 10.0, 100.0)
-            self.push_dir = gui.add_slider("direction (deg, base frame)", -180.0, 180.0, 5.0, 90.0)
-            self.push_dur = gui.add_slider("duration (s)", 0.1, 3.0, 0.1, 1.0)
-            self.push_ann = gui.add_slider("announced ahead (s)", 0.0, 1.0, 0.1, 1.0)
-            self.push_text = gui.add_markdown(self._push_text())
-            for h in (self.push_force, self.push_dir, self.push_dur, self.push_ann):
-                h.on_update(lambda _: self._enqueue(self._echo_push))
-            btn = gui.add_button("Push")
-            btn.on_click(lambda _: self._enqueue(self._push))
-
+            self.push = PushPanel(gui, on_edit=lambda: self._enqueue(self._echo_push),
+                                  on_push=lambda: self._enqueue(self._push))  # fmt: skip
         with gui.add_folder("Compare"):
-            names = self.sim.policy_names()
-            first = self.cfg.compare or ("no_wrench" if "no_wrench" in names else names[0])
-            self.compare_cb = gui.add_checkbox(
-                "second robot", self.cfg.compare is not None,
-                hint="a second robot 3 m to the left with the variant below; switching it on "
-                "resets both, then every drag, push, payload and occlusion acts on both",
-            )  # fmt: skip
-            self.compare_dd = gui.add_dropdown("its variant", names, initial_value=first)
-            self.compare_md = gui.add_markdown("compare mode off")
-            for h in (self.compare_cb, self.compare_dd):
-                h.on_update(lambda _: self._enqueue(self._apply_compare))
-
-    def _wrench_tab(self, gui: viser.GuiApi) -> None:
-        """Arrow scales, per-horizon occlusion of the wrench observation, contacts."""
-        gui.add_markdown("Arrows above the base (half a metre over its origin):")
-        self.legend = gui.add_html(
-            legend_html(
-                [
-                    (tuple(HORIZON_COLORS), "predicted force at t+0 ... t+0.8 s"),
-                    (tuple(TORQUE_COLORS), "predicted torque (right-hand axis)"),
-                    ((MEASURED_COLOR,), "measured arm force at the mount (MuJoCo)"),
-                    ((DECODED_COLOR,), "a student's decoded external force: its estimate "
-                     "from proprioception and the scan alone"),
-                ]
-            )
-        )  # fmt: skip
-        self.show_wrench = gui.add_checkbox("show wrench arrows", True)
-        self.f_scale = gui.add_slider("force scale (m/N)", 0.001, 0.02, 0.001, ARROW_SCALE)
-        self.t_scale = gui.add_slider("torque scale (m/Nm)", 0.001, 0.02, 0.001, ARROW_SCALE)
-        self.occ = [gui.add_checkbox(f"occlude t+{h:.1f} s", False) for h in HORIZONS_S]
-        for h in self.occ:
-            h.on_update(lambda _: self._enqueue(self._apply_occlusion))
-        self.show_contacts = gui.add_checkbox("show contact forces", False)
-
-    def _sim_tab(self, gui: viser.GuiApi) -> None:
-        """Pause, step, speed, camera, real-time factor, timings and falls."""
-        self.pause = gui.add_checkbox("pause", False)
-        step = gui.add_button("step (one frame)")
-        step.on_click(lambda _: setattr(self, "step_once", True))
-        self.speed_sl = gui.add_slider("speed", 0.1, 2.0, 0.1, 1.0)
-        self.speed_sl.on_update(lambda _: setattr(self, "speed", float(self.speed_sl.value)))
-        self.follow = gui.add_checkbox("camera follows the robot", False)
-        self.rtf = gui.add_markdown("real-time factor: -")
-        self.timing = gui.add_markdown("")
-        self.falls_md = gui.add_markdown("falls since reset: 0")
+            self.compare = ComparePanel(gui, self.sim.policy_names(), self.cfg.compare,
+                                        lambda: self._enqueue(self._apply_compare))  # fmt: skip
 
     def _plots_tab(self, gui: viser.GuiApi, tab) -> None:
         self.plots = LivePlots(gui, tab)
         export = gui.add_button("export plots (PNG)")
         export.on_click(lambda _: self._enqueue(self._export_plots))
 
-    def _record_tab(self, gui: viser.GuiApi) -> None:
-        self.rec_path = gui.add_text("path", "recordings/session")
-        self.rec_btn = gui.add_button("Start recording")
-        self.rec_text = gui.add_markdown("not recording")
-
-        @self.rec_btn.on_click
-        def _(_) -> None:
-            self._enqueue(self._toggle_recording)
-
-    # A number box given text it cannot parse ("abc", "NaN", "") sends nothing, and the
-    # page puts the value in force back into it (``lab.app.number_boxes``); "1e9" arrives
-    # as "19" (the box drops the "e") and "-5" or "400" arrive, then clamped to the
-    # slider's range. Each folder also says, under its sliders, the values in force.
-    @staticmethod
-    def _in_range(h) -> float:
-        """``h.value`` clamped to the slider's [min, max] (the server can see a typed value
-        before the browser clamps it)."""
-        v = float(h.value)
-        return float(np.clip(v, h.min, h.max)) if np.isfinite(v) else float(h.min)
-
-    def _push_text(self) -> str:
-        f, d = self._in_range(self.push_force), self._in_range(self.push_dir)
-        dur, ann = self._in_range(self.push_dur), self._in_range(self.push_ann)
-        return (
-            f"in force: **{f:.0f} N** toward **{d:.0f}°** for **{dur:.1f} s**, "
-            f"announced **{ann:.1f} s** ahead"
-        )
-
     def _echo_push(self) -> None:
-        self.push_text.content = self._push_text()
-
-    def _command_text(self) -> str:
-        if not self.manual.value:
-            return "in force: the MPC's base command"
-        v = [self._in_range(h) for h in (self.v_x, self.v_y, self.w_z)]
-        return f"in force: v_x **{v[0]:.2f}** m/s, v_y **{v[1]:.2f}** m/s, w_z **{v[2]:.2f}** rad/s"
+        self.push.text.content = self.push.describe()
 
     def _payload_text(self) -> str:
         return f"in force: **{self.sim.payload_kg:.1f} kg**"
@@ -328,15 +221,13 @@ class LabViewer:
         if self.twin is not None:
             self._build_twin()
         self.gizmo.position = tuple(self.sim.target_w)
-        self.pause.value = False
+        self.simp.pause.value = False
 
     def _apply_command(self) -> None:
-        c = None
-        if self.manual.value:
-            c = np.array([self._in_range(h) for h in (self.v_x, self.v_y, self.w_z)])
+        c = self.base.command()
         for sim in self.sims():
             sim.set_manual_command(c)
-        self.command_text.content = self._command_text()
+        self.base.text.content = self.base.describe()
 
     def _apply_payload(self) -> None:
         try:
@@ -351,15 +242,14 @@ class LabViewer:
 
     def _apply_occlusion(self) -> None:
         for sim in self.sims():
-            sim.set_occlusion(np.array([h.value for h in self.occ]))
+            sim.set_occlusion(self.wrench.occlusion())
 
     def _push(self) -> None:
-        a = np.radians(self._in_range(self.push_dir))
-        f_b = np.array([np.cos(a), np.sin(a), 0.0]) * self._in_range(self.push_force)
-        ann = self._in_range(self.push_ann)
+        f_b, p = self.push.force_b(), self.push
+        ann, dur = in_range(p.announce), in_range(p.duration)
         for sim in self.sims():  # the same push in each robot's base frame
             _, R = sim.base_frame()
-            sim.start_push(R @ f_b, self._in_range(self.push_dur), announce_s=ann, delay_s=ann)
+            sim.start_push(R @ f_b, dur, announce_s=ann, delay_s=ann)
 
     def _set_target(self, p: np.ndarray) -> None:
         if self.twin is not None:  # the same offset from its base (``lab.app.compare``)
@@ -378,7 +268,7 @@ class LabViewer:
         return [self.sim] if self.twin is None else [self.sim, self.twin]
 
     def _apply_compare(self) -> None:
-        want = str(self.compare_dd.value) if self.compare_cb.value else None
+        want = self.compare.wanted()
         if want is None:
             self._stop_twin()
         elif self.twin is None or self.twin.policy_name != want:
@@ -401,7 +291,7 @@ class LabViewer:
         self.twin = twin
         if self.recorder is not None:
             self.recorder.set_twin(twin, OFFSET_W)
-        self.compare_cb.value, self.compare_dd.value = True, policy
+        self.compare.on.value, self.compare.policy.value = True, policy
         self._build_robot()
         self._build_twin()
         self.gizmo.position = tuple(self.sim.target_w)
@@ -409,57 +299,18 @@ class LabViewer:
     def _stop_twin(self) -> None:
         if self.twin is None:
             return
-        for h in self.twin_handles.values():
-            h.remove()
-        self.twin_handles = {}
-        self._twin_overlay.remove()
+        self.twin_view.remove()
         if self.recorder is not None:
             self.recorder.set_twin(None)
         self.twin.close()
         self.twin = None
-        self.compare_cb.value = False
-        self.compare_md.content = "compare mode off"
+        self.compare.on.value = False
+        self.compare.table.content = "compare mode off"
 
     def _build_twin(self) -> None:
-        """The twin's meshes (``/twin/...``), its terrain copy, the two robots' labels and
-        the twin's wrench arrows, drawn ``OFFSET_W`` from where it simulates."""
         assert self.twin is not None
-        sc, twin = self.server.scene, self.twin
-        for h in self.twin_handles.values():
-            h.remove()
-        self.twin_handles = {}
-        for name, mesh in body_meshes(twin.desc, use_meshes=self.cfg.use_meshes).items():
-            self.twin_handles[twin.model.body(name).id] = sc.add_mesh_trimesh(
-                f"/twin/{name}", mesh, cast_shadow=False, receive_shadow=False
-            )
-        if twin.terrain is not None:
-            self.twin_handles["ground"] = sc.add_mesh_trimesh(
-                "/twin_ground", terrain_mesh(twin.terrain), position=tuple(OFFSET_W)
-            )
-        for key, sim, off in (("label_a", self.sim, np.zeros(3)), ("label_b", twin, OFFSET_W)):
-            tag = "A" if key == "label_a" else "B"
-            self.twin_handles[key] = sc.add_label(
-                f"/{key}", f"{tag}: {sim.policy_name}", position=tuple(label_position(sim, off))
-            )
-        if not hasattr(self, "_twin_overlay"):
-            self._twin_overlay = wrench_overlay(sc, "/twin_wrench")
+        self.twin_view.build(self.sim, self.twin)
         self._stream()
-
-    def _stream_twin(self) -> None:
-        twin, hs = self.twin, self.twin_handles
-        assert twin is not None
-        pos, quat = twin.body_poses()
-        for bid, h in hs.items():
-            if isinstance(bid, int):
-                h.position = pos[bid] + OFFSET_W
-                h.wxyz = quat[bid]
-        hs["label_a"].position = tuple(label_position(self.sim, np.zeros(3)))
-        hs["label_b"].position = tuple(label_position(twin, OFFSET_W))
-        origin, R = twin.base_frame()
-        pts, cols = wrench_segments(origin + OFFSET_W, R, twin.wrench_pred_b,
-                                    twin.wrench_meas_b, self.f_scale.value, self.t_scale.value,
-                                    twin.wrench_decoded_b)  # fmt: skip
-        self._twin_overlay.draw(pts, cols, self.show_wrench.value)
 
     def compare_rows(self) -> list[CompareRow]:
         """The compare panel's rows: robot A (the first) and B (the twin)."""
@@ -502,41 +353,15 @@ class LabViewer:
             )
         self._stream()
 
-    def _overlays(self) -> dict[str, Overlay]:
-        """The per-frame nodes: the wrench arrows, the plan's end-effector path and the
-        feet's contact forces, created on first use and then updated in place."""
-        if not hasattr(self, "_overlay"):
-            sc = self.server.scene
-            self._overlay = {
-                "wrench": wrench_overlay(sc),
-                "plan": Overlay(lambda p, c, v: sc.add_line_segments(
-                    "/plan", p, c, thickness=PLAN_THICKNESS, visible=v)),
-                "contacts": Overlay(lambda p, c, v: sc.add_arrows(
-                    "/contacts", p, c, visible=v, shaft_radius=0.006, head_radius=0.015,
-                    head_length=0.03)),
-            }  # fmt: skip
-        return self._overlay
-
     def _draw_overlays(self) -> None:
-        sim, ov = self.sim, self._overlays()
-        origin, R = sim.base_frame()
-        pts, cols = wrench_segments(origin, R, sim.wrench_pred_b, sim.wrench_meas_b,
-                                    self.f_scale.value, self.t_scale.value,
-                                    sim.wrench_decoded_b)  # fmt: skip
-        ov["wrench"].draw(pts, cols, self.show_wrench.value)
-        if sim.plan is not None:
-            ee = sim.plan.ee_w
-            if np.all(np.isfinite(ee)):
-                seg = np.stack([ee[:-1], ee[1:]], axis=1)
-                ov["plan"].draw(seg, np.broadcast_to(np.array(PLAN_COLOR), seg.shape))
-        self.reach.position = tuple(sim.target_w)
-        if self.show_contacts.value:
-            s = sim.loco.state(sim.data)
-            f = s.foot_force_w[0] * self.f_scale.value
-            p0 = s.foot_pos_w[0]
-            ov["contacts"].draw(np.stack([p0, p0 + f + 1e-4], 1), np.full((4, 3), 90))
-        else:
-            ov["contacts"].remove()
+        if not hasattr(self, "overlays"):
+            self.overlays = RobotOverlays(self.server.scene)
+        w = self.wrench
+        self.overlays.draw(self.sim, self._scales(), w.show_wrench.value, w.show_contacts.value)
+        self.reach.position = tuple(self.sim.target_w)
+
+    def _scales(self) -> tuple[float, float]:
+        return self.wrench.scales()
 
     def _stream(self) -> None:
         pos, quat = self.sim.body_poses()
@@ -546,52 +371,31 @@ class LabViewer:
                 h.wxyz = quat[bid]
             if hasattr(self, "gizmo"):
                 self._draw_overlays()
-            if self.twin is not None and self.twin_handles:
-                self._stream_twin()
+            if self.twin is not None:
+                self.twin_view.stream(
+                    self.sim, self.twin, self._scales(), self.wrench.show_wrench.value
+                )
 
     def _export_plots(self) -> None:
-        out = self.plots.export(Path(self.rec_path.value).with_suffix("") / "plots.png")
+        out = self.plots.export(Path(self.record.path.value).with_suffix("") / "plots.png")
         self.message.content = f"plots written to `{out}`"
 
-    # -- recording ----------------------------------------------------------------------------
+    # -- recording (``lab.app.record_panel``) ---------------------------------------------
+    @property
+    def recorder(self) -> Recorder | None:
+        return self.record.recorder
+
     def _toggle_recording(self) -> None:
         if self.recorder is None:
-            self._start_recording(Path(self.rec_path.value))
+            self._start_recording(Path(self.record.path.value))
         else:
             self._stop_recording()
 
     def _start_recording(self, path: Path) -> None:
-        self.recorder = Recorder(path, self.sim, self.f_scale.value, self.t_scale.value)
-        if self.twin is not None:
-            self.recorder.set_twin(self.twin, OFFSET_W)
-        self.rec_btn.label = "Stop recording"
-        self.rec_text.content = f"recording to `{path}`"
+        self.record.start(path, self.sim, self._scales(), self.twin, OFFSET_W)
 
     def _stop_recording(self, wait: bool = False) -> None:
-        """Finish the signal log; its scene is drawn in another process (``wait``: until
-        it is written, as on shutdown)."""
-        if self.recorder is not None:
-            path = self.recorder.path
-            self.scene_jobs.append((path, self.recorder.close(wait=wait)))
-            self.recorder = None
-            self.rec_btn.label = "Start recording"
-            self.rec_text.content = f"saved `{path}`; drawing its scene ..."
-        self._poll_scene_jobs()
-
-    def _poll_scene_jobs(self) -> None:
-        for path, job in list(self.scene_jobs):
-            if job.poll() is None:
-                continue
-            self.scene_jobs.remove((path, job))
-            if job.returncode == 0:
-                self.rec_text.content = f"saved `{path}` (replay: `python app.py --replay {path}`)"
-            else:
-                log = Path(path) / "scene.log"
-                err = (log.read_text() if log.is_file() else "").strip().splitlines()
-                self.rec_text.content = (
-                    f"saved `{path}/signals.mcap`; drawing scene.viser failed "
-                    f"({err[-1] if err else job.returncode}); `--replay` draws it again"
-                )
+        self.record.stop(wait)
 
     # -- loop -----------------------------------------------------------------------------
     def _drain(self) -> None:
@@ -613,41 +417,32 @@ class LabViewer:
         while self.running:
             t0 = time.perf_counter()
             self._drain()
-            debt += self.speed * dt_frame / self.sim.model.opt.timestep
+            debt += in_range(self.simp.speed) * dt_frame / self.sim.model.opt.timestep
             steps = int(debt)
             debt -= steps
-            if (not self.pause.value and steps > 0) or self.step_once:
+            if (not self.simp.pause.value and steps > 0) or self.step_once:
                 self.step_once = False
                 for sim in self.sims():  # lockstep
                     sim.step(max(steps, 1))
                 if any(sim.diverged for sim in self.sims()):
                     self.status.content = "**simulation diverged**: press Reset"
-                    self.pause.value = True
+                    self.simp.pause.value = True
                 if self.recorder is not None:
                     self.recorder.log()
             self._stream()
             if frame % 3 == 0:
                 self.plots.update(self.sim, self.twin)
                 if self.twin is not None:
-                    self.compare_md.content = compare_table(self.compare_rows())
-            if frame % 30 == 0 and self.scene_jobs:
-                self._poll_scene_jobs()
+                    self.compare.table.content = compare_table(self.compare_rows())
+            if frame % 30 == 0 and self.record.scene_jobs:
+                self.record.poll()
             frame += 1
-            if self.follow.value:
+            if self.simp.follow.value:
                 origin, _ = self.sim.base_frame()
                 for c in self.server.get_clients().values():
                     c.camera.look_at = tuple(origin)
             busy = time.perf_counter() - t0
-            rtf = steps * self.sim.model.opt.timestep / max(busy, dt_frame)
-            self.rtf.content = f"real-time factor: {rtf:.2f} (t = {self.sim.time:.1f} s)" + (
-                "  **(falling behind)**" if busy > dt_frame else ""
-            )
-            st = self.sim.stats
-            self.timing.content = (
-                f"physics {st.physics_ms:.2f} ms/step, policy {st.policy_ms:.2f} ms, "
-                f"MPC {st.mpc_ms:.2f} ms ({st.mpc_status}), wrench {st.wrench_ms:.2f} ms"
-            )
-            self.falls_md.content = falls_text(self.sim.falls, self.sim.time - self.sim.reset_time)
+            self.simp.show(self.sim, steps * self.sim.model.opt.timestep, busy, dt_frame)
             if frame % 3 == 0:
                 self.ee_text.content = ee_text(self.sim)
             if not self.sim.diverged:
@@ -657,30 +452,6 @@ class LabViewer:
                     f"policy *{self.sim.policy_name}*{fallen}"
                 )
             time.sleep(max(0.0, dt_frame - busy))
-
-
-def falls_text(falls: list[float], since_s: float) -> str:
-    """The Sim tab's fall count: how many since the last reset, in how long (``since_s``),
-    and at which sim times (the last five)."""
-    if not falls:
-        return f"falls since reset: **0** in {since_s:.0f} s"
-    when = ", ".join(f"{t:.1f} s" for t in falls[-5:])
-    more = f" (last 5 of {len(falls)})" if len(falls) > 5 else ""
-    return f"falls since reset: **{len(falls)}** in {since_s:.0f} s, at {when}{more}"
-
-
-def ee_text(sim: AlmaSim) -> str:
-    """The Control tab's end-effector readout: its distance from the target, and whether
-    the MPC holds the base at its station-keeping anchor."""
-    anchor = None if sim.plan is None else sim.plan.anchor
-    if not sim.base_can_walk:
-        base = "base pinned (no walking policy or a manual command)"
-    elif anchor is None:
-        base = "base free to walk"
-    else:
-        p, _ = sim.base_frame()
-        base = f"base held, {100 * math.dist(p[0:2], anchor[0:2]):.1f} cm from its anchor"
-    return f"end-effector error: **{100 * sim.ee_error_m:.1f} cm**; {base}"
 
 
 def run(cfg: ViewerConfig) -> None:
@@ -702,8 +473,7 @@ def run(cfg: ViewerConfig) -> None:
         viewer.running = False
         thread.join(10.0)  # the loop finishes its frame
         viewer._stop_recording(wait=True)  # the sim thread is done: finish the files
-        for _, job in viewer.scene_jobs:
-            job.wait()
+        viewer.record.wait()
         viewer.sim.close()
         if viewer.twin is not None:
             viewer.twin.close()

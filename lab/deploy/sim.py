@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import mujoco
 import numpy as np
@@ -38,19 +38,21 @@ from lab.control.ik import ArmIk
 from lab.control.locomotion import LocomotionController, LocomotionInputs
 from lab.control.mpc import ArmMpc, MpcConfig, MpcResult
 from lab.deploy.mpc_runner import MpcRunner
-from lab.deploy.target import TargetMotion
+from lab.deploy.pushes import FallWatch, Push
+from lab.deploy.readouts import Readouts, SimStats
+from lab.deploy.target import TargetMotion, reachable
+from lab.deploy.world import build_world
 from lab.dynamics.wrench_prediction import MountSensor, WrenchPredictor
 from lab.envs.locomotion.terminations import tilted, too_low
 from lab.learning.manifest import available_policies
 from lab.learning.policy import LoadedPolicy
-from lab.robot import ARMED_CONFIG_NAMES, build_alma
-from lab.robot import constants as C
-from lab.robot.conventions import JointLayout, base_pose_mj, set_base_pose_mj
+from lab.robot import ARMED_CONFIG_NAMES
+from lab.robot.conventions import JointLayout, base_pose_mj
 from lab.robot.description import RobotDescription
-from lab.robot.mujoco_model import PAYLOAD_BODY, build_mujoco
+from lab.robot.mujoco_model import PAYLOAD_BODY
 from lab.robot.spatial import base_pose_from
-from lab.terrain import available_scenes, load_scene
-from lab.wrench import HORIZONS_S, N_HORIZONS, wrench_to_com, wrench_world_to_base
+from lab.terrain import available_scenes
+from lab.wrench import N_HORIZONS
 
 _UNSTABLE = (
     mujoco.mjtWarning.mjWARN_BADQPOS,
@@ -60,52 +62,18 @@ _UNSTABLE = (
 
 
 @dataclass
-class Push:
-    """A force on the base origin (world frame) from ``start`` for ``duration`` s (sim
-    time); the policy sees it ``announce`` s ahead in its wrench observation."""
-
-    force_world: np.ndarray
-    start: float
-    duration: float
-    announce: float = 0.0
-
-    def force_at(self, t: float) -> np.ndarray:
-        on = self.start <= t < self.start + self.duration
-        return self.force_world if on else np.zeros(3)
-
-    def announced_at(self, t_now: float, t: float) -> np.ndarray:
-        """What the prediction for time ``t`` shows at time ``t_now``."""
-        return self.force_at(t) if t - t_now <= self.announce + 1e-9 else np.zeros(3)
-
-
-@dataclass
 class _ArmStack:
     mpc: ArmMpc
     ik: ArmIk
     predictor: WrenchPredictor
 
 
-@dataclass
-class SimStats:
-    mpc_ms: float = 0.0  # the last MPC solve (ms; in the worker thread with mpc_thread)
-    mpc_wait_ms: float = 0.0  # the main thread's time in the last MPC tick
-    mpc_status: str = ""
-    physics_ms: float = 0.0
-    policy_ms: float = 0.0
-    wrench_ms: float = 0.0
-    target_distance_m: float = 0.0
-    events: list[tuple[float, str, dict]] = field(default_factory=list)
-
-
-UP_TILT_DEG = 30.0  # a fallen robot counts as up again below this tilt...
-UP_HOLD_S = 1.0  # ...held this long
-
 COMMAND_SLEW = np.array([1.0, 1.0, 2.0])  # m/s^2, m/s^2, rad/s^2: base command rate limit
 
 REPROJECT_S = 0.5  # a clamped target's reachable point is found again this often (walking)
 
 
-class AlmaSim:
+class AlmaSim(Readouts):
     """ALMA with arm configuration ``arm`` on scene ``scene``, driven by ``policy``."""
 
     STAND = "stand (joint PD, no policy)"
@@ -139,11 +107,9 @@ class AlmaSim:
         # a student's decoded current external wrench on the base (base frame), else None
         self.wrench_decoded_b: np.ndarray | None = None
         self.command = np.zeros(3)
-        self.falls: list[float] = []  # sim times of the falls since the last reset
+        self.fall_watch = FallWatch()  # the falls since the last reset (``falls``)
         self.payload_kg = 0.0  # hidden payload at the end-effector (MuJoCo only)
         self.reset_time = 0.0  # sim time of the last reset (or respawn)
-        self._down = False
-        self._up_since: float | None = None
         self._substep = 0
         self._build(arm, scene, keep_pose=False)
         if policy is not None:
@@ -167,30 +133,12 @@ class AlmaSim:
         if scene not in available_scenes():
             raise ValueError(f"unknown scene {scene!r}; valid: {available_scenes()}")
         self._drop_mpc()
-        sc = load_scene(scene)
-        terrain = sc.build_grid().heightfield if sc.kind == "curriculum" else sc.build()
-        desc = build_alma(arm)
-        model = build_mujoco(desc, terrain)
-        data = mujoco.MjData(model)
-        mujoco.mj_resetDataKeyframe(model, data, model.key("stand").id)
-        L = JointLayout.of(desc)
-        if keep_pose and hasattr(self, "data"):
-            # mid-walk switch: the base and legs carry on exactly (pose and velocity);
-            # only the new arm starts at its rest posture
-            old, L_old = self.data, self.layout
-            for new_s, old_s in ((L.base_q, L_old.base_q), (L.leg_q, L_old.leg_q)):
-                data.qpos[new_s] = old.qpos[old_s]
-            for new_s, old_s in ((L.base_v, L_old.base_v), (L.leg_v, L_old.leg_v)):
-                data.qvel[new_s] = old.qvel[old_s]
-            data.ctrl[L.leg_ctrl] = old.ctrl[L_old.leg_ctrl]
-        else:
-            self.falls, self._down, self._up_since = [], False, None  # a respawn: a new count
+        old = (self.data, self.layout) if keep_pose and hasattr(self, "data") else None
+        desc, model, data, terrain = build_world(arm, scene, old)
+        if old is None:
+            self.fall_watch = FallWatch()  # a respawn: a new count
             self.command = np.zeros(3)  # and a robot at rest: no command left from before
             self.reset_time = self.time
-            ground = 0.0 if terrain is None else float(terrain.height_at(np.zeros(2)))
-            base = np.array([[0.0, 0.0, C.SPAWN_BASE_HEIGHT + ground]])
-            set_base_pose_mj(data.qpos[None], base, np.zeros(1))
-        mujoco.mj_forward(model, data)
         self.terrain = terrain
         self.desc: RobotDescription = desc
         self.model, self.data = model, data
@@ -293,8 +241,9 @@ class AlmaSim:
     def set_target(self, target_w: np.ndarray) -> float:
         """Set the end-effector target (world); IK moves it to the closest reachable point.
         When the base can walk, "reachable" allows the base to move horizontally: the IK
-        runs again with the base shifted by what the arm alone could not reach in x, y, so
-        only heights out of the arm's band are clamped, and the MPC walks the base there.
+        runs again with the base shifted by what the arm alone could not reach in x, y, and
+        from the MPC's standoff (``lab.control.mpc.station``), so only heights out of the
+        arm's band are clamped, and the MPC walks the base there.
         Returns the distance between the asked and the reachable target (m)."""
         p = np.asarray(target_w, dtype=float).reshape(-1)
         if p.shape != (3,) or not np.all(np.isfinite(p)):
@@ -312,14 +261,8 @@ class AlmaSim:
         """The IK's reachable point for ``p`` from the base where it is now (``set_target``)."""
         base6 = self._base_pose6()
         q_arm = self.data.qpos[self.layout.arm_q]
-        res = self.stack.ik.solve(p, base6, q_init=q_arm)
-        if self.base_can_walk and res.distance_m > 0.01:
-            moved = base6.copy()
-            moved[0:2] += p[0:2] - np.asarray(res.reachable_w, dtype=float)[0:2]
-            far = self.stack.ik.solve(p, moved, q_init=q_arm)
-            if far.distance_m < res.distance_m:
-                res = far
-        return res
+        return reachable(self.stack.ik, self.stack.mpc.workspace, p, base6, q_arm,
+                         self.base_can_walk)  # fmt: skip
 
     def _reproject(self) -> None:
         """While the base may walk, the reachable point of a target that was clamped is
@@ -387,28 +330,14 @@ class AlmaSim:
     ) -> None:
         """Push the base with ``force_world`` (N, world) for ``duration_s`` starting
         ``delay_s`` from now; the policy sees it ``announce_s`` ahead (0 = unannounced)."""
-        f = np.asarray(force_world, dtype=float).reshape(-1)
-        if f.shape != (3,) or not np.all(np.isfinite(f)) or np.linalg.norm(f) > 1000.0:
-            raise ValueError("a push needs a finite 3-D force of at most 1000 N")
-        if not (0.0 < duration_s <= 10.0 and 0.0 <= announce_s <= 2.0 and 0.0 <= delay_s <= 10.0):
-            raise ValueError("push duration in (0, 10] s, announce in [0, 2] s, delay in [0, 10] s")
-        self.push = Push(f, self.time + delay_s, float(duration_s), float(announce_s))
+        self.push = Push.checked(force_world, self.time, duration_s, announce_s, delay_s)
+        f = self.push.force_world
         self._event("push", {"force": f.tolist(), "duration": duration_s, "announce": announce_s})
 
     # -- stepping --------------------------------------------------------------------------
     def _base_pose6(self) -> np.ndarray:
         pos, R = base_pose_mj(self.data.qpos[None])
         return base_pose_from(pos[0], R[0])
-
-    def base_twist_heading(self) -> np.ndarray:
-        """Measured base velocity (v_x, v_y in the heading frame, w_z world yaw rate)."""
-        vel = np.zeros(6)  # (angular, linear), world frame, at the base origin
-        mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_BODY,
-                                 self.base_body, vel, 0)  # fmt: skip
-        R = self.data.xmat[self.base_body].reshape(3, 3)
-        yaw = math.atan2(R[1, 0], R[0, 0])
-        c, s = math.cos(yaw), math.sin(yaw)
-        return np.array([c * vel[3] + s * vel[4], -s * vel[3] + c * vel[4], vel[2]])
 
     def _mpc_tick(self) -> None:
         t0 = time.perf_counter()
@@ -490,9 +419,7 @@ class AlmaSim:
         else:
             pred = np.zeros((N_HORIZONS, 6))
         if self.push is not None:
-            for k, h in enumerate(HORIZONS_S):
-                f_w = self.push.announced_at(self.time, self.time + h)
-                pred[k, 0:3] += R_wb.T @ f_w
+            pred = pred + self.push.predicted_b(self.time, R_wb)
         self.wrench_pred_b = pred
         self.stats.wrench_ms = 1e3 * (time.perf_counter() - t0)
         if self.manual_command is not None:
@@ -537,11 +464,9 @@ class AlmaSim:
                 self.hold.apply(d)
             d.xfrc_applied[self.base_body] = 0.0
             if self.push is not None:
-                w = np.concatenate([self.push.force_at(self.time), np.zeros(3)])[None]
-                d.xfrc_applied[self.base_body] = wrench_to_com(
-                    w, d.xpos[self.base_body][None], d.xipos[self.base_body][None]
-                )[0]
-                if self.time > self.push.start + self.push.duration:
+                b = self.base_body
+                d.xfrc_applied[b] = self.push.xfrc(self.time, d.xpos[b], d.xipos[b])
+                if self.push.over(self.time):
                     self.push = None
             t0 = time.perf_counter()
             mujoco.mj_step(m, d)
@@ -557,24 +482,10 @@ class AlmaSim:
             if self._substep % self.decimation == 0:
                 self._count_fall()
 
-    @property
-    def wrench_meas_b(self) -> np.ndarray:
-        """(6,) the arm's wrench on the base measured at its mount after the last physics
-        step (``MountSensor``; base frame, about the base origin), computed when
-        first read after each step: the policy ticks inside ``step(n)`` read it fresh, and
-        steps nobody reads cost nothing. Zeros before the first step after a (re)build;
-        after a divergence, the last finite value."""
-        if self._meas_step != self._physics_steps and not self.diverged:
-            self._meas_b = self._mount.wrench(self.data)
-            self._meas_step = self._physics_steps
-        return self._meas_b
-
     def _count_fall(self) -> None:
-        """Log a fall (time and event) when the robot goes down: the training env's tilt
-        and height terminations, at the thresholds of the policy's recorded config (the
-        default config without a policy), or a diverged simulation. It counts again only
-        after the robot has been up (tilt below ``UP_TILT_DEG``) for ``UP_HOLD_S``, or a
-        reset (a robot rolling over passes upright for an instant)."""
+        """Log a fall (time and event) when the robot goes down (``FallWatch``): the
+        training env's tilt and height terminations, at the thresholds of the policy's
+        recorded config (the default config without a policy), or a diverged simulation."""
         tilt = self.tilt_deg
         p, _ = self.base_frame()
         ground = 0.0 if self.terrain is None else float(self.terrain.height_at(p[None, 0:2])[0])
@@ -584,52 +495,5 @@ class AlmaSim:
             or bool(tilted(s, cfg.termination_tilt_deg)[0])
             or bool(too_low(s, self.loco.terrain, cfg.termination_height)[0])
         )
-        if down and not self._down:
-            self.falls.append(round(self.time, 3))
+        if self.fall_watch.update(self.time, down, tilt):
             self._event("fall", {"tilt_deg": round(tilt, 1), "height_m": round(p[2] - ground, 3)})
-        if down or tilt > UP_TILT_DEG:
-            self._up_since = None
-        elif self._up_since is None:
-            self._up_since = self.time
-        recovered = self._up_since is not None and self.time - self._up_since >= UP_HOLD_S
-        self._down = down or (self._down and not recovered)
-
-    # -- read-outs -------------------------------------------------------------------------
-    def body_poses(self) -> tuple[np.ndarray, np.ndarray]:
-        """World positions (nbody, 3) and quaternions (nbody, 4) (w, x, y, z)."""
-        return self.data.xpos.copy(), self.data.xquat.copy()
-
-    @property
-    def fallen(self) -> bool:
-        """Down since the last counted fall (see ``falls``) and not up again."""
-        return self._down
-
-    @property
-    def tilt_deg(self) -> float:
-        """Angle between the base z axis and the world z axis (degrees)."""
-        up_z = float(self.data.xmat[self.base_body][8])
-        return math.degrees(math.acos(max(-1.0, min(1.0, up_z))))
-
-    @property
-    def ee_w(self) -> np.ndarray:
-        return self.data.site_xpos[self.ee_site].copy()
-
-    @property
-    def ee_error_m(self) -> float:
-        """|p_ee - p_target| (m): the end-effector's distance from the reachable target."""
-        return float(np.linalg.norm(self.data.site_xpos[self.ee_site] - self.target_w))
-
-    def base_frame(self) -> tuple[np.ndarray, np.ndarray]:
-        """Base origin (3,) and R_world_base (3, 3)."""
-        return self.data.xpos[self.base_body].copy(), self.data.xmat[self.base_body].reshape(
-            3, 3
-        ).copy()
-
-    def push_force_world(self) -> np.ndarray:
-        return np.zeros(3) if self.push is None else self.push.force_at(self.time)
-
-    def external_wrench_b(self) -> np.ndarray:
-        _, R = self.base_frame()
-        return wrench_world_to_base(
-            R[None], np.concatenate([self.push_force_world(), np.zeros(3)])[None]
-        )[0]

@@ -15,6 +15,8 @@ import math
 
 import numpy as np
 
+from lab.control.mpc.station import standoff
+
 TARGET_VEL_TAU_S = 0.1
 PREVIEW_TAU_S = 0.3
 TARGET_JUMP_M_S = 3.0
@@ -58,3 +60,27 @@ class TargetMotion:
             return np.array(target_w, dtype=float)
         reach = PREVIEW_TAU_S * (1.0 - np.exp(-np.asarray(t_grid)[:, None] / PREVIEW_TAU_S))
         return target_w + reach * self.vel_w
+
+
+def reachable(ik, workspace, p: np.ndarray, base6: np.ndarray, q_arm: np.ndarray,
+              may_walk: bool):  # fmt: skip
+    """The IK's reachable point for the target ``p`` (``lab.control.ik.IkResult``) from the
+    base pose ``base6`` (6,), the arm at ``q_arm``. When the base may walk and the arm
+    alone falls more than 1 cm short, the IK runs again from the base shifted by what the
+    arm could not reach in x, y, and from the MPC's standoff
+    (``lab.control.mpc.station.standoff``), and the closest of the three counts: only
+    heights out of the arm's band stay clamped, and the MPC walks the base there."""
+    res = ik.solve(p, base6, q_init=q_arm)
+    if not (may_walk and res.distance_m > 0.01):
+        return res
+    moved = base6.copy()
+    moved[0:2] += p[0:2] - np.asarray(res.reachable_w, dtype=float)[0:2]
+    bases = [moved]
+    goal = standoff(workspace, base6, p)
+    if goal is not None:  # where the MPC would walk the base to
+        bases.append(np.array([goal[0], goal[1], *base6[2:6]]))
+    for base in bases:
+        far = ik.solve(p, base, q_init=q_arm)
+        if far.distance_m < res.distance_m:
+            res = far
+    return res

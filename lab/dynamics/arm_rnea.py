@@ -15,6 +15,22 @@ from lab.robot.description import RobotDescription
 from lab.robot.pinocchio_model import build_pinocchio
 
 
+def _body_force(inertia: pin.Inertia, vel: tuple[Any, Any], acc: tuple[Any, Any]) -> tuple:
+    """The force and moment ``(f, n)`` a body of ``inertia`` needs for the spatial velocity
+    ``vel = (v, w)`` and acceleration ``acc = (dv, dw)`` (its joint's frame, about its
+    origin): ``I (dv, dw) + (v, w) x* I (v, w)``."""
+    m, c = float(inertia.mass), ca.DM(inertia.lever)
+    I_o = ca.DM(inertia.inertia) - m * ca.skew(c) @ ca.skew(c)  # about the joint origin
+
+    def times_inertia(lin: Any, ang: Any) -> Any:
+        return m * (lin - ca.cross(c, ang)), m * ca.cross(c, lin) + I_o @ ang
+
+    v, w = vel
+    h_lin, h_ang = times_inertia(v, w)
+    f_lin, f_ang = times_inertia(*acc)
+    return f_lin + ca.cross(w, h_lin), f_ang + ca.cross(w, h_ang) + ca.cross(v, h_lin)
+
+
 def arm_inverse_dynamics_function(
     desc: RobotDescription, model: pin.Model | None = None
 ) -> ca.Function:
@@ -68,22 +84,7 @@ def arm_inverse_dynamics_function(
         )
         vel[jid] = (v, w)
         R_of[jid], p_of[jid] = R, p
-    force: dict[int, tuple[Any, Any]] = {}
-    for jid in ids:
-        inertia = pm.inertias[jid]
-        m, c = float(inertia.mass), ca.DM(inertia.lever)
-        I_o = ca.DM(inertia.inertia) - m * ca.skew(c) @ ca.skew(c)  # about the joint origin
-
-        def times_inertia(lin: Any, ang: Any, m: float = m, c: Any = c, I_o: Any = I_o) -> Any:
-            return m * (lin - ca.cross(c, ang)), m * ca.cross(c, lin) + I_o @ ang
-
-        v, w = vel[jid]
-        h_lin, h_ang = times_inertia(v, w)
-        f_lin, f_ang = times_inertia(*acc[jid])
-        force[jid] = (
-            f_lin + ca.cross(w, h_lin),
-            f_ang + ca.cross(w, h_ang) + ca.cross(v, h_lin),
-        )
+    force = {jid: _body_force(pm.inertias[jid], vel[jid], acc[jid]) for jid in ids}
     tau: list[Any] = [None] * n
     for i in reversed(range(n)):
         jid = ids[i]

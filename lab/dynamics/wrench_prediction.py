@@ -47,7 +47,7 @@ from lab.robot.description import RobotDescription
 from lab.robot.mujoco_model import MOUNT_SENSOR_SITE
 from lab.robot.pinocchio_model import build_pinocchio
 from lab.robot.spatial import cross
-from lab.wrench.generator import HORIZONS_S
+from lab.wrench.config import HORIZONS_S
 
 HORIZON_OFFSETS_S = HORIZONS_S  # paper Sec. III-C / eq. 6 (``lab.wrench.HORIZONS_S``)
 GRAVITY = 9.81

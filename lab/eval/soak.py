@@ -284,7 +284,7 @@ class SoakArgs:
 def main() -> None:
     args = tyro.cli(SoakArgs)
     torch.set_num_threads(1)
-    from lab.eval.teacher import log_soak
+    from lab.eval.evals_csv import log_soak
     from lab.learning.manifest import available_policies
     from lab.learning.policy import load_policy
 

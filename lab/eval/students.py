@@ -39,7 +39,7 @@ ROUGH_MARGIN = 0.03  # a student's rough survival may be this far below the teac
 
 
 def _rows(policy: LoadedPolicy) -> tuple[list[dict], int] | None:
-    from lab.eval.teacher import run_dir_of
+    from lab.eval.evals_csv import run_dir_of
 
     found = run_dir_of(policy)
     if found is None:
@@ -201,8 +201,9 @@ def main() -> None:
     torch.set_num_threads(1)
     entries = students(args.names or None)
     if args.run:
+        from lab.eval.evals_csv import log_evaluation, log_soak
         from lab.eval.soak import run_soak
-        from lab.eval.teacher import evaluate, log_evaluation, log_soak
+        from lab.eval.teacher import evaluate
 
         for name, e in entries.items():
             pol = e.load()

@@ -317,7 +317,7 @@ def run_tracking(
 
 
 def summary_row(res: TrackingResult) -> dict:
-    """The ``evals.csv`` columns of a tracking row (``lab.eval.teacher.log_tracking``)."""
+    """The ``evals.csv`` columns of a tracking row (``lab.eval.evals_csv.log_tracking``)."""
     row: dict = {"track_commit": res.commit, "track_falls": res.falls}
     if res.steps:
         s = res.steps
@@ -362,7 +362,7 @@ def main() -> None:
     import torch
     import tyro
 
-    from lab.eval.teacher import log_tracking
+    from lab.eval.evals_csv import log_tracking
     from lab.learning.manifest import available_policies
     from lab.learning.policy import LoadedPolicy, load_policy
 

@@ -35,8 +35,8 @@ from tensordict import TensorDict
 
 from lab.envs.locomotion.observations import WRENCH_SCALE
 from lab.learning.models import EncodedMLPModel
+from lab.learning.variants import VARIANTS
 
-VARIANTS = ("ours", "current_prediction", "instantaneous", "no_wrench", "no_unobserved")
 E_SCAN, E_WRENCH, E_PRIV = 24, 16, 16  # the teacher's encoder widths
 WRENCH_PRED_WIDTH = 30  # 5 horizons x 6 in the wrench groups, then command and twist
 

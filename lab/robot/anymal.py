@@ -10,6 +10,7 @@ MuJoCo, and capsules are what Pinocchio/MuJoCo both treat natively).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import xml.etree.ElementTree as ET
 from importlib import metadata
@@ -134,6 +135,24 @@ SIMPLE_COLLISION = (
 )
 
 
+def _leg_joint(j: ET.Element) -> Joint:
+    """A URDF revolute (or continuous) joint element as a leg ``Joint``: its unit axis,
+    limits, effort and velocity (the ANYmal defaults where the URDF gives none)."""
+    lim = j.find("limit")
+    lim = lim if lim is not None else ET.Element("limit")
+    axis_el = j.find("axis")
+    axis = _floats(axis_el.get("xyz") if axis_el is not None else "1 0 0", 3)
+    return Joint(
+        name=j.get("name", ""),
+        axis=axis / np.linalg.norm(axis),
+        lower=float(lim.get("lower", -np.pi)),
+        upper=float(lim.get("upper", np.pi)),
+        effort=float(lim.get("effort", C.LEG_EFFORT_NM)),
+        velocity=float(lim.get("velocity", C.LEG_VELOCITY_RAD_S)),
+        group="leg",
+    )
+
+
 def anymal_bodies(collision: str = "simple") -> list[Body]:
     """ANYmal C as 13 bodies in depth-first order (base, then LF, RF, LH, RH legs).
 
@@ -162,19 +181,7 @@ def anymal_bodies(collision: str = "simple") -> list[Body]:
                 continue
             if g.collision and collision == "simple" and g.name not in SIMPLE_COLLISION:
                 continue
-            body.geoms.append(
-                Geom(
-                    g.name,
-                    g.kind,
-                    g.size,
-                    pose_in_body @ g.pose,
-                    g.collision,
-                    g.visual,
-                    g.rgba,
-                    g.mesh_file,
-                    g.mesh_scale,
-                )
-            )
+            body.geoms.append(dataclasses.replace(g, pose=pose_in_body @ g.pose))
         body.sites[link_name] = pose_in_body
         for j in children.get(link_name, []):
             child_el = j.find("child")
@@ -184,19 +191,7 @@ def anymal_bodies(collision: str = "simple") -> list[Body]:
             if j.get("type") == "fixed":
                 absorb(body, child, pose)
             elif j.get("type") in ("revolute", "continuous"):
-                lim = j.find("limit")
-                lim = lim if lim is not None else ET.Element("limit")
-                axis_el = j.find("axis")
-                axis = _floats(axis_el.get("xyz") if axis_el is not None else "1 0 0", 3)
-                joint = Joint(
-                    name=j.get("name", ""),
-                    axis=axis / np.linalg.norm(axis),
-                    lower=float(lim.get("lower", -np.pi)),
-                    upper=float(lim.get("upper", np.pi)),
-                    effort=float(lim.get("effort", C.LEG_EFFORT_NM)),
-                    velocity=float(lim.get("velocity", C.LEG_VELOCITY_RAD_S)),
-                    group="leg",
-                )
+                joint = _leg_joint(j)
                 new = Body(
                     name=child,
                     parent=body.name,

@@ -19,6 +19,7 @@ Configurations:
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -114,6 +115,47 @@ def _joint(name: str, axis: tuple[float, float, float]) -> Joint:
     )
 
 
+def _attach_payload(forearm: Body, flange: np.ndarray, payload: str) -> np.ndarray:
+    """Add the end-effector ``payload`` past the ``flange`` (forearm frame) to the forearm's
+    inertia and geoms: a heavy sphere, a wrist cylinder, a brick, or nothing ("none").
+    Returns where the end-effector point is (the sphere's or the brick's centre, the
+    wrist's tip, or the flange)."""
+    ee = flange.copy()
+    if payload == "heavy":
+        centre = flange + np.array([0.0, 0.0, C.HEAVY_EE_RADIUS])
+        forearm.inertial = forearm.inertial + Inertial(
+            C.HEAVY_EE_MASS, centre, sphere_inertia(C.HEAVY_EE_MASS, C.HEAVY_EE_RADIUS)
+        )
+        forearm.geoms.append(
+            Geom("ee_heavy", "sphere", (C.HEAVY_EE_RADIUS,), Pose(centre, np.eye(3)),
+                 True, True, _PAYLOAD_RGBA)
+        )  # fmt: skip
+        ee = centre
+    elif payload == "wrist":
+        centre = flange + np.array([0.0, 0.0, 0.5 * C.WRIST_LENGTH])
+        forearm.inertial = forearm.inertial + Inertial(
+            C.WRIST_MASS, centre,
+            cylinder_inertia_z(C.WRIST_MASS, C.WRIST_RADIUS, C.WRIST_LENGTH),
+        )  # fmt: skip
+        forearm.geoms.append(
+            Geom("ee_wrist", "cylinder", (C.WRIST_RADIUS, 0.5 * C.WRIST_LENGTH),
+                 Pose(centre, np.eye(3)), True, True, _PAYLOAD_RGBA)
+        )  # fmt: skip
+        ee = flange + np.array([0.0, 0.0, C.WRIST_LENGTH])
+    elif payload == "brick":
+        sx, sy, sz = C.BRICK_SIZE  # long side along the base's x in the zero pose
+        centre = flange + np.array([0.0, 0.0, 0.5 * sz])
+        forearm.inertial = forearm.inertial + Inertial(
+            C.BRICK_MASS, centre, box_inertia(C.BRICK_MASS, C.BRICK_SIZE)
+        )
+        forearm.geoms.append(
+            Geom("ee_brick", "box", (0.5 * sx, 0.5 * sy, 0.5 * sz), Pose(centre, np.eye(3)),
+                 True, True, (0.65, 0.25, 0.2, 1.0))
+        )  # fmt: skip
+        ee = centre
+    return ee
+
+
 def arm_bodies(cfg: ArmConfig, base: Body) -> tuple[list[Body], ArmSpec]:
     """Add the arm to ``base`` (the arm base link is merged into it, the mount becomes the
     ``arm_mount`` site) and return the 4 moving arm bodies in depth-first order."""
@@ -123,17 +165,7 @@ def arm_bodies(cfg: ArmConfig, base: Body) -> tuple[list[Body], ArmSpec]:
         "arm_base", C.ARM_MASS["base"], C.ARM_LINK_RADIUS["base"], C.ARM_BASE_HEIGHT
     )
     base.inertial = base.inertial + base_inertial.transformed(mount)
-    base.geoms.append(
-        Geom(
-            base_geom.name,
-            base_geom.kind,
-            base_geom.size,
-            mount @ base_geom.pose,
-            base_geom.collision,
-            base_geom.visual,
-            base_geom.rgba,
-        )
-    )
+    base.geoms.append(dataclasses.replace(base_geom, pose=mount @ base_geom.pose))
 
     distal = C.ARM_FA_ROT_TO_EE
     proximal = C.ARM_FOREARM_LENGTH - C.ARM_FA_ROT_TO_EE  # EL_FLE -> FA_ROT (kept fixed)
@@ -165,39 +197,7 @@ def arm_bodies(cfg: ArmConfig, base: Body) -> tuple[list[Body], ArmSpec]:
     forearm = bodies[-1]
     flange = np.array([0.0, 0.0, distal])
     forearm.sites["arm_flange"] = Pose(flange, np.eye(3))
-    ee = flange.copy()
-    if cfg.payload == "heavy":
-        centre = flange + np.array([0.0, 0.0, C.HEAVY_EE_RADIUS])
-        forearm.inertial = forearm.inertial + Inertial(
-            C.HEAVY_EE_MASS, centre, sphere_inertia(C.HEAVY_EE_MASS, C.HEAVY_EE_RADIUS)
-        )
-        forearm.geoms.append(
-            Geom("ee_heavy", "sphere", (C.HEAVY_EE_RADIUS,), Pose(centre, np.eye(3)),
-                 True, True, _PAYLOAD_RGBA)
-        )  # fmt: skip
-        ee = centre
-    elif cfg.payload == "wrist":
-        centre = flange + np.array([0.0, 0.0, 0.5 * C.WRIST_LENGTH])
-        forearm.inertial = forearm.inertial + Inertial(
-            C.WRIST_MASS, centre,
-            cylinder_inertia_z(C.WRIST_MASS, C.WRIST_RADIUS, C.WRIST_LENGTH),
-        )  # fmt: skip
-        forearm.geoms.append(
-            Geom("ee_wrist", "cylinder", (C.WRIST_RADIUS, 0.5 * C.WRIST_LENGTH),
-                 Pose(centre, np.eye(3)), True, True, _PAYLOAD_RGBA)
-        )  # fmt: skip
-        ee = flange + np.array([0.0, 0.0, C.WRIST_LENGTH])
-    elif cfg.payload == "brick":
-        sx, sy, sz = C.BRICK_SIZE  # long side along the base's x in the zero pose
-        centre = flange + np.array([0.0, 0.0, 0.5 * sz])
-        forearm.inertial = forearm.inertial + Inertial(
-            C.BRICK_MASS, centre, box_inertia(C.BRICK_MASS, C.BRICK_SIZE)
-        )
-        forearm.geoms.append(
-            Geom("ee_brick", "box", (0.5 * sx, 0.5 * sy, 0.5 * sz), Pose(centre, np.eye(3)),
-                 True, True, (0.65, 0.25, 0.2, 1.0))
-        )  # fmt: skip
-        ee = centre
+    ee = _attach_payload(forearm, flange, cfg.payload)
     forearm.sites["ee"] = Pose(np.asarray(ee, dtype=float), np.eye(3))
 
     spec = ArmSpec(

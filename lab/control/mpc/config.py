@@ -28,15 +28,73 @@ I_V = 6  # base velocity block [v_x, v_y, w_z] (heading frame), states I_V..I_V+
 I_C = 9  # base command block [c_x, c_y, c_wz] (heading frame), states I_C..I_C+3
 NXB = 12  # base states: pose, velocity, command; the joints follow
 NB_U = 3  # base command-rate inputs [c_x', c_y', c_wz']
-# The parameter vector after the state, the target (K+1, 3) and the nominal posture (n,):
-# the base model (``BaseModelParams.as_array``, 6), the pose the base relaxes to at each
-# node and the gait's sway still to come there (K+1, N_REST: p_z, roll, pitch, dx, dy, dyaw;
-# ``base_motion``), the station-keeping anchor [x, y, yaw]
-# (world) and its weights [w_xy, w_yaw] (zero: no anchor), then the arm's acceleration
-# weight of the mobile variant (alpha_walking, or alpha_station with an anchor).
-N_BASE_PARAMS = 6
-N_REST = 6
-N_ANCHOR_PARAMS = 6
+N_BASE_PARAMS = 6  # ``BaseModelParams.as_array``
+N_REST = 6  # per node: the rest pose (p_z, roll, pitch) and the sway to come (dx, dy, dyaw)
+N_ANCHOR_PARAMS = 6  # the anchor [x, y, yaw], its weights [w_xy, w_yaw], the arm's alpha
+
+
+@dataclass(frozen=True)
+class ParamLayout:
+    """Where each block sits in the MPC's parameter vector ``p`` (``n`` arm joints, ``nx``
+    states, ``K`` intervals), in order:
+
+    - ``x0`` (nx,): the measured state;
+    - ``target`` (3 (K+1),): the end-effector target at each node, node-major;
+    - ``q_nom`` (n,): the nominal posture;
+    - ``base`` (N_BASE_PARAMS,): the base model (``BaseModelParams.as_array``);
+    - ``rest`` (N_REST (K+1),): per node, node-major, the pose the base relaxes to (p_z,
+      roll, pitch) and the gait's sway still to come there (dx, dy, dyaw; ``base_motion``);
+    - ``anchor`` (3,): the station-keeping anchor [x, y, yaw] (world);
+    - ``anchor_w`` (2,): its weights [w_xy, w_yaw] (zero: no anchor);
+    - ``alpha``: the arm's acceleration weight on a base that may walk (alpha_walking, or
+      alpha_station with an anchor).
+
+    The OCP reads ``p`` through these slices and ``ArmMpc`` fills it through them."""
+
+    nx: int
+    n: int
+    K: int
+
+    def _at(self, start: int, size: int) -> slice:
+        return slice(start, start + size)
+
+    @property
+    def x0(self) -> slice:
+        return slice(0, self.nx)
+
+    @property
+    def target(self) -> slice:
+        return self._at(self.nx, 3 * (self.K + 1))
+
+    @property
+    def q_nom(self) -> slice:
+        return self._at(self.target.stop, self.n)
+
+    @property
+    def base(self) -> slice:
+        return self._at(self.q_nom.stop, N_BASE_PARAMS)
+
+    @property
+    def rest(self) -> slice:
+        return self._at(self.base.stop, N_REST * (self.K + 1))
+
+    @property
+    def anchor(self) -> slice:
+        return self._at(self.rest.stop, 3)
+
+    @property
+    def anchor_w(self) -> slice:
+        return self._at(self.anchor.stop, 2)
+
+    @property
+    def alpha(self) -> int:
+        return self.anchor_w.stop
+
+    @property
+    def size(self) -> int:
+        return self.alpha + 1
+
+
 SOLVERS = ("rti", "ipopt")
 BASE_RESTS = ("measured", "nominal")
 _DOC_KEYS = ("source", "date", "notes")  # documentation entries of base_model.json
@@ -153,6 +211,8 @@ class MpcWeights:
     # Station keeping (``MpcConfig.station_keeping``): the base's distance from its anchor
     anchor_xy: float = 200.0  # 1/(m^2 s)
     anchor_yaw: float = 50.0  # 1/(rad^2 s)
+    # The walking base's distance from its standoff (``MpcConfig.standoff``)
+    standoff_xy: float = 200.0  # 1/(m^2 s)
 
 
 @dataclass(frozen=True)
@@ -177,7 +237,9 @@ class MpcConfig:
 
     ``station_keeping``: while the target is within the arm's reach, a base that may walk
     is held at an anchor (``station``; ``settle_command``, ``anchor_short_m``), with the
-    arm's acceleration weight ``MpcWeights.alpha_station``.
+    arm's acceleration weight ``MpcWeights.alpha_station``. ``standoff``: while none is held,
+    the walking base heads for a standoff from the target (``station``), weighted by
+    ``MpcWeights.standoff_xy``.
 
     ``reseed``: when the plan's end stops more than ``reseed_short_m`` short of its target
     for ``reseed_after_s`` while the inverse kinematics reaches it (within
@@ -218,6 +280,7 @@ class MpcConfig:
     gait_ripple: bool = True
     gait_sway: bool = True
     station_keeping: bool = True
+    standoff: bool = True
     settle_command: float = 0.05  # m/s and rad/s
     anchor_short_m: float = 0.02
     reseed: bool = True
@@ -324,6 +387,7 @@ class MpcResult:
     status: MpcStatus
     message: str = ""
     anchor: np.ndarray | None = None  # (3,) the station-keeping anchor [x, y, yaw], if held
+    standoff: np.ndarray | None = None  # (3,) where a walking base heads [x, y, yaw], if any
     ee_fn: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = field(
         default=None, repr=False, compare=False
     )

@@ -109,7 +109,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from lab.control.mpc.config import I_V, N_BASE_PARAMS, N_REST, NB, NB_U, NXB, MpcConfig
+from lab.control.mpc.config import I_V, N_REST, NB, NB_U, NXB, MpcConfig, ParamLayout
 
 _SLACK_QUADRATIC = 1.0  # 1/(Nm^2 s): quadratic weight on the torque slack (strict convexity)
 
@@ -117,8 +117,8 @@ _SLACK_QUADRATIC = 1.0  # 1/(Nm^2 s): quadratic weight on the torque slack (stri
 @dataclass(frozen=True)
 class ArmProblem:
     """What the transcription needs of one arm configuration: sizes (``n`` joints, ``nx``
-    states, ``nu`` inputs, ``K`` intervals of ``dt``, ``nw`` plan variables, ``n_p``
-    parameters, ``n_slack`` torque slacks), the torque-bounded joints and their bounds
+    states, ``nu`` inputs, ``K`` intervals of ``dt``, ``nw`` plan variables, ``n_slack``
+    torque slacks), the parameter vector's ``layout``, the torque-bounded joints and their bounds
     (Nm), the end-effector and inverse-dynamics functions, and the plan's variable bounds
     for a mobile (True) and a pinned (False) base."""
 
@@ -129,7 +129,7 @@ class ArmProblem:
     K: int
     dt: float
     nw: int
-    n_p: int
+    layout: ParamLayout
     n_slack: int
     tau_joints: np.ndarray
     tau_max: np.ndarray
@@ -186,6 +186,176 @@ class Ocp:
     torque_args: list[Any] | None = None  # (roll/pitch, q, qd, qdd) per node, (., K) each
 
 
+class _Params:
+    """The blocks of the parameter vector ``p`` as CasADi expressions (``ParamLayout``)."""
+
+    def __init__(self, prob: ArmProblem, p: Any) -> None:
+        L, K = prob.layout, prob.K
+        self.p = p
+        self.x0 = p[L.x0]
+        self.target = ca.reshape(p[L.target], 3, K + 1)  # column k: node k's target
+        self.q_nom = p[L.q_nom]
+        self.k1, self.k2, self.k3, _, self.k_v, self.k_w = (
+            p[i] for i in range(L.base.start, L.base.stop)
+        )
+        # column k: the rest pose (p_z, r_x, r_y) and the sway still to come (dx, dy, dyaw)
+        self.rest = ca.reshape(p[L.rest], N_REST, K + 1)
+        self.anchor, self.w_anchor = p[L.anchor], p[L.anchor_w]
+        self.w_alpha = p[L.alpha]  # the arm's acceleration weight on a base that may walk
+
+
+class _Stages:
+    """The solver's variables ``z`` split into stages (``Xq[k]``, ``Uq[k]``), and ``sel``,
+    the full-layout index ``w = [x_0, u_0, x_1, ...]`` of each entry of ``z``."""
+
+    def __init__(self, prob: ArmProblem, mobile: bool) -> None:
+        n, K, nx, nu = prob.n, prob.K, prob.nx, prob.nu
+        # base states [p_x, p_y, yaw, v_x, v_y, w_z, c_x, c_y, c_wz], inputs the c rates
+        self.nbx, self.nbu = (9, 3) if mobile else (0, 0)
+        self.nxq, self.nuq = nxq, nuq = self.nbx + 2 * n, self.nbu + n + prob.n_slack
+        self.nz = nz = (K + 1) * nxq + K * nuq
+        self.z = z = ca.SX.sym("z", nz)
+        self.Xq = [z[k * (nxq + nuq) : k * (nxq + nuq) + nxq] for k in range(K + 1)]
+        self.Uq = [z[k * (nxq + nuq) + nxq : (k + 1) * (nxq + nuq)] for k in range(K)]
+        stride = nx + nu
+        self.x_idx = ([0, 1, 5, *range(I_V, NXB)] if mobile else []) + list(range(NXB, nx))
+        u_idx = ([0, 1, 2] if mobile else []) + list(range(NB_U, nu))
+        self.sel: list[int] = []
+        for k in range(K + 1):
+            self.sel += [k * stride + i for i in self.x_idx]
+            if k < K:
+                self.sel += [k * stride + nx + i for i in u_idx]
+
+    def stage(self, k: int) -> int:
+        """The index in ``z`` of stage ``k``'s first state."""
+        return k * (self.nxq + self.nuq)
+
+
+def _plan(prob: ArmProblem, mobile: bool, P: _Params, V: _Stages) -> tuple[list, list]:
+    """The plan in the full layout (expressions of ``z`` and ``p``) and the base pose under
+    the arm at each node: height, roll and pitch relax from ``x_0`` to the rest pose with
+    the base model's rates; the smooth base is the solver's, the arm's adds the sway."""
+    K, dt, x0, rest = prob.K, prob.dt, P.x0, P.rest
+    full: list[Any] = []
+    base: list[Any] = []
+    for k in range(K + 1):
+        pz = rest[0, k] + (x0[2] - rest[0, 0]) * ca.exp(-P.k1 * dt * k)
+        rx = rest[1, k] + (x0[3] - rest[1, 0]) * ca.exp(-P.k2 * dt * k)
+        ry = rest[2, k] + (x0[4] - rest[2, 0]) * ca.exp(-P.k3 * dt * k)
+        Xk = V.Xq[k]
+        px, py, yaw = (Xk[0], Xk[1], Xk[2]) if mobile else (x0[0], x0[1], x0[5])
+        base.append(ca.vertcat(px + rest[3, k], py + rest[4, k], pz, rx, ry, yaw + rest[5, k]))
+        smooth = ca.vertcat(px, py, pz, rx, ry, yaw)
+        full += [smooth, Xk[3:9] if mobile else ca.DM.zeros(NXB - NB), Xk[V.nbx :]]
+        if k < K:
+            full += [V.Uq[k][0 : V.nbu] if mobile else ca.DM.zeros(NB_U), V.Uq[k][V.nbu :]]
+    return full, base
+
+
+def _gap(prob: ArmProblem, mobile: bool, P: _Params, V: _Stages, k: int) -> list[Any]:
+    """Interval ``k``'s continuity: the joints under constant acceleration, and for a
+    mobile base the lagged command model moved along the mid-interval heading."""
+    n, dt, nbx, nbu = prob.n, prob.dt, V.nbx, V.nbu
+    x, u, xn = V.Xq[k], V.Uq[k], V.Xq[k + 1]
+    th, om, al = x[nbx : nbx + n], x[nbx + n :], u[nbu : nbu + n]
+    gap = [th + dt * om + 0.5 * dt * dt * al - xn[nbx : nbx + n], om + dt * al - xn[nbx + n :]]
+    if not mobile:
+        return gap
+    vel, cmd, rate = x[3:6], x[6:9], u[0:3]
+    cmd_n, vel_n, moved = lagged_command_step(vel, cmd, rate, ca.vertcat(P.k_v, P.k_v, P.k_w), dt)
+    yaw_mid = x[2] + 0.5 * moved[2]
+    c, s = ca.cos(yaw_mid), ca.sin(yaw_mid)
+    return [
+        x[0] + (c * moved[0] - s * moved[1]) - xn[0],
+        x[1] + (s * moved[0] + c * moved[1]) - xn[1],
+        x[2] + moved[2] - xn[2],
+        vel_n - xn[3:6],
+        cmd_n - xn[6:9],
+        *gap,
+    ]
+
+
+class _Constraints:
+    """The constraint rows: ``g`` holds each expression once, ``rows`` maps each bound
+    pair (``lbg``, ``ubg``) to its row of ``g`` (a torque row is bounded twice, above
+    and below), ``slack`` adds the torque slack to a bounded row, and ``jac`` holds the
+    torque rows' Jacobian entries when their values are inputs."""
+
+    def __init__(self) -> None:
+        self.g: list[Any] = []
+        self.rows: list[int] = []
+        self.lbg: list[float] = []
+        self.ubg: list[float] = []
+        self.slack: list[tuple[int, int, float]] = []  # (bound pair, z index, coefficient)
+        self.jac: tuple[list[int], list[int], list[Any]] = ([], [], [])
+
+    def add(self, exprs: list[Any], lo: list[float], hi: list[float]) -> None:
+        for e in exprs:
+            for i in range(e.shape[0]):
+                self.rows.append(len(self.g))
+                self.g.append(e[i])
+        self.lbg.extend(lo)
+        self.ubg.extend(hi)
+
+    def bounded_twice(self, first: int, tau_max: np.ndarray, i_s: int) -> None:
+        """The ``len(tau_max)`` rows from ``first`` bounded by ``tau - s <= tau_max`` and
+        ``tau + s >= -tau_max``, with the slack ``s = z[i_s]``."""
+        nt = len(tau_max)
+        self.rows.extend(first + i for i in range(nt))
+        self.lbg.extend(-tau_max)
+        self.ubg.extend([np.inf] * nt)
+        c0 = len(self.lbg) - 2 * nt
+        self.slack += [(c0 + i, i_s, -1.0) for i in range(nt)]
+        self.slack += [(c0 + nt + i, i_s, 1.0) for i in range(nt)]
+
+
+def _torque_rows(prob: ArmProblem, V: _Stages, C: _Constraints, base_k: Any, k: int,
+                 tau_in: Any, jac_in: Any) -> None:  # fmt: skip
+    """Interval ``k``'s torque bound on the torque-bounded joints: the arm's inverse
+    dynamics on the base's roll and pitch, or the input symbols ``tau_in`` (and their
+    Jacobian ``jac_in``) for the RTI's QP."""
+    n, nbx, nbu, nxq = prob.n, V.nbx, V.nbu, V.nxq
+    jt, nt = prob.tau_joints, len(prob.tau_joints)
+    x, u = V.Xq[k], V.Uq[k]
+    th, om, al = x[nbx : nbx + n], x[nbx + n :], u[nbu : nbu + n]
+    first = len(C.g)
+    if tau_in is not None:
+        tau = tau_in[:, k]
+        i_x, i_u = V.stage(k) + nbx, V.stage(k) + nxq + nbu
+        cols = [*range(i_x, i_x + 2 * n), *range(i_u, i_u + n)]
+        for i in range(nt):
+            for c, col in enumerate(cols):
+                C.jac[0].append(first + i)
+                C.jac[1].append(col)
+                C.jac[2].append(jac_in[i, k * 3 * n + c])
+    else:
+        tau = prob.arm_rnea(base_k[3:5], th, om, al)[jt.tolist()]
+    C.add([tau], [-np.inf] * nt, list(prob.tau_max[jt]))
+    C.bounded_twice(first, prob.tau_max[jt], V.stage(k) + nxq + nbu + n)
+
+
+def _node_costs(prob: ArmProblem, mobile: bool, P: _Params, V: _Stages, base: list) -> list:
+    """The residuals of nodes 1..K: the end-effector on the target (the terminal node
+    weighted more), the posture, the joint speeds and, for a mobile base, the command
+    and the distance from the station-keeping anchor."""
+    W, n, K, dt, nbx = prob.config.weights, prob.n, prob.K, prob.dt, V.nbx
+    res: list[Any] = []
+    for k in range(1, K + 1):
+        x = V.Xq[k]
+        ee = prob.ee_world(base[k], x[nbx : nbx + n])
+        w_ee = W.ee * dt + (W.ee_terminal if k == K else 0.0)
+        w_om = W.omega * dt + (W.omega_terminal if k == K else 0.0)
+        res.append(math.sqrt(w_ee) * (ee - P.target[:, k]))
+        res.append(math.sqrt(W.q_dev * dt) * (x[nbx : nbx + n] - P.q_nom))
+        res.append(math.sqrt(w_om) * x[nbx + n :])
+        if mobile:  # the command itself: the base moves when the arm alone falls short
+            res.append(math.sqrt(W.v_xy * dt) * x[6:8])
+            res.append(math.sqrt(W.w_z * dt) * x[8])
+            res.append(ca.sqrt(P.w_anchor[0] * dt) * (x[0:2] - P.anchor[0:2]))
+            res.append(ca.sqrt(P.w_anchor[1] * dt) * (x[2] - P.anchor[2]))
+    return res
+
+
 def transcribe(prob: ArmProblem, mobile: bool, p: Any, torque_inputs: bool = False) -> Ocp:
     """The OCP in the variables the solver sees. The base height, roll and pitch follow
     from ``x_0`` in closed form (no input moves them), so they are parameters, not QP
@@ -194,179 +364,78 @@ def transcribe(prob: ArmProblem, mobile: bool, p: Any, torque_inputs: bool = Fal
     ``torque_inputs``: the torque rows' values and Jacobians are the symbols
     ``ocp.torque_in`` (filled by ``solvers.tau_jac_map`` from ``ocp.torque_args``)
     instead of the RNEA expressions, so ``jac_g`` is only valid for the RTI's QP."""
-    cfg, W, n, K, dt = prob.config, prob.config.weights, prob.n, prob.K, prob.dt
-    nx, nu, n_s = prob.nx, prob.nu, prob.n_slack
-    # base states [p_x, p_y, yaw, v_x, v_y, w_z, c_x, c_y, c_wz], inputs the c rates
-    nbx, nbu = (9, 3) if mobile else (0, 0)
-    nxq, nuq = nbx + 2 * n, nbu + n + n_s
-    nz = (K + 1) * nxq + K * nuq
-    z = ca.SX.sym("z", nz)
-    Xq = [z[k * (nxq + nuq) : k * (nxq + nuq) + nxq] for k in range(K + 1)]
-    Uq = [z[k * (nxq + nuq) + nxq : (k + 1) * (nxq + nuq)] for k in range(K)]
-    x0 = p[0:nx]
-    o = nx
-    target = ca.reshape(p[o : o + 3 * (K + 1)], 3, K + 1)
-    q_nom = p[o + 3 * (K + 1) : o + 3 * (K + 1) + n]
-    o_b = o + 3 * (K + 1) + n
-    k1, k2, k3, _, k_v, k_w = (p[o_b + i] for i in range(N_BASE_PARAMS))
-    o_r = o_b + N_BASE_PARAMS
-    # column k: the rest pose (p_z, r_x, r_y) and the sway still to come (dx, dy, dyaw)
-    rest = ca.reshape(p[o_r : o_r + N_REST * (K + 1)], N_REST, K + 1)
-    o_a = o_r + N_REST * (K + 1)
-    anchor, w_anchor = p[o_a : o_a + 3], p[o_a + 3 : o_a + 5]
-    w_alpha = p[o_a + 5]  # the arm's acceleration weight on a base that may walk
-    # Index of each solver variable in the full layout w = [x_0, u_0, x_1, ...].
-    stride = nx + nu
-    x_idx = ([0, 1, 5, *range(I_V, NXB)] if mobile else []) + list(range(NXB, nx))
-    u_idx = ([0, 1, 2] if mobile else []) + list(range(NB_U, nu))
-    sel: list[int] = []
-    for k in range(K + 1):
-        sel += [k * stride + i for i in x_idx]
-        if k < K:
-            sel += [k * stride + nx + i for i in u_idx]
-    x0_q = x0[x_idx]
-
-    full: list[Any] = []  # the full-layout plan as expressions of (z, p)
-    base: list[Any] = []
-    for k in range(K + 1):
-        pz = rest[0, k] + (x0[2] - rest[0, 0]) * ca.exp(-k1 * dt * k)
-        rx = rest[1, k] + (x0[3] - rest[1, 0]) * ca.exp(-k2 * dt * k)
-        ry = rest[2, k] + (x0[4] - rest[2, 0]) * ca.exp(-k3 * dt * k)
-        px, py, yaw = (Xq[k][0], Xq[k][1], Xq[k][2]) if mobile else (x0[0], x0[1], x0[5])
-        # the smooth base (the solver's states) in the plan, the swaying one under the arm
-        base.append(ca.vertcat(px + rest[3, k], py + rest[4, k], pz, rx, ry, yaw + rest[5, k]))
-        smooth = ca.vertcat(px, py, pz, rx, ry, yaw)
-        full += [smooth, Xq[k][3:9] if mobile else ca.DM.zeros(NXB - NB), Xq[k][nbx:]]
-        if k < K:
-            full += [Uq[k][0:nbu] if mobile else ca.DM.zeros(NB_U), Uq[k][nbu:]]
-    g: list[Any] = []  # constraints without the slack, torque rows once
-    rows: list[int] = []  # row of g of each constraint, in the order of lbg/ubg
-    slack_rows: list[tuple[int, int, float]] = []  # (constraint, z index, coefficient)
-    res: list[Any] = []
-    lbg: list[float] = []
-    ubg: list[float] = []
-    lin = np.zeros(nz)  # linear cost: the slack's L1 penalty
-    jt = prob.tau_joints
-    nt = len(jt)
-    tau_max = prob.tau_max[jt]
-
-    def add(exprs: list[Any], lo: list[float], hi: list[float]) -> None:
-        for e in exprs:
-            for i in range(e.shape[0]):
-                rows.append(len(g))
-                g.append(e[i])
-        lbg.extend(lo)
-        ubg.extend(hi)
-
+    cfg, W, n, K, dt, n_s = prob.config, prob.config.weights, prob.n, prob.K, prob.dt, prob.n_slack
+    P, V = _Params(prob, p), _Stages(prob, mobile)
+    full, base = _plan(prob, mobile, P, V)
+    C, res, lin = _Constraints(), [], np.zeros(V.nz)  # lin: the slack's L1 penalty
+    nt = len(prob.tau_joints)
     split = torque_inputs and n_s > 0
     tau_in = ca.SX.sym("tau", nt, K) if split else None
     jac_in = ca.SX.sym("tau_jac", nt, 3 * n * K) if split else None
     tau_args: list[list[Any]] = [[], [], [], []]  # roll/pitch, q, qd, qdd per node
-    jt_rows: list[int] = []
-    jt_cols: list[int] = []
-    jt_vals: list[Any] = []
     ncon = [0] * (K + 1)
     for k in range(K):
-        n_before = len(lbg)
-        x, u, xn = Xq[k], Uq[k], Xq[k + 1]
-        th, om, al = x[nbx : nbx + n], x[nbx + n :], u[nbu : nbu + n]
-        gap = [
-            th + dt * om + 0.5 * dt * dt * al - xn[nbx : nbx + n],
-            om + dt * al - xn[nbx + n :],
-        ]
-        if mobile:
-            vel, cmd, rate = x[3:6], x[6:9], u[0:3]
-            kap = ca.vertcat(k_v, k_v, k_w)
-            cmd_n, vel_n, moved = lagged_command_step(vel, cmd, rate, kap, dt)
-            yaw_mid = x[2] + 0.5 * moved[2]
-            c, s = ca.cos(yaw_mid), ca.sin(yaw_mid)
-            gap = [
-                x[0] + (c * moved[0] - s * moved[1]) - xn[0],
-                x[1] + (s * moved[0] + c * moved[1]) - xn[1],
-                x[2] + moved[2] - xn[2],
-                vel_n - xn[3:6],
-                cmd_n - xn[6:9],
-                *gap,
-            ]
-        add(gap, [0.0] * nxq, [0.0] * nxq)  # gap_k
+        n_before = len(C.lbg)
+        x, u = V.Xq[k], V.Uq[k]
+        al = u[V.nbu : V.nbu + n]
+        C.add(_gap(prob, mobile, P, V, k), [0.0] * V.nxq, [0.0] * V.nxq)  # gap_k
         if mobile:  # con_k: |c_xy,k+1|^2 <= v_max^2 (linear in x_k, u_k)
             c_next = x[6:8] + dt * u[0:2]
-            add([c_next[0] ** 2 + c_next[1] ** 2], [-np.inf], [cfg.v_max**2])
+            C.add([c_next[0] ** 2 + c_next[1] ** 2], [-np.inf], [cfg.v_max**2])
             res.append(math.sqrt(W.cmd_rate_xy * dt) * u[0:2])
             res.append(math.sqrt(W.cmd_rate_wz * dt) * u[2])
         if n_s:  # con_k: tau - s <= tau_max, tau + s >= -tau_max (s_k >= 0)
-            i_s = k * (nxq + nuq) + nxq + nbu + n
-            first = len(g)
-            for lst, e in zip(tau_args, (base[k][3:5], th, om, al), strict=True):
+            i_s = V.stage(k) + V.nxq + V.nbu + n
+            for lst, e in zip(tau_args, (base[k][3:5], x[V.nbx : V.nbx + n], x[V.nbx + n :], al),
+                              strict=True):  # fmt: skip
                 lst.append(e)
-            if tau_in is not None and jac_in is not None:
-                tau = tau_in[:, k]
-                i_x, i_u = k * (nxq + nuq) + nbx, k * (nxq + nuq) + nxq + nbu
-                cols = [*range(i_x, i_x + 2 * n), *range(i_u, i_u + n)]
-                for i in range(nt):
-                    for c, col in enumerate(cols):
-                        jt_rows.append(first + i)
-                        jt_cols.append(col)
-                        jt_vals.append(jac_in[i, k * 3 * n + c])
-            else:
-                tau = prob.arm_rnea(base[k][3:5], th, om, al)[jt.tolist()]
-            add([tau], [-np.inf] * nt, list(tau_max))
-            for i in range(nt):  # the same rows again for the lower bound
-                rows.append(first + i)
-            lbg.extend(-tau_max)
-            ubg.extend([np.inf] * nt)
-            c0 = len(lbg) - 2 * nt
-            slack_rows += [(c0 + i, i_s, -1.0) for i in range(nt)]
-            slack_rows += [(c0 + nt + i, i_s, 1.0) for i in range(nt)]
+            _torque_rows(prob, V, C, base[k], k, tau_in, jac_in)
             lin[i_s] = cfg.torque_penalty * dt
-            res.append(math.sqrt(_SLACK_QUADRATIC * dt) * z[i_s])
+            res.append(math.sqrt(_SLACK_QUADRATIC * dt) * V.z[i_s])
         if mobile:  # the walking base's weight, or the held base's (station keeping)
-            res.append(ca.sqrt(w_alpha * dt) * al)
+            res.append(ca.sqrt(P.w_alpha * dt) * al)
         else:
             res.append(math.sqrt(W.alpha * dt) * al)
-        ncon[k] = len(lbg) - n_before - nxq
-    for k in range(1, K + 1):
-        x = Xq[k]
-        ee = prob.ee_world(base[k], x[nbx : nbx + n])
-        w_ee = W.ee * dt + (W.ee_terminal if k == K else 0.0)
-        w_om = W.omega * dt + (W.omega_terminal if k == K else 0.0)
-        res.append(math.sqrt(w_ee) * (ee - target[:, k]))
-        res.append(math.sqrt(W.q_dev * dt) * (x[nbx : nbx + n] - q_nom))
-        res.append(math.sqrt(w_om) * x[nbx + n :])
-        if mobile:  # the command itself: the base moves when the arm alone falls short
-            res.append(math.sqrt(W.v_xy * dt) * x[6:8])
-            res.append(math.sqrt(W.w_z * dt) * x[8])
-            res.append(ca.sqrt(w_anchor[0] * dt) * (x[0:2] - anchor[0:2]))
-            res.append(ca.sqrt(w_anchor[1] * dt) * (x[2] - anchor[2]))
+        ncon[k] = len(C.lbg) - n_before - V.nxq
+    res += _node_costs(prob, mobile, P, V, base)
+    return _assemble(prob, mobile, V, C, res, lin, full, ncon, (tau_in, jac_in), tau_args, P)
+
+
+def _assemble(prob: ArmProblem, mobile: bool, V: _Stages, C: _Constraints, res: list,
+              lin: np.ndarray, full: list, ncon: list[int], torque_in: tuple, tau_args: list,
+              P: _Params) -> Ocp:  # fmt: skip
+    """The ``Ocp`` of the rows and residuals: ``g = R g_core + S z``, where ``R`` repeats
+    the torque rows and ``S`` adds the slack."""
+    z, nz = V.z, V.nz
     lbw, ubw = prob.bounds[mobile]
-    # g = P g_core + S z: P repeats the torque rows, S adds the slack.
-    g_core = ca.vertcat(*g)
-    nc = len(rows)
-    P = ca.DM.triplet(list(range(nc)), rows, ca.DM.ones(nc), nc, len(g))
-    ci, zi, cv = zip(*slack_rows, strict=True) if slack_rows else ((), (), ())
+    g_core = ca.vertcat(*C.g)
+    nc = len(C.rows)
+    R = ca.DM.triplet(list(range(nc)), C.rows, ca.DM.ones(nc), nc, len(C.g))
+    ci, zi, cv = zip(*C.slack, strict=True) if C.slack else ((), (), ())
     S = ca.DM.triplet(list(ci), list(zi), ca.DM(list(cv)), nc, nz)
     J_core = ca.jacobian(g_core, z)
-    if jt_vals:
-        J_core = J_core + ca.SX.triplet(jt_rows, jt_cols, ca.vertcat(*jt_vals), len(g), nz)
+    if C.jac[2]:
+        J_core = J_core + ca.SX.triplet(C.jac[0], C.jac[1], ca.vertcat(*C.jac[2]), len(C.g), nz)
+    sel = np.array(V.sel)
     return Ocp(
         z=z,
-        p=p,
+        p=P.p,
         r=ca.vertcat(*res),
-        g=P @ g_core + S @ z,
-        jac_g=P @ J_core + S,
-        lbg=np.array(lbg),
-        ubg=np.array(ubg),
+        g=R @ g_core + S @ z,
+        jac_g=R @ J_core + S,
+        lbg=np.array(C.lbg),
+        ubg=np.array(C.ubg),
         lbz=lbw[sel],
         ubz=ubw[sel],
         lin=lin,
         w_full=ca.vertcat(*full),
-        sel=np.array(sel),
-        x0_q=x0_q,
-        nxq=nxq,
-        nuq=nuq,
+        sel=sel,
+        x0_q=P.x0[V.x_idx],
+        nxq=V.nxq,
+        nuq=V.nuq,
         ncon=ncon,
-        torque_in=(tau_in, jac_in) if tau_in is not None else None,
-        torque_args=[ca.horzcat(*a) for a in tau_args] if n_s else None,
+        torque_in=torque_in if torque_in[0] is not None else None,
+        torque_args=[ca.horzcat(*a) for a in tau_args] if prob.n_slack else None,
     )
 
 

@@ -22,6 +22,11 @@ minimum-jerk joint path to them (``ArmMpc.warm_start``). Then the rule waits
 from __future__ import annotations
 
 import math
+from typing import Any
+
+import numpy as np
+
+RESEED_BASIN_RAD = 0.5  # a re-seed posture this far from the plan's (any joint) is another basin
 
 
 class Reseed:
@@ -51,3 +56,43 @@ class Reseed:
         """A re-seed was made at ``t``."""
         self._last, self._short_since = t, None
         self.count += 1
+
+
+def reseed_posture(
+    ik: Any,
+    arm_rnea: Any,
+    tau_max: np.ndarray,
+    target_end: np.ndarray,
+    base_end: np.ndarray,
+    q_end: np.ndarray,
+    reach_m: float,
+) -> np.ndarray | None:
+    """Joints that reach ``target_end`` from the plan's final base pose ``base_end``
+    within ``reach_m`` (``ik``: ``lab.control.ik.ArmIk``, started from the rest posture),
+    in another basin than the plan's final posture ``q_end`` (a joint more than
+    ``RESEED_BASIN_RAD`` away; in the same basin the plan is held back by its torque
+    bound, not stuck), where the arm holds within ``tau_max`` (``arm_rnea``'s static
+    torques); None when there are none."""
+    sol = ik.solve(target_end, base_end)
+    if not sol.distance_m <= reach_m:
+        return None
+    if not np.max(np.abs(sol.q - q_end)) > RESEED_BASIN_RAD:
+        return None
+    z = np.zeros(len(q_end))
+    tau = np.asarray(arm_rnea(base_end[3:5], sol.q, z, z)).ravel()
+    return None if np.any(np.abs(tau) > tau_max) else np.asarray(sol.q, dtype=float)
+
+
+def min_jerk_path(t: np.ndarray, q: np.ndarray, q_goal: np.ndarray,
+                  omega_max: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """Positions, speeds and accelerations (len(t), n) at times ``t`` of the rest-to-rest
+    minimum-jerk path ``q + (10 s^3 - 15 s^4 + 6 s^5) (q_goal - q)``, ``s = t / T``. Its
+    duration ``T`` is ``t[-1]``, or longer where the peak joint speed ``15/8 |dq| / T``
+    would pass 90 % of ``omega_max``; the path's first part then."""
+    dq = q_goal - q
+    T = max(float(t[-1]), 1.875 * float(np.abs(dq).max()) / (0.9 * omega_max))
+    s = (t / T)[:, None]
+    path = q + (10 * s**3 - 15 * s**4 + 6 * s**5) * dq
+    speed = (30 * s**2 - 60 * s**3 + 30 * s**4) / T * dq
+    acc = (60 * s - 180 * s**2 + 120 * s**3) / T**2 * dq
+    return path, speed, acc

@@ -14,6 +14,18 @@ While held, the MPC's cost draws the planned base to it (``ocp``: ``w_a |p_xy - 
 w_ay (r_z - a_yaw)^2``), so a locomotion policy that creeps at a zero command is brought
 back instead of wandering off while the arm makes up for it. "Within reach" is the
 workspace clamp (``lab.control.workspace``) leaving the point where it is, within 1 mm.
+
+While no anchor is held, a base that walks heads for a **standoff** ``g`` (``standoff``),
+drawn by the same cost with its own weight: the point from which the target lies at
+distance ``D`` along the line from the base to the target, ``g = p_xy - D u``,
+``u = (p_xy - b_xy) / |p_xy - b_xy|``, the base keeping its heading. ``D`` (0.3-1.0 m, in
+1 cm steps) puts the target, seen from ``g``, closest to the middle of the arm's shell,
+``|p_b - s| = (r_min + r_max) / 2``, among the points at least ``STANDOFF_MARGIN_M``
+inside the shell and outside the trunk box. A far target draws the base until the arm
+reaches it with room in every direction; a target over the trunk or at the shoulder sends
+it back. Without it the base walks only until the target enters the shell's edge, the
+command's slow decay (its rate costs) carries it on past the target, and the arm ends
+stretched, or over the trunk.
 """
 
 from __future__ import annotations
@@ -33,6 +45,41 @@ def within_reach(workspace: Workspace, base_pose: np.ndarray, point_w: np.ndarra
     p_b = R.T @ (np.asarray(point_w, dtype=float) - b[0:3])
     c = workspace.clamp_point(float(p_b[0]), float(p_b[1]), float(p_b[2]), 0.0)
     return math.dist(c, p_b) < 1e-3
+
+
+STANDOFF_MARGIN_M = 0.05  # m: how far inside the shell and outside the trunk box
+STANDOFF_RANGE_M = (0.3, 1.0)  # m: the distances D tried, in 1 cm steps
+
+
+def comfortable(workspace: Workspace, p_b: np.ndarray) -> float | None:
+    """|p_b - s| (the distance from the shoulder) of a base-frame point at least
+    ``STANDOFF_MARGIN_M`` inside the shell and outside the trunk box; None otherwise."""
+    m = STANDOFF_MARGIN_M
+    r = float(np.linalg.norm(p_b - workspace.shoulder_b))
+    if not workspace.r_min + m <= r <= workspace.r_max - m:
+        return None
+    if bool(np.all((p_b > workspace.box_lo - m) & (p_b < workspace.box_hi + m))):
+        return None
+    return r
+
+
+def standoff(workspace: Workspace, base_pose: np.ndarray, point_w: np.ndarray) -> np.ndarray | None:
+    """The standoff ``[x, y, yaw]`` of a walking base for the target ``point_w`` (module
+    docstring); None when no distance in ``STANDOFF_RANGE_M`` puts it comfortably in reach."""
+    b = np.asarray(base_pose, dtype=float)
+    p = np.asarray(point_w, dtype=float)
+    d = p[0:2] - b[0:2]
+    dist = math.hypot(d[0], d[1])
+    u = d / dist if dist > 1e-3 else np.array([math.cos(b[5]), math.sin(b[5])])
+    R = rpy_to_matrix(b[3:6])
+    mid = 0.5 * (workspace.r_min + workspace.r_max)
+    best, best_gap = None, math.inf
+    for D in np.arange(STANDOFF_RANGE_M[0], STANDOFF_RANGE_M[1] + 1e-9, 0.01):
+        g = p[0:2] - D * u
+        r = comfortable(workspace, R.T @ (p - np.array([g[0], g[1], b[2]])))
+        if r is not None and abs(r - mid) < best_gap:
+            best, best_gap = g, abs(r - mid)
+    return None if best is None else np.array([best[0], best[1], b[5]])
 
 
 class StationKeeping:

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from lab.envs.locomotion.gait import GaitConfig
+from lab.wrench.config import WrenchGeneratorConfig
 
 
 @dataclass
@@ -88,6 +89,13 @@ class RandomizationConfig:
     def __post_init__(self) -> None:
         self.base_inertia_add = check_base_inertia(self.base_inertia_add)
 
+    def observation_noise(self) -> dict[str, float]:
+        """The proprioceptive terms' noise amplitudes, by term; none when off."""
+        if not self.enabled:
+            return {}
+        names = ("lin_vel", "ang_vel", "gravity", "joint_pos", "joint_vel")
+        return {k: getattr(self, f"noise_{k}") for k in names}
+
 
 @dataclass
 class WrenchConfig:
@@ -117,6 +125,19 @@ class WrenchConfig:
     step_push_force: tuple[float, float] = (30.0, 250.0)
     step_push_duration: tuple[float, float] = (0.5, 1.5)
     step_push_lead: tuple[float, float] = (1.0, 2.0)
+
+    def generator_config(self, dt: float) -> WrenchGeneratorConfig:
+        """The wrench sequence generator's configuration: its default ranges times
+        ``scale``, stepped every ``dt``, with the parts switched as here."""
+        base = WrenchGeneratorConfig()
+        return dataclasses.replace(
+            base,
+            w_min=tuple(self.scale * v for v in base.w_min),
+            w_max=tuple(self.scale * v for v in base.w_max),
+            dt=dt,
+            observed_enabled=self.observed,
+            unobserved_enabled=self.unobserved,
+        )
 
 
 @dataclass

@@ -23,7 +23,6 @@ draws then come from a ``torch.Generator`` on that device, seeded from ``cfg.see
 from __future__ import annotations
 
 import dataclasses
-import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -37,7 +36,6 @@ from tensordict import TensorDict
 from lab.arrays import (
     as_float,
     as_float32,
-    as_index,
     copy,
     draw_integers,
     draw_normal,
@@ -52,16 +50,18 @@ from lab.arrays import (
 from lab.envs.locomotion import rewards as R
 from lab.envs.locomotion.commands import CommandStream
 from lab.envs.locomotion.config import LocomotionEnvConfig
+from lab.envs.locomotion.curriculum import promotions, terrain_levels, wrench_levels
 from lab.envs.locomotion.gait import ACTION_DIM, NOMINAL_Q, TrajectoryGenerator, swing_height
 from lab.envs.locomotion.observations import (
-    FlatGround,
     HeightLookup,
     TermInputs,
     compute_group,
     group_layout,
     scan_offsets,
 )
+from lab.envs.locomotion.physics import make_physics, make_terrain, physics_array
 from lab.envs.locomotion.pushes import StepPushes
+from lab.envs.locomotion.randomization import ModelRandomization
 from lab.envs.locomotion.state import ModelIndex, state_from_arrays
 from lab.envs.locomotion.terminations import terminated
 from lab.robot import build_alma
@@ -69,7 +69,6 @@ from lab.robot import constants as C
 from lab.robot.conventions import JointLayout, base_pose_mj, set_base_pose_mj
 from lab.robot.mujoco_model import SimOptions, build_mujoco, stand_qpos
 from lab.wrench import (
-    WrenchGeneratorConfig,
     WrenchSequenceGenerator,
     wrench_to_com,
     wrench_world_to_base,
@@ -81,28 +80,6 @@ ACC_FILTER_ALPHA = 0.02 / (0.04 + 0.02)  # EMA weight for a 40 ms time constant 
 def _tensor(x: Any) -> torch.Tensor:
     """A numpy array as a tensor over its memory; a tensor as it is."""
     return x if isinstance(x, torch.Tensor) else torch.from_numpy(x)
-
-
-def _physics(cfg: LocomotionEnvConfig, model: mujoco.MjModel) -> Any:
-    """The env's ``cfg.num_envs`` simulations of ``model`` on ``cfg.backend``."""
-    if cfg.arrays not in ("numpy", "torch"):
-        raise ValueError(f"arrays must be 'numpy' or 'torch', got {cfg.arrays!r}")
-    if cfg.backend == "mujoco":
-        if cfg.sim_device != "cpu":
-            raise ValueError(
-                f"the mujoco backend runs on the CPU; sim_device {cfg.sim_device!r} needs "
-                "backend 'warp'"
-            )
-        return mujoco.batch.Batch(model, cfg.num_envs, nthread=cfg.num_threads)
-    if cfg.backend == "warp":
-        from lab.envs.locomotion.warp_batch import WarpBatch
-
-        if cfg.arrays == "numpy" and cfg.sim_device != "cpu":
-            raise ValueError(
-                f"sim_device {cfg.sim_device!r} needs arrays 'torch': numpy arrays live on the host"
-            )
-        return WarpBatch(model, cfg.num_envs, device=cfg.sim_device)
-    raise ValueError(f"backend must be 'mujoco' or 'warp', got {cfg.backend!r}")
 
 
 class LocomotionEnv(VecEnv):
@@ -118,40 +95,28 @@ class LocomotionEnv(VecEnv):
         self.num_actions = ACTION_DIM
         self.max_episode_length = cfg.max_episode_length
         self.dt = cfg.policy_dt
-        n = cfg.num_envs
         self.rng: Any = np.random.default_rng(cfg.seed)
         self._host_rng = self.rng  # seeds of the child streams
         if cfg.arrays == "torch":  # tensors' draws: a torch.Generator seeded from cfg.seed
             self._host_rng = np.random.default_rng(cfg.seed)
 
-        # -- terrain and model ---------------------------------------------------------
-        self.desc = build_alma(cfg.arm)
-        if cfg.terrain.mode == "plane":
-            self.grid = None
-            self.terrain = FlatGround()
-            terrain_mjcf = None
-        elif cfg.terrain.mode == "grid":
-            from lab.terrain import TerrainGrid
+        self._build_model()
+        self._build_drivers()
+        self._build_buffers()
+        self._reset_envs(self._index)
+        self._obs = self._compute_observations()
 
-            t = cfg.terrain
-            self.grid = TerrainGrid(
-                kinds=t.kinds,
-                num_rows=t.num_rows,
-                seed=t.seed,
-                tile_size_xy=(t.tile_size, t.tile_size),
-                resolution=t.resolution,
-                border=t.border,
-                difficulty_range=t.difficulty_range,
-            )
-            self.terrain = self.grid.heightfield
-            terrain_mjcf = self.grid.heightfield
-        else:
-            raise ValueError(f"terrain.mode must be 'grid' or 'plane', got {cfg.terrain.mode!r}")
+    def _build_model(self) -> None:
+        """The terrain, the MuJoCo model, its simulations and their arrays, the model's
+        randomisation."""
+        cfg, n = self.cfg, self.cfg.num_envs
+        self.desc = build_alma(cfg.arm)
+        self.grid, self.terrain, terrain_mjcf = make_terrain(cfg.terrain)
         opts = SimOptions(timestep=cfg.physics_dt, floor_friction=0.1)
         self.model = build_mujoco(self.desc, terrain_mjcf, opts)
         self.layout = JointLayout.of(self.desc)
         self.idx = ModelIndex.of(self.model, self.layout)
-        self.batch = _physics(cfg, self.model)
+        self.batch = make_physics(cfg, self.model)
         self._qpos = self._bind("qpos")
         self._qvel = self._bind("qvel")
         self._ctrl = self._bind("ctrl")
@@ -176,40 +141,17 @@ class LocomotionEnv(VecEnv):
             self.rng = torch_generator(self._host_rng, ref)
         self._q_stand = like(ref, stand_qpos(self.desc))
 
-        # -- randomisation (per-simulation model fields) -----------------------------
-        rz = cfg.randomization
-        self._friction = self._expand("geom_friction")
-        self._mass = self._expand("body_mass")
-        self._ipos = self._expand("body_ipos")
-        self._inertia = self._expand("body_inertia")
-        self._gain = self._expand("actuator_gainprm")
-        self._bias = self._expand("actuator_biasprm")
-        self._mass0 = float(self.model.body_mass[self.idx.base_body])
-        self._ipos0 = copy(like(ref, self.model.body_ipos[self.idx.base_body]))
-        self._inertia0 = copy(like(ref, self.model.body_inertia[self.idx.base_body]))
-        # base-frame axis j's share of principal axis i: the squared entries of the
-        # rotation from the inertial (principal) frame to the base frame
-        R_ib = np.zeros(9)
-        mujoco.mju_quat2Mat(R_ib, self.model.body_iquat[self.idx.base_body])
-        self._inertia_share = like(ref, R_ib.reshape(3, 3).T ** 2)
-        self.friction = zeros(ref, (n,)) + 1.0
-        self.payload = zeros(ref, (n, 4))
-        self.motor_strength = zeros(ref, (n,)) + 1.0
-        self._rz = rz
+        self._rz = rz = cfg.randomization
+        self.randomization = ModelRandomization(rz, self.model, self.idx, self._expand, ref, n)
 
-        # -- gait, generator, commands -----------------------------------------------
+    def _build_drivers(self) -> None:
+        """What drives each robot: the foot trajectory generator, the wrench sequence
+        generator (its ranges scaled by ``wrench.scale``), step pushes and the command
+        stream. Their random streams are drawn from the env's in this order."""
+        cfg, n, ref = self.cfg, self.cfg.num_envs, self._ref
         tensor_like = ref if is_tensor(ref) else None
         self.tg = TrajectoryGenerator(cfg.gait, self.idx.geometry, n, tensor_like=tensor_like)
-        wcfg = WrenchGeneratorConfig()
-        scale = cfg.wrench.scale
-        wcfg = dataclasses.replace(
-            wcfg,
-            w_min=tuple(scale * v for v in wcfg.w_min),
-            w_max=tuple(scale * v for v in wcfg.w_max),
-            dt=self.dt,
-            observed_enabled=cfg.wrench.observed,
-            unobserved_enabled=cfg.wrench.unobserved,
-        )
+        wcfg = cfg.wrench.generator_config(self.dt)
         self.wrench_cfg = wcfg
         gen_rng = np.random.default_rng(self._host_rng.integers(2**63))
         self.gen = WrenchSequenceGenerator(wcfg, n, gen_rng, tensor_like=tensor_like)
@@ -220,8 +162,7 @@ class LocomotionEnv(VecEnv):
         self.wrench_level = zeros(ref, (n,)) + (
             cfg.wrench.curriculum_start if cfg.wrench.curriculum else 1.0
         )
-        # Experiments replace the generator's observed part by a scripted wrench; see
-        # ``set_scripted_wrench``.
+        # experiments replace the generator's observed part (``set_scripted_wrench``)
         self._script: Callable[[Any], Any] | None = None
         self._script_mode = "announced"
         # (its stream is drawn only when pushes are on: older configs keep their streams)
@@ -234,7 +175,9 @@ class LocomotionEnv(VecEnv):
                                  w.step_push_lead, push_rng, tensor_like=tensor_like)  # fmt: skip
         self.commands = CommandStream(cfg.commands, n, self.dt, self.rng, tensor_like)
 
-        # -- buffers ---------------------------------------------------------------------
+    def _build_buffers(self) -> None:
+        """The per-robot state the env keeps between steps, and the terrain levels."""
+        cfg, n, ref, rz = self.cfg, self.cfg.num_envs, self._ref, self._rz
         self.action = zeros(ref, (n, ACTION_DIM))
         self.prev_action = zeros(ref, (n, ACTION_DIM))
         self.prev_prev_action = zeros(ref, (n, ACTION_DIM))
@@ -257,46 +200,21 @@ class LocomotionEnv(VecEnv):
             ref, scan_offsets(cfg.observations.scan_radii, cfg.observations.scan_points)
         )
         self._tile_origins = None if self.grid is None else like(ref, self.grid.tile_origins())
-        self._noise = {}
-        if rz.enabled:
-            self._noise = {
-                "lin_vel": rz.noise_lin_vel,
-                "ang_vel": rz.noise_ang_vel,
-                "gravity": rz.noise_gravity,
-                "joint_pos": rz.noise_joint_pos,
-                "joint_vel": rz.noise_joint_vel,
-            }
+        self._noise = rz.observation_noise()
         self._scan_noise = rz.scan_noise
         if cfg.terrain.curriculum and self.grid is not None:
             top = min(cfg.terrain.max_init_level, self.grid.num_rows - 1)
             self.level = draw_integers(self.rng, 0, top + 1, (n,), ref)
         elif self.grid is not None:
             self.level = draw_integers(self.rng, 0, self.grid.num_rows, (n,), ref)
-        self._reset_envs(self._index)
-        self._obs = self._compute_observations()
 
     def _bind(self, name: str) -> Any:
         """The physics' (N, ...) state array ``name``, as the env's kind of array."""
-        return self._physics_array(name, "bind")
+        return physics_array(self.batch, name, "bind", self.cfg.arrays)
 
     def _expand(self, name: str) -> Any:
         """The per-simulation model field ``name``, as the env's kind of array."""
-        return self._physics_array(name, "expand")
-
-    def _physics_array(self, name: str, kind: str) -> Any:
-        """``batch.bind(name)`` (``kind`` "bind") or ``batch.expand(name)`` ("expand") as
-        the env's kind of array: the numpy view itself, a tensor over the device array
-        (MuJoCo Warp's ``bind_tensor`` / ``expand_tensor``), or a tensor over the numpy
-        view's memory (``mujoco.batch``)."""
-        view = getattr(self.batch, kind)
-        if self.cfg.arrays == "numpy":
-            return view(name)
-        on_device = getattr(self.batch, f"{kind}_tensor", None)
-        if on_device is not None:
-            return on_device(name)
-        with warnings.catch_warnings():  # outputs (forces) are read-only views; never written
-            warnings.simplefilter("ignore", UserWarning)
-            return torch.from_numpy(view(name))
+        return physics_array(self.batch, name, "expand", self.cfg.arrays)
 
     def _batch_ids(self, ids: Any) -> Any:
         """Simulation indices as the physics takes them: MuJoCo Warp takes tensors (its
@@ -426,7 +344,7 @@ class LocomotionEnv(VecEnv):
         base = self.idx.base_body
         point = base_pose_mj(self._qpos)[0]
         # xipos is one substep behind; the COM from the current pose is exact
-        com = point + self.xp.einsum("nij,nj->ni", state_R, self._ipos[:, base])
+        com = point + self.xp.einsum("nij,nj->ni", state_R, self.randomization.ipos[:, base])
         self._xfrc[:, base, :] = wrench_to_com(total, point, com)
 
     def _state_R(self) -> Any:
@@ -475,9 +393,9 @@ class LocomotionEnv(VecEnv):
             wrench_pred_noisy_b=noisy,
             external_wrench_b=ext_b,
             unobserved_coeffs=coeffs,
-            friction=self.friction,
-            payload=self.payload,
-            motor_strength=self.motor_strength,
+            friction=self.randomization.friction,
+            payload=self.randomization.payload,
+            motor_strength=self.randomization.motor_strength,
             terrain=self.terrain,
             scan_offsets=self._scan_offsets,
             rng=self.rng,
@@ -501,30 +419,16 @@ class LocomotionEnv(VecEnv):
         inp = self._term_inputs(self._state())
         return {g: group_layout(inp, t) for g, t in self.cfg.observations.groups.items()}
 
-    def _promotions(self, ids: Any, terminated: Any) -> tuple[Any, ...]:
-        """(up, down) of finished robots ``ids``: up when the episode ran its full length
-        tracking the command, down when it fell."""
-        steps = self.xp.clip(self._episode_len[ids], 1, None)
-        tracking = self._tracking_sum[ids] / steps
-        survived = ~terminated[ids] & (self._episode_len[ids] >= self.max_episode_length)
-        return survived & (tracking > 0.5), terminated[ids]  # standing still scores ~0.2
-
     def _update_curriculum(self, ids: Any, terminated: Any) -> None:
-        xp = self.xp
-        up, down = self._promotions(ids, terminated)
-        up_f, down_f = as_float(up, self._ref), as_float(down, self._ref)
+        steps = self.xp.clip(self._episode_len[ids], 1, None)
+        up, down = promotions(self._tracking_sum[ids] / steps, self._episode_len[ids],
+                              terminated[ids], self.max_episode_length)  # fmt: skip
+        step = as_float(up, self._ref) - as_float(down, self._ref)
         w = self.cfg.wrench
         if w.curriculum:
-            step = w.curriculum_step * (up_f - down_f)
-            self.wrench_level[ids] = xp.clip(self.wrench_level[ids] + step, w.curriculum_start, 1.0)
-        if self.grid is None or not self.cfg.terrain.curriculum:
-            return
-        lvl = self.level[ids] + as_index(up_f - down_f)
-        top = self.grid.num_rows
-        # robots that solved the hardest level go to a random one (legged_gym's habit)
-        again = draw_integers(self.rng, 0, top, (int(ids.shape[0]),), self._ref)
-        lvl = xp.where(lvl >= top, again, lvl)
-        self.level[ids] = xp.clip(lvl, 0, top - 1)
+            self.wrench_level[ids] = wrench_levels(self.wrench_level[ids], step, w)
+        if self.grid is not None and self.cfg.terrain.curriculum:
+            self.level[ids] = terrain_levels(self.level[ids], step, self.grid.num_rows, self.rng)
 
     def _episode_log(self, ids: Any, terminated: Any) -> dict[str, float]:
         xp, ref = self.xp, self._ref
@@ -540,7 +444,7 @@ class LocomotionEnv(VecEnv):
 
     def _reset_envs(self, ids: Any) -> None:
         n = int(ids.shape[0])
-        rz, rng, ref, xp = self._rz, self.rng, self._ref, self.xp
+        rng, ref, xp = self.rng, self._ref, self.xp
         # physics state
         self.batch.reset(self._batch_ids(ids), stage=mujoco.mjtStage.mjSTAGE_NONE)
         q = xp.broadcast_to(self._q_stand, (n, self._q_stand.shape[0]))
@@ -564,32 +468,7 @@ class LocomotionEnv(VecEnv):
         self._ctrl[ids] = 0.0
         self._ctrl[ids[:, None], self._sidx.leg_actuators[None, :]] = nominal
         self._xfrc[ids] = 0.0
-        # randomisation
-        if rz.enabled:
-            fr = draw_uniform(rng, *rz.friction, (n,), ref)
-            pm = draw_uniform(rng, *rz.payload_kg, (n,), ref)
-            com = draw_uniform(rng, -rz.com_offset, rz.com_offset, (n, 3), ref)
-            ms = draw_uniform(rng, *rz.motor_strength, (n,), ref)
-            added = zeros(ref, (n, 3))
-            if any(x > 0.0 for x in rz.base_inertia_add):  # no draw: the streams stay as before
-                added = draw_uniform(rng, 0.0, 1.0, (n, 3), ref) * like(ref, rz.base_inertia_add)
-        else:
-            fr, pm, com = zeros(ref, (n,)) + 1.0, zeros(ref, (n,)), zeros(ref, (n, 3))
-            ms, added = zeros(ref, (n,)) + 1.0, zeros(ref, (n, 3))
-        self.friction[ids], self.motor_strength[ids] = fr, ms
-        self.payload[ids] = xp.concatenate([pm[:, None], com], axis=-1)
-        for g in self.idx.foot_geoms:
-            self._friction[ids, g, 0] = fr
-        b = self.idx.base_body
-        self._mass[ids, b] = self._mass0 + pm
-        self._ipos[ids, b] = self._ipos0 + com
-        self._inertia[ids, b] = self._inertia0 + added @ self._inertia_share.T
-        a0 = self.idx.leg_actuators[0]
-        kp, kd = self.model.actuator_gainprm[a0, 0], -self.model.actuator_biasprm[a0, 2]
-        for a in self.idx.leg_actuators:
-            self._gain[ids, a, 0] = kp * ms
-            self._bias[ids, a, 1] = -kp * ms
-            self._bias[ids, a, 2] = -kd * ms
+        self.randomization.reset(ids, rng)
         self.batch.forward(self._batch_ids(ids))
         # controllers and generator
         self.tg.reset(ids, zeros(ref, (n,)) if det else draw_uniform(rng, -np.pi, np.pi, (n,), ref))

@@ -1,0 +1,92 @@
+"""The standoff a walking base heads for (``lab.control.mpc.station``), alone and in the
+MPC's plan."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from lab.control.mpc import ArmMpc
+from lab.control.mpc.station import STANDOFF_MARGIN_M, comfortable, standoff, within_reach
+from lab.robot import build_alma
+from lab.robot.spatial import rpy_to_matrix
+
+LEVEL = np.array([0.0, 0.0, 0.5, 0.0, 0.0, 0.0])
+
+
+@pytest.fixture(scope="module")
+def mpc():
+    return ArmMpc(build_alma("heavy"))
+
+
+def _seen_from(goal: np.ndarray, base: np.ndarray, p: np.ndarray) -> np.ndarray:
+    pose = np.array([goal[0], goal[1], *base[2:5], goal[2]])
+    return rpy_to_matrix(pose[3:6]).T @ (p - pose[0:3])
+
+
+def test_a_far_target_draws_the_base_onto_the_line_to_it_with_room_to_reach(mpc):
+    ws = mpc.workspace
+    mid = 0.5 * (ws.r_min + ws.r_max)
+    for p in (np.array([2.0, 0.0, 0.8]), np.array([-1.2, 1.6, 0.6]), np.array([0.3, -2.5, 1.1])):
+        g = standoff(ws, LEVEL, p)
+        assert g is not None and g[2] == LEVEL[5]  # the heading is kept
+        u = (p[0:2] - LEVEL[0:2]) / np.linalg.norm(p[0:2] - LEVEL[0:2])
+        along = g[0:2] - LEVEL[0:2]
+        assert abs(along[0] * u[1] - along[1] * u[0]) < 1e-9  # on the line
+        assert 0.0 < along @ u < np.linalg.norm(p[0:2])  # towards the target, short of it
+        p_b = _seen_from(g, LEVEL, p)
+        r = comfortable(ws, p_b)
+        assert r is not None and abs(r - mid) < 0.1, (p, r, mid)
+        assert within_reach(ws, np.array([g[0], g[1], *LEVEL[2:5], g[2]]), p)
+
+
+def test_a_target_over_the_trunk_sends_the_base_back(mpc):
+    ws = mpc.workspace
+    p = np.array([0.22, 0.0, 0.56])  # 6 cm above the base's origin: in the trunk box
+    assert comfortable(ws, p - LEVEL[0:3]) is None
+    g = standoff(ws, LEVEL, p)
+    assert g is not None and g[0] < -0.2  # back along the heading
+    p_b = _seen_from(g, LEVEL, p)
+    assert np.all(p_b - STANDOFF_MARGIN_M < ws.box_lo) or np.any(
+        p_b > ws.box_hi + STANDOFF_MARGIN_M
+    )
+
+
+def test_the_walking_plan_heads_for_the_standoff_and_a_settled_base_is_held(mpc):
+    mpc.reset()
+    q, qd = np.array(mpc.desc.arm.rest_q), np.zeros(mpc.n)
+    far = np.array([2.0, 0.5, 0.8])
+    res = None
+    for k in range(30):
+        res = mpc.step(LEVEL, q, qd, far, 0.01 * k, base_twist=np.zeros(3))
+    assert res is not None and res.standoff is not None and res.anchor is None
+    goal = res.standoff[0:2]
+    c = res.base_cmd  # heading frame = world here (yaw 0)
+    assert np.linalg.norm(c[0:2]) > 0.2  # ramping up at its rate bound, 0.8 m/s^2
+    assert math.cos(math.atan2(c[1], c[0]) - math.atan2(goal[1], goal[0])) > 0.95
+    # Within reach, standing still: held at an anchor, no standoff.
+    mpc.reset()
+    near = np.asarray(mpc.ee_world(LEVEL, q)).ravel() + np.array([0.05, 0.0, 0.0])
+    for k in range(30):
+        res = mpc.step(LEVEL, q, qd, near, 0.01 * k, base_twist=np.zeros(3), command=np.zeros(3))
+    assert res.anchor is not None and res.standoff is None
+
+
+def test_only_the_standoff_walks_the_base_back_from_a_target_over_the_trunk():
+    """The MPC's own clamp lifts such a target out of the trunk box, where the arm reaches
+    the lifted point: without the standoff nothing walks the base, with it the base backs
+    off until the target itself is in reach."""
+    from lab.control.mpc import MpcConfig
+
+    p = np.array([0.3, 0.0, 0.58])
+    commands = {}
+    for on in (False, True):
+        m = ArmMpc(build_alma("heavy"), MpcConfig(standoff=on))
+        q, qd = np.array(m.desc.arm.rest_q), np.zeros(m.n)
+        for k in range(40):
+            res = m.step(LEVEL, q, qd, p, 0.01 * k, base_twist=np.zeros(3))
+        commands[on] = res.base_cmd
+    assert abs(commands[False][0]) < 0.05, commands  # within a walking policy's dead band
+    assert commands[True][0] < -0.1 and commands[True][0] < 3.0 * commands[False][0], commands
