@@ -115,3 +115,12 @@ def test_the_lab_has_no_import_circle():
         if m not in packages
     }
     assert find_cycle(graph) is None
+
+
+def test_the_policies_page_says_what_the_policy_files_say():
+    """``policies/README.md`` is generated (``lab.learning.lineage``); after a policy is
+    shipped or evaluated, ``python -m lab.learning.lineage`` rewrites it."""
+    from lab.learning.lineage import README, render, run_chain
+
+    assert README.read_text() == render()
+    assert run_chain("teacher_push_s0") == ["teacher_push_s0", "teacher_wrench_s0"]
