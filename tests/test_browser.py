@@ -62,6 +62,45 @@ def wait_for(cond: Callable[[], object], timeout: float = 30.0, what: str = "") 
     raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
 
 
+def render_until(client, cond: Callable[[np.ndarray], bool], what: str,
+                 timeout: float = 60.0) -> np.ndarray:  # fmt: skip
+    """The first 640 x 480 render of ``client`` (int RGB) that meets ``cond``."""
+    end = time.monotonic() + timeout
+    while True:
+        img = client.get_render(480, 640, timeout=60).astype(int)
+        if cond(img):
+            return img
+        if time.monotonic() > end:
+            raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+
+
+def changed_pixels(a: np.ndarray, b: np.ndarray) -> int:
+    """Pixels whose colour differs by more than 60 (sum over RGB) between two renders."""
+    return int((np.abs(a - b).sum(axis=-1) > 60).sum())
+
+
+def settled_render(client, what: str = "the view to settle") -> np.ndarray:
+    """A render equal to the one before it: the page has drawn what it was sent (a paused
+    or still scene)."""
+    last: list[np.ndarray] = []
+
+    def same(img: np.ndarray) -> bool:
+        ok = bool(last) and changed_pixels(img, last[-1]) == 0
+        last.append(img)
+        return ok
+
+    return render_until(client, same, what)
+
+
+def camera_at(client, position, look_at) -> None:
+    """Move the page's camera and wait until the page reports it there."""
+    client.camera.position = tuple(position)
+    client.camera.look_at = tuple(look_at)
+
+    wait_for(lambda: np.allclose(client.camera.position, position, atol=1e-3), 30,
+             "the camera move")  # fmt: skip
+
+
 def project_to_css(
     p_w: np.ndarray,
     cam_w: np.ndarray,
@@ -172,21 +211,21 @@ def test_the_wrench_arrows_show_in_the_default_view(lab: Lab):
     it."""
     viewer, client = lab.viewer, lab.client
     viewer.simp.pause.value = True
-    time.sleep(1.0)
-    shown = client.get_render(480, 640, timeout=60).astype(int)
+    shown = settled_render(client, "the paused scene")
     viewer.wrench.show_wrench.value = False
-    time.sleep(1.0)
-    hidden = client.get_render(480, 640, timeout=60).astype(int)
+    hidden = render_until(client, lambda img: changed_pixels(img, shown) > 200,
+                          "the arrows to disappear")  # fmt: skip
     viewer.wrench.show_wrench.value = True
+    render_until(client, lambda img: changed_pixels(img, shown) < 50, "the arrows back")
     # the arrows are one node updated in place: a longer force scale redraws them longer
     scale = viewer.wrench.f_scale.value
     viewer.wrench.f_scale.value = 3.0 * scale
-    time.sleep(1.0)
-    longer = client.get_render(480, 640, timeout=60).astype(int)
+    longer = render_until(client, lambda img: changed_pixels(img, shown) > 200,
+                          "longer arrows")  # fmt: skip
     viewer.wrench.f_scale.value = scale
     viewer.simp.pause.value = False
-    changed = int((np.abs(shown - hidden).sum(axis=-1) > 60).sum())
-    moved = int((np.abs(longer - shown).sum(axis=-1) > 60).sum())
+    changed = changed_pixels(shown, hidden)
+    moved = changed_pixels(longer, shown)
     print(f"wrench arrows: {changed} of {480 * 640} pixels in the default view, "
           f"{moved} change with a 3x force scale")  # fmt: skip
     assert changed > 200, changed  # measured ~107 at 320 x 240; the robot covers ~3000
@@ -198,11 +237,10 @@ def test_dragging_the_gizmo_moves_the_mpc_target(lab: Lab):
     gizmo_w = np.array(viewer.gizmo.position, dtype=float)
     # look at the gizmo from the robot's right side: the x handle points screen-right
     cam_w, up_w = gizmo_w + np.array([0.0, -1.6, 0.25]), np.array([0.0, 0.0, 1.0])
-    client.camera.position = tuple(cam_w)
-    client.camera.look_at = tuple(gizmo_w)
+    viewer.simp.pause.value = True  # a still scene, so the view can settle
+    camera_at(client, cam_w, gizmo_w)
     client.camera.up_direction = tuple(up_w)
-    wait_for(lambda: np.allclose(client.camera.position, cam_w, atol=1e-3), 30, "the camera move")
-    time.sleep(1.0)  # let the page draw the new view before hit-testing the handle
+    settled_render(client, "the new view drawn")  # before hit-testing the handle
     box = page.locator("canvas").last.bounding_box()
     assert box is not None
     fov = float(client.camera.fov)
@@ -212,6 +250,8 @@ def test_dragging_the_gizmo_moves_the_mpc_target(lab: Lab):
     end = project_to_css(gizmo_w + (0.75 * 0.25 + 0.3) * x_axis, cam_w, gizmo_w, up_w, fov, box)
     asked0 = viewer.sim.target_asked_w.copy()
     page.mouse.move(*start)
+    # the one fixed wait: the handle picks up the pointer on the page's next pointer-move
+    # frame, and nothing the server can read says when it has
     time.sleep(0.2)
     page.mouse.down()
     for k in range(1, 19):
@@ -219,7 +259,9 @@ def test_dragging_the_gizmo_moves_the_mpc_target(lab: Lab):
         page.mouse.move(start[0] + s * (end[0] - start[0]), start[1] + s * (end[1] - start[1]))
     page.mouse.up()
     wait_for(lambda: np.linalg.norm(viewer.sim.target_asked_w - asked0) > 0.1, 30, "the MPC target")
-    time.sleep(0.5)  # the last drag updates
+    wait_for(lambda: np.allclose(viewer.gizmo.position, viewer.sim.target_asked_w, atol=1e-6),
+             30, "the last drag update")  # fmt: skip
+    viewer.simp.pause.value = False
     moved = viewer.sim.target_asked_w - asked0
     print(f"gizmo drag moved the MPC target by {np.round(moved, 3)} m")
     assert moved[0] > 0.1 and abs(moved[1]) < 0.03 and abs(moved[2]) < 0.03, moved
@@ -271,12 +313,11 @@ def test_policy_and_arm_switch_from_the_dropdowns(lab: Lab):
     # (the camera looks 0.45 m to the robot's screen-right), without the WebGL notice
     base_w = sim.base_frame()[0]
     look_w = base_w + 0.45 * np.array([0.81, 0.59, 0.0]) + np.array([0.0, 0.0, 0.1])
-    lab.client.camera.look_at = tuple(look_w)
-    lab.client.camera.position = tuple(look_w + np.array([1.6, -2.2, 1.1]))
+    camera_at(lab.client, look_w + np.array([1.6, -2.2, 1.1]), look_w)
     notice = page.locator(".mantine-Notification-closeButton")
     if notice.count():
         notice.first.click()
-    time.sleep(1.5)
+        expect(notice).to_have_count(0)
     ARTIFACTS.mkdir(exist_ok=True)
     page.screenshot(path=str(ARTIFACTS / "browser_lab.png"))
 
@@ -331,10 +372,14 @@ def test_a_bad_value_in_a_number_box_leaves_the_value_in_force_in_sight(lab: Lab
 
     viewer, page = lab.viewer, lab.page
     page.get_by_role("tab", name="Control").click()
-    box = page.locator(
-        "xpath=//label[text()='force (N)']/ancestor::div[contains(@class,'mantine-Flex-root')]"
-        "[1]//input[not(@type='hidden')]"
-    )
+
+    def number_box(label: str):
+        return page.locator(
+            f"xpath=//label[text()='{label}']/ancestor::div[contains(@class,'mantine-Flex-root')]"
+            "[1]//input[not(@type='hidden')]"
+        )
+
+    box, duration = number_box("force (N)"), number_box("duration (s)")
     line = page.get_by_text(re.compile(r"in force: \d+ N toward"))
     for text, want in (("abc", 100), ("NaN", 100), ("", 100), ("1e9", 19), ("-5", 0)):
         # a blank box keeps its text until the value it holds changes: 100 again after a
@@ -352,7 +397,14 @@ def test_a_bad_value_in_a_number_box_leaves_the_value_in_force_in_sight(lab: Lab
         box.press("Tab")
         if want == 100:
             expect(box).to_have_value("100")  # the value in force, back in the box
-            time.sleep(1.0)  # what could arrive, would have
+            # the page's edits reach the server in order: once a later edit has arrived,
+            # anything this box sent has too
+            marker = 0.7 if viewer.push.duration.value != 0.7 else 0.8
+            duration.click()
+            duration.press("Control+a")
+            duration.type(f"{marker}")
+            duration.press("Tab")
+            wait_for(lambda m=marker: viewer.push.duration.value == m, 30, "the later edit")
         else:
             wait_for(lambda w=want: viewer.push.force.value == w, 30, f"{text!r} -> {want}")
         expect(line).to_contain_text(f"{want} N toward")
@@ -442,12 +494,11 @@ def _compare_checks(lab: Lab, twin) -> None:
     wait_for(lambda: np.linalg.norm(np.asarray(node.position) - (twin.base_frame()[0] + OFFSET_W))
              < 0.05, 10, "the twin's base node 3 m aside")  # fmt: skip
     assert np.linalg.norm(np.asarray(node.position)[1] - want[1]) < 0.1
-    lab.client.camera.look_at = (0.0, 1.5, 0.3)
-    lab.client.camera.position = (3.4, -1.4, 1.9)
+    camera_at(lab.client, (3.4, -1.4, 1.9), (0.0, 1.5, 0.3))
     notice = page.locator(".mantine-Notification-closeButton")
     if notice.count():
         notice.first.click()
-    time.sleep(2.0)
+        expect(notice).to_have_count(0)
     ARTIFACTS.mkdir(exist_ok=True)
     page.screenshot(path=str(ARTIFACTS / "compare_push.png"))
     page.get_by_role("tab", name="Plots").click()
@@ -461,7 +512,6 @@ def _compare_checks(lab: Lab, twin) -> None:
     assert _charts(page)[tilt]["labels"][3:] == ["B tilt (deg)", "B roll/pitch rate (rad/s)"]
     plot = page.locator(".uplot canvas").first
     wait_for(lambda: _red_pixels(plot.screenshot()) > 30, 30, "red tilt series in the plot")
-    time.sleep(1.0)
     page.screenshot(path=str(ARTIFACTS / "compare_plots.png"))
     page.get_by_role("tab", name="Control").click()
     _checkbox(page, "second robot").click()
