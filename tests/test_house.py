@@ -124,3 +124,13 @@ def test_the_policies_page_says_what_the_policy_files_say():
 
     assert README.read_text() == render()
     assert run_chain("teacher_push_s0") == ["teacher_push_s0", "teacher_wrench_s0"]
+
+
+def test_the_evaluation_page_says_what_evals_csv_says():
+    """``docs/evaluation.md``'s tables are generated (``lab.eval.tables``); after an
+    evaluation, ``python -m lab.eval.tables`` rewrites them."""
+    from lab.eval.tables import PAGE, TABLES, render
+
+    text = PAGE.read_text()
+    assert all(f"<!-- generated: {name} -->" in text for name in TABLES)
+    assert render(text) == text

@@ -36,6 +36,7 @@ EVAL_FIELDS = (
     *("track_idle_m_per_min", "track_idle_deg_per_min", "track_idle_ee_m", "track_reach_s"),
     *("track_exp1_median_m", "track_exp1_p90_m", "track_falls", "track_commit"),
     *(f"track_split_{k}_m" for k in ("total", "preview", "plan", "base", "execution")),
+    "soak_seed",  # the soak reference's seed (rows before it: empty)
 )
 _PUSH_COLS = ("push_announced_N", "push_reactive_N", "push_hidden_N")
 
@@ -187,6 +188,7 @@ def log_soak(res, policy: LoadedPolicy) -> Path | None:
         "soak_max_change_yaw": round(res.max_change_01s_yaw, 3),
         "soak_commit": res.commit,
         "soak_wrench_input": policy.wrench_input,
+        "soak_seed": res.seed,
     }
     return _append_row(run / "evals.csv", row)
 

@@ -85,6 +85,7 @@ class SoakResult:
     max_change_01s_yaw: float  # rad/s over 0.1 s
     holds: int
     wall_s: float
+    seed: int = 0  # the reference's (``exp1``: the targets')
     commit: str = "unknown"  # the code the soak ran from (``lab.paths.git_commit``, at its start)
     commands: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 3)))
 
@@ -254,6 +255,7 @@ def run_soak(
         ee_error_p90_m=float(np.percentile(err, 90)),
         holds=len(ee_err),
         wall_s=time.perf_counter() - t0,
+        seed=seed,
         commit=commit,
         **trace.figures(minutes, policy_dt),
     )
