@@ -39,6 +39,7 @@ import tyro
 
 from lab.arrays import like, to_numpy
 from lab.learning.progress import ProgressWriter
+from lab.learning.teacher import SAVE_INTERVAL, STEPS_PER_ENV
 from lab.learning.variants import StudentVariant
 from lab.paths import REPO, RUNS_DIR, git_commit
 
@@ -52,8 +53,8 @@ class RunArgs:
     seed: int = 0
     num_envs: int = 256
     iterations: int = 1000  # total iterations of the run (resumes count towards it)
-    steps_per_env: int = 24
-    save_interval: int = 25
+    steps_per_env: int = STEPS_PER_ENV
+    save_interval: int = SAVE_INTERVAL
     threads: int = 1  # MuJoCo batch threads (torch always uses 1)
     terrain: Literal["grid", "plane"] = "grid"
     resume: bool = True

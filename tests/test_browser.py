@@ -154,7 +154,7 @@ def lab(tmp_path_factory) -> Iterator[Lab]:
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(sim_module, "available_policies", lambda: available_policies(root))
         port = free_port()
-        viewer = LabViewer(ViewerConfig(host="127.0.0.1", port=port))
+        viewer = LabViewer(ViewerConfig(host="127.0.0.1", port=port, policy="stand"))
         thread = threading.Thread(target=viewer.loop, daemon=True, name="lab-loop")
         thread.start()
         pw = sync_playwright().start()

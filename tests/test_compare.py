@@ -49,7 +49,7 @@ def test_the_viewer_steps_two_robots_in_lockstep_under_one_push():
     from lab.app.viewer import LabViewer, ViewerConfig
     from lab.recording.reconstruct import free_port
 
-    v = LabViewer(ViewerConfig(host="127.0.0.1", port=free_port(), compare="stand"))
+    v = LabViewer(ViewerConfig(host="127.0.0.1", port=free_port(), policy="stand", compare="stand"))
     try:
         twin = v.twin
         assert twin is not None and len(v.sims()) == 2

@@ -3,14 +3,16 @@ does not grow with the number of frames drawn."""
 
 from __future__ import annotations
 
-import tracemalloc
+import json
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import viser
 
-from lab.recording.reconstruct import free_port, reconstruct
+from lab.recording.reconstruct import free_port
 from lab.recording.scene_file import SceneFileWriter, read_viser, read_viser_buffers
 from lab.recording.signals import SignalLog
 
@@ -133,24 +135,37 @@ def _fake_recording(path: Path, n_frames: int) -> None:
     log.close()
 
 
+_PEAKS = """
+import gc, json, sys, tracemalloc
+from pathlib import Path
+from lab.recording.reconstruct import reconstruct
+peaks = {}
+for d in sys.argv[1:] * 2:  # each twice: the lower peak of the two counts
+    gc.collect()
+    tracemalloc.start()
+    reconstruct(Path(d), use_meshes=False)
+    peaks[d] = min(peaks.get(d, 1 << 62), tracemalloc.get_traced_memory()[1])
+    tracemalloc.stop()
+print(json.dumps(peaks))
+"""
+
+
 @pytest.mark.slow
 def test_drawing_a_recording_costs_memory_independent_of_its_length(tmp_path):
-    """The Python memory peak of drawing a recording's scene grows by less than 1 kB per
-    frame from 300 to 1500 frames (a 60-minute recording has 108000 frames: < 108 MB). It
-    measured 27 B/frame alone and 114 B/frame late in the full suite; viser's own
-    serializer, which holds every message, cost 31 kB per frame here (3.3 GB for 60
-    minutes)."""
-    peaks = {}
-    for n in (30, 300, 1500):  # the first draw also loads modules and caches the model
-        rec = tmp_path / f"rec{n}"
+    """The Python memory peak of drawing a recording's scene grows by less than 100 B per
+    frame from 300 to 1500 frames (a 60-minute recording has 108000 frames: < 11 MB).
+    The peaks are traced in a fresh interpreter, so what the rest of the suite left in
+    memory does not count; it measured 40-42 B/frame."""
+    recs = {n: tmp_path / f"rec{n}" for n in (30, 300, 1500)}  # the first draw warms caches
+    for n, rec in recs.items():
         _fake_recording(rec, n)
-        tracemalloc.start()
-        out = reconstruct(rec, use_meshes=False)
-        peaks[n] = tracemalloc.get_traced_memory()[1]
-        tracemalloc.stop()
-        scene = read_viser(out)
+    out = subprocess.run([sys.executable, "-c", _PEAKS, *map(str, recs.values())],
+                         capture_output=True, text=True, timeout=600, check=True)  # fmt: skip
+    peaks = {n: json.loads(out.stdout.splitlines()[-1])[str(rec)] for n, rec in recs.items()}
+    for n, rec in recs.items():
+        scene = read_viser(rec / "scene.viser")
         assert scene["durationSeconds"] == pytest.approx((n - 1) / 30)
         arrows = [m for _, m in scene["messages"] if m["type"] == "ArrowMessage"]
         assert len(arrows) == n
     per_frame = (peaks[1500] - peaks[300]) / 1200
-    assert per_frame < 1000, f"{per_frame:.0f} bytes per frame ({peaks})"
+    assert per_frame < 100, f"{per_frame:.0f} bytes per frame ({peaks})"

@@ -126,13 +126,9 @@ def test_soak_rejects_bad_arguments():
 def test_short_soak_on_flat_has_no_fall():
     """The shipped teacher walks 2 simulated minutes of Experiment 1 targets on flat ground
     with the heavy arm without a fall; its command reverses at most ~3 times per 5 s hold
-    (all components; the MPC before the command was a state: 180/min) and changes by at
-    most the MPC's rate bound per 0.1 s (0.113 m/s, 0.15 rad/s). The EE error at the end
-    of a hold: median below 8 cm (measured 34 mm over 24 holds with the torque bound at
-    0.7 x effort, the command's range at 0.4 m/s, 0.4 rad/s and the walking plan's
-    acceleration weight at 0.2; 32 mm with it at 2e-3; 57 mm at 0.5, 0.5; 21 mm
-    with the bound at 0.95, which let the heavy arm saturate its drives and shake on rough
-    ground)."""
+    (all components) and changes by at most the MPC's rate bound per 0.1 s (0.113 m/s,
+    0.15 rad/s). The EE error at the end of a hold: median below 5 cm (measured 16 mm
+    over 24 holds)."""
     from lab.eval.soak import run_soak
 
     res = run_soak("teacher", arm="heavy", scene="flat", minutes=2.0, progress=False)
@@ -140,7 +136,7 @@ def test_short_soak_on_flat_has_no_fall():
     assert res.reversals_per_min < 36.0
     assert res.max_change_01s_lin <= 0.8 * 0.1 * np.sqrt(2.0) + 0.01
     assert res.max_change_01s_yaw <= 1.5 * 0.1 + 0.01
-    assert res.ee_error_median_m < 0.08
+    assert res.ee_error_median_m < 0.05
 
 
 @pytest.mark.slow

@@ -84,6 +84,7 @@ def test_only_the_standoff_walks_the_base_back_from_a_target_over_the_trunk():
     commands = {}
     for on in (False, True):
         m = ArmMpc(build_alma("heavy"), MpcConfig(standoff=on))
+        assert m.desc.arm is not None
         q, qd = np.array(m.desc.arm.rest_q), np.zeros(m.n)
         for k in range(40):
             res = m.step(LEVEL, q, qd, p, 0.01 * k, base_twist=np.zeros(3))

@@ -108,10 +108,11 @@ def test_recurrent_state_restarts_on_reset_policy_and_arm_switch():
 @pytest.mark.parametrize("name", STUDENTS)
 def test_each_student_variant_walks_the_heavy_arm_to_moving_targets(name):
     """4 s in the app's loop, heavy arm, the target moved every second (the base has to
-    step): no NaN, no fall, and the decoder's vertical force 40-150 % of the measured arm
-    mount force (means over the last 2 s; the heavy arm weighs on the base with ~100 N).
-    Measured at 600 iterations: 72-94 % for the variants with a wrench stream, 54 % and
-    46 % for the two no_wrench seeds, whose decoders underestimate the static load."""
+    step): no NaN, no fall, and the decoder's vertical force against the measured arm
+    mount force (means over the last 2 s; the heavy arm weighs on the base with ~100 N):
+    50-150 % for a variant given the wrench stream, 35-150 % for ``no_wrench``, whose
+    decoder infers the load from proprioception alone (measured at 600 iterations: 58-95 %
+    and 46-53 %)."""
     torch.manual_seed(0)
     sim = AlmaSim("heavy", "flat", policy=name)
     ee0 = sim.ee_w
@@ -127,4 +128,5 @@ def test_each_student_variant_walks_the_heavy_arm_to_moving_targets(name):
     assert not sim.diverged and sim.falls == [], sim.falls
     assert len(dec) == 100
     assert np.mean(meas) < -80.0
-    assert 0.4 < np.mean(dec) / np.mean(meas) < 1.5, (np.mean(dec), np.mean(meas))
+    low = 0.35 if ENTRIES[name].load().config["args"]["variant"] == "no_wrench" else 0.5
+    assert low < np.mean(dec) / np.mean(meas) < 1.5, (np.mean(dec), np.mean(meas))

@@ -18,6 +18,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import viser
@@ -49,23 +50,40 @@ from lab.terrain import available_scenes
 
 @dataclass
 class ViewerConfig:
+    """Run the interactive lab."""
+
     host: str = "0.0.0.0"
     port: int = 8080
-    arm: str = "heavy"
-    scene: str = "flat"
-    fps: float = 30.0
-    use_meshes: bool = True
-    policy: str | None = None
-    record: Path | None = None
-    mpc_thread: bool = True  # the MPC solves beside the loop (``lab.deploy.sim`` docstring)
-    mpc_worker: str = "thread"  # or "process": in a child process (``lab.deploy.sim``)
-    compare: str | None = None  # a second robot with this policy beside the first
+    arm: str = "heavy"  # light | heavy | long | wrist | brick
+    scene: str = "flat"  # a scene file in scenes/ (flat, rough, steps, stairs, curriculum)
+    fps: float = 30.0  # frames streamed to the browser per second
+    primitives: bool = False  # draw primitive shapes instead of ANYmal's meshes
+    # a policy name from the Policy panel; "" the manifest's first (the paper's student,
+    # "ours"), "stand" the joint PD without a policy
+    policy: str = ""
+    record: Path | None = None  # record the session into this directory from the start
+    # solve the arm MPC in its own thread beside the loop (plans then start one MPC period,
+    # 10 ms, after the state they were planned from); --no-mpc-thread: the experiments' loop
+    mpc_thread: bool = True
+    # where that solve runs: a "thread", or a "process" with its own interpreter (the
+    # tick's Python then does not contend with the loop's for the GIL; the same plans to
+    # the bit)
+    mpc_worker: Literal["thread", "process"] = "thread"
+    # compare mode: a second robot with this policy (e.g. no_wrench) beside the first,
+    # under the same drags, pushes, payload and occlusion; "" off
+    compare: str = ""
+
+    def policy_name(self) -> str | None:
+        """``policy`` as ``AlmaSim`` takes it: a Policy panel name, or None for the PD."""
+        from lab.learning.manifest import default_policy
+
+        return {"": default_policy(), "stand": None}.get(self.policy, self.policy)
 
 
 class LabViewer:
     def __init__(self, cfg: ViewerConfig):
         self.cfg = cfg
-        self.sim = AlmaSim(cfg.arm, cfg.scene, cfg.policy, mpc_thread=cfg.mpc_thread,
+        self.sim = AlmaSim(cfg.arm, cfg.scene, cfg.policy_name(), mpc_thread=cfg.mpc_thread,
                            mpc_worker=cfg.mpc_worker)  # fmt: skip
         self.commands: queue.Queue[Callable[[], None]] = queue.Queue()
         self.server = viser.ViserServer(
@@ -76,10 +94,10 @@ class LabViewer:
         self.running = True
         self.step_once = False
         self.twin: AlmaSim | None = None  # compare mode's second robot (``lab.app.compare``)
-        self.twin_view = TwinView(self.server.scene, cfg.use_meshes)
-        if cfg.compare == "stand":
-            cfg.compare = AlmaSim.STAND
-        if cfg.compare is not None and cfg.compare not in self.sim.policy_names():
+        self.twin_view = TwinView(self.server.scene, not cfg.primitives)
+        # compare mode's second policy, as the Policy panel names it (None: off)
+        self.compare_with = {"": None, "stand": AlmaSim.STAND}.get(cfg.compare, cfg.compare)
+        if self.compare_with is not None and self.compare_with not in self.sim.policy_names():
             self.sim.close()
             self.server.stop()
             raise ValueError(
@@ -95,8 +113,8 @@ class LabViewer:
 
         self._build_gui()
         self._build_scene()
-        if cfg.compare is not None:
-            self._start_twin(cfg.compare)
+        if self.compare_with is not None:
+            self._start_twin(self.compare_with)
         if cfg.record is not None:
             self._start_recording(cfg.record)
 
@@ -161,7 +179,7 @@ class LabViewer:
             self.push = PushPanel(gui, on_edit=lambda: self._enqueue(self._echo_push),
                                   on_push=lambda: self._enqueue(self._push))  # fmt: skip
         with gui.add_folder("Compare"):
-            self.compare = ComparePanel(gui, self.sim.policy_names(), self.cfg.compare,
+            self.compare = ComparePanel(gui, self.sim.policy_names(), self.compare_with,
                                         lambda: self._enqueue(self._apply_compare))  # fmt: skip
 
     def _plots_tab(self, gui: viser.GuiApi, tab) -> None:
@@ -345,7 +363,7 @@ class LabViewer:
         if hasattr(self, "handles"):
             for h in self.handles.values():
                 h.remove()
-        meshes = body_meshes(self.sim.desc, use_meshes=self.cfg.use_meshes)
+        meshes = body_meshes(self.sim.desc, use_meshes=not self.cfg.primitives)
         self.handles = {}
         for name, mesh in meshes.items():
             self.handles[self.sim.model.body(name).id] = sc.add_mesh_trimesh(

@@ -214,8 +214,8 @@ def streamed(arm: str, policy: str | None, seconds: float, compare: str | None =
     """Part 2 (one robot), or 2b with compare mode's second robot running ``compare``."""
     from lab.app.viewer import LabViewer, ViewerConfig
 
-    cfg = ViewerConfig(host="127.0.0.1", port=free_port(), arm=arm, policy=policy,
-                       compare=compare)  # fmt: skip
+    cfg = ViewerConfig(host="127.0.0.1", port=free_port(), arm=arm, policy=policy or "stand",
+                       compare=compare or "")  # fmt: skip
     viewer = LabViewer(cfg)
     try:
         sim, twin = viewer.sim, viewer.twin
@@ -293,7 +293,7 @@ def with_browsers(arm: str, policy: str | None, window: float) -> None:
     from lab.app.viewer import LabViewer, ViewerConfig
 
     port = free_port()
-    viewer = LabViewer(ViewerConfig(host="127.0.0.1", port=port, arm=arm, policy=policy))
+    viewer = LabViewer(ViewerConfig(host="127.0.0.1", port=port, arm=arm, policy=policy or "stand"))
     thread = threading.Thread(target=viewer.loop, daemon=True)
     thread.start()
     pw = sync_playwright().start()
@@ -377,7 +377,7 @@ def first_frame(arm: str, policy: str | None, scene: str) -> None:
 
     port = free_port()
     viewer = LabViewer(ViewerConfig(host="127.0.0.1", port=port, arm=arm, scene=scene,
-                                    policy=policy))  # fmt: skip
+                                    policy=policy or "stand"))  # fmt: skip
     thread = threading.Thread(target=viewer.loop, daemon=True)
     thread.start()
     pw = sync_playwright().start()

@@ -35,6 +35,7 @@ from tensordict import TensorDict
 
 from lab.envs.locomotion.observations import WRENCH_SCALE
 from lab.learning.models import EncodedMLPModel
+from lab.learning.teacher import SAVE_INTERVAL, STEPS_PER_ENV
 from lab.learning.variants import VARIANTS
 
 E_SCAN, E_WRENCH, E_PRIV = 24, 16, 16  # the teacher's encoder widths
@@ -297,8 +298,8 @@ class TwoStreamStudent(torch.nn.Module):
 def student_train_cfg(
     variant: str,
     teacher_runner_cfg: dict,
-    num_steps_per_env: int = 24,
-    save_interval: int = 25,
+    num_steps_per_env: int = STEPS_PER_ENV,
+    save_interval: int = SAVE_INTERVAL,
 ) -> dict:
     """rsl-rl ``DistillationRunner`` config: the student ``variant`` distilled from a PPO
     teacher whose runner config (``config.json``'s ``runner``) is ``teacher_runner_cfg``.

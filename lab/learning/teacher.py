@@ -8,12 +8,14 @@ wrench is applied to the robot in both. The critic always sees every teacher gro
 from __future__ import annotations
 
 TEACHER_GROUPS = ("proprio", "height_scan", "wrench", "privileged")
+STEPS_PER_ENV = 24  # rollout steps per env and iteration, teacher and student alike
+SAVE_INTERVAL = 25  # iterations between checkpoints, teacher and student alike
 
 
 def teacher_train_cfg(
     wrench_obs: bool = True,
-    num_steps_per_env: int = 24,
-    save_interval: int = 50,
+    num_steps_per_env: int = STEPS_PER_ENV,
+    save_interval: int = SAVE_INTERVAL,
     hidden: tuple[int, ...] = (256, 128, 64),
 ) -> dict:
     actor_groups = [g for g in TEACHER_GROUPS if wrench_obs or g != "wrench"]
