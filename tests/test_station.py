@@ -91,3 +91,24 @@ def test_only_the_standoff_walks_the_base_back_from_a_target_over_the_trunk():
         commands[on] = res.base_cmd
     assert abs(commands[False][0]) < 0.05, commands  # within a walking policy's dead band
     assert commands[True][0] < -0.1 and commands[True][0] < 3.0 * commands[False][0], commands
+
+
+def test_plans_that_stay_short_release_the_anchor_until_one_reaches_again(mpc):
+    """A settled base with the target in reach is anchored. Plans that stop more than
+    ``anchor_short_m`` short keep it for ``SHORT_GRACE_S``, then release it, and no anchor
+    is set again while they stay short, though the command is zero (before, the anchor
+    was set again on the next tick, and a torque-bound arm stayed 9-36 cm short for whole
+    5-s holds). The first plan that reaches lets it be set again."""
+    from lab.control.mpc.station import SHORT_GRACE_S, StationKeeping
+
+    st = StationKeeping(mpc.workspace, settle_command=0.05, short_m=0.02)
+    p = LEVEL[0:3] + mpc.workspace.shoulder_b + np.array([0.5, 0.0, 0.0])
+    assert within_reach(mpc.workspace, LEVEL, p)
+    zero = np.zeros(3)
+    assert st.update(LEVEL, p, zero, 0.0, True, 0.0) is not None
+    held = [st.update(LEVEL, p, zero, 0.09, True, 0.01 * k) is not None for k in range(1, 100)]
+    first_free = held.index(False) + 1
+    assert math.isclose(0.01 * first_free - 0.01, SHORT_GRACE_S, abs_tol=0.011), first_free
+    assert not any(held[first_free - 1 :])  # not set again while the plans stay short
+    assert st.update(LEVEL, p, zero, 0.005, True, 1.0) is not None  # a plan that reaches
+    assert st.update(LEVEL, None, zero, 0.0, True, 1.01) is None  # clamped: not in reach

@@ -358,7 +358,7 @@ class ArmMpc:
         pvec[L.rest] = np.hstack([self.base_rest, self._sway]).ravel()
         may_walk = self.config.station_keeping and mobile
         reach0 = target[0] if target_err < 1e-3 else None  # None: clamped, out of reach
-        anchor = self.station.update(b, reach0, pvec[I_C:NXB], self._short_m, may_walk)
+        anchor = self.station.update(b, reach0, pvec[I_C:NXB], self._short_m, may_walk, t_now)
         goal = None
         if anchor is None and may_walk and self.config.standoff:
             goal = standoff(self.workspace, b, asked) if asked is not None else None

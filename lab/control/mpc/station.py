@@ -4,11 +4,14 @@ The anchor ``a = (x, y, yaw)`` (world) is
 
 - **set** where the base stands once the target is within the arm's reach from there and
   the base command has settled (``|c_xy|, |c_wz| < MpcConfig.settle_command``);
-- **kept** while the target stays within the arm's reach from the anchor and the last plan
-  reaches it (its end stops at most ``MpcConfig.anchor_short_m`` short: a stretched arm
-  held back by its torque bound lets the base walk closer instead);
+- **kept** while the target stays within the arm's reach from the anchor and the plans
+  reach it: a plan whose end stops more than ``MpcConfig.anchor_short_m`` short, on every
+  tick for ``SHORT_GRACE_S``, is a stretched arm held back by its torque bound;
 - **dropped** otherwise, and whenever the base may not walk: then the plan walks the base
-  as it would without an anchor.
+  as it would without an anchor. A plan that has stopped short that long also keeps a
+  new anchor from being set until a plan reaches the target again, so the base walks
+  closer instead of being held where the arm cannot hold the target (at a zero command
+  the anchor would otherwise be set again on the next tick).
 
 While held, the MPC's cost draws the planned base to it (``ocp``: ``w_a |p_xy - a_xy|^2 +
 w_ay (r_z - a_yaw)^2``), so a locomotion policy that creeps at a zero command is brought
@@ -47,6 +50,7 @@ def within_reach(workspace: Workspace, base_pose: np.ndarray, point_w: np.ndarra
     return math.dist(c, p_b) < 1e-3
 
 
+SHORT_GRACE_S = 0.5  # s: how long plans may stop short before the anchor gives way
 STANDOFF_MARGIN_M = 0.05  # m: how far inside the shell and outside the trunk box
 STANDOFF_RANGE_M = (0.3, 1.0)  # m: the distances D tried, in 1 cm steps
 
@@ -89,9 +93,11 @@ class StationKeeping:
         self.workspace = workspace
         self.settle_command, self.short_m = float(settle_command), float(short_m)
         self.anchor: np.ndarray | None = None  # (3,) [x, y, yaw], or None
+        self._short_since: float | None = None  # since when every plan stopped short
 
     def reset(self) -> None:
         self.anchor = None
+        self._short_since = None
 
     def update(
         self,
@@ -100,21 +106,33 @@ class StationKeeping:
         command: np.ndarray,
         short_m: float,
         may_walk: bool,
+        t: float,
     ) -> np.ndarray | None:
         """The anchor for this tick, its yaw unwrapped next to the base's: ``base_pose``
         (6,) measured; ``target_w`` the target at t0, None when the workspace clamp moved
         it (too near the shoulder, inside the trunk); ``command`` (3,) the base command at
-        t0; ``short_m`` how far the last plan's end stopped short of its target."""
+        t0; ``short_m`` how far the last plan's end stopped short of its target; ``t`` the
+        time (s)."""
+        if not short_m > self.short_m:
+            self._short_since = None
+        elif self._short_since is None or t < self._short_since:
+            self._short_since = t
+        stuck = self._short_since is not None and t - self._short_since >= SHORT_GRACE_S
         if not may_walk or target_w is None:
             self.anchor = None
             return None
         b = np.asarray(base_pose, dtype=float)
         if self.anchor is not None:
             held = np.array([*self.anchor[0:2], b[2], b[3], b[4], self.anchor[2]])
-            if not within_reach(self.workspace, held, target_w) or short_m > self.short_m:
+            if stuck or not within_reach(self.workspace, held, target_w):
                 self.anchor = None
         settled = bool(np.all(np.abs(command) < self.settle_command))
-        if self.anchor is None and settled and within_reach(self.workspace, b, target_w):
+        if (
+            self.anchor is None
+            and settled
+            and not stuck
+            and within_reach(self.workspace, b, target_w)
+        ):
             self.anchor = np.array([b[0], b[1], b[5]])
         if self.anchor is None:
             return None
