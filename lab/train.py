@@ -23,6 +23,7 @@ import contextlib
 import csv
 import dataclasses
 import json
+import math
 import os
 import shlex
 import shutil
@@ -30,7 +31,7 @@ import signal
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal, cast
 
@@ -38,6 +39,7 @@ import numpy as np
 import tyro
 
 from lab.arrays import like, to_numpy
+from lab.envs.locomotion.config import RewardWeights
 from lab.learning.progress import ProgressWriter
 from lab.learning.teacher import SAVE_INTERVAL, STEPS_PER_ENV
 from lab.learning.variants import StudentVariant
@@ -82,6 +84,8 @@ class TeacherArgs(RunArgs):
     # kg m^2 about the base's roll, pitch, yaw axes: U(0, x) added to the base's inertia
     # per episode (RandomizationConfig.base_inertia_add), the inertia of a carried arm
     base_inertia: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    # the reward weights (a fine-tune may change them; config.json's env records them)
+    rewards: RewardWeights = field(default_factory=RewardWeights)
     # branch a new run from another run's checkpoint (weights, optimiser, curriculum
     # levels, iteration count, progress and evaluation rows); ignored once the run has its own
     init_from: Path | None = None
@@ -246,6 +250,10 @@ def train_teacher(args: TeacherArgs) -> Path:
         raise SystemExit("--num-envs, --iterations and --save-interval must be >= 1")
     if args.step_pushes < 0:
         raise SystemExit(f"--step-pushes must be >= 0 (pushes per second); got {args.step_pushes}")
+    bad = {k: v for k, v in dataclasses.asdict(args.rewards).items()
+           if not isinstance(v, bool) and not math.isfinite(v)}  # fmt: skip
+    if bad:
+        raise SystemExit(f"--rewards: every weight must be a finite number, got {bad}")
     try:
         check_base_inertia(args.base_inertia)
     except ValueError as e:
@@ -254,6 +262,7 @@ def train_teacher(args: TeacherArgs) -> Path:
     def build(start_it: int, saved: dict | None, log_dir: str):
         seed = world.seed_of(args.seed + start_it)
         env_cfg = _env_config(args, seed, args.step_pushes, args.base_inertia)
+        env_cfg.rewards = dataclasses.replace(args.rewards)
         if args.commands == "held":
             env_cfg.commands.changing_prob = 0.0
         torch.manual_seed(seed)

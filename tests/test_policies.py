@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -170,8 +171,11 @@ def test_training_branches_from_another_run(tmp_path):
     a = torch.load(tmp_path / "p" / "a" / "latest.pt", weights_only=False)
     # evaluations of a's checkpoints: up to the branch point they carry over
     (tmp_path / "p" / "a" / "evals.csv").write_text("iteration,x\n2,0.5\n7,0.9\n")
+    from lab.envs.locomotion.config import RewardWeights
+
     args = TeacherArgs(run_name="b", iterations=3, init_from=tmp_path / "p" / "a",
-                       step_pushes=0.5, **common)  # type: ignore[arg-type]  # fmt: skip
+                       step_pushes=0.5, rewards=RewardWeights(ang_vel_xy=-1.0),
+                       **common)  # type: ignore[arg-type]  # fmt: skip
     train_teacher(args)
     b = torch.load(tmp_path / "p" / "b" / "latest.pt", weights_only=False)
     assert (a["iter"], b["iter"]) == (1, 2)
@@ -189,6 +193,8 @@ def test_training_branches_from_another_run(tmp_path):
     cfg = json.loads((tmp_path / "p" / "b" / "config.json").read_text())
     assert cfg["env"]["wrench"]["step_pushes"] == 0.5
     assert cfg["env"]["commands"]["changing_prob"] == 0.6
+    assert cfg["env"]["rewards"]["ang_vel_xy"] == -1.0  # the fine-tune's own weights
+    assert cfg["env"]["rewards"]["orientation"] == RewardWeights().orientation
     cfg_a = json.loads((tmp_path / "p" / "a" / "config.json").read_text())
     assert cfg_a["env"]["commands"]["changing_prob"] == 0.0
     wa, wb = a["actor_state_dict"], b["actor_state_dict"]
@@ -197,6 +203,8 @@ def test_training_branches_from_another_run(tmp_path):
         train_teacher(TeacherArgs(run_name="c", init_from=tmp_path / "nope", **common))  # type: ignore[arg-type]
     with pytest.raises(SystemExit, match="step-pushes"):
         train_teacher(TeacherArgs(run_name="d", step_pushes=-1.0, **common))  # type: ignore[arg-type]
+    with pytest.raises(SystemExit, match="--rewards: every weight must be a finite number"):
+        train_teacher(TeacherArgs(run_name="f", rewards=RewardWeights(torque=math.nan), **common))  # type: ignore[arg-type]
     with pytest.raises(SystemExit, match="--base-inertia: base inertia must be three values in"):
         train_teacher(TeacherArgs(run_name="e", base_inertia=(-1.0, 0.0, 0.0), **common))  # type: ignore[arg-type]
 
