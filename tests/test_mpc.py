@@ -942,3 +942,28 @@ def test_reseed_rule_waits_and_cools_down():
     assert not r.due(1.3, 0.1) and r.due(1.6, 0.1)
     with pytest.raises(ValueError, match="reseed_short_m"):
         MpcConfig(reseed_short_m=0.0)
+
+
+def test_reseed_unwinds_an_arm_wound_to_its_limits(heavy):
+    """The arm wound to three joint limits (SH_ROT +4.66, SH_FLE -1.82, EL_FLE -3.09 rad,
+    the pose measured in an Experiment 1 soak) under a target above the shoulder: without
+    the re-seed the plan stays 26 cm short. The re-seed posture is 5.5 rad away in SH_ROT,
+    a path of ~2.9 s that first leads away from the target, so the plan follows the path
+    (``reseed.Transit``); before it did, it fell back after every re-seed and stayed short.
+    With it the end-effector is within 1 cm after one re-seed, 5 s from the start."""
+    desc, _ = heavy
+    q0 = np.array([4.6, -1.77, -3.04, 0.0])
+    target = LEVEL[0:3] + np.array([0.26, -0.07, 0.52])
+    out = {}
+    for reseed in (False, True):
+        mpc = ArmMpc(desc, MpcConfig(mobile_base=False, reseed=reseed), PARAMS)
+        q, qd = q0.copy(), np.zeros(4)
+        transit = 0
+        for k in range(500):
+            res = mpc.step(LEVEL, q, qd, target, t=0.01 * k)
+            q, qd, _ = res.joint_reference(0.01 * k + 0.01)
+            transit += "in transit" in res.message
+        err = float(np.linalg.norm(np.asarray(mpc.ee_world(LEVEL, q)).ravel() - target))
+        out[reseed] = (err, mpc.reseed.count, transit)
+    assert out[False][0] > 0.2 and out[False][1:] == (0, 0), out
+    assert out[True][0] < 0.01 and out[True][1] == 1 and out[True][2] > 100, out

@@ -35,9 +35,9 @@ from lab.control.mpc.config import (
 )
 from lab.control.mpc.gait_offset import GaitOffset
 from lab.control.mpc.ocp import ArmProblem
-from lab.control.mpc.plan import PlanLayout, clamp_command, finite3
+from lab.control.mpc.plan import PlanLayout, clamp_command, clamp_joint_state, finite3, tick_time
 from lab.control.mpc.problem import build_solver, plan_bounds, plan_functions, torque_bounded_joints
-from lab.control.mpc.reseed import Reseed, min_jerk_path, reseed_posture
+from lab.control.mpc.reseed import Reseed, Transit, min_jerk_path, reseed_posture
 from lab.control.mpc.station import StationKeeping, standoff
 from lab.control.mpc.targets import point_at_t0, prepare_target
 from lab.control.workspace import Workspace
@@ -108,6 +108,7 @@ class ArmMpc:
         self.station = StationKeeping(self.workspace, cfg.settle_command, cfg.anchor_short_m)
         self.reseed = Reseed(cfg.reseed_short_m, cfg.reseed_after_s, cfg.reseed_cooldown_s,
                              cfg.reseed_reach_m)  # fmt: skip
+        self.transit = Transit()  # a re-seed's joint path, followed to its end
         self._ik: Any = None  # lab.control.ik.ArmIk, built on the first re-seed
         self.reset()
 
@@ -141,6 +142,7 @@ class ArmMpc:
         self.gait_offset.reset()
         self.station.reset()
         self.reseed.reset()
+        self.transit.reset()
         self._short_m = 0.0  # how far the last plan's end stops short of its target (m)
         self._sway = np.zeros((self.K + 1, 3))  # the last tick's sway ahead (``base_sway``)
         self._standoff: np.ndarray | None = None  # the last tick's standoff (``station``)
@@ -227,25 +229,6 @@ class ArmMpc:
         except Exception as e:  # never raise into the control loop
             return self._fallback(t, t_start, MpcStatus.FALLBACK, f"internal error: {e!r}")
 
-    def _time(self, t: float | None) -> float:
-        try:
-            if t is not None and math.isfinite(float(t)):
-                return float(t)
-        except (TypeError, ValueError):
-            pass
-        return (self._t_prev + self.dt) if self._t_prev is not None else 0.0
-
-    def _clamp_state(self, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Joint state inside the constraint set: positions into the (shrunk) limits,
-        velocities to ``|omega| <= omega_max`` and to those from which full braking
-        (``alpha_max``) stops before a limit, ``omega^2 <= 2 alpha_max d``."""
-        cfg = self.config
-        q_c = np.clip(q, self.q_lower_mpc, self.q_upper_mpc)
-        a = cfg.alpha_max
-        up = np.minimum(cfg.omega_max, np.sqrt(2.0 * a * (self.q_upper_mpc - q_c)))
-        dn = np.minimum(cfg.omega_max, np.sqrt(2.0 * a * (q_c - self.q_lower_mpc)))
-        return q_c, np.clip(qd, -dn, up)
-
     def _step(
         self,
         base_pose: Any,
@@ -259,7 +242,7 @@ class ArmMpc:
         gait_phase: float | None = None,
     ) -> MpcResult:
         n = self.n
-        t_now = self._time(t)
+        t_now = tick_time(t, self._t_prev, self.dt)
         try:
             b = np.array(base_pose, dtype=float).reshape(NB)
             q = np.asarray(q, dtype=float).reshape(n)
@@ -271,7 +254,9 @@ class ArmMpc:
         # Unwrap the measured yaw next to the previous plan's, so the warm start stays close.
         if self._w_prev is not None:
             b[5] = self._w_prev[5] + math.remainder(b[5] - self._w_prev[5], 2.0 * math.pi)
-        q_c, qd_c = self._clamp_state(q, qd)
+        c = self.config
+        q_c, qd_c = clamp_joint_state(q, qd, self.q_lower_mpc, self.q_upper_mpc, c.omega_max,
+                                      c.alpha_max)  # fmt: skip
         status, notes = MpcStatus.OK, []
         target, target_err, adjusted = self._prepare_target(b, q_c, target_w)
         if adjusted:
@@ -286,7 +271,8 @@ class ArmMpc:
         lbw, ubw = self._bounds[mobile]
         pvec = self._fill_params(b, q_c, qd_c, target, target_err, t_now, base_twist,
                                  command, gait_phase, mobile, point_at_t0(target_w))  # fmt: skip
-        target = self._aim(b, q_c, target, pvec, mobile)
+        target0 = target[0].copy()  # the prepared target at t0
+        target = self._aim(b, q_c, target, pvec, mobile, t_now, notes)
         # Initial guess: the previous plan shifted by the elapsed time (by the solver for
         # less than a node, the usual case).
         shift = 0.0
@@ -313,15 +299,17 @@ class ArmMpc:
         X = w[self.K * (nx + self.nu) :]  # the last node's state
         ee_K = np.asarray(self.ee_world(X[0:NB], X[NXB : NXB + n])).ravel()
         self._short_m = float(np.linalg.norm(ee_K - target[-1]))
-        if self.config.reseed and self.reseed.due(t_now, self._short_m):
-            if self._reseed(b, q_c, X, target[-1]):
+        if self.config.reseed and not self.transit.active and self.reseed.due(t_now, self._short_m):
+            if self._reseed(b, q_c, X, target[-1], t_now, target0):
                 self.reseed.fired(t_now)
                 notes.append("re-seeded from the inverse kinematics")
         return self._result(w, t_now, target, target_err, t_start, status, "; ".join(notes))
 
-    def _reseed(self, b: np.ndarray, q: np.ndarray, X_end: np.ndarray, target_end: np.ndarray):
+    def _reseed(self, b: np.ndarray, q: np.ndarray, X_end: np.ndarray, target_end: np.ndarray,
+                t: float, target0: np.ndarray) -> bool:  # fmt: skip
         """Seed the next tick with a joint path to ``reseed.reseed_posture`` for the plan's
-        final state ``X_end``; whether there was one."""
+        final state ``X_end`` and follow it (``Transit``, for ``target0``, the target at
+        t0, from time ``t``); whether there was one."""
         if self._ik is None:
             from lab.control.ik import ArmIk
 
@@ -330,6 +318,7 @@ class ArmMpc:
                                X_end[NXB : NXB + self.n], self.config.reseed_reach_m)  # fmt: skip
         if q_new is not None:
             self.warm_start(b, q, q_new, keep_base=True)
+            self.transit.start(t, q, q_new, self.config.omega_max, target0)
         return q_new is not None
 
     def _fill_params(self, b: np.ndarray, q_c: np.ndarray, qd_c: np.ndarray, target: np.ndarray,
@@ -372,14 +361,20 @@ class ArmMpc:
         pvec[L.anchor], pvec[L.anchor_w], pvec[L.alpha] = point, weights, alpha
         return pvec
 
-    def _aim(
-        self, b: np.ndarray, q: np.ndarray, target: np.ndarray, pvec: np.ndarray, mobile: bool
-    ) -> np.ndarray:
-        """The target (K+1, 3) the plan aims at, written into ``pvec``: ``target`` less the
-        gait offset (``gait_offset``) while a gait clock runs, the base stands (held at
-        its anchor, or pinned) and the target stands still (within ``STILL_TARGET_M``
-        over the horizon), after learning the measured error at the clock's phase;
-        ``target`` itself otherwise."""
+    def _aim(self, b: np.ndarray, q: np.ndarray, target: np.ndarray, pvec: np.ndarray,
+             mobile: bool, t_now: float, notes: list[str]) -> np.ndarray:  # fmt: skip
+        """The target (K+1, 3) the plan aims at, written into ``pvec``. While a re-seed's
+        transit runs (``reseed.Transit``): the path's own end-effector ``FK(b, q_path(t_k))``
+        at each node. Else ``target`` less the gait offset (``gait_offset``) while a gait
+        clock runs, the base stands (held at its anchor, or pinned) and the target stands
+        still (within ``STILL_TARGET_M`` over the horizon), after learning the measured
+        error at the clock's phase; ``target`` itself otherwise."""
+        path = self.transit.joints(t_now, self.t_grid, target[0])
+        if path is not None:
+            aim = np.array([np.asarray(self.ee_world(b, qk)).ravel() for qk in path])
+            pvec[self.layout.target] = aim.ravel()
+            notes.append("in transit to a re-seed posture")
+            return aim
         phase = self.motion.phase
         if not self.config.gait_offset or phase is None:
             return target
@@ -484,7 +479,7 @@ class ArmMpc:
     ) -> MpcResult:
         """The previous plan shifted to ``t`` with the base at rest (or, before any plan, a
         hold at the nominal posture)."""
-        t_now = self._time(t)
+        t_now = tick_time(t, self._t_prev, self.dt)
         if self._w_prev is not None:
             shift = t_now - self._t_prev if self._t_prev is not None else 0.0
             w = self.plan_layout.shifted(self._w_prev, shift)

@@ -105,3 +105,31 @@ def clamp_command(c: np.ndarray, v_max: float, w_z_max: float) -> np.ndarray:
         out[0:2] *= v_max / speed
     out[2] = min(max(out[2], -w_z_max), w_z_max)
     return out
+
+
+def clamp_joint_state(
+    q: np.ndarray,
+    qd: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    omega_max: float,
+    alpha_max: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The joint state inside the MPC's constraint set: positions into ``[lower, upper]``,
+    velocities to ``|omega| <= omega_max`` and to those from which full braking
+    (``alpha_max``) stops before a limit, ``omega^2 <= 2 alpha_max d``."""
+    q_c = np.clip(q, lower, upper)
+    up = np.minimum(omega_max, np.sqrt(2.0 * alpha_max * (upper - q_c)))
+    dn = np.minimum(omega_max, np.sqrt(2.0 * alpha_max * (q_c - lower)))
+    return q_c, np.clip(qd, -dn, up)
+
+
+def tick_time(t: float | None, t_prev: float | None, dt: float) -> float:
+    """A tick's time: ``t`` when it is a finite number, else one node (``dt``) after the
+    previous tick ``t_prev`` (0 without one)."""
+    try:
+        if t is not None and math.isfinite(float(t)):
+            return float(t)
+    except (TypeError, ValueError):
+        pass
+    return (t_prev + dt) if t_prev is not None else 0.0

@@ -15,8 +15,8 @@ the target from the plan's final base pose. When they reach it within ``reach_m`
 the miss is not the arm's reach), lie in another basin than the plan's final posture and
 hold the arm there within its torque bound (so the miss is not the torque bound's), the
 next tick starts from a
-minimum-jerk joint path to them (``ArmMpc.warm_start``). Then the rule waits
-``cooldown_s`` before it may fire again.
+minimum-jerk joint path to them (``ArmMpc.warm_start``), and the plan follows that path
+to its end (``Transit``). Then the rule waits ``cooldown_s`` before it may fire again.
 """
 
 from __future__ import annotations
@@ -83,16 +83,69 @@ def reseed_posture(
     return None if np.any(np.abs(tau) > tau_max) else np.asarray(sol.q, dtype=float)
 
 
-def min_jerk_path(t: np.ndarray, q: np.ndarray, q_goal: np.ndarray,
-                  omega_max: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
-    """Positions, speeds and accelerations (len(t), n) at times ``t`` of the rest-to-rest
-    minimum-jerk path ``q + (10 s^3 - 15 s^4 + 6 s^5) (q_goal - q)``, ``s = t / T``. Its
-    duration ``T`` is ``t[-1]``, or longer where the peak joint speed ``15/8 |dq| / T``
-    would pass 90 % of ``omega_max``; the path's first part then."""
+def min_jerk_duration(q: np.ndarray, q_goal: np.ndarray, omega_max: float, t_min: float) -> float:
+    """The duration of the rest-to-rest minimum-jerk path from ``q`` to ``q_goal``: at least
+    ``t_min``, and long enough that its peak joint speed ``15/8 |dq| / T`` stays within 90 %
+    of ``omega_max``."""
+    return max(float(t_min), 1.875 * float(np.abs(q_goal - q).max()) / (0.9 * omega_max))
+
+
+def min_jerk_at(t: np.ndarray, q: np.ndarray, q_goal: np.ndarray,
+                T: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """Positions, speeds and accelerations (len(t), n) at times ``t`` (clipped to [0, T]) of
+    the rest-to-rest minimum-jerk path ``q + (10 s^3 - 15 s^4 + 6 s^5) (q_goal - q)``,
+    ``s = t / T``."""
     dq = q_goal - q
-    T = max(float(t[-1]), 1.875 * float(np.abs(dq).max()) / (0.9 * omega_max))
-    s = (t / T)[:, None]
+    s = (np.clip(t, 0.0, T) / T)[:, None]
     path = q + (10 * s**3 - 15 * s**4 + 6 * s**5) * dq
     speed = (30 * s**2 - 60 * s**3 + 30 * s**4) / T * dq
     acc = (60 * s - 180 * s**2 + 120 * s**3) / T**2 * dq
     return path, speed, acc
+
+
+def min_jerk_path(t: np.ndarray, q: np.ndarray, q_goal: np.ndarray,
+                  omega_max: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """``min_jerk_at`` over the times ``t`` from 0, for the path of ``min_jerk_duration``
+    at least ``t[-1]`` long; the path's first part when it is longer."""
+    return min_jerk_at(t, q, q_goal, min_jerk_duration(q, q_goal, omega_max, float(t[-1])))
+
+
+class Transit:
+    """A re-seed's joint path, followed to its end.
+
+    A path longer than the horizon first leads away from the target: unwinding a shoulder
+    turned by 4.7 rad moves the end-effector around the robot before it arrives, and a plan
+    that sees only the first second of it prefers to stay where it is. So while a transit
+    runs, the plan tracks the path's own end-effector, ``FK(b, q_path(t_k))`` at each node
+    ``t_k`` (``ArmMpc``); at the path's end the arm holds the re-seed posture, which reaches
+    the target. A target that moves by more than ``moved_m`` ends the transit early."""
+
+    def __init__(self, moved_m: float = 0.03) -> None:
+        self.moved_m = float(moved_m)
+        self.reset()
+
+    def reset(self) -> None:
+        self._path: tuple[float, np.ndarray, np.ndarray, float, np.ndarray] | None = None
+
+    def start(self, t: float, q: np.ndarray, q_goal: np.ndarray, omega_max: float,
+              target: np.ndarray) -> None:  # fmt: skip
+        """Begin the path from ``q`` to ``q_goal`` at time ``t`` for ``target`` (3,)."""
+        T = min_jerk_duration(q, q_goal, omega_max, 0.5)
+        self._path = (float(t), np.array(q, float), np.array(q_goal, float), T,
+                      np.array(target, float))  # fmt: skip
+
+    def joints(self, t: float, t_grid: np.ndarray, target: np.ndarray) -> np.ndarray | None:
+        """The path's joints (len(t_grid), n) at ``t + t_grid``; None when no transit runs
+        (none started, its end passed, or ``target`` (3,) moved away from the one it
+        started for)."""
+        if self._path is None:
+            return None
+        t0, q, q_goal, T, aim = self._path
+        if t >= t0 + T or not float(np.linalg.norm(np.asarray(target) - aim)) <= self.moved_m:
+            self._path = None
+            return None
+        return min_jerk_at(t - t0 + t_grid, q, q_goal, T)[0]
+
+    @property
+    def active(self) -> bool:
+        return self._path is not None
