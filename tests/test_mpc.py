@@ -949,14 +949,16 @@ def test_reseed_unwinds_an_arm_wound_to_its_limits(heavy):
     the pose measured in an Experiment 1 soak) under a target above the shoulder: without
     the re-seed the plan stays 26 cm short. The re-seed posture is 5.5 rad away in SH_ROT,
     a path of ~2.9 s that first leads away from the target, so the plan follows the path
-    (``reseed.Transit``); before it did, it fell back after every re-seed and stayed short.
-    With it the end-effector is within 1 cm after one re-seed, 5 s from the start."""
+    (``reseed.Transit``, ``MpcConfig.reseed_transit``); without that, it falls back after
+    every re-seed and stays short. With it the end-effector is within 1 cm after one
+    re-seed, 5 s from the start."""
     desc, _ = heavy
     q0 = np.array([4.6, -1.77, -3.04, 0.0])
     target = LEVEL[0:3] + np.array([0.26, -0.07, 0.52])
     out = {}
     for reseed in (False, True):
-        mpc = ArmMpc(desc, MpcConfig(mobile_base=False, reseed=reseed), PARAMS)
+        cfg = MpcConfig(mobile_base=False, reseed=reseed, reseed_transit=True)
+        mpc = ArmMpc(desc, cfg, PARAMS)
         q, qd = q0.copy(), np.zeros(4)
         transit = 0
         for k in range(500):

@@ -318,7 +318,8 @@ class ArmMpc:
                                X_end[NXB : NXB + self.n], self.config.reseed_reach_m)  # fmt: skip
         if q_new is not None:
             self.warm_start(b, q, q_new, keep_base=True)
-            self.transit.start(t, q, q_new, self.config.omega_max, target0)
+            if self.config.reseed_transit:
+                self.transit.start(t, q, q_new, self.config.omega_max, target0)
         return q_new is not None
 
     def _fill_params(self, b: np.ndarray, q_c: np.ndarray, qd_c: np.ndarray, target: np.ndarray,

@@ -245,6 +245,11 @@ class MpcConfig:
     for ``reseed_after_s`` while the inverse kinematics reaches it (within
     ``reseed_reach_m``) from the plan's final base pose, the next tick starts from a joint
     path to that posture (``reseed``); at most once per ``reseed_cooldown_s``.
+    ``reseed_transit``: the plan then follows that path to its end (``reseed.Transit``).
+    Off by default: it frees an arm wound to its limits on a pinned base, but on a walking
+    robot the heavy arm's sweep (about 3 s, the end-effector up to 0.9 m off) shakes the
+    base; an Exp. 1 soak with it had a fall and p90 218 mm (10 min, rough, seed 0,
+    ``teacher_calm``) against 0 falls and 70 mm without.
 
     ``gait_offset``: while a gait clock runs and the base stands (held at its anchor, or
     pinned), the plan aims at the target less the end-effector error it left at the same
@@ -288,6 +293,7 @@ class MpcConfig:
     reseed_after_s: float = 0.8
     reseed_cooldown_s: float = 1.0
     reseed_reach_m: float = 0.01
+    reseed_transit: bool = False
     gait_offset: bool = True
     gait_offset_gain: float = 0.1
 
