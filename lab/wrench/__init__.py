@@ -4,7 +4,8 @@ Pure numpy, vectorised over N environments; importing ``lab.wrench`` pulls in no
 numpy (MuJoCo is only used by the tests).
 
 Modules:
-    generator  ``WrenchGeneratorConfig`` and ``WrenchSequenceGenerator``: the observed
+    config     ``WrenchGeneratorConfig``, the horizons and the quadratic's knots
+    generator  ``WrenchSequenceGenerator``: the observed
                quadratic wrench (eq. 4-5, zero-mean reading of eq. 5), its predictions at
                the policy's horizons (eq. 6) and the unobserved acceleration disturbance
     frames     rotating wrenches world <-> base and shifting them to the COM for
@@ -13,23 +14,22 @@ Modules:
                the arm configurations)
 """
 
-from lab.wrench.frames import (
-    rotate_wrench,
-    wrench_base_to_world,
-    wrench_to_com,
-    wrench_world_to_base,
-)
-from lab.wrench.generator import (
+from lab.wrench.config import (
     HORIZONS_S,
     KNOT_TIMES,
     N_HORIZONS,
     WINDOW_S,
     WRENCH_DIM_NAMES,
     WrenchGeneratorConfig,
-    WrenchSequenceGenerator,
     lagrange_basis,
-    sample_in_ball,
 )
+from lab.wrench.frames import (
+    rotate_wrench,
+    wrench_base_to_world,
+    wrench_to_com,
+    wrench_world_to_base,
+)
+from lab.wrench.generator import WrenchSequenceGenerator, sample_in_ball
 from lab.wrench.ranges import DEFAULT_BETA_RANGE, DEFAULT_W_MAX, DEFAULT_W_MIN
 
 __all__ = [

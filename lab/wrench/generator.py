@@ -84,27 +84,13 @@ from lab.arrays import (
 )
 from lab.arrays import copy as _copy
 from lab.wrench.config import (
-    HORIZONS_S,
-    KNOT_TIMES,
-    N_HORIZONS,
     WINDOW_S,
-    WRENCH_DIM_NAMES,
     WrenchGeneratorConfig,
     lagrange_basis,
 )
 from lab.wrench.frames import wrench_base_to_world, wrench_world_to_base
 
-__all__ = [
-    "HORIZONS_S",
-    "KNOT_TIMES",
-    "N_HORIZONS",
-    "WINDOW_S",
-    "WRENCH_DIM_NAMES",
-    "WrenchGeneratorConfig",
-    "WrenchSequenceGenerator",
-    "lagrange_basis",
-    "sample_in_ball",
-]
+__all__ = ["WrenchSequenceGenerator", "sample_in_ball"]
 
 
 _STATE_VERSION = 1
