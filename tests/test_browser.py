@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from lab.app.browser import CHROMIUM, CHROMIUM_ARGS
+from lab.app.browser import CHROMIUM, CHROMIUM_ARGS, draw_probe, first_draw_s
 from lab.learning.manifest import snapshot_name
 
 pytestmark = pytest.mark.slow
@@ -135,7 +135,8 @@ class Lab:
     page: Any  # playwright Page
     client: Any  # viser ClientHandle of the page
     policy_root: Path
-    first_frame_s: float
+    first_frame_s: float  # page.goto to the first server-side render back
+    robot_drawn_s: float  # navigation start to the first frame that drew the robot
 
 
 @pytest.fixture(scope="module")
@@ -167,14 +168,16 @@ def lab(tmp_path_factory) -> Iterator[Lab]:
             # a server-side change reaches the page in well under a second on an idle host
             # but took over 5 s (Playwright's default for ``expect``) on a loaded CI host
             expect.set_options(timeout=60_000)
+            page.add_init_script(draw_probe(viewer.robot_frame_triangles))
             t0 = time.monotonic()
             page.goto(f"http://127.0.0.1:{port}")
+            robot_drawn_s = first_draw_s(page, timeout=90)
             page.wait_for_selector("canvas")
             page.get_by_role("button", name="Reset").wait_for()
             wait_for(lambda: len(viewer.server.get_clients()) == 1, 30, "the page's websocket")
             client = next(iter(viewer.server.get_clients().values()))
             client.get_render(240, 320, timeout=90)  # blocks until the browser drew a frame
-            yield Lab(viewer, thread, page, client, root, time.monotonic() - t0)
+            yield Lab(viewer, thread, page, client, root, time.monotonic() - t0, robot_drawn_s)
         finally:
             viewer.running = False
             thread.join(10.0)
@@ -195,7 +198,12 @@ def loop_survives(request) -> Iterator[None]:
 
 
 def test_page_loads_and_renders_the_robot(lab: Lab):
-    print(f"first rendered frame {lab.first_frame_s:.1f} s after page.goto")
+    print(f"the page drew the robot {lab.robot_drawn_s:.2f} s after navigation start; first "
+          f"server-side render back {lab.first_frame_s:.1f} s after page.goto")  # fmt: skip
+    probe = lab.page.evaluate("() => window.__almaDraw")
+    # a frame now draws the ground and the whole robot (its meshes' triangles, once each)
+    robot, ground = lab.viewer.robot_triangles, lab.viewer.ground_triangles
+    assert robot > 1000 and robot + ground <= probe["max"] < 1.5 * (robot + ground) + 5e4, probe
     img = lab.client.get_render(240, 320, timeout=60)
     assert img.shape == (240, 320, 3)
     # not a blank canvas: the robot, the grid and the sky differ
@@ -216,7 +224,14 @@ def test_the_wrench_arrows_show_in_the_default_view(lab: Lab):
     hidden = render_until(client, lambda img: changed_pixels(img, shown) > 200,
                           "the arrows to disappear")  # fmt: skip
     viewer.wrench.show_wrench.value = True
-    render_until(client, lambda img: changed_pixels(img, shown) < 50, "the arrows back")
+    # back: the patch they left is covered again (the MPC may re-plan while paused, so the
+    # arrows need not come back pixel for pixel)
+    patch = np.abs(shown - hidden).sum(axis=-1) > 60
+
+    def covered(img: np.ndarray) -> float:
+        return float((np.abs(img - hidden).sum(axis=-1) > 60)[patch].mean())
+
+    render_until(client, lambda img: covered(img) > 0.6, "the arrows back")
     # the arrows are one node updated in place: a longer force scale redraws them longer
     scale = viewer.wrench.f_scale.value
     viewer.wrench.f_scale.value = 3.0 * scale
@@ -280,10 +295,67 @@ def test_the_control_tab_reads_out_the_end_effector_error(lab: Lab):
         m = re.search(r"end-effector error:\s*([0-9.]+) cm", text)
         return float(m.group(1)) if m else None
 
-    wait_for(lambda: (shown_cm() or 99.0) < 3.0, 60, "the end-effector error under 3 cm")
-    cm = shown_cm()
-    server_cm = 100 * viewer.sim.ee_error_m
-    assert cm is not None and abs(cm - server_cm) < 1.5, (cm, server_cm)
+    # the readout and the server's value are read a page round trip apart, while the arm
+    # still moves: wait for a reading under 3 cm that agrees with the server's
+    seen: list[tuple[float | None, float]] = []
+
+    def agrees() -> bool:
+        cm = shown_cm()
+        seen.append((cm, 100 * viewer.sim.ee_error_m))
+        return cm is not None and cm < 3.0 and abs(cm - seen[-1][1]) < 1.0
+
+    try:
+        wait_for(agrees, 90, "the end-effector error under 3 cm, as the server has it")
+    except AssertionError as e:
+        raise AssertionError(f"{e}; last (page cm, server cm): {seen[-5:]}") from None
+
+
+def test_the_sim_tab_reads_out_pause_one_frame_steps_and_falls(lab: Lab):
+    """The Sim tab's readouts as the page shows them: pausing from the page says
+    "paused" with the server's sim time; each "step (one frame)" click advances the sim by
+    one frame (200 Hz physics, 30 frames/s: 6 or 7 steps) and the page shows the new
+    time; the fall count is the server's; unpausing shows a real-time factor again."""
+    import re
+
+    viewer, page = lab.viewer, lab.page
+    sim = viewer.sim
+    page.get_by_role("tab", name="Sim").click()
+
+    def readout() -> tuple[str, float] | None:
+        text = page.get_by_text("real-time factor:").first.inner_text(timeout=60_000)
+        m = re.search(r"real-time factor: (\S+) \(t = ([0-9.]+) s\)", text)
+        return (m.group(1), float(m.group(2))) if m else None
+
+    def shows(state: Callable[[str], bool], t: float | None = None) -> bool:
+        r = readout()
+        return r is not None and state(r[0]) and (t is None or abs(r[1] - t) < 0.006)
+
+    try:
+        _checkbox(page, "pause").click()
+        wait_for(lambda: viewer.simp.pause.value, 30, "the pause from the page")
+        wait_for(lambda: shows(lambda s: s == "paused", sim.time), 60, "'paused' at the sim time")
+        t0 = sim.time
+        step = page.get_by_role("button", name="step (one frame)")
+        times = [t0]
+        for k in range(1, 4):
+            step.click()
+            # the page shows the frame's end (sim.time alone may be read mid-frame)
+            wait_for(lambda: sim.time > times[-1] + 0.02
+                     and shows(lambda s: s == "paused", sim.time), 60, f"step {k}")  # fmt: skip
+            times.append(sim.time)
+        dts = np.diff(times)
+        assert np.all(dts >= 6 * 0.005 - 1e-9) and np.all(dts <= 7 * 0.005 + 1e-9), dts
+        time.sleep(0.5)  # paused: nothing steps between frames
+        assert sim.time == times[-1]
+        falls = page.get_by_text("falls since reset:").first.inner_text()
+        assert re.search(rf"falls since reset:\s*{len(sim.falls)}\b", falls), (falls, sim.falls)
+    finally:
+        if viewer.simp.pause.value:
+            _checkbox(page, "pause").click()
+            wait_for(lambda: not viewer.simp.pause.value, 30, "the unpause from the page")
+    wait_for(lambda: shows(lambda s: re.fullmatch(r"[0-9.]+", s) is not None and float(s) > 0),
+             60, "a real-time factor again")  # fmt: skip
+    page.get_by_role("tab", name="Control").click()
 
 
 def test_policy_and_arm_switch_from_the_dropdowns(lab: Lab):

@@ -120,6 +120,23 @@ def test_every_reward_term_agrees_on_tensors(env):
         _close(fn(r_np), fn(r_t), name)
 
 
+def test_the_standing_rate_penalty_counts_standing_commands_only(env):
+    """ang_vel_xy_standing is ang_vel_xy where |command| < 0.05 and zero elsewhere."""
+    inp = dataclasses.replace(env._term_inputs(env._state()), noise={})
+    n = env.num_envs
+    command = np.zeros((n, 3))
+    command[1::2] = [0.3, 0.0, 0.0]  # walking
+    command[2::4] = [0.0, 0.02, 0.03]  # standing, inside the 0.05 norm
+    inp = dataclasses.replace(inp, command=command)
+    r = R.RewardInputs(inp, inp.state.qd, np.zeros((n, 4, 3)), np.zeros(n, bool), env.dt)
+    full, standing = R.ang_vel_xy(r), R.ang_vel_xy_standing(r)
+    walking = np.linalg.norm(command, axis=-1) >= R.STANDING_COMMAND
+    assert walking.any() and (~walking).any()
+    assert np.all(full[~walking] > 0.0)
+    np.testing.assert_allclose(standing[~walking], full[~walking], rtol=1e-12)
+    np.testing.assert_array_equal(standing[walking], 0.0)
+
+
 def test_the_terminations_agree_on_tensors(env):
     from lab.envs.locomotion.terminations import terminated
 

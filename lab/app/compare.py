@@ -104,7 +104,10 @@ class TwinView:
             )
         if twin.terrain is not None:
             self.handles["ground"] = sc.add_mesh_trimesh(
-                "/twin_ground", terrain_mesh(twin.terrain), position=tuple(OFFSET_W)
+                "/twin_ground",
+                terrain_mesh(twin.terrain),
+                position=tuple(OFFSET_W),
+                cast_shadow=False,
             )
         for key, sim, off in (("label_a", main, np.zeros(3)), ("label_b", twin, OFFSET_W)):
             tag = "A" if key == "label_a" else "B"

@@ -167,9 +167,12 @@ class SimPanel:
     def show(self, sim: AlmaSim, sim_s: float, busy_s: float, frame_s: float) -> None:
         """The readouts after a frame that simulated ``sim_s`` in ``busy_s`` of wall time
         (its budget: ``frame_s``)."""
-        rtf = sim_s / max(busy_s, frame_s)
-        behind = "  **(falling behind)**" if busy_s > frame_s else ""
-        self.rtf.content = f"real-time factor: {rtf:.2f} (t = {sim.time:.1f} s){behind}"
+        if self.pause.value and sim_s == 0.0:
+            self.rtf.content = f"real-time factor: paused (t = {sim.time:.2f} s)"
+        else:
+            rtf = sim_s / max(busy_s, frame_s)
+            behind = "  **(falling behind)**" if busy_s > frame_s else ""
+            self.rtf.content = f"real-time factor: {rtf:.2f} (t = {sim.time:.2f} s){behind}"
         st = sim.stats
         self.timing.content = (
             f"physics {st.physics_ms:.2f} ms/step, policy {st.policy_ms:.2f} ms, "

@@ -340,11 +340,14 @@ class LabViewer:
     # -- scene ----------------------------------------------------------------------------
     def _build_scene(self) -> None:
         sc = self.server.scene
+        self.ground_triangles = 0  # the terrain mesh's (a grid: a few)
         if self.sim.terrain is None:
             sc.add_grid("/ground", width=20.0, height=20.0, plane_opacity=0.6,
                         plane_color=(200, 210, 200))  # fmt: skip
         else:
-            sc.add_mesh_trimesh("/ground", terrain_mesh(self.sim.terrain))
+            ground = terrain_mesh(self.sim.terrain)
+            sc.add_mesh_trimesh("/ground", ground, cast_shadow=False)
+            self.ground_triangles = len(ground.faces)
         self._build_robot()
         self.gizmo = sc.add_transform_controls(
             "/target", scale=0.25, disable_rotations=True, position=tuple(self.sim.target_w)
@@ -358,12 +361,20 @@ class LabViewer:
         self.reach = sc.add_icosphere("/target_reachable", radius=0.03, color=(30, 180, 80))
         self._draw_overlays()
 
+    @property
+    def robot_frame_triangles(self) -> int:
+        """Triangles a frame of the page draws once the robot is in it, at least: the
+        ground's and 80 % of the robot's (each is drawn once a frame, neither casting a
+        shadow); ``lab.app.browser.draw_probe``'s threshold for the first frame."""
+        return self.ground_triangles + int(0.8 * self.robot_triangles)
+
     def _build_robot(self) -> None:
         sc = self.server.scene
         if hasattr(self, "handles"):
             for h in self.handles.values():
                 h.remove()
         meshes = body_meshes(self.sim.desc, use_meshes=not self.cfg.primitives)
+        self.robot_triangles = sum(len(m.faces) for m in meshes.values())
         self.handles = {}
         for name, mesh in meshes.items():
             self.handles[self.sim.model.body(name).id] = sc.add_mesh_trimesh(
@@ -438,10 +449,12 @@ class LabViewer:
             debt += in_range(self.simp.speed) * dt_frame / self.sim.model.opt.timestep
             steps = int(debt)
             debt -= steps
+            stepped = 0  # physics steps simulated this frame
             if (not self.simp.pause.value and steps > 0) or self.step_once:
                 self.step_once = False
+                stepped = max(steps, 1)
                 for sim in self.sims():  # lockstep
-                    sim.step(max(steps, 1))
+                    sim.step(stepped)
                 if any(sim.diverged for sim in self.sims()):
                     self.status.content = "**simulation diverged**: press Reset"
                     self.simp.pause.value = True
@@ -460,7 +473,7 @@ class LabViewer:
                 for c in self.server.get_clients().values():
                     c.camera.look_at = tuple(origin)
             busy = time.perf_counter() - t0
-            self.simp.show(self.sim, steps * self.sim.model.opt.timestep, busy, dt_frame)
+            self.simp.show(self.sim, stepped * self.sim.model.opt.timestep, busy, dt_frame)
             if frame % 3 == 0:
                 self.ee_text.content = ee_text(self.sim)
             if not self.sim.diverged:

@@ -25,8 +25,10 @@
    and the real-time factor the loop kept meanwhile.
 4. Time to the first rendered frame in headless chromium (software WebGL): ``page.goto``
    to the GUI being up, and to ``client.get_render()`` returning (which blocks until the
-   browser drew a frame); 4b the same with a fresh server and browser on flat ground and
-   on the largest terrain (the curriculum grid).
+   browser drew a frame and sent it back); 4b with a fresh server and browser on flat
+   ground and on the largest terrain (the curriculum grid): the page time at which a frame
+   first drew the robot (``lab.app.browser.draw_probe``: a WebGL triangle count in the
+   page, no screenshot), and the first ``get_render`` beside it.
 
 The locomotion policy is the newest ``policies/runs/*/latest.pt`` if any, else "stand".
 Timings depend on what else runs on the machine (the header prints the load average):
@@ -46,7 +48,7 @@ from pathlib import Path
 import numpy as np
 import tyro
 
-from lab.app.browser import CHROMIUM, CHROMIUM_ARGS
+from lab.app.browser import CHROMIUM, CHROMIUM_ARGS, draw_probe, first_draw_s
 
 FPS = 30.0  # the viewer's default frame rate
 TARGET_OFFSETS_W = np.array([[0.10, 0.15, -0.15], [0.05, -0.15, 0.05]])  # m, from the EE
@@ -385,14 +387,21 @@ def first_frame(arm: str, policy: str | None, scene: str) -> None:
         browser = pw.chromium.launch(executable_path=str(CHROMIUM), headless=True,
                                      args=CHROMIUM_ARGS)  # fmt: skip
         page = browser.new_page(viewport={"width": 1024, "height": 640})
+        page.add_init_script(draw_probe(viewer.robot_frame_triangles))
         t0 = time.perf_counter()
         page.goto(f"http://127.0.0.1:{port}")
+        robot_s = first_draw_s(page, timeout=120)
         while not viewer.server.get_clients():
             time.sleep(0.01)
         client = next(iter(viewer.server.get_clients().values()))
         client.get_render(240, 320, timeout=120)
         drawn = time.perf_counter() - t0
-        print(f"4b. first rendered frame on {scene}: {drawn:.1f} s after page.goto")
+        probe = page.evaluate("() => window.__almaDraw")
+        print(
+            f"4b. {scene}: the page drew the robot {robot_s:.2f} s after navigation start "
+            f"({int(probe['max'])} triangles a frame); first server-side render back "
+            f"{drawn:.1f} s after page.goto"
+        )
         browser.close()
     finally:
         viewer.running = False

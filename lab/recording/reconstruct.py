@@ -146,7 +146,8 @@ class _Drawer:
         else:
             self.server.scene.add_mesh_trimesh(f"{self.prefix}/ground",
                                                terrain_mesh(self.terrain),
-                                               position=tuple(self.offset))  # fmt: skip
+                                               position=tuple(self.offset),
+                                               cast_shadow=False)  # fmt: skip
         self.scene = scene
         if self.arm:
             self.set_arm(self.arm)  # the model carries the terrain

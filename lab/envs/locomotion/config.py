@@ -152,6 +152,7 @@ class RewardWeights:
     ang_vel_tracking: float = 1.5
     lin_vel_z: float = -2.0
     ang_vel_xy: float = -0.1
+    ang_vel_xy_standing: float = 0.0  # roll/pitch rate at a standing command only
     orientation: float = -4.0
     base_height: float = -10.0
     foot_clearance: float = -0.25

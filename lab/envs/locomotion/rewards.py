@@ -52,6 +52,19 @@ def ang_vel_xy(r: RewardInputs) -> Array:
     return namespace(w).sum(w[:, 0:2] ** 2, axis=-1)
 
 
+# A command under this norm (|(v_x, v_y, w_z)|, m/s and rad/s) counts as standing.
+STANDING_COMMAND = 0.05
+
+
+def ang_vel_xy_standing(r: RewardInputs) -> Array:
+    """Roll/pitch rate squared while the command is standing (|command| < 0.05), else 0:
+    a calm stance for a carried arm that does not restrain the walking gait."""
+    w, c = r.terms.state.ang_vel_b, r.terms.command
+    xp = namespace(w)
+    standing = xp.sum(c * c, axis=-1) < STANDING_COMMAND**2
+    return xp.where(standing, xp.sum(w[:, 0:2] ** 2, axis=-1), 0.0 * w[:, 0])
+
+
 def orientation(r: RewardInputs) -> Array:
     g = r.terms.state.gravity_b
     return namespace(g).sum(g[:, 0:2] ** 2, axis=-1)
@@ -121,6 +134,7 @@ TERMS: dict[str, Callable[[RewardInputs], Array]] = {
         ang_vel_tracking,
         lin_vel_z,
         ang_vel_xy,
+        ang_vel_xy_standing,
         orientation,
         base_height,
         foot_clearance,
