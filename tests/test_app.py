@@ -709,3 +709,12 @@ def test_closing_the_sim_ends_the_mpc_process():
     gc.collect()
     child.wait(10.0)
     assert child.returncode is not None
+
+
+def test_the_draw_probe_rejects_a_threshold_that_is_not_a_triangle_count():
+    from lab.app.browser import draw_probe
+
+    assert "threshold: 1200," in draw_probe(1200)
+    for bad in (0, -5):
+        with pytest.raises(ValueError, match="positive triangle count"):
+            draw_probe(bad)

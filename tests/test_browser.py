@@ -201,9 +201,11 @@ def test_page_loads_and_renders_the_robot(lab: Lab):
     print(f"the page drew the robot {lab.robot_drawn_s:.2f} s after navigation start; first "
           f"server-side render back {lab.first_frame_s:.1f} s after page.goto")  # fmt: skip
     probe = lab.page.evaluate("() => window.__almaDraw")
-    # a frame now draws the ground and the whole robot (its meshes' triangles, once each)
+    # a frame draws the ground and the whole robot, each once (no shadow pass): the median
+    # of the last frames (a server-side render request draws the scene once more)
     robot, ground = lab.viewer.robot_triangles, lab.viewer.ground_triangles
-    assert robot > 1000 and robot + ground <= probe["max"] < 1.5 * (robot + ground) + 5e4, probe
+    frames = float(np.median(probe["recent"]))
+    assert robot > 1000 and robot + ground <= frames < 1.2 * (robot + ground) + 2e4, probe
     img = lab.client.get_render(240, 320, timeout=60)
     assert img.shape == (240, 320, 3)
     # not a blank canvas: the robot, the grid and the sky differ
@@ -245,6 +247,34 @@ def test_the_wrench_arrows_show_in_the_default_view(lab: Lab):
           f"{moved} change with a 3x force scale")  # fmt: skip
     assert changed > 200, changed  # measured ~107 at 320 x 240; the robot covers ~3000
     assert moved > 200, moved
+
+
+def test_the_wrench_legend_draws_each_arrow_colour(lab: Lab):
+    """The Wrench tab's legend as the page draws it: a screenshot of it holds pixels of
+    every colour its swatches name (boxes drawn by the page, so no emoji font is needed),
+    each row beside its text."""
+    import io
+    import re
+
+    from PIL import Image
+
+    viewer, page = lab.viewer, lab.page
+    page.get_by_role("tab", name="Wrench").click()
+    legend = page.get_by_text("measured arm force at the mount").locator("xpath=..")
+    legend.wait_for()
+    colours = [tuple(int(v) for v in m) for m in
+               re.findall(r"rgb\((\d+),(\d+),(\d+)\)", viewer.wrench.legend.content)]  # fmt: skip
+    assert len(colours) >= 4, viewer.wrench.legend.content
+    try:
+        img = np.asarray(Image.open(io.BytesIO(legend.screenshot())).convert("RGB")).astype(int)
+        missing = {c: int((np.abs(img - np.array(c)).sum(axis=-1) < 30).sum()) for c in colours}
+        missing = {c: n for c, n in missing.items() if n < 20}
+        assert not missing, f"legend colours drawn in fewer than 20 pixels: {missing}"
+        for text in ("predicted force at t+0", "predicted torque", "decoded external force"):
+            expect_visible = page.get_by_text(text, exact=False).first
+            assert expect_visible.is_visible(), text
+    finally:
+        page.get_by_role("tab", name="Control").click()
 
 
 def test_dragging_the_gizmo_moves_the_mpc_target(lab: Lab):
@@ -345,8 +375,9 @@ def test_the_sim_tab_reads_out_pause_one_frame_steps_and_falls(lab: Lab):
             times.append(sim.time)
         dts = np.diff(times)
         assert np.all(dts >= 6 * 0.005 - 1e-9) and np.all(dts <= 7 * 0.005 + 1e-9), dts
-        time.sleep(0.5)  # paused: nothing steps between frames
-        assert sim.time == times[-1]
+        frames = viewer.frames
+        wait_for(lambda: viewer.frames > frames + 10, 30, "ten more frames")
+        assert sim.time == times[-1]  # paused: the frames stepped nothing
         falls = page.get_by_text("falls since reset:").first.inner_text()
         assert re.search(rf"falls since reset:\s*{len(sim.falls)}\b", falls), (falls, sim.falls)
     finally:

@@ -23,14 +23,16 @@ CHROMIUM_ARGS = [
 ]
 
 # An init script for a page (``page.add_init_script``): it counts the triangles each
-# WebGL draw call submits, per animation frame, and records in ``window.__almaDraw`` the
-# page time (ms since navigation start) of the first draw call that brought a frame's
-# count to ``threshold``. With the robot's triangle count as the threshold, that is the
-# first frame that drew the robot: the moment a person sees it, read without a screenshot
-# (a screenshot or a server-side render takes seconds under software WebGL).
+# WebGL draw call submits, per animation frame, and records in ``window.__almaDraw``:
+# ``first``, the page time (ms since navigation start) of the first draw call that brought
+# a frame's count to ``threshold``; ``max``, the most any frame drew (a server-side render
+# request draws the scene once more within a frame); ``recent``, the last 32 frames'
+# counts. With the robot's triangle count as the threshold, ``first`` is the first frame
+# that drew the robot: the moment a person sees it, read without a screenshot (a
+# screenshot or a server-side render takes seconds under software WebGL).
 _DRAW_PROBE = """
 (() => {
-  const t = {threshold: %d, frames: 0, tris: 0, max: 0, first: null};
+  const t = {threshold: %d, frames: 0, tris: 0, max: 0, first: null, recent: []};
   window.__almaDraw = t;
   const add = (n) => {
     t.tris += n;
@@ -50,6 +52,8 @@ _DRAW_PROBE = """
   }
   const tick = () => {
     t.max = Math.max(t.max, t.tris);
+    t.recent.push(t.tris);
+    if (t.recent.length > 32) t.recent.shift();
     t.tris = 0;
     t.frames += 1;
     requestAnimationFrame(tick);

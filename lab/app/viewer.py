@@ -93,6 +93,7 @@ class LabViewer:
         self.server.scene.configure_environment_map(hdri=None)
         self.running = True
         self.step_once = False
+        self.frames = 0  # frames the loop has run (streamed to the page)
         self.twin: AlmaSim | None = None  # compare mode's second robot (``lab.app.compare``)
         self.twin_view = TwinView(self.server.scene, not cfg.primitives)
         # compare mode's second policy, as the Policy panel names it (None: off)
@@ -468,6 +469,7 @@ class LabViewer:
             if frame % 30 == 0 and self.record.scene_jobs:
                 self.record.poll()
             frame += 1
+            self.frames = frame
             if self.simp.follow.value:
                 origin, _ = self.sim.base_frame()
                 for c in self.server.get_clients().values():
