@@ -1,39 +1,9 @@
-"""ALMA Lab: ``python app.py`` serves ALMA live in MuJoCo at http://localhost:8080."""
+"""ALMA Lab: ``python app.py`` serves ALMA live in MuJoCo at http://localhost:8080 (the
+same command as ``alma-lab`` and ``python -m lab``: ``lab.app.cli``)."""
 
-from __future__ import annotations
+from lab.app.cli import AppConfig, cli, main
 
-from dataclasses import dataclass
-from pathlib import Path
-
-import tyro
-
-from lab.app.viewer import ViewerConfig
-
-
-@dataclass
-class AppConfig(ViewerConfig):
-    """Run the interactive lab, or play a recording back."""
-
-    replay: Path | None = None  # serve a recording directory for playback instead
-
-
-def main(cfg: AppConfig) -> None:
-    if not 1 <= cfg.port <= 65535:
-        raise SystemExit(f"--port must be in 1..65535, got {cfg.port}")
-    try:
-        if cfg.replay is not None:
-            from lab.recording.replay import replay
-
-            replay(cfg.replay, cfg.host, cfg.port)
-            return
-        from lab.app.viewer import run
-
-        run(cfg)
-    except ValueError as e:  # bad --arm / --scene: say what is allowed
-        raise SystemExit(f"error: {e}") from None
-    except KeyboardInterrupt:  # Ctrl-C while still starting up
-        raise SystemExit(130) from None
-
+__all__ = ["AppConfig", "main"]
 
 if __name__ == "__main__":
-    main(tyro.cli(AppConfig))
+    cli()

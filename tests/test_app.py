@@ -457,6 +457,24 @@ def test_cli_rejects_an_unknown_arm_listing_the_valid_ones():
     assert "--mpc-worker" in out.stderr and "process" in out.stderr and "thread" in out.stderr
 
 
+@pytest.mark.slow
+def test_the_app_is_one_command_three_ways():
+    """``alma-lab`` (the installed console script), ``python -m lab`` and ``python app.py``
+    run the same CLI: each rejects a bad port with the same message and no traceback."""
+    from importlib.metadata import entry_points
+
+    (ep,) = [e for e in entry_points(group="console_scripts") if e.name == "alma-lab"]
+    assert ep.value == "lab.app.cli:cli"
+    from lab.app.cli import cli
+
+    assert ep.load() is cli
+    for cmd in (["-m", "lab"], ["app.py"]):
+        out = subprocess.run([sys.executable, *cmd, "--port", "0"], cwd=REPO,
+                             capture_output=True, text=True, timeout=120)  # fmt: skip
+        assert out.returncode != 0 and "Traceback" not in out.stderr, (cmd, out.stderr)
+        assert "--port must be in 1..65535, got 0" in out.stderr, (cmd, out.stderr)
+
+
 def test_scene_is_rebuilt_from_the_signal_log_of_a_killed_session(tmp_path):
     """A hard kill leaves signals.mcap without scene.viser; the scene comes back from it."""
     from lab.recording.reconstruct import frames_of, reconstruct
