@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from lab.app.browser import CHROMIUM, CHROMIUM_ARGS, draw_probe, first_draw_s
+from lab.app.browser import CHROMIUM, CHROMIUM_ARGS, first_draw_s, robot_probe
 from lab.learning.manifest import snapshot_name
 
 pytestmark = pytest.mark.slow
@@ -168,7 +168,7 @@ def lab(tmp_path_factory) -> Iterator[Lab]:
             # a server-side change reaches the page in well under a second on an idle host
             # but took over 5 s (Playwright's default for ``expect``) on a loaded CI host
             expect.set_options(timeout=60_000)
-            page.add_init_script(draw_probe(viewer.robot_frame_triangles))
+            page.add_init_script(robot_probe(viewer))
             t0 = time.monotonic()
             page.goto(f"http://127.0.0.1:{port}")
             robot_drawn_s = first_draw_s(page, timeout=90)

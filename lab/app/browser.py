@@ -70,6 +70,12 @@ def draw_probe(threshold: int) -> str:
     return _DRAW_PROBE % int(threshold)
 
 
+def robot_probe(viewer) -> str:
+    """``draw_probe`` for the first frame that drew ``viewer``'s robot (a ``LabViewer``):
+    its ground's triangles and 80 % of its robot's (each drawn once a frame)."""
+    return draw_probe(viewer.ground_triangles + int(0.8 * viewer.robot_triangles))
+
+
 def first_draw_s(page, timeout: float = 60.0) -> float:
     """Seconds from navigation start to the probe's first frame (``draw_probe``), waiting
     up to ``timeout`` s for it. Raises TimeoutError with the most triangles any frame drew."""

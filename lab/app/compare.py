@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 import viser
 
-from lab.app.drawing import Overlay, terrain_mesh, wrench_overlay, wrench_segments
+from lab.app.drawing import Overlay, add_ground, wrench_overlay, wrench_segments
 from lab.deploy.sim import AlmaSim
 from lab.robot.meshes import body_meshes
 
@@ -102,13 +102,9 @@ class TwinView:
             self.handles[twin.model.body(name).id] = sc.add_mesh_trimesh(
                 f"/twin/{name}", mesh, cast_shadow=False, receive_shadow=False
             )
-        if twin.terrain is not None:
-            self.handles["ground"] = sc.add_mesh_trimesh(
-                "/twin_ground",
-                terrain_mesh(twin.terrain),
-                position=tuple(OFFSET_W),
-                cast_shadow=False,
-            )
+        ground, _ = add_ground(sc, "/twin_ground", twin.terrain, OFFSET_W, grid=False)
+        if ground is not None:
+            self.handles["ground"] = ground
         for key, sim, off in (("label_a", main, np.zeros(3)), ("label_b", twin, OFFSET_W)):
             tag = "A" if key == "label_a" else "B"
             self.handles[key] = sc.add_label(

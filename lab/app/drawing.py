@@ -41,6 +41,22 @@ def legend_html(items: list[tuple[tuple[np.ndarray, ...], str]]) -> str:
 TERRAIN_MAX_VERTICES = 100_000  # what the browser is sent (the physics keeps every sample)
 
 
+def add_ground(scene, name: str, hf, position=(0.0, 0.0, 0.0), grid: bool = True):
+    """The ground node ``name`` of ``scene``: heightfield ``hf``'s mesh (``terrain_mesh``,
+    casting no shadow: a shadow pass would draw it again every frame) at ``position``, or,
+    for flat ground (``hf`` None), a 20 m grid when ``grid``. Returns (the node or None,
+    the triangles the mesh adds to each frame: 0 for the grid)."""
+    if hf is None:
+        if not grid:
+            return None, 0
+        node = scene.add_grid(name, width=20.0, height=20.0, plane_opacity=0.6,
+                              plane_color=(200, 210, 200))  # fmt: skip
+        return node, 0
+    mesh = terrain_mesh(hf)
+    node = scene.add_mesh_trimesh(name, mesh, position=tuple(position), cast_shadow=False)
+    return node, len(mesh.faces)
+
+
 def terrain_mesh(hf, max_vertices: int = TERRAIN_MAX_VERTICES) -> trimesh.Trimesh:
     """The heightfield as a triangle mesh in world coordinates (MuJoCo's diagonals). A
     grid of more than ``max_vertices`` samples is drawn from every k-th sample in x and y

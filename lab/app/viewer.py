@@ -24,10 +24,7 @@ import numpy as np
 import viser
 
 from lab.app.compare import OFFSET_W, CompareRow, TwinView, compare_table, twin_target
-from lab.app.drawing import (
-    RobotOverlays,
-    terrain_mesh,
-)
+from lab.app.drawing import RobotOverlays, add_ground
 from lab.app.number_boxes import NUMBER_BOX_FIX
 from lab.app.panels import (
     BasePanel,
@@ -341,14 +338,7 @@ class LabViewer:
     # -- scene ----------------------------------------------------------------------------
     def _build_scene(self) -> None:
         sc = self.server.scene
-        self.ground_triangles = 0  # the terrain mesh's (a grid: a few)
-        if self.sim.terrain is None:
-            sc.add_grid("/ground", width=20.0, height=20.0, plane_opacity=0.6,
-                        plane_color=(200, 210, 200))  # fmt: skip
-        else:
-            ground = terrain_mesh(self.sim.terrain)
-            sc.add_mesh_trimesh("/ground", ground, cast_shadow=False)
-            self.ground_triangles = len(ground.faces)
+        self.ground_triangles = add_ground(sc, "/ground", self.sim.terrain)[1]
         self._build_robot()
         self.gizmo = sc.add_transform_controls(
             "/target", scale=0.25, disable_rotations=True, position=tuple(self.sim.target_w)
@@ -361,13 +351,6 @@ class LabViewer:
 
         self.reach = sc.add_icosphere("/target_reachable", radius=0.03, color=(30, 180, 80))
         self._draw_overlays()
-
-    @property
-    def robot_frame_triangles(self) -> int:
-        """Triangles a frame of the page draws once the robot is in it, at least: the
-        ground's and 80 % of the robot's (each is drawn once a frame, neither casting a
-        shadow); ``lab.app.browser.draw_probe``'s threshold for the first frame."""
-        return self.ground_triangles + int(0.8 * self.robot_triangles)
 
     def _build_robot(self) -> None:
         sc = self.server.scene

@@ -48,7 +48,7 @@ from pathlib import Path
 import numpy as np
 import tyro
 
-from lab.app.browser import CHROMIUM, CHROMIUM_ARGS, draw_probe, first_draw_s
+from lab.app.browser import CHROMIUM, CHROMIUM_ARGS, first_draw_s, robot_probe
 
 FPS = 30.0  # the viewer's default frame rate
 TARGET_OFFSETS_W = np.array([[0.10, 0.15, -0.15], [0.05, -0.15, 0.05]])  # m, from the EE
@@ -387,7 +387,7 @@ def first_frame(arm: str, policy: str | None, scene: str) -> None:
         browser = pw.chromium.launch(executable_path=str(CHROMIUM), headless=True,
                                      args=CHROMIUM_ARGS)  # fmt: skip
         page = browser.new_page(viewport={"width": 1024, "height": 640})
-        page.add_init_script(draw_probe(viewer.robot_frame_triangles))
+        page.add_init_script(robot_probe(viewer))
         t0 = time.perf_counter()
         page.goto(f"http://127.0.0.1:{port}")
         robot_s = first_draw_s(page, timeout=120)

@@ -132,22 +132,14 @@ class _Drawer:
         self.target_sent = np.full(3, np.nan)
 
     def set_scene(self, scene: str) -> None:
-        from lab.app.drawing import terrain_mesh
+        from lab.app.drawing import add_ground
         from lab.terrain import load_scene
 
         sc = load_scene(scene)
         self.terrain = sc.build_grid().heightfield if sc.kind == "curriculum" else sc.build()
-        if self.terrain is None:
-            if not self.prefix:  # the one grid is wide enough for both robots
-                self.server.scene.add_grid(
-                    "/ground", width=20.0, height=20.0, plane_opacity=0.6,
-                    plane_color=(200, 210, 200),
-                )  # fmt: skip
-        else:
-            self.server.scene.add_mesh_trimesh(f"{self.prefix}/ground",
-                                               terrain_mesh(self.terrain),
-                                               position=tuple(self.offset),
-                                               cast_shadow=False)  # fmt: skip
+        # one grid is wide enough for both robots: the twin's prefix adds none
+        add_ground(self.server.scene, f"{self.prefix}/ground", self.terrain, self.offset,
+                   grid=not self.prefix)  # fmt: skip
         self.scene = scene
         if self.arm:
             self.set_arm(self.arm)  # the model carries the terrain
