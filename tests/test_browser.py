@@ -608,7 +608,10 @@ def _compare_checks(lab: Lab, twin) -> None:
     page.locator(".uplot canvas").first.wait_for()
     wait_for(lambda: len(viewer.plots.shown()) > 20, 30, "samples in the window")
     b = viewer.plots.shown()[:, 24:]
-    assert np.isfinite(b[-10:]).all() and abs(b[-1, 0] - twin.tilt_deg) < 5.0
+    assert np.isfinite(b[-10:]).all()
+    # the plot's last B tilt sample is the twin's tilt (read a frame apart: wait to agree)
+    wait_for(lambda: abs(viewer.plots.shown()[-1, 24] - twin.tilt_deg) < 5.0, 30,
+             "B's tilt in the plot samples")  # fmt: skip
     tilt = "base tilt and roll/pitch rate"
     wait_for(lambda: len(_charts(page).get(tilt, {}).get("labels", [])) == 5, 30,
              "the second robot's series in the tilt plot")  # fmt: skip
