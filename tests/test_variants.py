@@ -3,6 +3,8 @@ deployment, recurrent state resets, and a few seconds of each variant walking.""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -34,10 +36,18 @@ def test_all_six_variants_are_in_the_policy_panel_under_their_names():
         shipped = e.load().config["shipped"]
         assert (shipped["variant"], int(shipped["seed"])) == (v, 0), (v, shipped)
     assert "decoded" in names and ENTRIES["decoded"].wrench_input == "decoded"
-    for n, e in ENTRIES.items():  # further seeds: "<variant>_s<seed>"
+    # further seeds: "<variant>_s<seed>"; a student of another shipped teacher
+    # "teacher_<x>": "<variant>_<x>" (seed 0) or "<variant>_<x>_s<seed>"
+    teachers = {e.load().config["shipped"]["run"]: n for n, e in ENTRIES.items()
+                if not e.is_student and not e.snapshot}  # fmt: skip
+    for n, e in ENTRIES.items():
         if e.is_student and not e.snapshot and n not in (*PAPER_VARIANTS, "decoded"):
-            shipped = e.load().config["shipped"]
-            assert n == f"{shipped['variant']}_s{shipped['seed']}", (n, shipped)
+            cfg = e.load().config
+            shipped, src = cfg["shipped"], Path(cfg["teacher"]).parent.name
+            x = teachers.get(src, src).removeprefix("teacher")
+            want = f"{shipped['variant']}{x}" + (f"_s{shipped['seed']}" if not x or
+                                                int(shipped["seed"]) else "")  # fmt: skip
+            assert n == want, (n, want, shipped, cfg["teacher"])
 
 
 def test_the_decoded_deployment_ignores_the_mpc_prediction():
