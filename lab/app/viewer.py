@@ -425,7 +425,6 @@ class LabViewer:
 
     def loop(self) -> None:
         dt_frame = 1.0 / self.cfg.fps
-        frame = 0
         debt = 0.0  # physics steps owed to real time (carries the fraction between frames)
         while self.running:
             t0 = time.perf_counter()
@@ -445,21 +444,20 @@ class LabViewer:
                 if self.recorder is not None:
                     self.recorder.log()
             self._stream()
-            if frame % 3 == 0:
+            if self.frames % 3 == 0:
                 self.plots.update(self.sim, self.twin)
                 if self.twin is not None:
                     self.compare.table.content = compare_table(self.compare_rows())
-            if frame % 30 == 0 and self.record.scene_jobs:
+            if self.frames % 30 == 0 and self.record.scene_jobs:
                 self.record.poll()
-            frame += 1
-            self.frames = frame
+            self.frames += 1
             if self.simp.follow.value:
                 origin, _ = self.sim.base_frame()
                 for c in self.server.get_clients().values():
                     c.camera.look_at = tuple(origin)
             busy = time.perf_counter() - t0
             self.simp.show(self.sim, stepped * self.sim.model.opt.timestep, busy, dt_frame)
-            if frame % 3 == 0:
+            if self.frames % 3 == 0:
                 self.ee_text.content = ee_text(self.sim)
             if not self.sim.diverged:
                 fallen = " (fallen: press Reset)" if self.sim.fallen else ""
