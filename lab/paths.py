@@ -9,10 +9,12 @@ RESULTS_DIR       the experiments' results and ``REPORT.md``
 QUICK_RESULTS_DIR where a quick run of the experiments writes (git-ignored, never RESULTS_DIR)
 jit_cache()       compiled CasADi functions, in the user's own cache directory
 git_commit()      the commit the code runs from
+loop_code()       a hash of the code and data the deployed loop runs (``LOOP_SOURCES``)
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
 import subprocess
 from pathlib import Path
@@ -63,3 +65,65 @@ def _is_run_log(path: str) -> bool:
     """``policies/runs/<run>/evals.csv`` or ``.../progress.csv`` (a porcelain path)."""
     parts = Path(path.strip('"')).parts
     return len(parts) == 4 and parts[:2] == ("policies", "runs") and parts[3] in RUN_LOGS
+
+
+# What the deployed loop (``lab.deploy.AlmaSim``, the soaks and the tracking evaluation)
+# runs: every module under ``lab/`` but the viewer, the benchmarks, the recordings, the
+# experiments, the reporting and this file of locations, plus the scenes and the MPC's
+# fitted base model. The
+# policies' weights are not in it: a row names its run and checkpoint iteration.
+LOOP_SOURCES = ("lab", "scenes", "policies/base_model.json")
+_NOT_LOOP = (
+    "lab/app/", "lab/bench/", "lab/recording/", "lab/experiments/",
+    "lab/eval/tables.py", "lab/eval/students.py", "lab/eval/evals_csv.py",
+    "lab/learning/lineage.py", "lab/learning/export.py", "lab/learning/ship.py",
+    "lab/paths.py",
+)  # fmt: skip
+
+
+def _is_loop_file(rel: str) -> bool:
+    if rel.startswith("lab/") and not rel.endswith(".py"):
+        return False
+    if rel.startswith("scenes/") and not rel.endswith(".toml"):
+        return False
+    return not rel.startswith(_NOT_LOOP)
+
+
+def _digest(files: list[tuple[str, bytes]]) -> str:
+    h = hashlib.sha1()
+    for rel, data in sorted(files):
+        h.update(rel.encode() + b"\0" + hashlib.sha1(data).digest())
+    return h.hexdigest()[:10]
+
+
+def _git_show(commit: str, rel: str) -> bytes:
+    return subprocess.run(
+        ["git", "show", f"{commit}:{rel}"], cwd=REPO, capture_output=True, check=True
+    ).stdout
+
+
+def loop_code(commit: str | None = None) -> str:
+    """A 10-hex hash of the deployed loop's sources (``LOOP_SOURCES`` less ``_NOT_LOOP``):
+    the SHA-1 over each file's repository path and the SHA-1 of its bytes, in path order.
+    Two evaluations with the same hash ran the same loop, whatever else the commits
+    between them changed. From the working tree, or (``commit``) from that commit's tree
+    through git ("unknown" when git cannot read it)."""
+    if commit is None:
+        files = []
+        for src in LOOP_SOURCES:
+            root = REPO / src
+            paths = [root] if root.is_file() else sorted(root.rglob("*"))
+            for f in paths:
+                rel = f.relative_to(REPO).as_posix()
+                if f.is_file() and "__pycache__" not in rel and _is_loop_file(rel):
+                    files.append((rel, f.read_bytes()))
+        return _digest(files)
+    try:
+        names = subprocess.run(
+            ["git", "ls-tree", "-r", "--name-only", commit, "--", *LOOP_SOURCES],
+            cwd=REPO, capture_output=True, text=True, check=True,
+        ).stdout.split()  # fmt: skip
+        files = [(rel, _git_show(commit, rel)) for rel in names if _is_loop_file(rel)]
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return _digest(files)

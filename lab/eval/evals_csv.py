@@ -10,11 +10,12 @@ An older file is rewritten to the current columns before a row is appended.
 from __future__ import annotations
 
 import csv
+import functools
 from pathlib import Path
 
 from lab.learning.policy import LoadedPolicy
 from lab.learning.progress import cumulative_wall_s
-from lab.paths import RUNS_DIR
+from lab.paths import RUNS_DIR, loop_code
 
 EVAL_FIELDS = (
     *("iteration", "env_steps", "train_wall_s", "rough_no_fall", "track_err_max"),
@@ -37,6 +38,10 @@ EVAL_FIELDS = (
     *("track_exp1_median_m", "track_exp1_p90_m", "track_falls", "track_commit"),
     *(f"track_split_{k}_m" for k in ("total", "preview", "plan", "base", "execution")),
     "soak_seed",  # the soak reference's seed (rows before it: empty)
+    # ``lab.paths.loop_code`` of the row's commit: the same for every commit that ran the
+    # same loop (empty for a commit with uncommitted changes, whose code git does not hold)
+    "soak_loop",
+    "track_loop",
 )
 _PUSH_COLS = ("push_announced_N", "push_reactive_N", "push_hidden_N")
 
@@ -44,7 +49,8 @@ _PUSH_COLS = ("push_announced_N", "push_reactive_N", "push_hidden_N")
 def _upgrade_evals(path: Path) -> None:
     """Rewrite an ``evals.csv`` from before the newer columns existed (missing ones stay
     empty). Rows from before the onset columns measured their push figures from the
-    onset, so those move there and the announcement-referenced columns stay empty."""
+    onset, so those move there and the announcement-referenced columns stay empty. Rows
+    from before the loop columns get their commit's loop hash (``loop_of``)."""
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
     if not rows or set(EVAL_FIELDS) <= set(rows[0]):
@@ -54,6 +60,9 @@ def _upgrade_evals(path: Path) -> None:
             for col in _PUSH_COLS:
                 r[col.replace("_N", "_onset_N")] = r.get(col, "")
                 r[col] = ""
+        if "soak_loop" not in r:
+            r["soak_loop"] = loop_of(r.get("soak_commit") or "")
+            r["track_loop"] = loop_of(r.get("track_commit") or "")
         for col in EVAL_FIELDS:
             r.setdefault(col, "")
         r["kind"] = r["kind"] or "criteria"
@@ -189,6 +198,7 @@ def log_soak(res, policy: LoadedPolicy) -> Path | None:
         "soak_commit": res.commit,
         "soak_wrench_input": policy.wrench_input,
         "soak_seed": res.seed,
+        "soak_loop": loop_of(res.commit),
     }
     return _append_row(run / "evals.csv", row)
 
@@ -200,4 +210,15 @@ def log_tracking(figures: dict, policy: LoadedPolicy) -> Path | None:
     if found is None:
         return None
     run, row = found
-    return _append_row(run / "evals.csv", row | figures | {"kind": "tracking"})
+    loop = {"track_loop": loop_of(figures.get("track_commit", ""))}
+    return _append_row(run / "evals.csv", row | figures | loop | {"kind": "tracking"})
+
+
+@functools.cache
+def loop_of(commit: str) -> str:
+    """``lab.paths.loop_code`` of a row's commit, from git; empty for a commit with
+    ``-dirty`` (its code was not committed) or one git does not know."""
+    if not commit or commit.endswith("-dirty") or commit == "unknown":
+        return ""
+    code = loop_code(commit)
+    return "" if code == "unknown" else code

@@ -8,31 +8,65 @@ Each section sits between ``<!-- generated: NAME -->`` and ``<!-- /generated -->
 
 - ``soaks``: every deployment soak (``lab.eval.soak``), the newest row per run, arm,
   scene, reference, length and seed, with the commit it ran from;
-- ``exp1``: Experiment 1 (heavy arm, rough ground, 30 min) per run over its seeds at the
-  newest commit that has any: falls, and the end-effector error at the end of a hold
-  (median and 90th percentile, each seed's, and their mean and range);
+- ``exp1``: Experiment 1 (heavy arm, rough ground, 30 min) per run over its seeds with the
+  newest loop code that has any (``lab.paths.loop_code``: soaks from different commits
+  that ran the same loop count together; a row without one stands for its commit alone):
+  falls, and the end-effector error at the end of a hold (median and 90th percentile,
+  each seed's, and their mean and range);
 - ``tracking``: the newest end-effector tracking row (``lab.eval.tracking``) per run.
 """
 
 from __future__ import annotations
 
 import csv
+import json
 import re
 import sys
 from pathlib import Path
 
+from lab.eval.evals_csv import EVAL_FIELDS
 from lab.paths import REPO, RUNS_DIR
 
 PAGE = REPO / "docs" / "evaluation.md"
 _SECTION = re.compile(r"(<!-- generated: (\w+) -->\n)(.*?)(<!-- /generated -->)", re.S)
 
 
+def _read(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _inherited(run: Path) -> set[tuple]:
+    """The rows a branched run copied from the run it was branched from (``lab.train``'s
+    ``--init-from`` copies its ancestors' evaluations): they measured the ancestors'
+    checkpoints, not this run's."""
+    try:
+        source = json.loads((run / "config.json").read_text())["args"].get("init_from")
+    except (OSError, ValueError, KeyError):
+        return set()
+    if not source or source == "None":
+        return set()
+    parent = Path(source)
+    parent = parent if parent.is_absolute() else REPO / parent
+    parent = parent if parent.is_dir() else parent.parent
+    if not (parent / "evals.csv").is_file():
+        return set()
+    return {_same(r) for r in _read(parent / "evals.csv")}
+
+
+def _same(r: dict[str, str]) -> tuple:
+    """A row's measurement, the columns derived from git aside (``loop``)."""
+    return tuple((k, r.get(k) or "") for k in EVAL_FIELDS if not k.endswith("_loop"))
+
+
 def evals_rows(kind: str) -> list[dict[str, str]]:
-    """Rows of ``kind`` from every run's ``evals.csv``, each with its ``run``, in file order."""
+    """Rows of ``kind`` from every run's ``evals.csv``, each with its ``run``, in file
+    order; a branched run's rows copied from its source are left out (``_inherited``)."""
     out = []
     for f in sorted(RUNS_DIR.glob("*/evals.csv")):
-        with open(f, newline="") as fh:
-            out += [r | {"run": f.parent.name} for r in csv.DictReader(fh) if r.get("kind") == kind]
+        skip = _inherited(f.parent)
+        out += [r | {"run": f.parent.name} for r in _read(f)
+                if r.get("kind") == kind and _same(r) not in skip]  # fmt: skip
     return out
 
 
@@ -72,12 +106,16 @@ def exp1_table() -> str:
     rows = [r for r in evals_rows("soak")
             if (r["soak_arm"], r["soak_scene"], r["soak_reference"]) == ("heavy", "rough", "exp1")
             and float(r["soak_minutes"] or 0) == 30.0 and r.get("soak_seed")]  # fmt: skip
-    lines = ["| run | commit | seeds | falls | EE median (mm): each, mean [min, max] "
+    lines = ["| run | loop code (commits) | seeds | falls | EE median (mm): each, mean [min, max] "
              "| EE p90 (mm): each, mean [min, max] |", "|---|---|---|---|---|---|"]  # fmt: skip
+
+    def code(r: dict[str, str]) -> str:
+        return r.get("soak_loop") or r["soak_commit"]
+
     for run in sorted({r["run"] for r in rows}):
         mine = [r for r in rows if r["run"] == run]
-        commit = mine[-1]["soak_commit"]  # the newest commit with a seeded 30-min soak
-        by_seed = {r["soak_seed"]: r for r in mine if r["soak_commit"] == commit}
+        newest = code(mine[-1])  # the newest loop code with a seeded 30-min soak
+        by_seed = {r["soak_seed"]: r for r in mine if code(r) == newest}
         seeds = sorted(by_seed, key=int)
         cells = []
         for col in ("soak_ee_err_median_m", "soak_ee_err_p90_m"):
@@ -85,8 +123,10 @@ def exp1_table() -> str:
             each = " / ".join(f"{x:.0f}" for x in v)
             cells.append(f"{each}; {sum(v) / len(v):.0f} [{min(v):.0f}, {max(v):.0f}]")
         falls = " / ".join(by_seed[s]["soak_falls"] for s in seeds)
+        commits = ", ".join(sorted({by_seed[s]["soak_commit"] for s in seeds}))
+        where = newest if newest == commits else f"{newest} ({commits})"
         lines.append(
-            f"| `{run}` | {commit} | {', '.join(seeds)} | {falls} | {cells[0]} | {cells[1]} |"
+            f"| `{run}` | {where} | {', '.join(seeds)} | {falls} | {cells[0]} | {cells[1]} |"
         )
     return "\n".join(lines)
 
