@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 import torch
 
-from lab.experiments import EXPERIMENTS
-from lab.experiments.findings import below, verdict_of
+from lab.experiments import EXPERIMENTS, stats
+from lab.experiments.findings import below
 from lab.experiments.report import write_report
 
 
@@ -33,59 +33,98 @@ def test_the_report_is_regenerated_from_the_result_files(tmp_path):
     d.mkdir()
     (d / "result.json").write_text(json.dumps(_disturbance_result(0.67)))
     first = write_report(tmp_path).read_text()
-    assert "67 %" in first and "| 1.18 |" in first and "reproduced" in first
+    assert "67 %" in first and "| 1.18 |" in first
+    assert "| same direction, not significant |" in first  # one run: a direction, no interval
+    assert "1 claims: 0 reproduced; 1 same direction, not significant; 0 opposite" in first
     assert "Not run yet: " in first and "ee_random" in first
     doc = json.loads((d / "result.json").read_text())
     doc["results"]["reduction"], doc["results"]["ee_rms_x_m"] = -0.20, 0.12
     (d / "result.json").write_text(json.dumps(doc))
     second = write_report(tmp_path).read_text()
     assert second != first
-    assert "-20 %" in second and "| -0.35 |" in second and "| not |" in second
+    assert "-20 %" in second and "| -0.35 |" in second and "| opposite direction |" in second
     (d / "notes.md").write_text("The base was pushed by hand on hardware.")
     assert "pushed by hand" in write_report(tmp_path).read_text()
 
 
-def test_a_claim_of_direction_is_judged_by_the_means_and_the_spread_flagged():
-    def s(mean, lo, hi):
-        return {"mean": mean, "min": lo, "max": hi, "n": 2}
+def _s(*values: float) -> dict:
+    from lab.experiments.common import spread
 
-    summary = {"tilt": {"ours": s(2.0, 1.9, 2.1), "inst": s(3.5, 3.2, 3.8),
-                        "none": s(3.0, 2.0, 4.0)}}  # fmt: skip
-    f = below(summary, ["ours", "inst"], "none", "tilt", "tilt", "deg", "claim")
-    assert f is not None and f.verdict == "partly" and f.overlap  # inst above; overlap
+    return spread(values)
+
+
+def test_welch_intervals_match_scipy_and_the_t_table():
+    """A two-sample interval is Welch's (as scipy's ``ttest_ind(equal_var=False)``); a
+    one-sample one over 5 seeds uses t(0.975, 4) = 2.776; one seed gives no bound."""
+    from scipy.stats import ttest_ind
+
+    a, b = [3.1, 2.7, 3.6, 3.3, 2.9], [2.0, 2.6, 1.7, 2.2, 2.4]
+    iv = stats.combine([(1.0, a), (-1.0, b)])
+    ref = ttest_ind(a, b, equal_var=False).confidence_interval(0.95)
+    assert abs(iv.lo - ref.low) < 1e-9 and abs(iv.hi - ref.high) < 1e-9
+    x = np.array([150.0, 170.0, 160.0, 140.0, 180.0])
+    one = stats.combine([(1.0, x)], const=-120.0)
+    half = 2.7764451 * x.std(ddof=1) / np.sqrt(5)
+    assert abs(one.value - 40.0) < 1e-12 and abs(one.lo - (40.0 - half)) < 1e-5
+    assert stats.combine([(1.0, [1.0]), (-1.0, b)]).lo == -np.inf
+
+
+def test_a_verdict_is_one_of_four_and_a_claim_takes_its_worst_comparison():
+    iv = stats.Interval
+    assert iv(1.0, 0.2, 1.8).verdict == stats.REPRODUCED
+    assert iv(1.0, -0.2, 2.2).verdict == stats.SAME
+    assert iv(-1.0, -2.2, 0.2).verdict == stats.OPPOSITE
+    assert iv(0.0, -1.0, 1.0).verdict == stats.OPPOSITE  # no difference is not the paper's
+    assert iv(-1.0, -1.8, -0.2).verdict == stats.OPPOSITE_SIGNIFICANT
+    assert stats.worst([stats.REPRODUCED, stats.SAME]) == stats.SAME
+    with pytest.raises(ValueError, match="no verdicts"):
+        stats.worst([])
+
+
+def test_a_claim_of_direction_is_judged_by_the_interval_of_its_differences():
+    summary = {"tilt": {"ours": _s(2.0, 1.9, 2.1, 2.05, 1.95), "inst": _s(3.5, 3.2, 3.8, 3.6, 3.4),
+                        "none": _s(3.0, 1.5, 4.5, 2.0, 4.0)}}  # fmt: skip
     f = below(summary, ["ours"], "inst", "tilt", "tilt", "deg", "claim")
-    assert f is not None and f.verdict == "reproduced" and not f.overlap
-    assert verdict_of([]) == "not" and verdict_of([False, False]) == "not"
+    assert f is not None and f.verdict == stats.REPRODUCED and "inst - ours +1.5 [" in f.ci
+    f = below(summary, ["ours", "inst"], "none", "tilt", "tilt", "deg", "claim")
+    assert f is not None and f.verdict == stats.OPPOSITE  # inst above none, inside the noise
+    f = below(summary, ["ours"], "none", "tilt", "tilt", "deg", "claim")
+    assert f is not None and f.verdict == stats.SAME  # ours below, but none spreads 1.5-4.5
+    summary["tilt"]["far"] = _s(5.0, 5.1, 4.9, 5.05, 4.95)
+    f = below(summary, ["far"], "inst", "tilt", "tilt", "deg", "claim")
+    assert f is not None and f.verdict == stats.OPPOSITE_SIGNIFICANT
+    # a result saved before the per-seed values were kept: its direction alone
+    old = {"tilt": {k: {x: v[x] for x in ("mean", "min", "max", "n")}
+                    for k, v in summary["tilt"].items()}}  # fmt: skip
+    f = below(old, ["ours"], "inst", "tilt", "tilt", "deg", "claim")
+    assert f is not None and f.verdict == stats.SAME and f.ci == ""
     # a run narrowed by --policies cannot judge a claim about a policy it did not run
     assert below(summary, ["ours"], "absent", "tilt", "tilt", "deg", "claim") is None
     assert below(summary, ["absent"], "none", "tilt", "tilt", "deg", "claim") is None
     from lab.experiments.tracking import ee_random_findings
 
     metrics = ("mean_tilt_deg", "mean_rollpitch_rate", "mean_vel_error")
-    ours_only = {"summary": {k: {"ours": s(1.0, 1.0, 1.0)} for k in metrics}}
+    ours_only = {"summary": {k: {"ours": _s(1.0, 1.1)} for k in metrics}}
     assert ee_random_findings(ours_only) == []
-    both = {"summary": {k: {"ours": s(1.0, 1.0, 1.0), "no_wrench": s(2.0, 2.0, 2.0)}
+    both = {"summary": {k: {"ours": _s(1.0, 1.1, 0.9), "no_wrench": _s(2.0, 2.1, 1.9)}
                         for k in metrics}}  # fmt: skip
-    assert [f.verdict for f in ee_random_findings(both)] == ["reproduced"] * 3
+    assert [f.verdict for f in ee_random_findings(both)] == [stats.REPRODUCED] * 3
 
 
-def test_the_occlusion_findings_flag_drops_inside_the_seed_spread():
+def test_the_occlusion_findings_judge_drops_by_their_intervals():
     from lab.experiments.occlusion import findings
 
-    def s(lo, hi):
-        return {"mean": (lo + hi) / 2, "min": lo, "max": hi, "n": 2}
-
-    clear = {"0.0": s(8, 10), "0.2": s(6, 7), "0.4": s(1, 2), "0.6": s(1.5, 2.5), "0.8": s(3, 4)}
+    clear = {"0.0": _s(8, 10, 9), "0.2": _s(6, 7, 6.5), "0.4": _s(1, 2, 1.5),
+             "0.6": _s(1.5, 2.5, 2), "0.8": _s(3, 4, 3.5)}  # fmt: skip
     checks = {"0.0_and_0.2_cost_most": True, "0.8_above_0.4_and_0.6": True}
-    res = {"drop_percent": clear, "paper_checks": checks}
-    got = findings(res)
-    assert [f.verdict for f in got] == ["reproduced"] * 3 and not any(f.overlap for f in got)
-    noisy = {**clear, "0.2": s(-1.7, -1.0), "0.8": s(-1.1, 2.1)}  # a gain; 0.8 reaches 0.4
+    got = findings({"drop_percent": clear, "paper_checks": checks})
+    assert [f.verdict for f in got] == [stats.REPRODUCED] * 3
+    noisy = {**clear, "0.2": _s(-1.7, -1.0, -1.3), "0.8": _s(-1.1, 2.1, 3.0)}
     res = {"drop_percent": noisy, "paper_checks": {**checks, "0.0_and_0.2_cost_most": False}}
     costs, top, late = findings(res)
-    assert costs.verdict == "partly" and costs.overlap  # 0.2 s raises the reward
-    assert top.verdict == "not" and top.overlap
-    assert late.verdict == "reproduced" and late.overlap
+    assert costs.verdict == stats.OPPOSITE_SIGNIFICANT  # 0.2 s raises the reward, all seeds
+    assert top.verdict == stats.OPPOSITE_SIGNIFICANT  # 0.2 s below 0.4 s and 0.6 s
+    assert late.verdict == stats.OPPOSITE  # 0.8 s: mean 1.3 below 0.6 s's 2, inside the noise
 
 
 def test_the_occlusion_path_replaces_only_the_occluded_horizons_with_normaliser_samples():
@@ -202,7 +241,7 @@ def test_every_experiment_is_a_cli_choice():
 
     from lab.experiments.__main__ import Name
 
-    assert set(get_args(Name)) == {"all", *EXPERIMENTS}
+    assert set(get_args(Name)) == {"all", "report", *EXPERIMENTS}
 
 
 @pytest.mark.slow

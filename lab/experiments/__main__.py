@@ -1,4 +1,6 @@
-"""``python -m lab.experiments NAME|all [--quick] [--seeds ...] [--policies ...]``."""
+"""``python -m lab.experiments NAME|all [--quick] [--seeds ...] [--policies ...]``, or
+``python -m lab.experiments report`` to regenerate ``REPORT.md`` from the result files
+alone."""
 
 from __future__ import annotations
 
@@ -18,6 +20,7 @@ from lab.paths import QUICK_RESULTS_DIR, RESULTS_DIR
 
 Name = Literal[
     "all",
+    "report",
     "teacher_curves",
     "ee_random",
     "ee_sine",
@@ -74,6 +77,9 @@ def main() -> None:
     ctx = ExperimentContext(
         args.quick, list(args.seeds), list(args.policies), args.workers, out, fresh=args.fresh
     )
+    if args.name == "report":
+        print(f"report: {write_report(out)}")
+        return
     names = list(EXPERIMENTS) if args.name == "all" else [args.name]
     assert set(names) <= set(EXPERIMENTS), "Name and EXPERIMENTS disagree"
     for name in names:

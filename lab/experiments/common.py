@@ -236,16 +236,18 @@ def pick(
     return sorted(got, key=lambda p: (want.index(p.variant), p.seed))
 
 
-def spread(values: Sequence[float]) -> dict[str, float]:
-    """Mean, min, max and count of ``values`` (over seeds): what the findings compare
-    and the plots draw as a bar with whiskers."""
+def spread(values: Sequence[float]) -> dict:
+    """Mean, min, max, count and the values themselves (over seeds, in order): what the
+    findings compare (``lab.experiments.stats``) and the plots draw as a bar with
+    whiskers."""
     import numpy as np
 
     x = np.asarray(values, dtype=float)
-    return {"mean": float(x.mean()), "min": float(x.min()), "max": float(x.max()), "n": int(x.size)}
+    return {"mean": float(x.mean()), "min": float(x.min()), "max": float(x.max()),
+            "n": int(x.size), "values": x.tolist()}  # fmt: skip
 
 
-def by_variant(rows: Sequence[dict], key: str) -> dict[str, dict[str, float]]:
+def by_variant(rows: Sequence[dict], key: str) -> dict[str, dict]:
     """The ``spread`` of ``key`` over the rows of each ``row["variant"]``."""
     return {
         v: spread([r[key] for r in rows if r["variant"] == v])

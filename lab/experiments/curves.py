@@ -16,8 +16,9 @@ from pathlib import Path
 import numpy as np
 
 from lab.experiments.common import ExperimentContext
-from lab.experiments.findings import Finding, ranges_overlap, verdict_of
+from lab.experiments.findings import Finding, ci_text, judge
 from lab.experiments.plotting import pyplot, save
+from lab.experiments.stats import combine
 
 BUDGET = 1300  # PPO iterations per run
 SMOOTH = 25
@@ -133,7 +134,8 @@ def findings(res: dict) -> list[Finding]:
     out = []
     for key in CRITERIA:
         a, b = w[key], n[key]
-        final = [{"min": x["final_min"], "max": x["final_max"]} for x in (a, b)]
+        fin = {g: [r[f"final_{key}"] for r in res["rows"] if r["group"] == g] for g in GROUPS}
+        iv = combine([(1.0, fin[GROUPS[0]]), (-1.0, fin[GROUPS[1]])])
         its = (
             f"reached by {a['reached']}/{a['runs']} vs {b['reached']}/{b['runs']} runs, "
             f"after {_iters(a)} vs {_iters(b)} iterations (mean (min-max) of the runs "
@@ -145,9 +147,9 @@ def findings(res: dict) -> list[Finding]:
                 "",
                 f"final {a['final_mean']:.2f} ({a['final_min']:.2f}-{a['final_max']:.2f}) vs "
                 f"{b['final_mean']:.2f} ({b['final_min']:.2f}-{b['final_max']:.2f}); {its}",
-                verdict_of([a["final_mean"] > b["final_mean"]]),
+                judge([iv], [a["final_mean"] > b["final_mean"]]),
                 None,
-                ranges_overlap(*final),
+                ci_text(iv, "", f"final {GROUPS[0]} - {GROUPS[1]}"),
             )
         )
     return out

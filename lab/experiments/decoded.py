@@ -23,8 +23,9 @@ from pathlib import Path
 import numpy as np
 
 from lab.experiments.common import ExperimentContext, pick, run_jobs, spread
-from lab.experiments.findings import Finding, ranges_overlap, verdict_of
+from lab.experiments.findings import Finding, cis_text, exceeds, judge
 from lab.experiments.plotting import pyplot, save
+from lab.experiments.stats import direction_only, worst
 
 OMEGAS = (0.0, 2.0, 4.0, 5.0)  # rad/s
 MODES = ("prediction", "decoded")
@@ -105,6 +106,7 @@ def findings(res: dict) -> list[Finding]:
         abs(err(w, "decoded")["mean"] / err(w, "prediction")["mean"] - 1.0) < 0.2 for w in slow
     ]
     better = [err(w, "prediction")["mean"] < err(w, "decoded")["mean"] for w in fast]
+    gaps = [exceeds(err(w, "decoded"), err(w, "prediction")) for w in fast]
     fewer = [s[f"{w:g}:prediction"]["falls"] <= s[f"{w:g}:decoded"]["falls"] for w in fast]
 
     def line(ws: list[float]) -> str:
@@ -124,18 +126,21 @@ def findings(res: dict) -> list[Finding]:
             "(within 20 %)",
             "",
             line(slow),
-            verdict_of(close),
+            worst(direction_only(c) for c in close) if close else direction_only(False),
         ),
         Finding(
             "omega > 2 rad/s: the prediction gives a smaller angular-velocity error",
             "",
             line(fast),
-            verdict_of(better),
+            judge(gaps, better),
             None,
-            any(ranges_overlap(err(w, "prediction"), err(w, "decoded")) for w in fast),
+            cis_text([f"omega {w:g}: decoded - prediction" for w in fast], gaps, "rad/s"),
         ),
         Finding(
-            "omega > 2 rad/s: the prediction falls no more often", "", falls, verdict_of(fewer)
+            "omega > 2 rad/s: the prediction falls no more often",
+            "",
+            falls,
+            worst(direction_only(f) for f in fewer) if fewer else direction_only(False),
         ),
     ]
 

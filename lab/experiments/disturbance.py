@@ -16,8 +16,9 @@ from pathlib import Path
 import numpy as np
 
 from lab.experiments.common import ExperimentContext, run_jobs
-from lab.experiments.findings import Finding, verdict_of
+from lab.experiments.findings import Finding
 from lab.experiments.plotting import pyplot, save
+from lab.experiments.stats import direction_only
 
 FORCE_N = 60.0  # N, the square wave's amplitude
 PAPER_REDUCTION = 0.57
@@ -86,7 +87,7 @@ def findings(res: dict) -> list[Finding]:
             "57 %",
             f"{100 * r:.0f} % (base RMS {1e3 * res['base_rms_x_m']:.0f} mm, EE "
             f"{1e3 * res['ee_rms_x_m']:.0f} mm)",
-            verdict_of([r > 0.0]),
+            direction_only(r > 0.0),
             r / PAPER_REDUCTION,
         )
     ]

@@ -17,8 +17,9 @@ from pathlib import Path
 import numpy as np
 
 from lab.experiments.common import ExperimentContext, pick, run_jobs, spread
-from lab.experiments.findings import Finding, ranges_overlap, verdict_of
+from lab.experiments.findings import Finding, cis_text, exceeds, judge, seed_values
 from lab.experiments.plotting import pyplot, save, whiskers
+from lab.experiments.stats import mean_interval
 from lab.wrench import HORIZONS_S
 
 CONDITIONS = (-1, 0, 1, 2, 3, 4)  # -1: nothing occluded, else the occluded horizon
@@ -114,33 +115,42 @@ def plot(res: dict, out: Path) -> None:
 
 
 def findings(res: dict) -> list[Finding]:
-    """The paper's three readings of Fig. 12, each flagged when the seeds' ranges of the
-    drops it compares overlap (for "costs reward": when a range reaches zero)."""
+    """The paper's three readings of Fig. 12, each judged on the 95 % intervals over
+    seeds of the drops (against zero) or of their differences."""
     d = res["drop_percent"]
     ours = ", ".join(f"{k} s {d[k]['mean']:.1f} %" for k in sorted(d))
     c = res["paper_checks"]
     top, rest = ("0.0", "0.2"), [k for k in d if k not in ("0.0", "0.2")]
+
+    def drop(k: str):
+        v = seed_values(d[k])
+        return None if v is None else mean_interval(v)
+
+    costs = [drop(k) for k in sorted(d)]
+    pairs = [(a, b) for a in top for b in rest]
+    above = [exceeds(d[a], d[b]) for a, b in pairs]
+    late = [exceeds(d["0.8"], d[k]) for k in ("0.4", "0.6")]
     return [
         Finding(
             "occluding any horizon lowers the mean step reward",
             "",
             ours,
-            verdict_of([d[k]["mean"] > 0.0 for k in sorted(d)]),
-            overlap=any(d[k]["min"] <= 0.0 <= d[k]["max"] for k in d),
+            judge(costs, [d[k]["mean"] > 0.0 for k in sorted(d)]),
+            ci=cis_text([f"{k} s" for k in sorted(d)], costs, "%"),
         ),
         Finding(
             "occluding 0.0 s and 0.2 s ahead costs the most reward",
             "",
             ours,
-            verdict_of([c["0.0_and_0.2_cost_most"]]),
-            overlap=any(ranges_overlap(d[a], d[b]) for a in top for b in rest),
+            judge(above, [c["0.0_and_0.2_cost_most"]]),
+            ci=cis_text([f"{a} - {b} s" for a, b in pairs], above, "%"),
         ),
         Finding(
             "occluding 0.8 s costs more than 0.4 s and 0.6 s",
             "",
             f"0.8 s {d['0.8']['mean']:.1f} %, 0.4 s {d['0.4']['mean']:.1f} %, "
             f"0.6 s {d['0.6']['mean']:.1f} %",
-            verdict_of([c["0.8_above_0.4_and_0.6"]]),
-            overlap=any(ranges_overlap(d["0.8"], d[k]) for k in ("0.4", "0.6")),
+            judge(late, [c["0.8_above_0.4_and_0.6"]]),
+            ci=cis_text(["0.8 - 0.4 s", "0.8 - 0.6 s"], late, "%"),
         ),
     ]

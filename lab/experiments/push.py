@@ -16,8 +16,9 @@ from pathlib import Path
 import numpy as np
 
 from lab.experiments.common import ExperimentContext, by_variant, pick, run_jobs
-from lab.experiments.findings import Finding, ranges_overlap, verdict_of
+from lab.experiments.findings import Finding, ci_text, exceeds, judge, seed_values
 from lab.experiments.plotting import grouped_bars, pyplot, save
+from lab.experiments.stats import combine
 
 VARIANTS = ("ours", "instantaneous", "no_wrench")
 DIRECTIONS = ("side", "front", "behind")
@@ -85,14 +86,17 @@ def findings(res: dict) -> list[Finding]:
     s, r = res["summary"]["side"], res["ratios"]
     out = []
     if "ours" in s:
-        o = s["ours"]
+        o, floor = s["ours"], 0.8 * PAPER["ours_N"]
+        vals = seed_values(o)
+        iv = combine([(1.0, vals)], const=-floor) if vals is not None else None
         out.append(
             Finding(
-                "largest announced side push ours withstands",
+                "largest announced side push ours withstands (at least 80 % of the paper's)",
                 "150 N",
                 f"{o['mean']:.0f} N (seeds {o['min']:.0f}-{o['max']:.0f})",
-                verdict_of([o["mean"] >= 0.8 * PAPER["ours_N"]]),
+                judge([iv], [o["mean"] >= floor]),
                 o["mean"] / PAPER["ours_N"],
+                ci_text(iv, "N", f"ours - {floor:.0f} N"),
             )
         )
     for other, key in (
@@ -101,27 +105,29 @@ def findings(res: dict) -> list[Finding]:
     ):
         k = f"side:{key}"
         if k in r:
+            iv = exceeds(s["ours"], s[other])
             out.append(
                 Finding(
                     f"ours : {other}, side push",
                     f"{100 * PAPER[key]:.0f} %",
                     f"{100 * r[k]:.0f} %",
-                    verdict_of([r[k] > 1.0]),
+                    judge([iv], [r[k] > 1.0]),
                     r[k] / PAPER[key],
-                    ranges_overlap(s["ours"], s[other]),
+                    ci_text(iv, "N", f"ours - {other}"),
                 )
             )
     for d in ("front", "behind"):
         sd = res["summary"][d]
         if "ours" in sd and "no_wrench" in sd:
+            iv = exceeds(sd["ours"], sd["no_wrench"])
             out.append(
                 Finding(
                     f"pushed {FROM[d]}: ours withstands more than no_wrench",
                     "(not in the paper)",
                     f"ours {sd['ours']['mean']:.0f} N, no_wrench {sd['no_wrench']['mean']:.0f} N",
-                    verdict_of([sd["ours"]["mean"] > sd["no_wrench"]["mean"]]),
+                    judge([iv], [sd["ours"]["mean"] > sd["no_wrench"]["mean"]]),
                     None,
-                    ranges_overlap(sd["ours"], sd["no_wrench"]),
+                    ci_text(iv, "N", "ours - no_wrench"),
                 )
             )
     return out

@@ -1,8 +1,9 @@
 """``results/REPORT.md``, regenerated from the ``result.json`` files alone.
 
-For each experiment with a result: the paper's claims and our figures side by side, the
-ratio where the paper gives a number, whether each claim is reproduced, whether the seeds'
-spread covers the difference, how the run was made (command, commit, quick or full,
+A summary counting the claims of each verdict (``lab.experiments.stats``), then for each
+experiment with a result: the paper's claims and our figures side by side, the ratio where
+the paper gives a number, the compared difference with its 95 % interval over seeds and
+the verdict it gives, how the run was made (command, commit, quick or full,
 policies), its plot, and ``results/NAME/notes.md`` verbatim when that file exists (what we
 think explains a difference: prose written after reading the figures, kept apart from the
 numbers).
@@ -14,6 +15,7 @@ from pathlib import Path
 
 from lab.experiments import EXPERIMENTS
 from lab.experiments.results import read_result
+from lab.experiments.stats import VERDICTS
 from lab.paths import RESULTS_DIR
 
 
@@ -41,25 +43,26 @@ def section(name: str, res: dict, root: Path) -> list[str]:
         f"`{res['command']}` ({mode} run, commit `{commit}`, "
         f"{res.get('wall_s', 0) / 60:.1f} min{reused}); policies: {pols}",
         "",
-        "| claim | paper | ours | ours / paper | verdict |",
-        "|---|---|---|---|---|",
+        "| claim | paper | ours | ours / paper | difference, 95 % interval | verdict |",
+        "|---|---|---|---|---|---|",
     ]
     for f in found:
         ratio = f"{f.ratio:.2f}" if f.ratio is not None else "-"
-        verdict = f.verdict + (" (inside the seed spread)" if f.overlap else "")
-        lines.append(f"| {f.claim} | {f.paper or '-'} | {f.ours} | {ratio} | {verdict} |")
-    counts = {v: sum(f.verdict == v for f in found) for v in ("reproduced", "partly", "not")}
-    lines += [
-        "",
-        f"{counts['reproduced']} of {len(found)} claims reproduced in direction, "
-        f"{counts['partly']} partly, {counts['not']} not.",
-    ]
+        lines.append(
+            f"| {f.claim} | {f.paper or '-'} | {f.ours} | {ratio} | {f.ci or '-'} | {f.verdict} |"
+        )
+    lines += ["", f"{len(found)} claims: {count_verdicts(found)}."]
     if (root / name / "plot.png").is_file():
         lines += ["", f"![{name}]({name}/plot.png)"]
     notes = root / name / "notes.md"
     if notes.is_file():
         lines += ["", notes.read_text().strip()]
     return [*lines, ""]
+
+
+def count_verdicts(found) -> str:
+    """``n reproduced, n same direction, not significant, ...`` over ``VERDICTS``."""
+    return "; ".join(f"{sum(f.verdict == v for f in found)} {v}" for v in VERDICTS)
 
 
 def write_report(root: Path = RESULTS_DIR) -> Path:
@@ -70,13 +73,26 @@ def write_report(root: Path = RESULTS_DIR) -> Path:
         "by hand (prose that explains a difference goes in `results/NAME/notes.md`).",
         "",
     ]
-    missing = []
+    missing, found, body = [], [], []
     for name in EXPERIMENTS:
         res = read_result(name, root)
         if res is None:
             missing.append(name)
             continue
-        lines += section(name, res, root)
+        found += EXPERIMENTS[name].findings(res["results"])
+        body += section(name, res, root)
+    lines += [
+        f"**Summary.** {len(found)} claims: {count_verdicts(found)}. A claim is *reproduced* "
+        "when the 95 % interval over seeds of the difference it is about lies on the paper's "
+        "side of zero; *same direction, not significant* when the mean goes the paper's way "
+        "but the interval holds zero; *opposite direction* when the mean goes the other way "
+        "inside the noise; *opposite, significant* when the interval lies on the other side. "
+        "A claim of several comparisons takes the worst of them. A claim shown without an "
+        "interval (a single run, or a result saved before the per-seed values were kept) is "
+        "judged on its direction alone.",
+        "",
+        *body,
+    ]
     if missing:
         lines += [f"Not run yet: {', '.join(missing)}.", ""]
     root.mkdir(parents=True, exist_ok=True)

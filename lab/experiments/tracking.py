@@ -24,8 +24,9 @@ from __future__ import annotations
 from pathlib import Path
 
 from lab.experiments.common import ExperimentContext, Shipped, by_variant, pick, run_jobs
-from lab.experiments.findings import Finding, below, kept, verdict_of
+from lab.experiments.findings import Finding, below, ci_text, judge, kept, seed_values
 from lab.experiments.plotting import grouped_bars, pyplot, save
+from lab.experiments.stats import combine
 
 # metric: (plot title, its name in a finding, unit)
 METRICS = {
@@ -204,12 +205,21 @@ def arm_configs_findings(res: dict) -> list[Finding]:
         v: s["heavy"]["mean_tilt_deg"][v]["mean"] - s["light"]["mean_tilt_deg"][v]["mean"]
         for v in ("ours", "no_wrench")
     }
+    vals = {(a, v): seed_values(s[a]["mean_tilt_deg"][v]) for a in ("light", "heavy")
+            for v in ("ours", "no_wrench")}  # fmt: skip
+    iv = None
+    if all(x is not None for x in vals.values()):
+        sign = {("heavy", "no_wrench"): 1.0, ("light", "no_wrench"): -1.0,
+                ("heavy", "ours"): -1.0, ("light", "ours"): 1.0}  # fmt: skip
+        iv = combine([(sign[k], x) for k, x in vals.items() if x is not None])
     out.append(
         Finding(
             "from the light to the heavy arm, ours' tilt rises less than no_wrench's",
             "",
             f"rise ours {rise['ours']:+.2f} deg, no_wrench {rise['no_wrench']:+.2f} deg",
-            verdict_of([rise["ours"] < rise["no_wrench"]]),
+            judge([iv], [rise["ours"] < rise["no_wrench"]]),
+            None,
+            ci_text(iv, "deg", "rise no_wrench - ours"),
         )
     )
     return out
