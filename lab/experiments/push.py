@@ -7,6 +7,11 @@ observation, forces 0-300 N in 10 N steps (``--quick``: 20 N steps), and the
 largest force withstood without falling or moving 0.15 m from the pre-announcement
 position. The paper's figures (side push): 150 N for ours, 170 % of the reactive
 controller (instantaneous) and 208 % of the naive one (no_wrench).
+
+The same push in the deployed loop (``lab.eval.deployed_push``): the app's loop with the
+heavy arm, the MPC and its wrench prediction running, the robot standing; from the side,
+the front, behind and the two front diagonals, in 10 N steps (``--quick``: from the side
+only, 50 N steps).
 """
 
 from __future__ import annotations
@@ -22,7 +27,9 @@ from lab.experiments.stats import combine
 
 VARIANTS = ("ours", "instantaneous", "no_wrench")
 DIRECTIONS = ("side", "front", "behind")
-FROM = {"side": "from the side", "front": "from the front", "behind": "from behind"}
+DEPLOYED_DIRECTIONS = ("side", "front", "behind", "front_left", "front_right")
+FROM = {"side": "from the side", "front": "from the front", "behind": "from behind",
+        "front_left": "from the front left", "front_right": "from the front right"}  # fmt: skip
 PAPER = {"ours_N": 150.0, "ours_vs_instantaneous": 1.70, "ours_vs_no_wrench": 2.08}
 
 
@@ -44,17 +51,41 @@ def push_job(policy: str, direction: str, quick: bool) -> dict:
     }
 
 
+def deployed_job(policy: str, direction: str, quick: bool) -> dict:
+    """The deployed loop's ladder of ``direction`` for shipped ``policy`` (heavy arm)."""
+    from lab.eval.deployed_push import deployed_push
+
+    (r,) = deployed_push(policy, (direction,), "heavy", step_n=50.0 if quick else 10.0)
+    return {
+        "withstood_N": r.withstood_n,
+        "forces_N": [t.force_n for t in r.trials],
+        "fell": [t.fell for t in r.trials],
+        "max_deviation_m": [round(t.deviation_m, 3) for t in r.trials],
+    }
+
+
 def run(ctx: ExperimentContext) -> dict:
     pols = pick(ctx, VARIANTS)
     jobs = [(p.name, d, ctx.quick) for d in DIRECTIONS for p in pols]
     of = {p.name: p for p in pols}
+
+    def row(name: str, d: str, res: dict) -> dict:
+        return {"policy": name, "variant": of[name].variant, "seed": of[name].seed,
+                "direction": d, **res}  # fmt: skip
+
     rows = [
-        {"policy": name, "variant": of[name].variant, "seed": of[name].seed, "direction": d, **res}
+        row(name, d, res)
         for (name, d, _), res in zip(jobs, run_jobs(push_job, jobs, ctx, "push"), strict=True)
     ]
     summary = {
         d: by_variant([r for r in rows if r["direction"] == d], "withstood_N") for d in DIRECTIONS
     }
+    dirs = ("side",) if ctx.quick else DEPLOYED_DIRECTIONS
+    djobs = [(p.name, d, ctx.quick) for d in dirs for p in pols]
+    done = run_jobs(deployed_job, djobs, ctx, "push")
+    drows = [row(name, d, res) for (name, d, _), res in zip(djobs, done, strict=True)]
+    deployed = {d: by_variant([r for r in drows if r["direction"] == d], "withstood_N")
+                for d in dirs}  # fmt: skip
     ratios = {}
     for d in DIRECTIONS:
         s = summary[d]
@@ -66,19 +97,29 @@ def run(ctx: ExperimentContext) -> dict:
         "rows": rows,
         "summary": summary,
         "ratios": ratios,
+        "deployed_rows": drows,
+        "deployed": deployed,
         "paper": PAPER,
     }
 
 
 def plot(res: dict, out: Path) -> None:
     plt = pyplot()
-    fig, ax = plt.subplots(figsize=(6, 3.4))
-    grouped_bars(ax, {d: res["summary"][d] for d in DIRECTIONS}, VARIANTS)
-    ax.axhline(PAPER["ours_N"], color="k", ls=":", lw=1, label="paper: ours, side")
-    ax.set_xticks(range(len(DIRECTIONS)), [FROM[d] for d in DIRECTIONS])
-    ax.set_ylabel("largest announced push withstood (N)")
-    ax.grid(axis="y", alpha=0.3)
-    ax.legend(fontsize=8)
+    panels = [("training env", res["summary"])]
+    if res.get("deployed"):
+        panels.append(("deployed loop (heavy arm, MPC)", res["deployed"]))
+    fig, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 3.6), squeeze=False)
+    for ax, (title, summary) in zip(axes[0], panels, strict=True):
+        dirs = list(summary)
+        variants = [v for v in VARIANTS if any(v in summary[d] for d in dirs)]
+        grouped_bars(ax, {d: summary[d] for d in dirs}, variants)
+        ax.axhline(PAPER["ours_N"], color="k", ls=":", lw=1, label="paper: ours, side")
+        ax.set_xticks(range(len(dirs)), [FROM[d].replace("from the ", "") for d in dirs],
+                      fontsize=8)  # fmt: skip
+        ax.set_title(title, fontsize=10)
+        ax.set_ylabel("largest announced push withstood (N)")
+        ax.grid(axis="y", alpha=0.3)
+    axes[0][0].legend(fontsize=8)
     save(fig, out)
 
 
@@ -116,6 +157,7 @@ def findings(res: dict) -> list[Finding]:
                     ci_text(iv, "N", f"ours - {other}"),
                 )
             )
+    out += _deployed_findings(res.get("deployed") or {})
     for d in ("front", "behind"):
         sd = res["summary"][d]
         if "ours" in sd and "no_wrench" in sd:
@@ -130,4 +172,55 @@ def findings(res: dict) -> list[Finding]:
                     ci_text(iv, "N", "ours - no_wrench"),
                 )
             )
+    return out
+
+
+def _deployed_findings(dep: dict) -> list[Finding]:
+    """The paper's side-push claims again in the deployed loop, and ours against
+    no_wrench from every direction run there."""
+    out = []
+    s = dep.get("side", {})
+    if "ours" in s:
+        o, floor = s["ours"], 0.8 * PAPER["ours_N"]
+        vals = seed_values(o)
+        iv = combine([(1.0, vals)], const=-floor) if vals is not None else None
+        out.append(
+            Finding(
+                "deployed loop: largest announced side push ours withstands (at least 80 %)",
+                "150 N",
+                f"{o['mean']:.0f} N (seeds {o['min']:.0f}-{o['max']:.0f})",
+                judge([iv], [o["mean"] >= floor]),
+                o["mean"] / PAPER["ours_N"],
+                ci_text(iv, "N", f"ours - {floor:.0f} N"),
+            )
+        )
+    for other, key in (("instantaneous", "ours_vs_instantaneous"),
+                       ("no_wrench", "ours_vs_no_wrench")):  # fmt: skip
+        if "ours" in s and other in s and s[other]["mean"] > 0:
+            r = s["ours"]["mean"] / s[other]["mean"]
+            iv = exceeds(s["ours"], s[other])
+            out.append(
+                Finding(
+                    f"deployed loop: ours : {other}, side push",
+                    f"{100 * PAPER[key]:.0f} %",
+                    f"{100 * r:.0f} %",
+                    judge([iv], [r > 1.0]),
+                    r / PAPER[key],
+                    ci_text(iv, "N", f"ours - {other}"),
+                )
+            )
+    for d, sd in dep.items():
+        if d == "side" or not ("ours" in sd and "no_wrench" in sd):
+            continue
+        iv = exceeds(sd["ours"], sd["no_wrench"])
+        out.append(
+            Finding(
+                f"deployed loop, pushed {FROM[d]}: ours withstands more than no_wrench",
+                "(not in the paper)",
+                f"ours {sd['ours']['mean']:.0f} N, no_wrench {sd['no_wrench']['mean']:.0f} N",
+                judge([iv], [sd["ours"]["mean"] > sd["no_wrench"]["mean"]]),
+                None,
+                ci_text(iv, "N", "ours - no_wrench"),
+            )
+        )
     return out
