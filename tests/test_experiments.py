@@ -301,3 +301,26 @@ def test_a_quick_run_leaves_the_committed_results_untouched():
          str(RESULTS_DIR)], capture_output=True, text=True, timeout=600,
     )  # fmt: skip
     assert r.returncode != 0 and "never replaces the full results" in r.stderr, r.stderr
+
+
+def test_occlusion_drops_average_over_env_seeds_and_all_five_is_judged_apart():
+    """Each policy's drop is taken against its unoccluded run of the same env seed, then
+    averaged over the env seeds; "all" (the five occluded at once) stays out of the
+    paper's three readings and gets its own finding."""
+    from lab.experiments.common import spread
+    from lab.experiments.occlusion import _drops, findings
+
+    rows = []
+    for pol, scale in (("ours", 1.0), ("ours_s1", 1.1)):
+        for e, base in ((0, 10.0), (1, 20.0)):
+            for k, drop in (("none", 0.0), ("0.0", 10.0), ("0.2", 8.0), ("0.4", 2.0),
+                            ("0.6", 3.0), ("0.8", 4.0), ("all", 30.0)):  # fmt: skip
+                v = base * (1.0 - scale * drop / 100.0) if e == 0 else base * (1.0 - drop / 100.0)
+                rows.append({"policy": pol, "env_seed": e, "occluded_s": k, "mean_step_reward": v})
+    d = _drops(rows, ["ours", "ours_s1"])
+    assert d["0.0"] == pytest.approx([10.0, 10.5]) and d["all"] == pytest.approx([30.0, 31.5])
+    summary = {k: spread(v) for k, v in d.items()}
+    checks = {"0.0_and_0.2_cost_most": True, "0.8_above_0.4_and_0.6": True}
+    got = findings({"drop_percent": summary, "paper_checks": checks})
+    assert len(got) == 4 and "all 30.8 %, 0.0 s 10.2 %" in got[3].ours
+    assert got[3].verdict == stats.REPRODUCED and "all" not in got[0].ours

@@ -201,3 +201,32 @@ def test_a_rough_only_rerun_is_logged_and_outranks_fewer_episodes(tmp_path):
     assert best is not None and best["kind"] == "rough" and best["rough_episodes"] == "1000"
     again = criteria_row(policy)
     assert again is not None and {k: again[k] for k in crit} == crit
+
+
+@pytest.mark.slow
+def test_a_soak_with_pushes_pushes_once_per_hold_from_seeded_directions(monkeypatch):
+    """``push_n``: an unannounced horizontal push of that size in the middle of every hold,
+    its direction drawn from the soak's seed apart from the targets; the same seed gives
+    the same pushes, and a push of more than 1000 N is refused."""
+    from lab.eval.soak import PUSH_S, run_soak
+
+    pushes: list[tuple[float, np.ndarray, float, float]] = []
+    real = AlmaSim.start_push
+
+    def spy(self, force_world, duration_s, announce_s=0.0, delay_s=0.0):
+        pushes.append((self.time, np.asarray(force_world), duration_s, announce_s))
+        real(self, force_world, duration_s, announce_s, delay_s)
+
+    monkeypatch.setattr(AlmaSim, "start_push", spy)
+    res = run_soak("ours", "heavy", "flat", 0.25, "exp1", seed=3, progress=False, push_n=60.0)
+    first = list(pushes)
+    assert [round(t, 2) for t, *_ in first] == [2.5, 7.5, 12.5]  # mid-hold, 5-s holds
+    for _, f, dur, ann in first:
+        assert abs(np.linalg.norm(f) - 60.0) < 1e-9 and f[2] == 0.0
+        assert dur == PUSH_S and ann == 0.0
+    pushes.clear()
+    again = run_soak("ours", "heavy", "flat", 0.25, "exp1", seed=3, progress=False, push_n=60.0)
+    assert all(np.array_equal(a[1], b[1]) for a, b in zip(first, pushes, strict=True))
+    assert again.ee_error_median_m == res.ee_error_median_m
+    with pytest.raises(ValueError, match=r"push_n must be in \[0, 1000\] N"):
+        run_soak("ours", "heavy", "flat", 0.25, "exp1", push_n=2000.0)

@@ -15,6 +15,11 @@ References (``--reference``):
   of the robot to the other; the base stays near the spawn point, as the target is in the
   arm's reach from there.
 
+With ``push_n`` > 0, each hold also brings an unannounced push on the base: ``push_n``
+newtons for ``PUSH_S`` = 0.5 s from the middle of the hold, horizontal, in a direction
+drawn uniformly from its own generator (seeded by ``seed``, apart from the targets'), so
+the base accelerates while the arm holds its target.
+
 A **fall** is a base tilt above 60 degrees, a base lower than 0.25 m over the ground
 under it (the training env's terminations) or a diverged simulation; the robot is then
 reset to the spawn point and the soak goes on. Figures (``SoakResult``):
@@ -191,11 +196,14 @@ def run_soak(
     progress: bool = True,
     payload_kg: float = 0.0,
     mpc_config: MpcConfig | None = None,
+    push_n: float = 0.0,
 ) -> SoakResult:
     """Run a soak (module docstring) and return its figures; ``payload_kg`` is a hidden
     payload at the end-effector (``AlmaSim.set_payload``); ``mpc_config`` the MPC's
-    (None: the app's defaults)."""
+    (None: the app's defaults); ``push_n`` the unannounced push of each hold (0: none)."""
     _check(reference, minutes, hold_s)
+    if not 0.0 <= push_n <= 1000.0:
+        raise ValueError(f"push_n must be in [0, 1000] N; got {push_n!r}")
     from tqdm import tqdm
 
     commit = git_commit(short=True)  # before the run: what it runs, not what changed since
@@ -206,6 +214,7 @@ def run_soak(
         sim.set_payload(payload_kg)
     spawn_xy = sim.base_frame()[0][:2].copy()
     rng = np.random.default_rng(seed)
+    push_rng = np.random.default_rng([seed, 1])  # the pushes' directions, apart from the targets
     policy_dt = sim.model.opt.timestep * sim.decimation
     n_steps = round(60.0 * minutes / policy_dt)
     hold_steps = round(hold_s / policy_dt)
@@ -227,6 +236,9 @@ def run_soak(
             xy = rng.uniform(-SQUARE_HALF_M, SQUARE_HALF_M, 2)
             target = np.array([*xy, _ground(sim, xy) + rng.uniform(*HEIGHT_RANGE_M)])
             sim.set_target(target)
+        if push_n > 0.0 and k % hold_steps == hold_steps // 2:
+            a = push_rng.uniform(0.0, 2.0 * math.pi)
+            sim.start_push(push_n * np.array([math.cos(a), math.sin(a), 0.0]), PUSH_S)
         sim.step(sim.decimation)
         trace.record(k, sim)
         if sim.falls:  # counted by the sim (its Sim tab shows the same)
@@ -259,6 +271,9 @@ def run_soak(
         commit=commit,
         **trace.figures(minutes, policy_dt),
     )
+
+
+PUSH_S = 0.5  # s, each hold's push (``push_n``)
 
 
 def _check(reference: str, minutes: float, hold_s: float) -> None:

@@ -33,6 +33,11 @@ def _bars(title: str) -> Callable[[dict, Path], None]:
     return lambda res, out: tracking.plot_bars({"": res["summary"]}, title, out)
 
 
+def _mismatch_bars(res: dict, out: Path) -> None:
+    groups = res.get("cases") or {"1 kg": res["summary"]}
+    tracking.plot_bars(groups, "Experiment 1 with an unknown payload", out)
+
+
 def _arm_bars(res: dict, out: Path) -> None:
     tracking.plot_bars(res["summary"], "Exp. 2 per arm configuration", out)
 
@@ -71,9 +76,10 @@ EXPERIMENTS: dict[str, Experiment] = {
         Experiment("push", "Announced push (Sec. IV-E)", push.run, push.plot, push.findings),
         Experiment(
             "mismatch",
-            "Dynamics mismatch, 1 kg unknown payload (Sec. IV-G, Fig. 11)",
+            "Dynamics mismatch, unknown payload, 1 kg and 3 kg, with and without pushes "
+            "(Sec. IV-G, Fig. 11)",
             tracking.mismatch,
-            _bars("Experiment 1 with a 1 kg unknown payload"),
+            _mismatch_bars,
             tracking.mismatch_findings,
         ),
         Experiment(

@@ -14,9 +14,11 @@ policy, so policies and seeds face the same targets.
   5 minutes (``--quick``: 0.5).
 - ``arm_configs``: Experiment 2 with the light, long and heavy arms, ``ours`` against
   ``no_wrench``, zero-shot; 5 minutes (``--quick``: 20 s).
-- ``mismatch``: Experiment 1 with a 1 kg payload at the end-effector that neither the
-  MPC nor the wrench prediction knows, ``ours`` against ``no_unobserved``; 30 minutes
-  (``--quick``: 1).
+- ``mismatch``: Experiment 1 with a payload at the end-effector that neither the MPC nor
+  the wrench prediction knows, ``ours`` against ``no_unobserved``: the paper's 1 kg for
+  30 minutes, and beside it 3 kg, and each with an unannounced 60 N push in every hold
+  (``run_soak``'s ``push_n``) so that the base's acceleration matters, 10 minutes each
+  (``--quick``: 1 kg, 1 minute).
 """
 
 from __future__ import annotations
@@ -41,16 +43,21 @@ ARMS = ("light", "long", "heavy")
 
 
 def soak_job(
-    policy: str, arm: str, scene: str, minutes: float, reference: str, payload_kg: float
+    policy: str,
+    arm: str,
+    scene: str,
+    minutes: float,
+    reference: str,
+    payload_kg: float,
+    push_n: float = 0.0,
 ) -> dict:
     """One soak of shipped policy ``policy``: the figures of ``LOGGED``."""
     from lab.eval.soak import run_soak
     from lab.learning.manifest import available_policies
 
     pol = available_policies()[policy].load()
-    res = run_soak(
-        pol, arm, scene, minutes, reference, seed=0, progress=False, payload_kg=payload_kg
-    )
+    res = run_soak(pol, arm, scene, minutes, reference, seed=0, progress=False,
+                   payload_kg=payload_kg, push_n=push_n)  # fmt: skip
     return {k: float(getattr(res, k)) for k in LOGGED}
 
 
@@ -61,12 +68,14 @@ def _run(
     settings: list[dict],
 ) -> list[dict]:
     """Every policy under every setting (``arm``, ``scene``, ``minutes``, ``reference``,
-    ``payload_kg``): one row each, with the setting and the policy's variant and seed."""
+    ``payload_kg``, ``push_n``): one row each, with the setting and the policy's variant
+    and seed."""
     jobs, rows = [], []
     for s in settings:
         for p in policies:
             setting = (s["arm"], s["scene"], s["minutes"], s["reference"])
-            jobs.append((p.name, *setting, s.get("payload_kg", 0.0)))
+            push = (s["push_n"],) if s.get("push_n") else ()  # a job without one keeps its key
+            jobs.append((p.name, *setting, s.get("payload_kg", 0.0), *push))
             rows.append({"policy": p.name, "variant": p.variant, "seed": p.seed, **s})
     for row, res in zip(rows, run_jobs(soak_job, jobs, ctx, desc), strict=True):
         row.update(res)
@@ -105,17 +114,30 @@ def arm_configs(ctx: ExperimentContext) -> dict:
     return {"settings": settings, "rows": rows, "summary": summary}
 
 
+MISMATCH = ((1.0, 0.0), (3.0, 0.0), (1.0, 60.0), (3.0, 60.0))  # (payload kg, push N)
+
+
+def mismatch_key(payload_kg: float, push_n: float) -> str:
+    return f"{payload_kg:g} kg" + (f", {push_n:g} N pushes" if push_n else "")
+
+
 def mismatch(ctx: ExperimentContext) -> dict:
     pols = pick(ctx, ("ours", "no_unobserved"))
-    minutes = 1.0 if ctx.quick else 30.0
-    setting = {
-        "arm": "heavy",
-        "scene": "rough",
-        "minutes": minutes,
-        "reference": "exp1",
-        "payload_kg": 1.0,
+    cases = MISMATCH[:1] if ctx.quick else MISMATCH
+    settings = [
+        {"arm": "heavy", "scene": "rough", "reference": "exp1", "payload_kg": kg, "push_n": f,
+         "minutes": 1.0 if ctx.quick else (30.0 if (kg, f) == MISMATCH[0] else 10.0)}
+        for kg, f in cases
+    ]  # fmt: skip
+    rows = _run(ctx, "mismatch", pols, settings)
+    summary = _summary([r for r in rows if (r["payload_kg"], r["push_n"]) == MISMATCH[0]])
+    by_case = {
+        mismatch_key(kg, f): _summary(
+            [r for r in rows if (r["payload_kg"], r["push_n"]) == (kg, f)]
+        )
+        for kg, f in cases
     }
-    return _one_setting(ctx, "mismatch", pols, setting)
+    return {"settings": settings, "rows": rows, "summary": summary, "cases": by_case}
 
 
 def plot_bars(groups: dict[str, dict], title: str, out: Path) -> None:
@@ -226,14 +248,15 @@ def arm_configs_findings(res: dict) -> list[Finding]:
 
 
 def mismatch_findings(res: dict) -> list[Finding]:
-    s = res["summary"]
+    cases = res.get("cases") or {mismatch_key(*MISMATCH[0]): res["summary"]}
     return kept(
         _below(
             s,
             ["ours"],
             "no_unobserved",
             key,
-            f"1 kg unknown payload: ours lower {label} than no_unobserved",
+            f"{case} unknown payload: ours lower {label} than no_unobserved",
         )
+        for case, s in cases.items()
         for key, (_, label, _) in METRICS.items()
     )
