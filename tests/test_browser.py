@@ -27,13 +27,13 @@ import numpy as np
 import pytest
 
 from lab.app.browser import CHROMIUM, CHROMIUM_ARGS, first_draw_s, robot_probe
-from lab.learning.manifest import snapshot_name
+from lab.learning.manifest import SNAPSHOTS_GROUP, snapshot_name
 
 pytestmark = pytest.mark.slow
 
 VIEWPORT = {"width": 1024, "height": 640}
 ARTIFACTS = Path(__file__).resolve().parent / "artifacts"
-TINY = snapshot_name("tiny")
+TINY = snapshot_name("tiny")  # in the menu: SNAPSHOTS_GROUP, run "tiny"
 
 
 def require_browser() -> None:
@@ -397,9 +397,12 @@ def test_policy_and_arm_switch_from_the_dropdowns(lab: Lab):
     viewer, page = lab.viewer, lab.page
     sim = viewer.sim
     assert sim.policy is None and sim.arm == "heavy"
-    page.get_by_text("variant", exact=True).click()
-    page.get_by_role("option", name=TINY, exact=True).click()
+    page.get_by_text("variant", exact=True).click()  # the variant, then its seed or run
+    page.get_by_role("option", name=SNAPSHOTS_GROUP, exact=True).click()
     wait_for(lambda: viewer.sim.policy_name == TINY, 30, "the policy switch")
+    page.get_by_text("seed / run", exact=True).click()
+    expect(page.get_by_role("option", name="tiny", exact=True)).to_be_visible()
+    page.keyboard.press("Escape")
     assert sim.policy is not None
     assert sim.policy.path == lab.policy_root / "runs" / "tiny" / "latest.pt"
     expect(page.locator("em", has_text=TINY)).to_be_visible()  # the status line says so

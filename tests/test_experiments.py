@@ -324,3 +324,18 @@ def test_occlusion_drops_average_over_env_seeds_and_all_five_is_judged_apart():
     got = findings({"drop_percent": summary, "paper_checks": checks})
     assert len(got) == 4 and "all 30.8 %, 0.0 s 10.2 %" in got[3].ours
     assert got[3].verdict == stats.REPRODUCED and "all" not in got[0].ours
+
+
+def test_the_experiments_compare_students_of_the_shipped_teacher_one_per_seed(tmp_path):
+    """``pick`` takes each variant's seeds distilled from ``teacher``: ``ours_calm`` (a
+    student of ``teacher_calm``, recorded as variant ``ours`` seed 0) stays out, and no
+    (variant, seed) pair appears twice."""
+    from lab.experiments.common import ExperimentContext, pick
+
+    ctx = ExperimentContext(False, [], [], 1, tmp_path)
+    got = pick(ctx, ("ours", "no_wrench", "instantaneous"))
+    names = [p.name for p in got]
+    assert "ours" in names and "ours_calm" not in names, names
+    pairs = [(p.variant, p.seed) for p in got]
+    assert len(pairs) == len(set(pairs)), pairs
+    assert {p.teacher for p in got} == {"teacher"}

@@ -193,6 +193,10 @@ class Shipped:
     variant: str  # the training variant ("ours", ...; "teacher" for PPO teachers)
     seed: int
     wrench_input: str  # "prediction" or "decoded"
+    teacher: str = ""  # a student's: the directory of the teacher it was distilled from
+
+
+PAPER_TEACHER = "teacher"  # the shipped teacher every compared student is distilled from
 
 
 def shipped_policies(root: Path = POLICIES_DIR) -> list[Shipped]:
@@ -207,7 +211,8 @@ def shipped_policies(root: Path = POLICIES_DIR) -> list[Shipped]:
         s = c.get("shipped") or {}
         variant = str(s.get("variant") or (c.get("args") or {}).get("variant") or c.get("kind"))
         seed = s.get("seed", (c.get("args") or {}).get("seed", 0))
-        out.append(Shipped(name, variant, int(seed or 0), e.wrench_input))
+        teacher = Path(str(c["teacher"])).parent.name if c.get("teacher") else ""
+        out.append(Shipped(name, variant, int(seed or 0), e.wrench_input, teacher))
     return out
 
 
@@ -216,10 +221,11 @@ def pick(
 ) -> list[Shipped]:
     """The shipped policies of ``variants`` (``ctx.policies`` narrows them) at
     ``ctx.seeds`` (empty: every seed shipped; ``--quick``: seed 0 only), in the order of
-    ``variants`` then seed."""
+    ``variants`` then seed. Students count only when distilled from the shipped
+    ``teacher`` (``PAPER_TEACHER``): the seeds of a variant differ in their seed alone."""
     want = [v for v in variants if not ctx.policies or v in ctx.policies]
     seeds = ctx.seeds or ([0] if ctx.quick else None)
-    shipped = shipped_policies()
+    shipped = [p for p in shipped_policies() if p.teacher in ("", PAPER_TEACHER)]
     got = [
         p
         for p in shipped

@@ -12,6 +12,7 @@ way the app, the evaluations and the experiments load a policy by name.
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -88,3 +89,39 @@ def available_policies(root: Path = POLICIES_DIR) -> dict[str, PolicyEntry]:
         about = "latest checkpoint of a training run"
         out.setdefault(name, PolicyEntry(name, ckpt.parent, about, snapshot=True))
     return out
+
+
+SNAPSHOTS_GROUP = "training snapshots"
+
+
+def policy_menu(names: list[str]) -> dict[str, dict[str, str]]:
+    """The Policy panel's two-level menu over policy ``names``: a group per family, and in
+    it one item per member, ``{group: {item: name}}``, in the order of ``names``.
+
+    A shipped policy ``<base>_s<seed>`` is seed ``seed`` of group ``base`` (the shipping
+    rule for further seeds), any other shipped name seed 0 of its own group; items are
+    the seeds as text, in rising order (the stance PD is group of its own, item "0").
+    Training snapshots (``snapshot_name``) make one group, ``SNAPSHOTS_GROUP``, with an
+    item per run."""
+    shipped = [n for n in names if not n.endswith(SNAPSHOT_SUFFIX)]
+    seeded: dict[str, dict[int, str]] = {}
+    for n in shipped:
+        m = re.fullmatch(r"(.+)_s(\d+)", n)
+        base, seed = (m.group(1), int(m.group(2))) if m else (n, 0)
+        seeded.setdefault(base, {})[seed] = n
+    menu: dict[str, dict[str, str]] = {}
+    for base, seeds in seeded.items():
+        menu[base] = {str(s): seeds[s] for s in sorted(seeds)}
+    snaps = {n.removesuffix(SNAPSHOT_SUFFIX): n for n in names if n.endswith(SNAPSHOT_SUFFIX)}
+    if snaps:
+        menu[SNAPSHOTS_GROUP] = snaps
+    return menu
+
+
+def menu_position(menu: dict[str, dict[str, str]], name: str) -> tuple[str, str]:
+    """The (group, item) of ``name`` in ``policy_menu``'s menu; KeyError if absent."""
+    for group, items in menu.items():
+        for item, n in items.items():
+            if n == name:
+                return group, item
+    raise KeyError(f"{name!r} is not in the policy menu")
