@@ -37,33 +37,34 @@ def test_the_panel_switches_by_variant_and_seed_keeping_the_seed_where_it_can():
     from lab.recording.reconstruct import free_port
 
     v = LabViewer(ViewerConfig(host="127.0.0.1", port=free_port(), policy="stand"))
+    pp = v.policy_panel
 
     def drain() -> None:
         while not v.commands.empty():
             v.commands.get()()
 
     try:
-        v.policy_dd.value = "no_wrench"
+        pp.variant.value = "no_wrench"
         drain()
-        assert v.sim.policy_name == "no_wrench" and v.seed_dd.options == ("0", "1", "2")
-        v.seed_dd.value = "2"
+        assert v.sim.policy_name == "no_wrench" and pp.seed.options == ("0", "1", "2")
+        pp.seed.value = "2"
         drain()
         assert v.sim.policy_name == "no_wrench_s2"
-        v.policy_dd.value = "ours"  # ours has a seed 2: it is kept
+        pp.variant.value = "ours"  # ours has a seed 2: it is kept
         drain()
-        assert v.sim.policy_name == "ours_s2" and v.seed_dd.value == "2"
-        v.policy_dd.value = "teacher"  # one seed: its first
+        assert v.sim.policy_name == "ours_s2" and pp.seed.value == "2"
+        pp.variant.value = "teacher"  # one seed: its first
         drain()
-        assert v.sim.policy_name == "teacher" and v.seed_dd.options == ("0",)
+        assert v.sim.policy_name == "teacher" and pp.seed.options == ("0",)
         loco = v.sim.loco
-        v.seed_dd.value = "0"  # unchanged: nothing restarts
-        v._pick_item("0")
+        pp.seed.value = "0"  # unchanged: nothing restarts
+        pp.pick_item("0")
         drain()
         assert v.sim.loco is loco and v.sim.policy_name == "teacher"
-        v.policy_dd.value = SNAPSHOTS_GROUP
+        pp.variant.value = SNAPSHOTS_GROUP
         drain()
-        first = next(iter(v.policy_menu[SNAPSHOTS_GROUP]))
-        assert v.sim.policy_name == snapshot_name(first) and v.seed_dd.value == first
+        first = next(iter(pp.menu[SNAPSHOTS_GROUP]))
+        assert v.sim.policy_name == snapshot_name(first) and pp.seed.value == first
     finally:
         v.sim.close()
         v.server.stop()

@@ -36,9 +36,9 @@ from lab.app.panels import (
     in_range,
 )
 from lab.app.plots import LivePlots
+from lab.app.policy_panel import PolicyPanel
 from lab.app.record_panel import RecordPanel
 from lab.deploy.sim import AlmaSim
-from lab.learning.manifest import available_policies, menu_position, policy_menu
 from lab.recording.recorder import Recorder
 from lab.robot import ARM_CONFIGS, ARMED_CONFIG_NAMES
 from lab.robot.meshes import body_meshes
@@ -145,17 +145,7 @@ class LabViewer:
     def _control_tab(self, gui: viser.GuiApi) -> None:
         """Policy, arm configuration, base command and terrain, push."""
         with gui.add_folder("Policy"):
-            self.policy_menu = policy_menu(self.sim.policy_names())
-            group, item = menu_position(self.policy_menu, self.sim.policy_name)
-            self.policy_dd = gui.add_dropdown(
-                "variant", list(self.policy_menu), initial_value=group
-            )
-            self.seed_dd = gui.add_dropdown(
-                "seed / run", list(self.policy_menu[group]), initial_value=item
-            )
-            self.policy_text = gui.add_markdown(self._policy_blurb())
-            self._bind(self.policy_dd, self._pick_variant)
-            self._bind(self.seed_dd, self._pick_item)
+            self.policy_panel = PolicyPanel(gui, lambda: self.sim, self._bind)
 
         with gui.add_folder("Arm"):
             self.arm_dd = gui.add_dropdown(
@@ -203,49 +193,6 @@ class LabViewer:
         return cfg.description if cfg is not None else ""
 
     # -- commands (run in the sim thread) ---------------------------------------------------
-    def _pick_variant(self, group: str) -> None:
-        """A variant picked: its seed (or run) list, keeping the running policy's seed
-        where the variant has it (else its first), and that policy."""
-        items = self.policy_menu.get(group)
-        if items is None:
-            return
-        running = menu_position(self.policy_menu, self.sim.policy_name)[1]
-        item = running if running in items else next(iter(items))
-        self.seed_dd.options = list(items)  # may set the value: its callback finds no change
-        self.seed_dd.value = item
-        self._set_policy(items[item])
-
-    def _pick_item(self, item: str) -> None:
-        name = self.policy_menu.get(str(self.policy_dd.value), {}).get(item)
-        if name is not None:
-            self._set_policy(name)
-
-    def _show_policy(self) -> None:
-        """The two dropdowns at the running policy (their callbacks then find no change)."""
-        group, item = menu_position(self.policy_menu, self.sim.policy_name)
-        self.policy_dd.value = group
-        self.seed_dd.options = list(self.policy_menu[group])
-        self.seed_dd.value = item
-
-    def _set_policy(self, name: str) -> None:
-        if name == self.sim.policy_name:
-            return  # already running: a dropdown set to show it, not a new pick
-        try:
-            self.sim.set_policy(name)
-        except ValueError as e:
-            self._show_policy()  # the previous one keeps running
-            raise ValueError(f"policy not switched, {self.sim.policy_name!r} kept: {e}") from e
-        self.policy_text.content = self._policy_blurb()
-
-    def _policy_blurb(self) -> str:
-        """The Policy panel's line under the dropdown: the running policy's description
-        and checkpoint."""
-        if self.sim.policy is None:
-            return "No policy: the legs hold the stance under the joint PD."
-        entry = available_policies().get(self.sim.policy_name)
-        what = entry.description if entry is not None else ""
-        return f"{what} ({self.sim.policy.path.parent.name}/{self.sim.policy.path.name})"
-
     def _set_arm(self, name: str) -> None:
         self.sim.set_arm(name)
         self.arm_text.content = self._arm_text(name)

@@ -198,12 +198,9 @@ def run_soak(
     mpc_config: MpcConfig | None = None,
     push_n: float = 0.0,
 ) -> SoakResult:
-    """Run a soak (module docstring) and return its figures; ``payload_kg`` is a hidden
-    payload at the end-effector (``AlmaSim.set_payload``); ``mpc_config`` the MPC's
-    (None: the app's defaults); ``push_n`` the unannounced push of each hold (0: none)."""
-    _check(reference, minutes, hold_s)
-    if not 0.0 <= push_n <= 1000.0:
-        raise ValueError(f"push_n must be in [0, 1000] N; got {push_n!r}")
+    """A soak (module docstring): ``payload_kg`` hidden at the end-effector, ``mpc_config``
+    the MPC's (None: the app's), ``push_n`` the unannounced push of each hold (0: none)."""
+    _check(reference, minutes, hold_s, push_n)
     from tqdm import tqdm
 
     commit = git_commit(short=True)  # before the run: what it runs, not what changed since
@@ -233,12 +230,9 @@ def run_soak(
         elif k % hold_steps == 0:
             if target is not None and k > 0:
                 ee_err.append(float(np.linalg.norm(sim.ee_w - target)))
-            xy = rng.uniform(-SQUARE_HALF_M, SQUARE_HALF_M, 2)
-            target = np.array([*xy, _ground(sim, xy) + rng.uniform(*HEIGHT_RANGE_M)])
-            sim.set_target(target)
+            target = _exp1_target(sim, rng)
         if push_n > 0.0 and k % hold_steps == hold_steps // 2:
-            a = push_rng.uniform(0.0, 2.0 * math.pi)
-            sim.start_push(push_n * np.array([math.cos(a), math.sin(a), 0.0]), PUSH_S)
+            _push(sim, push_n, push_rng)
         sim.step(sim.decimation)
         trace.record(k, sim)
         if sim.falls:  # counted by the sim (its Sim tab shows the same)
@@ -276,13 +270,30 @@ def run_soak(
 PUSH_S = 0.5  # s, each hold's push (``push_n``)
 
 
-def _check(reference: str, minutes: float, hold_s: float) -> None:
+def _exp1_target(sim: AlmaSim, rng: np.random.Generator) -> np.ndarray:
+    """Set and return Experiment 1's next target (module docstring)."""
+    xy = rng.uniform(-SQUARE_HALF_M, SQUARE_HALF_M, 2)
+    target = np.array([*xy, _ground(sim, xy) + rng.uniform(*HEIGHT_RANGE_M)])
+    sim.set_target(target)
+    return target
+
+
+def _push(sim: AlmaSim, force_n: float, rng: np.random.Generator) -> None:
+    """An unannounced horizontal push of ``force_n`` for ``PUSH_S``, its heading drawn
+    from ``rng``."""
+    a = rng.uniform(0.0, 2.0 * math.pi)
+    sim.start_push(force_n * np.array([math.cos(a), math.sin(a), 0.0]), PUSH_S)
+
+
+def _check(reference: str, minutes: float, hold_s: float, push_n: float = 0.0) -> None:
     if reference not in REFERENCES:
         raise ValueError(f"unknown reference {reference!r}; valid: {list(REFERENCES)}")
     if not (minutes > 0.0 and math.isfinite(minutes)):
         raise ValueError(f"minutes must be a positive number; got {minutes!r}")
     if not hold_s > 0.0:
         raise ValueError(f"hold_s must be > 0; got {hold_s!r}")
+    if not 0.0 <= push_n <= 1000.0:
+        raise ValueError(f"push_n must be in [0, 1000] N; got {push_n!r}")
 
 
 @dataclass
