@@ -339,7 +339,7 @@ def test_a_clamped_target_is_projected_again_as_the_base_walks(tiny_policies):
     """With a walking policy, a target the IK clamped (here: 1.5 m above the arm's band)
     gets its reachable point found again every 0.5 s from where the base is, without
     counting as a move of the target; without a walking policy, or once reachable, not."""
-    from lab.deploy.sim import REPROJECT_S
+    from lab.deploy.targeting import REPROJECT_S
 
     sim = AlmaSim("heavy", "flat")
     sim.set_policy(TINY)

@@ -40,7 +40,8 @@ from lab.control.mpc import ArmMpc, MpcConfig, MpcResult
 from lab.deploy.mpc_runner import MpcRunner
 from lab.deploy.pushes import FallWatch, Push
 from lab.deploy.readouts import Readouts, SimStats
-from lab.deploy.target import TargetMotion, reachable
+from lab.deploy.target import TargetMotion
+from lab.deploy.targeting import Targeting
 from lab.deploy.world import build_world
 from lab.dynamics.wrench_prediction import MountSensor, WrenchPredictor
 from lab.envs.locomotion.terminations import tilted, too_low
@@ -51,6 +52,7 @@ from lab.robot.conventions import JointLayout, base_pose_mj
 from lab.robot.description import RobotDescription
 from lab.robot.mujoco_model import PAYLOAD_BODY
 from lab.robot.spatial import base_pose_from
+from lab.tasks import TaskSpec, TaskState
 from lab.terrain import available_scenes
 from lab.wrench import N_HORIZONS
 
@@ -70,10 +72,8 @@ class _ArmStack:
 
 COMMAND_SLEW = np.array([1.0, 1.0, 2.0])  # m/s^2, m/s^2, rad/s^2: base command rate limit
 
-REPROJECT_S = 0.5  # a clamped target's reachable point is found again this often (walking)
 
-
-class AlmaSim(Readouts):
+class AlmaSim(Readouts, Targeting):
     """ALMA with arm configuration ``arm`` on scene ``scene``, driven by ``policy``."""
 
     STAND = "stand (joint PD, no policy)"
@@ -110,6 +110,7 @@ class AlmaSim(Readouts):
         self.fall_watch = FallWatch()  # the falls since the last reset (``falls``)
         self.payload_kg = 0.0  # hidden payload at the end-effector (MuJoCo only)
         self.reset_time = 0.0  # sim time of the last reset (or respawn)
+        self.task_spec = TaskSpec()  # the task whose objects stand in the scene (lab.tasks)
         self._substep = 0
         self._build(arm, scene, keep_pose=False)
         if policy is not None:
@@ -134,7 +135,7 @@ class AlmaSim(Readouts):
             raise ValueError(f"unknown scene {scene!r}; valid: {available_scenes()}")
         self._drop_mpc()
         old = (self.data, self.layout) if keep_pose and hasattr(self, "data") else None
-        desc, model, data, terrain = build_world(arm, scene, old)
+        desc, model, data, terrain = build_world(arm, scene, old, self.task_spec)
         if old is None:
             self.fall_watch = FallWatch()  # a respawn: a new count
             self.command = np.zeros(3)  # and a robot at rest: no command left from before
@@ -152,6 +153,7 @@ class AlmaSim(Readouts):
         self.arm, self.scene = arm, scene
         self.base_body = model.body("base").id
         self.ee_site = model.site("ee").id
+        self.task = TaskState(self.task_spec, model, data, self.ee_site)
         if self.payload_kg > 0.0:  # a new model is built without it
             self._apply_payload()
         self.diverged = False
@@ -183,6 +185,23 @@ class AlmaSim(Readouts):
         self.push = None
         self.loco.reset()
         self._event("reset", {})
+
+    def set_task(self, spec: TaskSpec) -> None:
+        """Rebuild the scene with ``spec``'s objects (``lab.tasks``); the robot respawns."""
+        self.task_spec = spec
+        self.reset()
+        self._event("task", {"name": spec.name})
+
+    def grasp(self) -> str:
+        """Grasp the handle nearest the end-effector (``lab.tasks.Grasp.close``: a
+        ``ValueError`` says why not, and nothing changes); its grip site's name."""
+        grip = self.task.grasp.close(self.data)
+        self._event("grasp", {"grip": grip})
+        return grip
+
+    def release(self) -> None:
+        self.task.grasp.open(self.data)
+        self._event("release", {})
 
     def _event(self, kind: str, detail: dict) -> None:
         self.stats.events.append((self.time, kind, detail))
@@ -237,57 +256,6 @@ class AlmaSim(Readouts):
         """The MPC's base command drives a locomotion policy (not "stand", no manual
         command): the base can walk to a target beyond the arm's reach."""
         return self.policy is not None and self.mpc_drives_base and self.manual_command is None
-
-    def set_target(self, target_w: np.ndarray) -> float:
-        """Set the end-effector target (world); IK moves it to the closest reachable point.
-        When the base can walk, "reachable" allows the base to move horizontally: the IK
-        runs again with the base shifted by what the arm alone could not reach in x, y, and
-        from the MPC's standoff (``lab.control.mpc.station``), so only heights out of the
-        arm's band are clamped, and the MPC walks the base there.
-        Returns the distance between the asked and the reachable target (m)."""
-        p = np.asarray(target_w, dtype=float).reshape(-1)
-        if p.shape != (3,) or not np.all(np.isfinite(p)):
-            raise ValueError(f"a target is 3 finite numbers (world x, y, z), got {target_w!r}")
-        res = self._reachable(p)
-        self.target_asked_w = p
-        reachable = np.asarray(res.reachable_w, dtype=float)
-        self.target_motion.moved(self.time, self.target_w, reachable)
-        self.target_w = reachable
-        self.stats.target_distance_m = float(res.distance_m)
-        self._projected_t = self.time
-        return float(res.distance_m)
-
-    def _reachable(self, p: np.ndarray):
-        """The IK's reachable point for ``p`` from the base where it is now (``set_target``)."""
-        base6 = self._base_pose6()
-        q_arm = self.data.qpos[self.layout.arm_q]
-        return reachable(self.stack.ik, self.stack.mpc.workspace, p, base6, q_arm,
-                         self.base_can_walk)  # fmt: skip
-
-    def _reproject(self) -> None:
-        """While the base may walk, the reachable point of a target that was clamped is
-        found again every ``REPROJECT_S`` from where the base has got to (the first one,
-        found from where the base was when the target was set, can be a local minimum of
-        the IK that the walk no longer needs). Not a move of the target: its velocity
-        estimate and preview are left as they are."""
-        if not (self.base_can_walk and self.stats.target_distance_m > 0.01):
-            return
-        if self.time - self._projected_t < REPROJECT_S:
-            return
-        res = self._reachable(self.target_asked_w)
-        self.target_w = np.asarray(res.reachable_w, dtype=float)
-        self.stats.target_distance_m = float(res.distance_m)
-        self._projected_t = self.time
-
-    @property
-    def target_vel_w(self) -> np.ndarray:
-        """The target's estimated velocity (world, m/s; ``lab.deploy.target``)."""
-        return self.target_motion.vel_w
-
-    def target_preview(self) -> np.ndarray:
-        """The target over the MPC's horizon, (K+1, 3) world, carried on at its estimated
-        velocity (``lab.deploy.target``); a point (3,) when it stands still."""
-        return self.target_motion.preview(self.time, self.target_w, self.stack.mpc.t_grid)
 
     PAYLOAD_MAX_KG = 5.0
 
@@ -473,6 +441,8 @@ class AlmaSim(Readouts):
             self.stats.physics_ms = 1e3 * (time.perf_counter() - t0)
             self.time += m.opt.timestep
             self._physics_steps += 1
+            if self.task.update(d):  # the grasp broke: its force went over the limit
+                self._event("grasp broke", {"force_N": self.task.grasp.broke_at_n})
             # MuJoCo resets the data itself when qpos/qvel/qacc blow up (a BADQ* warning):
             # the state stays finite, so the warning counters are what shows it
             if not np.all(np.isfinite(d.qpos)) or any(d.warning[w].number for w in _UNSTABLE):

@@ -11,23 +11,29 @@ from lab.robot import constants as C
 from lab.robot.conventions import JointLayout, set_base_pose_mj
 from lab.robot.description import RobotDescription
 from lab.robot.mujoco_model import build_mujoco
+from lab.tasks import TaskSpec
 from lab.terrain import HeightField, load_scene
 
 World = tuple[RobotDescription, mujoco.MjModel, mujoco.MjData, HeightField | None]
 
 
 def build_world(
-    arm: str, scene: str, carry: tuple[mujoco.MjData, JointLayout] | None = None
+    arm: str,
+    scene: str,
+    carry: tuple[mujoco.MjData, JointLayout] | None = None,
+    task: TaskSpec | None = None,
 ) -> World:
-    """(description, model, data, terrain or None) of ALMA with ``arm`` on ``scene``,
-    forwarded. The robot stands at its ``stand`` keyframe at the spawn point (the origin,
+    """(description, model, data, terrain or None) of ALMA with ``arm`` on ``scene`` and
+    ``task``'s objects (``lab.tasks``; their joints come after the robot's), forwarded.
+    The robot stands at its ``stand`` keyframe at the spawn point (the origin,
     ``SPAWN_BASE_HEIGHT`` above the ground), or, with ``carry`` (the data and joint layout
     of a world it replaces: a switch mid-walk), the base and legs carry on exactly (pose,
     velocity, leg controls) and only the new arm starts at its rest posture."""
     sc = load_scene(scene)
     terrain = sc.build_grid().heightfield if sc.kind == "curriculum" else sc.build()
     desc = build_alma(arm)
-    model = build_mujoco(desc, terrain)
+    extend = None if task is None or task.name == "reach" else task.extend
+    model = build_mujoco(desc, terrain, extend=extend)
     data = mujoco.MjData(model)
     mujoco.mj_resetDataKeyframe(model, data, model.key("stand").id)
     L = JointLayout.of(desc)

@@ -13,6 +13,7 @@ reverse on the ground), so there is no self-collision.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 from xml.sax.saxutils import quoteattr
@@ -205,9 +206,17 @@ def build_mujoco(
     desc: RobotDescription,
     terrain: TerrainLike | None = None,
     options: SimOptions | None = None,
+    extend: Callable[[mujoco.MjSpec], None] | None = None,
 ) -> mujoco.MjModel:
-    """Compile the MuJoCo model of ``desc`` (on ``terrain``, else a flat plane)."""
-    model = mujoco.MjModel.from_xml_string(to_mjcf(desc, terrain, options))
+    """Compile the MuJoCo model of ``desc`` (on ``terrain``, else a flat plane); with
+    ``extend``, through an ``MjSpec`` that it adds to first (objects of a task)."""
+    xml = to_mjcf(desc, terrain, options)
+    if extend is None:
+        model = mujoco.MjModel.from_xml_string(xml)
+    else:
+        spec = mujoco.MjSpec.from_string(xml)
+        extend(spec)
+        model = spec.compile()
     if terrain is not None:
         terrain.write_to_model(model, "terrain")
     return model

@@ -1,0 +1,112 @@
+"""Manipulation tasks (``lab.tasks``): the objects in the scene, the grasp, the door's latch
+and each task's progress."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from lab.deploy.world import build_world
+from lab.tasks import TASKS, TaskSpec, TaskState
+
+
+def _world(name: str, **kw):
+    _, model, data, _ = build_world("heavy", "flat", task=TaskSpec(name, **kw))
+    return model, data, TaskState(TaskSpec(name, **kw), model, data, model.site("ee").id)
+
+
+def test_each_task_adds_its_objects_after_the_robot_and_the_robot_is_unchanged():
+    _, m0, d0, _ = build_world("heavy", "flat")
+    for name in TASKS:
+        m, d, task = _world(name)
+        assert m.nu == m0.nu and m.nv >= m0.nv
+        np.testing.assert_array_equal(d.qpos[: m0.nq], d0.qpos)  # the robot's part first
+        np.testing.assert_allclose(m.body_mass[: m0.nbody], m0.body_mass)
+        assert task.grasp.grips == {"reach": [], "door": ["door_grip"], "cart": ["cart_grip"],
+                                    "carry": ["box_grip"]}[name]  # fmt: skip
+    m, _, _ = _world("cart", cart_mass_kg=55.0)
+    cart = m.body("cart").id
+    assert m.body_subtreemass[cart] == pytest.approx(55.0 + 4 * 0.2 + 0.5 + 2 * 0.2)
+
+
+def test_bad_task_parameters_say_what_is_allowed():
+    with pytest.raises(ValueError, match=r"unknown task 'fly'; valid: \['reach', 'door'"):
+        TaskSpec("fly")
+    with pytest.raises(ValueError, match=r"cart mass must be in \[10, 80\] kg; got 5.0"):
+        TaskSpec("cart", cart_mass_kg=5.0)
+    with pytest.raises(ValueError, match=r"box mass must be in \[0, 5\] kg; got nan"):
+        TaskSpec("carry", box_mass_kg=float("nan"))
+
+
+def test_a_grasp_far_from_a_handle_is_refused_and_changes_nothing():
+    _, d, task = _world("carry")
+    before = d.eq_active.copy()
+    with pytest.raises(ValueError, match=r"cm from the nearest handle \(box_grip\); a grasp "
+                                         r"needs it within 5 cm"):  # fmt: skip
+        task.grasp.close(d)
+    np.testing.assert_array_equal(d.eq_active, before)
+    assert task.grasp.held is None
+    _, d2, reach = _world("reach")
+    with pytest.raises(ValueError, match="nothing to grasp"):
+        reach.grasp.close(d2)
+
+
+def _put_grip_at_ee(m, d, grip: str, body: str) -> None:
+    """Move the free object ``body`` so that its ``grip`` site sits at the end-effector."""
+    a = m.jnt_qposadr[m.body(body).jntadr[0]]
+    d.qpos[a : a + 3] += d.site_xpos[m.site("ee").id] - d.site_xpos[m.site(grip).id]
+    mujoco.mj_forward(m, d)
+
+
+def test_the_grasp_holds_the_box_at_the_hand_and_breaks_above_its_limit():
+    """Grasped, the box hangs at the end-effector (the constraint carries its weight, about
+    m g); let go, it falls; with a limit below its weight the grasp breaks at once."""
+    m, d, task = _world("carry", box_mass_kg=3.0)
+    _put_grip_at_ee(m, d, "box_grip", "box")
+    assert task.grasp.close(d) == "box_grip" and d.eq_active.any()
+    ee, grip = m.site("ee").id, m.site("box_grip").id
+    nq, nv = m.jnt_qposadr[m.joint("box_free").id], m.jnt_dofadr[m.joint("box_free").id]
+    robot_q = d.qpos[:nq].copy()
+    for _ in range(100):  # the robot held where it stands, the box hanging from the hand
+        d.qpos[:nq], d.qvel[:nv] = robot_q, 0.0
+        mujoco.mj_step(m, d)
+        assert not task.update(d)
+    assert np.linalg.norm(d.site_xpos[grip] - d.site_xpos[ee]) < 0.01
+    assert task.grasp.force_n == pytest.approx(3.0 * 9.81 + 0.05 * 9.81, rel=0.15)
+    task.grasp.open(d)
+    z0 = d.site_xpos[grip][2]
+    for _ in range(40):
+        mujoco.mj_step(m, d)
+    assert d.site_xpos[grip][2] < z0 - 0.05 and not d.eq_active.any()
+    m, d, task = _world("carry", box_mass_kg=3.0)
+    _put_grip_at_ee(m, d, "box_grip", "box")
+    task.grasp.break_n = 10.0
+    task.grasp.close(d)
+    broke = False
+    for _ in range(10):
+        d.qpos[:nq], d.qvel[:nv] = robot_q, 0.0
+        mujoco.mj_step(m, d)
+        broke = broke or task.update(d)
+    f = task.grasp.broke_at_n
+    assert broke and task.grasp.held is None and f is not None and f > 10.0
+
+
+def test_the_door_opens_only_with_the_lever_turned():
+    """A 40 N pull on the panel towards the robot leaves a latched door shut; with the
+    lever held down it swings open, and the progress reads its angle."""
+    m, d, task = _world("door")
+    panel, lever = m.body("door_panel").id, m.joint("door_lever").id
+    pull = np.array([-40.0, 0.0, 0.0])  # world -x: towards the robot (the door faces it)
+    for _ in range(200):
+        d.xfrc_applied[panel, :3] = pull
+        mujoco.mj_step(m, d)
+        task.update(d)
+    assert task.latched and task.progress(d)["door_deg"] < 1.0
+    for _ in range(400):
+        d.qpos[m.jnt_qposadr[lever]] = 0.8  # the lever held turned down
+        d.xfrc_applied[panel, :3] = pull
+        mujoco.mj_step(m, d)
+        task.update(d)
+    got = task.progress(d)
+    assert not task.latched and got["door_deg"] > 20.0, got
