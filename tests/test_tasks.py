@@ -110,3 +110,36 @@ def test_the_door_opens_only_with_the_lever_turned():
         task.update(d)
     got = task.progress(d)
     assert not task.latched and got["door_deg"] > 20.0, got
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["door", "cart", "carry"])
+def test_each_task_s_demo_succeeds_headless_with_ours_without_a_fall(name):
+    """The scripted demo (``lab.tasks.demo``) in the deployed loop, heavy arm: the door
+    opens 60 degrees, the 30-kg cart rolls 3 m, the 2-kg box ends on the other table."""
+    from lab.deploy.sim import AlmaSim
+    from lab.tasks.demo import run_demo
+
+    sim = AlmaSim("heavy", "flat", policy="ours")
+    try:
+        sim.set_task(TaskSpec(name))
+        sim.step(400)
+        res = run_demo(sim)
+        print(name, res)
+        assert res.done and res.falls == 0, res
+        kinds = [kind for _, kind, _ in sim.stats.events]
+        assert "grasp" in kinds and "grasp broke" not in kinds
+    finally:
+        sim.close()
+
+
+def test_the_free_reaching_task_has_no_demo():
+    from lab.deploy.sim import AlmaSim
+    from lab.tasks.demo import DemoRunner
+
+    sim = AlmaSim("heavy", "flat")
+    try:
+        with pytest.raises(ValueError, match=r"task 'reach' has no demo; demos: \['carry'"):
+            DemoRunner(sim)
+    finally:
+        sim.close()

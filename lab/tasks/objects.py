@@ -109,6 +109,7 @@ def add_door(spec: mujoco.MjSpec, at: At) -> None:
     _handle(lever, "door_lever_bar", (0.012, 0.06), (0.0, 0.06, 0.0),
             [math.sqrt(0.5), -math.sqrt(0.5), 0.0, 0.0], 0.3)  # fmt: skip
     lever.add_site(name="door_grip", pos=[0.0, 0.1, 0.0], size=[0.015] * 3)
+    spec.add_exclude(bodyname1="door_frame", bodyname2="door_panel")  # the leaf in its frame
 
 
 def add_cart(spec: mujoco.MjSpec, at: At, mass_kg: float) -> None:

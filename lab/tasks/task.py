@@ -3,8 +3,9 @@
 The robot spawns at the origin facing +x. The objects stand ahead of it:
 
 - ``reach``: none (the free-space reaching of the app's default);
-- ``door``: the door 1.3 m ahead, closed across the x axis, its lever 1.0 m up and
-  0.37 m to the left; done when the panel is open ``DOOR_OPEN_DEG``;
+- ``door``: the door 1.3 m ahead and 0.7 m to the right, closed across the x axis, its
+  lever 1.0 m up at its left edge, its hinge at the right, so that the leaf swings open
+  towards the robot's right of the robot; done when the panel is open ``DOOR_OPEN_DEG``;
 - ``cart``: the cart 1.2 m ahead, its handle bar 0.9 m up towards the robot; done when it
   has rolled ``CART_DONE_M`` from where it stood;
 - ``carry``: two tables 0.9 m ahead, 0.6 m to the left and to the right, the box on the
@@ -37,7 +38,7 @@ DOOR_OPEN_DEG = 60.0
 CART_DONE_M = 3.0
 CART_MASS_RANGE_KG = (10.0, 80.0)
 BOX_MASS_RANGE_KG = (0.0, 5.0)
-DOOR_AT = At(1.3, 0.0, math.pi)
+DOOR_AT = At(1.3, -0.7, math.pi)
 CART_AT = At(1.2, 0.0, math.pi)
 TABLES_AT = (At(1.0, 0.6, math.pi), At(1.0, -0.6, math.pi))
 
