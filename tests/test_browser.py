@@ -173,7 +173,7 @@ def lab(tmp_path_factory) -> Iterator[Lab]:
             page.goto(f"http://127.0.0.1:{port}")
             robot_drawn_s = first_draw_s(page, timeout=90)
             page.wait_for_selector("canvas")
-            page.get_by_role("button", name="Reset").wait_for()
+            page.get_by_role("button", name="Reset", exact=True).wait_for()
             wait_for(lambda: len(viewer.server.get_clients()) == 1, 30, "the page's websocket")
             client = next(iter(viewer.server.get_clients().values()))
             client.get_render(240, 320, timeout=90)  # blocks until the browser drew a frame
@@ -387,6 +387,31 @@ def test_the_sim_tab_reads_out_pause_one_frame_steps_and_falls(lab: Lab):
     wait_for(lambda: shows(lambda s: re.fullmatch(r"[0-9.]+", s) is not None and float(s) > 0),
              60, "a real-time factor again")  # fmt: skip
     page.get_by_role("tab", name="Control").click()
+
+
+def test_a_task_is_picked_grasped_and_demonstrated_from_the_task_folder(lab: Lab):
+    """The Task folder: picking "carry" builds the tables and the box (the readout says
+    where the box is), Grasp far from the handle is refused on the page with the distance,
+    Demo starts the script; picking "reach" again clears the scene."""
+    from playwright.sync_api import expect
+
+    viewer, page = lab.viewer, lab.page
+    page.get_by_text("task", exact=True).click()
+    page.get_by_role("option", name="carry", exact=True).click()
+    wait_for(lambda: viewer.sim.task_spec.name == "carry", 60, "the task switch")
+    assert viewer.sim.model.body("box").id in viewer.handles
+    expect(page.get_by_text("box not on the goal table", exact=False)).to_be_visible()
+    page.get_by_role("button", name="Grasp").click()
+    expect(page.get_by_text("cm from the nearest handle (box_grip)", exact=False)).to_be_visible()
+    page.get_by_role("button", name="Demo").click()
+    wait_for(lambda: viewer.task_panel.demo is not None, 60, "the demo's start")
+    expect(page.get_by_text("demo running", exact=False)).to_be_visible()
+    page.get_by_text("task", exact=True).click()
+    page.get_by_role("option", name="reach", exact=True).click()
+    wait_for(lambda: viewer.sim.task_spec.name == "reach" and viewer.task_panel.demo is None,
+             60, "the task switch back")  # fmt: skip
+    m = viewer.sim.model
+    assert all(m.body_rootid[b] == m.body_rootid[viewer.sim.base_body] for b in viewer.handles)
 
 
 def test_policy_and_arm_switch_from_the_dropdowns(lab: Lab):

@@ -143,3 +143,42 @@ def test_the_free_reaching_task_has_no_demo():
             DemoRunner(sim)
     finally:
         sim.close()
+
+
+@pytest.mark.slow
+def test_the_task_folder_builds_the_objects_grasps_and_rejects_bad_masses():
+    """In the viewer: picking a task rebuilds the scene with its objects drawn; Grasp far
+    from a handle is refused with the distance; a mass out of range is refused and the
+    task in force stays; Demo runs the script from the loop's ticks."""
+    from lab.app.viewer import LabViewer, ViewerConfig
+    from lab.recording.reconstruct import free_port
+
+    v = LabViewer(ViewerConfig(host="127.0.0.1", port=free_port(), policy="ours"))
+    tp = v.task_panel
+    try:
+        tp.task.value = "cart"
+        v._drain()
+        assert v.sim.task_spec.name == "cart"
+        assert v.sim.model.body("cart").id in v.handles  # drawn and streamed
+        v.commands.put(v.sim.grasp)
+        v._drain()
+        assert "cm from the nearest handle (cart_grip)" in v.message.content
+        tp.cart_mass.value = 5.0
+        v.commands.put(v._set_task)
+        v._drain()
+        assert "cart mass must be in [10, 80] kg" in v.message.content
+        assert v.sim.task_spec.cart_mass_kg == 30.0
+        tp.cart_mass.value = 20.0
+        v.commands.put(v._start_demo)
+        v._drain()
+        assert v.sim.task_spec.cart_mass_kg == 20.0 and tp.demo is not None
+        while not tp.demo.finished:
+            v.sim.step(4)
+            tp.tick(v.sim)
+        assert tp.demo.result(v.sim).done
+        from lab.app.task_panel import progress_text
+
+        assert "**done**" in progress_text(v.sim, tp.demo)
+    finally:
+        v.sim.close()
+        v.server.stop()

@@ -211,3 +211,36 @@ class RobotOverlays:
             self.contacts.draw(np.stack([p0, p0 + f + 1e-4], 1), np.full((4, 3), 90))
         else:
             self.contacts.remove()
+
+
+def object_meshes(model, robot_body: int) -> dict[int, tuple[str, trimesh.Trimesh]]:
+    """A mesh per body of ``model`` outside the robot's tree (the tasks' objects: bodies
+    whose root is not ``robot_body``'s), in the body's frame, from its box, sphere and
+    capsule geoms coloured by their ``rgba``: ``{body id: (name, mesh)}``."""
+    import mujoco
+
+    root = model.body_rootid[robot_body]
+    out = {}
+    for b in range(1, model.nbody):
+        if model.body_rootid[b] == root:
+            continue
+        parts = []
+        for g in range(model.body_geomadr[b], model.body_geomadr[b] + model.body_geomnum[b]):
+            kind, size = model.geom_type[g], model.geom_size[g]
+            if kind == mujoco.mjtGeom.mjGEOM_BOX:
+                m = trimesh.creation.box(extents=2.0 * size)
+            elif kind == mujoco.mjtGeom.mjGEOM_SPHERE:
+                m = trimesh.creation.icosphere(subdivisions=2, radius=size[0])
+            elif kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
+                m = trimesh.creation.capsule(height=2.0 * size[1], radius=size[0], count=[8, 8])
+            else:
+                continue
+            T = np.eye(4)
+            T[:3, :3] = trimesh.transformations.quaternion_matrix(model.geom_quat[g])[:3, :3]
+            T[:3, 3] = model.geom_pos[g]
+            m.apply_transform(T)
+            m.visual = ColorVisuals(m, face_colors=(255 * model.geom_rgba[g]).astype(np.uint8))
+            parts.append(m)
+        if parts:
+            out[b] = (model.body(b).name, trimesh.util.concatenate(parts))
+    return out

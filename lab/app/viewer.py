@@ -24,7 +24,7 @@ import numpy as np
 import viser
 
 from lab.app.compare import OFFSET_W, CompareRow, TwinView, compare_table, twin_target
-from lab.app.drawing import RobotOverlays, add_ground
+from lab.app.drawing import RobotOverlays, add_ground, object_meshes
 from lab.app.number_boxes import NUMBER_BOX_FIX
 from lab.app.panels import (
     BasePanel,
@@ -38,10 +38,12 @@ from lab.app.panels import (
 from lab.app.plots import LivePlots
 from lab.app.policy_panel import PolicyPanel
 from lab.app.record_panel import RecordPanel
+from lab.app.task_panel import TaskPanel, progress_text
 from lab.deploy.sim import AlmaSim
 from lab.recording.recorder import Recorder
 from lab.robot import ARM_CONFIGS, ARMED_CONFIG_NAMES
 from lab.robot.meshes import body_meshes
+from lab.tasks.demo import DemoRunner
 from lab.terrain import available_scenes
 
 
@@ -169,6 +171,11 @@ class LabViewer:
                                   on_command=lambda: q(self._apply_command),
                                   on_scene=lambda name: q(lambda: self._set_scene(name)),
                                   on_reset=lambda: q(self._reset))  # fmt: skip
+        with gui.add_folder("Task"):
+            self.task_panel = TaskPanel(gui, on_task=lambda: q(self._set_task),
+                                        on_grasp=lambda: q(self.sim.grasp),
+                                        on_release=lambda: q(self.sim.release),
+                                        on_demo=lambda: q(self._start_demo))  # fmt: skip
         with gui.add_folder("Push"):
             self.push = PushPanel(gui, on_edit=lambda: self._enqueue(self._echo_push),
                                   on_push=lambda: self._enqueue(self._push))  # fmt: skip
@@ -208,6 +215,18 @@ class LabViewer:
         if self.twin is not None:
             self.twin.set_scene(name)
             self._build_twin()
+
+    def _set_task(self) -> None:
+        """The Task folder's task and masses, its objects built anew (the robot respawns)."""
+        self.task_panel.demo = None
+        self.sim.set_task(self.task_panel.spec())
+        self._build_robot()
+        self.gizmo.position = tuple(self.sim.target_w)
+
+    def _start_demo(self) -> None:
+        if self.task_panel.spec() != self.sim.task_spec or self.sim.task.grasp.held:
+            self._set_task()  # the demo starts from the task as set, the hand open
+        self.task_panel.demo = DemoRunner(self.sim)
 
     def _reset(self) -> None:
         for sim in self.sims():
@@ -343,6 +362,8 @@ class LabViewer:
             self.handles[self.sim.model.body(name).id] = sc.add_mesh_trimesh(
                 f"/robot/{name}", mesh, cast_shadow=False, receive_shadow=False
             )
+        for bid, (name, mesh) in object_meshes(self.sim.model, self.sim.base_body).items():
+            self.handles[bid] = sc.add_mesh_trimesh(f"/objects/{name}", mesh, cast_shadow=False)
         self._stream()
 
     def _draw_overlays(self) -> None:
@@ -408,6 +429,7 @@ class LabViewer:
         while self.running:
             t0 = time.perf_counter()
             self._drain()
+            self.task_panel.tick(self.sim)
             debt += in_range(self.simp.speed) * dt_frame / self.sim.model.opt.timestep
             steps = int(debt)
             debt -= steps
@@ -438,6 +460,7 @@ class LabViewer:
             self.simp.show(self.sim, stepped * self.sim.model.opt.timestep, busy, dt_frame)
             if self.frames % 3 == 0:
                 self.ee_text.content = ee_text(self.sim)
+                self.task_panel.text.content = progress_text(self.sim, self.task_panel.demo)
             if not self.sim.diverged:
                 fallen = " (fallen: press Reset)" if self.sim.fallen else ""
                 self.status.content = (

@@ -192,12 +192,10 @@ class AlmaSim(Readouts, Targeting):
         self.reset()
         self._event("task", {"name": spec.name})
 
-    def grasp(self) -> str:
+    def grasp(self) -> None:
         """Grasp the handle nearest the end-effector (``lab.tasks.Grasp.close``: a
-        ``ValueError`` says why not, and nothing changes); its grip site's name."""
-        grip = self.task.grasp.close(self.data)
-        self._event("grasp", {"grip": grip})
-        return grip
+        ``ValueError`` says why not, and nothing changes)."""
+        self._event("grasp", {"grip": self.task.grasp.close(self.data)})
 
     def release(self) -> None:
         self.task.grasp.open(self.data)
