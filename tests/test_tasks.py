@@ -73,8 +73,17 @@ def test_the_grasp_holds_the_box_at_the_hand_and_breaks_above_its_limit():
         mujoco.mj_step(m, d)
         assert not task.update(d)
     assert np.linalg.norm(d.site_xpos[grip] - d.site_xpos[ee]) < 0.01
-    assert task.grasp.force_n == pytest.approx(3.0 * 9.81 + 0.05 * 9.81, rel=0.15)
+    weight = (3.0 + 0.05) * 9.81
+    assert task.grasp.force_n == pytest.approx(weight, rel=0.15)
+    f = task.grasp.force_w  # what the wrist reads: the box pulls the hand down
+    assert f[2] == pytest.approx(-weight, rel=0.15) and np.linalg.norm(f[:2]) < 0.1 * weight
+    base = m.body("base").id
+    w = task.grasp.held_wrench_b(d, base)
+    R = d.xmat[base].reshape(3, 3)
+    arm = d.site_xpos[grip] - d.xpos[base]
+    np.testing.assert_allclose(w, np.r_[R.T @ f, R.T @ np.cross(arm, f)], atol=1e-9)
     task.grasp.open(d)
+    assert not task.grasp.held_wrench_b(d, base).any()
     z0 = d.site_xpos[grip][2]
     for _ in range(40):
         mujoco.mj_step(m, d)
@@ -182,3 +191,27 @@ def test_the_task_folder_builds_the_objects_grasps_and_rejects_bad_masses():
     finally:
         v.sim.close()
         v.server.stop()
+
+
+def test_the_interaction_aware_prediction_adds_the_held_contact_at_every_horizon():
+    """With ``interaction_aware`` the policy's wrench observation is the MPC's prediction
+    plus the held contact's wrench on the base at all five horizons; off, it is not."""
+    from lab.deploy.sim import AlmaSim
+
+    sim = AlmaSim("heavy", "flat")
+    try:
+        sim.set_task(TaskSpec("carry", box_mass_kg=2.0))
+        m, d = sim.model, sim.data
+        _put_grip_at_ee(m, d, "box_grip", "box")
+        sim.grasp()
+        sim.step(sim.decimation * 10)
+        held = sim.task.grasp.held_wrench_b(d, sim.base_body)
+        assert held[2] < -15.0  # about the box's weight, pulling the base down
+        sim.interaction_aware = False
+        sim._policy_tick()
+        off = sim.wrench_pred_b.copy()
+        sim.interaction_aware = True
+        sim._policy_tick()
+        np.testing.assert_allclose(sim.wrench_pred_b - off, np.tile(held, (5, 1)), atol=1e-9)
+    finally:
+        sim.close()

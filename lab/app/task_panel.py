@@ -50,6 +50,7 @@ class TaskPanel:
         on_grasp: Callable[[], None],
         on_release: Callable[[], None],
         on_demo: Callable[[], None],
+        on_aware: Callable[[bool], None],
     ) -> None:
         self.task = gui.add_dropdown("task", TASKS, initial_value="reach")
         lo, hi = CART_MASS_RANGE_KG
@@ -59,6 +60,12 @@ class TaskPanel:
         with gui.add_folder("hand", expand_by_default=True):
             grasp, release = gui.add_button("Grasp"), gui.add_button("Release")
         reset, demo = gui.add_button("Reset task"), gui.add_button("Demo")
+        self.aware = gui.add_checkbox(
+            "interaction-aware prediction", False,
+            hint="add the held contact's wrench, as the wrist reads it, to the wrench "
+            "prediction the policy sees (off: the paper's prediction, free space only)",
+        )  # fmt: skip
+        self.aware.on_update(lambda _: on_aware(bool(self.aware.value)))
         self.text = gui.add_markdown("free reaching: no object")
         self.task.on_update(lambda _: on_task())
         reset.on_click(lambda _: on_task())

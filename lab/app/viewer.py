@@ -175,7 +175,9 @@ class LabViewer:
             self.task_panel = TaskPanel(gui, on_task=lambda: q(self._set_task),
                                         on_grasp=lambda: q(self.sim.grasp),
                                         on_release=lambda: q(self.sim.release),
-                                        on_demo=lambda: q(self._start_demo))  # fmt: skip
+                                        on_demo=lambda: q(self._start_demo),
+                                        on_aware=lambda on: q(lambda: setattr(
+                                            self.sim, "interaction_aware", on)))  # fmt: skip
         with gui.add_folder("Push"):
             self.push = PushPanel(gui, on_edit=lambda: self._enqueue(self._echo_push),
                                   on_push=lambda: self._enqueue(self._push))  # fmt: skip

@@ -111,6 +111,7 @@ class AlmaSim(Readouts, Targeting):
         self.payload_kg = 0.0  # hidden payload at the end-effector (MuJoCo only)
         self.reset_time = 0.0  # sim time of the last reset (or respawn)
         self.task_spec = TaskSpec()  # the task whose objects stand in the scene (lab.tasks)
+        self.interaction_aware = False  # add a held contact's wrench to the prediction
         self._substep = 0
         self._build(arm, scene, keep_pose=False)
         if policy is not None:
@@ -386,6 +387,8 @@ class AlmaSim(Readouts, Targeting):
             pred = np.zeros((N_HORIZONS, 6))
         if self.push is not None:
             pred = pred + self.push.predicted_b(self.time, R_wb)
+        if self.interaction_aware:  # the held contact, as the wrist reads it, at every horizon
+            pred = pred + self.task.grasp.held_wrench_b(d, self.base_body)
         self.wrench_pred_b = pred
         self.stats.wrench_ms = 1e3 * (time.perf_counter() - t0)
         if self.manual_command is not None:

@@ -11,8 +11,19 @@ gripper. (A weld would also lock the orientation, which the MPC does not plan: t
 wrist would be wrenched with every turn of a lever.)
 
 While closed, the constraint's force is read every step (``Grasp.update``): the rows of
-``efc_force`` that belong to the equality, the force on the grip body. Above
-``break_n`` the grasp opens, as a gripper slips.
+``efc_force`` that belong to the equality. A connect's residual is the world-frame gap
+``p_1 - p_2`` between its two anchors, so its Jacobian is ``J_1 - J_2`` and the force
+``f`` of its three rows acts on the end-effector's body at the anchor, and ``-f`` on
+the object: ``f`` is what a force sensor at the wrist reads of the contact (low-pass
+filtered over ``FILTER_S``). Above ``break_n`` the grasp opens, as a gripper slips.
+
+``held_wrench_b`` carries that contact force to the base as a rigid arm would, the
+force and its moment about the base origin, in the base frame::
+
+    w_b = [R^T f, R^T ((p_grip - p_base) x f)]
+
+the interaction-aware addition to the wrench prediction (``AlmaSim.interaction_aware``),
+held over the prediction's horizons.
 """
 
 from __future__ import annotations
@@ -23,6 +34,7 @@ import mujoco
 import numpy as np
 
 GRIP_SUFFIX = "_grip"
+FILTER_S = 0.05  # s, the contact force's low-pass time constant
 
 
 def add_grasps(spec: mujoco.MjSpec, ee_body: str) -> list[str]:
@@ -49,6 +61,7 @@ class Grasp:
     held: str | None = None  # the grip site held, if any
     broke_at_n: float | None = None  # the force at which the last grasp broke
     force_n: float = 0.0  # the constraint force now (N), 0 when open
+    force_w: np.ndarray = field(default_factory=lambda: np.zeros(3))  # f, filtered (world)
     _eq: dict[str, int] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -97,6 +110,7 @@ class Grasp:
         if self.held is not None:
             data.eq_active[self._eq[self.held]] = 0
         self.held, self.force_n = None, 0.0
+        self.force_w = np.zeros(3)
 
     def update(self, data: mujoco.MjData) -> bool:
         """Read the held grasp's force after a step; open it above ``break_n``. Whether it
@@ -107,10 +121,24 @@ class Grasp:
         rows = (data.efc_type[: data.nefc] == mujoco.mjtConstraint.mjCNSTR_EQUALITY) & (
             data.efc_id[: data.nefc] == i
         )
-        self.force_n = float(np.linalg.norm(data.efc_force[: data.nefc][rows]))
+        f = data.efc_force[: data.nefc][rows]
+        self.force_n = float(np.linalg.norm(f))
+        if f.size == 3:
+            a = 1.0 - np.exp(-self.model.opt.timestep / FILTER_S)
+            self.force_w += a * (f - self.force_w)
         if self.force_n > self.break_n:
             f = self.force_n
             self.open(data)
             self.broke_at_n = f
             return True
         return False
+
+    def held_wrench_b(self, data: mujoco.MjData, base_body: int) -> np.ndarray:
+        """The held contact's wrench on the base (6,), base frame (module docstring); zero
+        with the hand open."""
+        if self.held is None:
+            return np.zeros(6)
+        R = data.xmat[base_body].reshape(3, 3)
+        arm = data.site_xpos[self.model.site(self.held).id] - data.xpos[base_body]
+        f = self.force_w
+        return np.concatenate([R.T @ f, R.T @ np.cross(arm, f)])
