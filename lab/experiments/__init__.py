@@ -15,7 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from lab.experiments import curves, decoded, disturbance, occlusion, push, tracking
+from lab.experiments import curves, decoded, disturbance, occlusion, push, tasks, tracking
 from lab.experiments.common import ExperimentContext
 from lab.experiments.findings import Finding
 
@@ -95,6 +95,13 @@ EXPERIMENTS: dict[str, Experiment] = {
             decoded.run,
             decoded.plot,
             decoded.findings,
+        ),
+        Experiment(
+            "tasks",
+            "Manipulation tasks with the interaction-aware prediction (our extension)",
+            tasks.run,
+            tasks.plot,
+            tasks.findings,
         ),
         Experiment(
             "ee_disturbance",

@@ -30,6 +30,7 @@ Name = Literal[
     "mismatch",
     "occlusion",
     "ee_disturbance",
+    "tasks",
 ]
 
 
