@@ -215,3 +215,33 @@ def test_the_interaction_aware_prediction_adds_the_held_contact_at_every_horizon
         np.testing.assert_allclose(sim.wrench_pred_b - off, np.tile(held, (5, 1)), atol=1e-9)
     finally:
         sim.close()
+
+
+def test_a_known_payload_adds_its_weight_at_the_hand_to_the_arm_s_feed_forward():
+    """``ArmComputedTorque.set_payload``: at rest the torque difference is the point mass's
+    weight through the end-effector's Jacobian, tau = -J_p^T (0, 0, -m g); 0 removes it;
+    a mass out of range is refused."""
+    import pinocchio as pin
+
+    from lab.control.arm_controller import ArmComputedTorque
+    from lab.robot import build_alma
+
+    desc = build_alma("heavy")
+    _, model, data, _ = build_world("heavy", "flat")
+    ctrl = ArmComputedTorque(desc, model)
+    q_arm = data.qpos[ctrl.arm_qpos].copy()
+    zero = np.zeros_like(q_arm)
+    before = ctrl.torque(data, q_arm, zero, zero)
+    ctrl.set_payload(2.5)
+    after = ctrl.torque(data, q_arm, zero, zero)
+    q, _ = ctrl.pinocchio_state(data)
+    pm, pd = ctrl.pin_model, ctrl.pin_model.createData()
+    fid = pm.getFrameId("ee")
+    J = pin.computeFrameJacobian(pm, pd, q, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3]
+    g = np.array([0.0, 0.0, -9.81 * 2.5])
+    expect = -(J.T @ g)[ctrl.layout.arm_v]
+    np.testing.assert_allclose(after - before, expect, atol=1e-6)
+    ctrl.set_payload(0.0)
+    np.testing.assert_allclose(ctrl.torque(data, q_arm, zero, zero), before, atol=1e-9)
+    with pytest.raises(ValueError, match="a known payload is 0-20 kg"):
+        ctrl.set_payload(-1.0)

@@ -41,7 +41,8 @@ def progress_text(sim: AlmaSim, demo: DemoRunner | None) -> str:
 
 
 class TaskPanel:
-    """Widgets of the Task folder; ``on_*`` queue the work in the sim thread."""
+    """Widgets of the Task folder; ``on_*`` queue the work in the sim thread
+    (``on_option(name, on)``: set ``AlmaSim.interaction_aware`` or ``payload_known``)."""
 
     def __init__(
         self,
@@ -50,7 +51,7 @@ class TaskPanel:
         on_grasp: Callable[[], None],
         on_release: Callable[[], None],
         on_demo: Callable[[], None],
-        on_aware: Callable[[bool], None],
+        on_option: Callable[[str, bool], None],
     ) -> None:
         self.task = gui.add_dropdown("task", TASKS, initial_value="reach")
         lo, hi = CART_MASS_RANGE_KG
@@ -65,7 +66,12 @@ class TaskPanel:
             hint="add the held contact's wrench, as the wrist reads it, to the wrench "
             "prediction the policy sees (off: the paper's prediction, free space only)",
         )  # fmt: skip
-        self.aware.on_update(lambda _: on_aware(bool(self.aware.value)))
+        self.known = gui.add_checkbox(
+            "payload known to the arm", False,
+            hint="a grasped box's or cart's mass enters the arm controller's model",
+        )  # fmt: skip
+        self.aware.on_update(lambda _: on_option("interaction_aware", bool(self.aware.value)))
+        self.known.on_update(lambda _: on_option("payload_known", bool(self.known.value)))
         self.text = gui.add_markdown("free reaching: no object")
         self.task.on_update(lambda _: on_task())
         reset.on_click(lambda _: on_task())

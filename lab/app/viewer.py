@@ -176,8 +176,8 @@ class LabViewer:
                                         on_grasp=lambda: q(self.sim.grasp),
                                         on_release=lambda: q(self.sim.release),
                                         on_demo=lambda: q(self._start_demo),
-                                        on_aware=lambda on: q(lambda: setattr(
-                                            self.sim, "interaction_aware", on)))  # fmt: skip
+                                        on_option=lambda k, on: q(lambda: setattr(
+                                            self.sim, k, on)))  # fmt: skip
         with gui.add_folder("Push"):
             self.push = PushPanel(gui, on_edit=lambda: self._enqueue(self._echo_push),
                                   on_push=lambda: self._enqueue(self._push))  # fmt: skip

@@ -112,6 +112,7 @@ class AlmaSim(Readouts, Targeting):
         self.reset_time = 0.0  # sim time of the last reset (or respawn)
         self.task_spec = TaskSpec()  # the task whose objects stand in the scene (lab.tasks)
         self.interaction_aware = False  # add a held contact's wrench to the prediction
+        self.payload_known = False  # a grasped free object's mass enters the arm controller
         self._substep = 0
         self._build(arm, scene, keep_pose=False)
         if policy is not None:
@@ -196,10 +197,14 @@ class AlmaSim(Readouts, Targeting):
     def grasp(self) -> None:
         """Grasp the handle nearest the end-effector (``lab.tasks.Grasp.close``: a
         ``ValueError`` says why not, and nothing changes)."""
-        self._event("grasp", {"grip": self.task.grasp.close(self.data)})
+        grip = self.task.grasp.close(self.data)
+        self._event("grasp", {"grip": grip})
+        if self.payload_known:
+            self.arm_ctrl.set_payload(self.task.held_mass_kg())
 
     def release(self) -> None:
         self.task.grasp.open(self.data)
+        self.arm_ctrl.set_payload(0.0)
         self._event("release", {})
 
     def _event(self, kind: str, detail: dict) -> None:

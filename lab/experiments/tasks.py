@@ -12,8 +12,9 @@ over ``STARTS`` starts:
 - door: the fraction opened to 60 degrees, and the time it took (of those opened);
 - cart: the largest mass (10 kg steps, 10-80 kg) pulled 3 m without a fall;
 - carry: the fraction put on the goal table, the end-effector's mean error and the base's
-  mean tilt while the box is held, at 0, 2.5 and 5 kg. The box is unknown to the MPC's arm
-  model in every run (a payload in that model is not built yet).
+  mean tilt while the box is held, at 0, 2.5 and 5 kg, its mass unknown to the arm; and
+  the fraction put on the goal table at 2.5 and 5 kg with its mass known to the arm
+  controller (``AlmaSim.payload_known``; the MPC's model does not take it yet).
 
 ``--quick``: ``ours`` alone, one start, the door, the 30 kg cart and the 2.5 kg box.
 """
@@ -51,13 +52,16 @@ def _sim(policy: str, task, aware: bool, start: int):
     return sim
 
 
-def task_job(policy: str, task: str, aware: bool, start: int, mass_kg: float) -> dict:
-    """One demo of shipped ``policy`` on ``task`` (``mass_kg``: the cart's or the box's)."""
+def task_job(policy: str, task: str, aware: bool, start: int, mass_kg: float,
+             known: bool = False) -> dict:  # fmt: skip
+    """One demo of shipped ``policy`` on ``task`` (``mass_kg``: the cart's or the box's;
+    ``known``: the grasped object's mass in the arm controller, ``AlmaSim.payload_known``)."""
     from lab.tasks import TaskSpec
     from lab.tasks.demo import run_demo
 
     kw = {"cart": {"cart_mass_kg": mass_kg}, "carry": {"box_mass_kg": mass_kg}}.get(task, {})
     sim = _sim(policy, TaskSpec(task, **kw), aware, start)
+    sim.payload_known = known
     errs, tilts = [], []
 
     def held(s) -> None:
@@ -79,10 +83,12 @@ def run(ctx: ExperimentContext) -> dict:
     starts = range(1 if ctx.quick else STARTS)
     carts = (30.0,) if ctx.quick else CART_MASSES
     boxes = (2.5,) if ctx.quick else BOX_MASSES
-    cases = [("door", 0.0), *(("carry", m) for m in boxes)]
-    jobs = [(p.name, t, a, s, m) for p in pols for a in (False, True) for s in starts
-            for t, m in cases]  # fmt: skip
-    rows = [dict(zip(("policy", "task", "aware", "start", "mass_kg"), j, strict=True)) | r
+    cases = [("door", 0.0, ()), *(("carry", m, ()) for m in boxes),
+             *(("carry", m, (True,)) for m in boxes if m > 0)]  # fmt: skip
+    jobs = [(p.name, t, a, s, m, *k) for p in pols for a in (False, True) for s in starts
+            for t, m, k in cases]  # fmt: skip
+    keys = ("policy", "task", "aware", "start", "mass_kg", "known")
+    rows = [dict(zip(keys, (*j, False)[:6], strict=True)) | r
             for j, r in zip(jobs, run_jobs(task_job, jobs, ctx, "tasks"), strict=True)]  # fmt: skip
     cart_rows = []
     for p in pols:  # the cart's ladder stops at the first mass not pulled 3 m
@@ -114,9 +120,10 @@ def _summary(rows: list[dict], cart_rows: list[dict]) -> dict:
     out: dict = {}
     for label, sel, key in (
         ("door done", lambda r: r["task"] == "door", "done"),
-        ("carry done", lambda r: r["task"] == "carry", "done"),
-        ("carry EE error (m)", lambda r: r["task"] == "carry", "ee_err_m"),
-        ("carry tilt (deg)", lambda r: r["task"] == "carry", "tilt_deg"),
+        ("carry done", lambda r: r["task"] == "carry" and not r["known"], "done"),
+        ("carry EE error (m)", lambda r: r["task"] == "carry" and not r["known"], "ee_err_m"),
+        ("carry tilt (deg)", lambda r: r["task"] == "carry" and not r["known"], "tilt_deg"),
+        ("carry done, payload known", lambda r: r["task"] == "carry" and r["known"], "done"),
     ):
         per = _per_seed([r for r in rows if sel(r)], key)
         out[label] = {f"aware={a}": by_variant([r for r in per if r["aware"] == a], key)
@@ -133,7 +140,8 @@ def findings(res: dict) -> list[Finding]:
     """Whether the interaction-aware prediction helps each variant, per figure."""
     out = []
     better = {"door done": 1.0, "carry done": 1.0, "cart kg pulled 3 m": 1.0,
-              "carry EE error (m)": -1.0, "carry tilt (deg)": -1.0}  # fmt: skip
+              "carry EE error (m)": -1.0, "carry tilt (deg)": -1.0,
+              "carry done, payload known": 1.0}  # fmt: skip
     for label, sign in better.items():
         s = res["summary"][label]
         on, off = s["aware=True"], s["aware=False"]

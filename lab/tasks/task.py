@@ -95,6 +95,14 @@ class TaskState:
         a = self.model.jnt_qposadr[self._free]
         return data.qpos[a : a + 2].copy()
 
+    def held_mass_kg(self) -> float:
+        """The mass of the free object held (the box, the cart), 0 for a hinged one or
+        none: what a known payload adds to the hand."""
+        g = self.grasp.held
+        if g is None or self._free < 0:
+            return 0.0
+        return float(self.model.body_subtreemass[self.model.jnt_bodyid[self._free]])
+
     @property
     def latched(self) -> bool:
         return self._door >= 0 and self.model.jnt_range[self._door, 1] == 0.0
