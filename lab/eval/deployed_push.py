@@ -99,7 +99,7 @@ def deployed_push(
     directions: tuple[str, ...] = tuple(PUSH_FROM),
     arm: str = "heavy",
     step_n: float = 10.0,
-    max_n: float = 300.0,
+    max_n: float = 400.0,
 ) -> list[DeployedPush]:
     """The ladder of each direction (module docstring) for ``policy`` (a Policy panel name
     or a loaded policy) carrying ``arm``."""
@@ -135,7 +135,7 @@ class DeployedPushArgs:
     directions: tuple[str, ...] = tuple(PUSH_FROM)
     arm: str = "heavy"
     step_n: float = 10.0
-    max_n: float = 300.0
+    max_n: float = 400.0
 
 
 def main() -> None:
