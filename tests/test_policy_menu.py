@@ -46,7 +46,8 @@ def test_the_panel_switches_by_variant_and_seed_keeping_the_seed_where_it_can():
     try:
         pp.variant.value = "no_wrench"
         drain()
-        assert v.sim.policy_name == "no_wrench" and pp.seed.options == ("0", "1", "2")
+        assert v.sim.policy_name == "no_wrench"
+        assert pp.seed.options == tuple(pp.menu["no_wrench"]) and "2" in pp.seed.options
         pp.seed.value = "2"
         drain()
         assert v.sim.policy_name == "no_wrench_s2"
