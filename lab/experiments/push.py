@@ -124,69 +124,23 @@ def plot(res: dict, out: Path) -> None:
 
 
 def findings(res: dict) -> list[Finding]:
-    s, r = res["summary"]["side"], res["ratios"]
+    return [*_claims(res["summary"], ""), *_claims(res.get("deployed") or {}, "deployed loop: ")]
+
+
+def _claims(summary: dict, where: str) -> list[Finding]:
+    """On ``summary`` (per direction, per variant): the paper's side-push claims (ours
+    withstands at least 80 % of its 150 N; its ratios to instantaneous and no_wrench),
+    and ours against no_wrench from every other direction; ``where`` names the loop."""
     out = []
+    s = summary.get("side", {})
     if "ours" in s:
         o, floor = s["ours"], 0.8 * PAPER["ours_N"]
         vals = seed_values(o)
         iv = combine([(1.0, vals)], const=-floor) if vals is not None else None
         out.append(
             Finding(
-                "largest announced side push ours withstands (at least 80 % of the paper's)",
-                "150 N",
-                f"{o['mean']:.0f} N (seeds {o['min']:.0f}-{o['max']:.0f})",
-                judge([iv], [o["mean"] >= floor]),
-                o["mean"] / PAPER["ours_N"],
-                ci_text(iv, "N", f"ours - {floor:.0f} N"),
-            )
-        )
-    for other, key in (
-        ("instantaneous", "ours_vs_instantaneous"),
-        ("no_wrench", "ours_vs_no_wrench"),
-    ):
-        k = f"side:{key}"
-        if k in r:
-            iv = exceeds(s["ours"], s[other])
-            out.append(
-                Finding(
-                    f"ours : {other}, side push",
-                    f"{100 * PAPER[key]:.0f} %",
-                    f"{100 * r[k]:.0f} %",
-                    judge([iv], [r[k] > 1.0]),
-                    r[k] / PAPER[key],
-                    ci_text(iv, "N", f"ours - {other}"),
-                )
-            )
-    out += _deployed_findings(res.get("deployed") or {})
-    for d in ("front", "behind"):
-        sd = res["summary"][d]
-        if "ours" in sd and "no_wrench" in sd:
-            iv = exceeds(sd["ours"], sd["no_wrench"])
-            out.append(
-                Finding(
-                    f"pushed {FROM[d]}: ours withstands more than no_wrench",
-                    "(not in the paper)",
-                    f"ours {sd['ours']['mean']:.0f} N, no_wrench {sd['no_wrench']['mean']:.0f} N",
-                    judge([iv], [sd["ours"]["mean"] > sd["no_wrench"]["mean"]]),
-                    None,
-                    ci_text(iv, "N", "ours - no_wrench"),
-                )
-            )
-    return out
-
-
-def _deployed_findings(dep: dict) -> list[Finding]:
-    """The paper's side-push claims again in the deployed loop, and ours against
-    no_wrench from every direction run there."""
-    out = []
-    s = dep.get("side", {})
-    if "ours" in s:
-        o, floor = s["ours"], 0.8 * PAPER["ours_N"]
-        vals = seed_values(o)
-        iv = combine([(1.0, vals)], const=-floor) if vals is not None else None
-        out.append(
-            Finding(
-                "deployed loop: largest announced side push ours withstands (at least 80 %)",
+                f"{where}largest announced side push ours withstands (at least 80 % of the "
+                "paper's)",
                 "150 N",
                 f"{o['mean']:.0f} N (seeds {o['min']:.0f}-{o['max']:.0f})",
                 judge([iv], [o["mean"] >= floor]),
@@ -201,7 +155,7 @@ def _deployed_findings(dep: dict) -> list[Finding]:
             iv = exceeds(s["ours"], s[other])
             out.append(
                 Finding(
-                    f"deployed loop: ours : {other}, side push",
+                    f"{where}ours : {other}, side push",
                     f"{100 * PAPER[key]:.0f} %",
                     f"{100 * r:.0f} %",
                     judge([iv], [r > 1.0]),
@@ -209,13 +163,13 @@ def _deployed_findings(dep: dict) -> list[Finding]:
                     ci_text(iv, "N", f"ours - {other}"),
                 )
             )
-    for d, sd in dep.items():
+    for d, sd in summary.items():
         if d == "side" or not ("ours" in sd and "no_wrench" in sd):
             continue
         iv = exceeds(sd["ours"], sd["no_wrench"])
         out.append(
             Finding(
-                f"deployed loop, pushed {FROM[d]}: ours withstands more than no_wrench",
+                f"{where}pushed {FROM[d]}: ours withstands more than no_wrench",
                 "(not in the paper)",
                 f"ours {sd['ours']['mean']:.0f} N, no_wrench {sd['no_wrench']['mean']:.0f} N",
                 judge([iv], [sd["ours"]["mean"] > sd["no_wrench"]["mean"]]),
