@@ -43,11 +43,14 @@ class Recorder:
         self.path = Path(path)
         self.path.mkdir(parents=True, exist_ok=True)
         self.sim = sim
-        self.signals = SignalLog(self.path / "signals.mcap", flush_every_s=flush_every_s)
+        started = time.time()
+        self.signals = SignalLog(self.path / "signals.mcap", flush_every_s=flush_every_s,
+                                 start_unix_s=started, t0=sim.time)  # fmt: skip
         self._events_seen = len(sim.stats.events)
         self.scene_job: subprocess.Popen | None = None
         self.meta = {"arm": sim.arm, "scene": sim.scene, "policy": sim.policy_name,
-                     "started": time.strftime("%Y-%m-%dT%H:%M:%S"), "sim_time": sim.time,
+                     "started": time.strftime("%Y-%m-%dT%H:%M:%S", time.localtime(started)),
+                     "started_unix": started, "sim_time": sim.time,
                      "f_scale": f_scale, "t_scale": t_scale}  # fmt: skip
         self.twin: AlmaSim | None = None
         self._write_meta()
