@@ -15,7 +15,8 @@ import torch
 from lab.eval.teacher import make_env
 from lab.learning.export import INPUTS, read_onnx_meta, save_onnx
 from lab.learning.policy import load_policy
-from lab.learning.student import StudentStep, TwoStreamStudent
+from lab.learning.student import TwoStreamStudent
+from lab.learning.student_step import StudentStep
 
 pytestmark = pytest.mark.slow
 REPO = Path(__file__).resolve().parents[1]

@@ -195,11 +195,16 @@ def _loaded(m: TwoStreamStudent):
 
 
 @pytest.mark.parametrize("variant", VARIANTS)
-def test_the_torchscript_export_matches_the_training_module(variant, tmp_path):
-    """The saved export, loaded with torch alone, steps 30 times on 3 robots (robot 1's
-    state zeroed at step 15) with the training module's actions and decoded wrench."""
+def test_the_torchscript_export_matches_the_training_module(variant, tmp_path, monkeypatch):
+    """The saved export, compiled without the (deprecated) tracer and loaded with torch
+    alone, steps 30 times on 3 robots (robot 1's state zeroed at step 15) with the
+    training module's actions and decoded wrench."""
     from lab.learning.export import load_export, save_export
 
+    def no_trace(*args, **kwargs):
+        raise AssertionError("the TorchScript export must not trace")
+
+    monkeypatch.setattr(torch.jit, "trace", no_trace)
     m = _student(variant)
     for p in m.parameters():  # not the init's small numbers: differences must show
         p.data.add_(0.05 * torch.randn_like(p))

@@ -47,21 +47,22 @@ import torch
 import tyro
 
 from lab.learning.policy import STEP_INPUTS, LoadedPolicy, PolicyLoadError, load_policy
-from lab.learning.student import StudentStep, TwoStreamStudent
+from lab.learning.student import TwoStreamStudent
+from lab.learning.student_step import StudentStep, scripted_step
 
 INPUTS = STEP_INPUTS
 
 
 def export_student(policy: LoadedPolicy) -> torch.jit.ScriptModule:
-    """The student of ``policy`` as a TorchScript step (``TwoStreamStudent.traced_step``) with
-    its ``meta`` (module docstring)."""
+    """The student of ``policy`` as a TorchScript step (``student_step.scripted_step``)
+    with its ``meta`` (module docstring)."""
     student = policy.actor
     if not isinstance(student, TwoStreamStudent):
         raise PolicyLoadError(
             f"{policy.path}: not a student policy (a teacher exports with --format onnx)"
         )
     widths = policy.input_widths()
-    traced = student.traced_step(widths)
+    scripted = scripted_step(student)
     hb, hw = student.hidden_sizes
     meta = {
         "variant": student.variant,
@@ -71,15 +72,15 @@ def export_student(policy: LoadedPolicy) -> torch.jit.ScriptModule:
         "source": str(policy.path),
         "iteration": policy.iteration,
     }
-    traced.meta = json.dumps(meta)  # pyright: ignore[reportAttributeAccessIssue]
-    return traced
+    scripted.meta = json.dumps(meta)  # pyright: ignore[reportAttributeAccessIssue]
+    return scripted
 
 
 def save_export(policy: LoadedPolicy, out: Path) -> Path:
     """Export ``policy`` (``export_student``) to ``out``, its ``meta`` as ``meta.json``."""
-    traced = export_student(policy)
-    meta = traced.meta  # pyright: ignore[reportAttributeAccessIssue]
-    torch.jit.save(traced, str(out), _extra_files={"meta.json": meta})
+    scripted = export_student(policy)
+    meta = scripted.meta  # pyright: ignore[reportAttributeAccessIssue]
+    torch.jit.save(scripted, str(out), _extra_files={"meta.json": meta})
     return out
 
 

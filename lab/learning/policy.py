@@ -139,18 +139,18 @@ WRENCH_INPUTS = ("prediction", "decoded")
 
 
 def script_student(policy: LoadedPolicy) -> ScriptedStudent:
-    """The student of ``policy`` traced, frozen and optimised for inference."""
+    """The student of ``policy`` compiled to TorchScript, frozen and optimised for inference."""
     import warnings
 
     from lab.learning.student import TwoStreamStudent
+    from lab.learning.student_step import scripted_step
 
     student = policy.actor
     if not isinstance(student, TwoStreamStudent):
         raise PolicyLoadError(f"{policy.path}: not a student policy")
     with warnings.catch_warnings():  # freeze is deprecated in favour of torch.compile
         warnings.simplefilter("ignore", DeprecationWarning)
-        traced = student.traced_step(policy.input_widths())
-        step = torch.jit.optimize_for_inference(torch.jit.freeze(traced))
+        step = torch.jit.optimize_for_inference(torch.jit.freeze(scripted_step(student)))
     return ScriptedStudent(step, student.hidden_sizes)
 
 

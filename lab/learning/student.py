@@ -222,18 +222,6 @@ class TwoStreamStudent(torch.nn.Module):
         w = self.wrench.hidden_dim if isinstance(self.wrench, _Gru) else 1
         return self.belief.hidden_dim, w
 
-    def traced_step(self, widths: tuple[int, int, int]) -> torch.jit.ScriptModule:
-        """This student's ``StudentStep`` traced to TorchScript, for inputs of ``widths``
-        (proprio, height scan, wrench; 1 for a group it does not read)."""
-        hb, hw = self.hidden_sizes
-        example = (*(torch.zeros(1, w) for w in widths), torch.zeros(1, 1, hb),
-                   torch.zeros(1, 1, hw))  # fmt: skip
-        step = StudentStep(self).eval()
-        with torch.no_grad():
-            traced = torch.jit.trace(step, example, check_trace=False)
-        assert isinstance(traced, torch.jit.ScriptModule)
-        return traced
-
     # -- recurrent state ----------------------------------------------------------------
     def _grus(self) -> list[_Gru]:
         return [m for m in (self.belief, self.wrench) if isinstance(m, _Gru)]
@@ -339,40 +327,3 @@ def student_train_cfg(
         },
         "check_for_nan": True,
     }
-
-
-class StudentStep(torch.nn.Module):
-    """``TwoStreamStudent.step`` with tensors in and out, deterministic, its recurrent
-    state passed explicitly (``TwoStreamStudent.traced_step``)::
-
-        action, wrench, h_belief, h_wrench = step(proprio, height_scan_noisy,
-                                                  wrench_noisy, h_belief, h_wrench)
-
-    ``action`` (N, 16) is the mean of the action distribution, ``wrench`` (N, 6) the
-    decoded current external wrench on the base (N, Nm; base frame); a variant without a
-    recurrent wrench stream passes ``h_wrench`` through unchanged, and one without a
-    wrench stream ignores ``wrench_noisy``."""
-
-    def __init__(self, student: TwoStreamStudent) -> None:
-        super().__init__()
-        self.student = student
-        self.recurrent_wrench = isinstance(student.wrench, _Gru)
-
-    def forward(
-        self,
-        proprio: torch.Tensor,
-        height_scan_noisy: torch.Tensor,
-        wrench_noisy: torch.Tensor,
-        h_belief: torch.Tensor,
-        h_wrench: torch.Tensor,
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        s = self.student
-        groups = {"proprio": proprio, "height_scan_noisy": height_scan_noisy}
-        if s.has_wrench:
-            groups["wrench_noisy"] = wrench_noisy
-        out, extras, h_b, h_w = s.step(
-            groups, h_belief, h_wrench if self.recurrent_wrench else None
-        )
-        action = out if s.distribution is None else s.distribution.deterministic_output(out)
-        h_w = h_wrench if h_w is None else h_w
-        return action, s.decoded_wrench(extras["decoded"]), h_b, h_w
