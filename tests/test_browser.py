@@ -489,6 +489,18 @@ def test_record_tab_records_a_session_that_reads_back(lab: Lab, tmp_path):
     # the policy trotted: the legs moved and the state stayed finite
     q_legs = np.array([m["q_legs"] for m in by_topic["/state"]])
     assert np.all(np.isfinite(q_legs)) and np.ptp(q_legs, axis=0).max() > 0.01
+    # the exports of the last recording, each in a child process the page reports on
+    page.get_by_role("button", name="Export for Foxglove").click()
+    expect(page.get_by_text("foxglove.mcap", exact=False)).to_be_visible(timeout=180_000)
+    assert (rec / "foxglove.mcap").stat().st_size > 100_000  # the meshes are in it
+    page.get_by_role("button", name="Export MP4 of the last recording").click()
+    expect(page.get_by_text("clip.mp4", exact=False)).to_be_visible(timeout=300_000)
+    import imageio_ffmpeg
+
+    gen = imageio_ffmpeg.read_frames(str(rec / "clip.mp4"))
+    size = tuple(next(gen)["size"])
+    n_frames = sum(1 for _ in gen)
+    assert size == (960, 540) and n_frames >= 2.5 * 30, (size, n_frames)  # 30 fps of >2.5 s
 
 
 def test_a_bad_value_in_a_number_box_leaves_the_value_in_force_in_sight(lab: Lab):

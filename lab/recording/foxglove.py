@@ -35,6 +35,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import tyro
 
 from lab.recording.signals import TWIN_PREFIX, read_stamped, repair_signals, schema_of
 
@@ -371,17 +372,18 @@ def _on_event(m: dict, robots: dict[str, _Robot], w: _Writer, ns: int) -> None:
             w.scene["/scene/terrain"].log(_terrain_update(nr, ns), log_time=ns)
 
 
+@dataclass
+class FoxgloveArgs:
+    path: tyro.conf.Positional[Path]
+    """a recording directory (holding signals.mcap and meta.json)"""
+    out: Path | None = None
+    """the file to write (default: PATH/foxglove.mcap)"""
+
+
 def main() -> None:
-    import tyro
-
-    @dataclass
-    class Args:
-        path: tyro.conf.Positional[Path]
-        """a recording directory (holding signals.mcap and meta.json)"""
-        out: Path | None = None
-        """the file to write (default: PATH/foxglove.mcap)"""
-
-    a = tyro.cli(Args, description="Write a recording as an MCAP file Foxglove shows in 3-D.")
+    a = tyro.cli(
+        FoxgloveArgs, description="Write a recording as an MCAP file Foxglove shows in 3-D."
+    )
     try:
         res = export_foxglove(a.path, a.out)
     except (FileNotFoundError, ValueError) as e:
