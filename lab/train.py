@@ -31,64 +31,22 @@ import signal
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal, cast
+from typing import cast
 
 import numpy as np
 import tyro
 
 from lab.arrays import like, to_numpy
-from lab.envs.locomotion.config import RewardWeights
 from lab.learning.progress import ProgressWriter
-from lab.learning.teacher import SAVE_INTERVAL, STEPS_PER_ENV
-from lab.learning.variants import StudentVariant
-from lab.paths import REPO, RUNS_DIR, git_commit
-
-
-@dataclass
-class RunArgs:
-    """What every training run takes: its name and seed, the rollout's size, how long it
-    runs and how often it saves, where the physics and the terms run, and where files go."""
-
-    run_name: str = "run"
-    seed: int = 0
-    num_envs: int = 256
-    iterations: int = 1000  # total iterations of the run (resumes count towards it)
-    steps_per_env: int = STEPS_PER_ENV
-    save_interval: int = SAVE_INTERVAL
-    threads: int = 1  # MuJoCo batch threads (torch always uses 1)
-    terrain: Literal["grid", "plane"] = "grid"
-    resume: bool = True
-    max_minutes: float = 0.0  # stop cleanly after this wall time (0: no limit)
-    # of the policy, and with --backend warp of the whole env (physics and terms)
-    device: Literal["cpu", "cuda"] = "cpu"
-    arrays: Literal["numpy", "torch"] = "numpy"  # the env's terms on the CPU (cuda: torch)
-    backend: Literal["mujoco", "warp"] = "mujoco"  # physics: MuJoCo C or MuJoCo Warp (CPU)
-    policies_dir: Path = RUNS_DIR
-    log_dir: Path = REPO / "runs"
-
-
-@dataclass
-class TeacherArgs(RunArgs):
-    """Train a PPO teacher (paper Sec. III-D, Fig. 7a)."""
-
-    run_name: str = "teacher_wrench_s0"
-    iterations: int = 3000
-    wrench_obs: bool = True  # feed the wrench observation o_w (False: paper Fig. 8 baseline)
-    # announced step pushes per second and robot (lab/envs/locomotion/pushes.py; 0: off)
-    step_pushes: float = 0.0
-    # the command process: "changing" (held episodes and the MPC's changing stream, as the
-    # deployed teacher was trained) or "held" (every command held 4-8 s, as the Fig. 8 runs)
-    commands: Literal["changing", "held"] = "changing"
-    # kg m^2 about the base's roll, pitch, yaw axes: U(0, x) added to the base's inertia
-    # per episode (RandomizationConfig.base_inertia_add), the inertia of a carried arm
-    base_inertia: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    # the reward weights (a fine-tune may change them; config.json's env records them)
-    rewards: RewardWeights = field(default_factory=RewardWeights)
-    # branch a new run from another run's checkpoint (weights, optimiser, curriculum
-    # levels, iteration count, progress and evaluation rows); ignored once the run has its own
-    init_from: Path | None = None
+from lab.learning.run_args import (
+    StudentArgs,
+    TeacherArgs,
+    check_run_args,
+    env_config,
+    run_rewards,
+)
+from lab.paths import git_commit
 
 
 def _branch(source: Path, progress: Path, copy_rows: bool = True) -> dict:
@@ -120,39 +78,6 @@ def _branch(source: Path, progress: Path, copy_rows: bool = True) -> dict:
     return saved
 
 
-@dataclass
-class StudentArgs(RunArgs):
-    """Distil a recurrent student from a teacher, DAgger-style (paper Sec. III-D, Fig. 7b)."""
-
-    run_name: str = "student_ours_s0"
-    iterations: int = 1500
-    variant: StudentVariant = "ours"
-    teacher: Path = REPO / "policies" / "teacher"  # a shipped teacher or a run directory
-
-
-def _env_config(args, seed: int, step_pushes: float, base_inertia: tuple[float, float, float]):
-    """The training env config of a teacher or student run: its envs, seed, threads,
-    physics backend and device, terrain mode, announced step pushes and added base
-    inertia. ``--device cuda`` with ``--backend warp`` puts the whole env on the GPU
-    (tensor terms on the rank's device); ``--arrays torch`` computes the terms on tensors
-    on the CPU as well."""
-    from lab.envs.locomotion.config import make_env_config
-    from lab.learning.distributed import World
-
-    if args.device == "cuda" and args.backend != "warp":
-        raise SystemExit("--device cuda needs --backend warp: MuJoCo C steps on the CPU")
-    env_cfg = make_env_config(num_envs=args.num_envs, seed=seed)
-    env_cfg.num_threads = args.threads
-    env_cfg.backend = args.backend
-    env_cfg.arrays = args.arrays
-    if args.device == "cuda":
-        env_cfg.arrays, env_cfg.sim_device = "torch", World.from_env().device("cuda")
-    env_cfg.terrain.mode = args.terrain
-    env_cfg.wrench.step_pushes = step_pushes
-    env_cfg.randomization.base_inertia_add = base_inertia
-    return env_cfg
-
-
 def _restore_env(env, infos: dict) -> None:
     """Curriculum levels saved with a checkpoint, back into a new env."""
     levels = infos.get("env_levels")
@@ -170,6 +95,7 @@ def _student_teacher(args: StudentArgs):
 
     if args.num_envs < 1 or args.iterations < 1 or args.save_interval < 1:
         raise SystemExit("--num-envs, --iterations and --save-interval must be >= 1")
+    check_run_args(args)
     try:
         teacher = load_policy(args.teacher)
     except PolicyLoadError as e:
@@ -199,7 +125,7 @@ def build_student(args: StudentArgs, start_it: int, saved: dict | None, log_dir:
     t_wrench = t_env.get("wrench") or {}
     t_inertia = (t_env.get("randomization") or {}).get("base_inertia_add", (0.0, 0.0, 0.0))
     seed = world.seed_of(args.seed + start_it)
-    env_cfg = _env_config(
+    env_cfg = env_config(
         args,
         seed,
         float(t_wrench.get("step_pushes", 0.0)),
@@ -210,7 +136,11 @@ def build_student(args: StudentArgs, start_it: int, saved: dict | None, log_dir:
     torch.manual_seed(seed)
     env = LocomotionEnv(env_cfg)
     cfg = student_train_cfg(
-        args.variant, teacher.config["runner"], args.steps_per_env, args.save_interval
+        args.variant,
+        teacher.config["runner"],
+        args.steps_per_env,
+        args.save_interval,
+        distill=args.distill,
     )
     runner = distributed_runner(DistillationRunner)(
         env, cfg, log_dir=log_dir, device=world.device(args.device)
@@ -248,9 +178,11 @@ def train_teacher(args: TeacherArgs) -> Path:
     world = World.from_env()
     if args.num_envs < 1 or args.iterations < 1 or args.save_interval < 1:
         raise SystemExit("--num-envs, --iterations and --save-interval must be >= 1")
+    check_run_args(args)
     if args.step_pushes < 0:
         raise SystemExit(f"--step-pushes must be >= 0 (pushes per second); got {args.step_pushes}")
-    bad = {k: v for k, v in dataclasses.asdict(args.rewards).items()
+    rewards = run_rewards(args)
+    bad = {k: v for k, v in dataclasses.asdict(rewards).items()
            if not isinstance(v, bool) and not math.isfinite(v)}  # fmt: skip
     if bad:
         raise SystemExit(f"--rewards: every weight must be a finite number, got {bad}")
@@ -261,13 +193,14 @@ def train_teacher(args: TeacherArgs) -> Path:
 
     def build(start_it: int, saved: dict | None, log_dir: str):
         seed = world.seed_of(args.seed + start_it)
-        env_cfg = _env_config(args, seed, args.step_pushes, args.base_inertia)
-        env_cfg.rewards = dataclasses.replace(args.rewards)
+        env_cfg = env_config(args, seed, args.step_pushes, args.base_inertia)
+        env_cfg.rewards = dataclasses.replace(rewards)
         if args.commands == "held":
             env_cfg.commands.changing_prob = 0.0
         torch.manual_seed(seed)
         env = LocomotionEnv(env_cfg)
-        train_cfg = teacher_train_cfg(args.wrench_obs, args.steps_per_env, args.save_interval)
+        train_cfg = teacher_train_cfg(args.wrench_obs, args.steps_per_env, args.save_interval,
+                                      ppo=args.ppo)  # fmt: skip
         runner = distributed_runner(OnPolicyRunner)(
             env, train_cfg, log_dir=log_dir, device=world.device(args.device)
         )
@@ -398,7 +331,8 @@ def _write_config(path: Path, args, kind: str, extra: dict, world, env, env_cfg,
     config = {
         "kind": kind,
         **extra,
-        "args": {k: str(v) for k, v in dataclasses.asdict(args).items()},
+        # the env as resolved is "env"; the nested settings as given are not repeated here
+        "args": {k: str(v) for k, v in dataclasses.asdict(args).items() if k != "env"},
         "world_size": world.size,
         "env": env_cfg.to_dict(),
         "runner": train_cfg,
@@ -484,7 +418,10 @@ def _command_line(kind: str, world) -> str:
 
 
 def main() -> None:
-    cmd = tyro.extras.subcommand_cli_from_dict({"teacher": TeacherArgs, "student": StudentArgs})
+    try:
+        cmd = tyro.extras.subcommand_cli_from_dict({"teacher": TeacherArgs, "student": StudentArgs})
+    except ValueError as e:  # a nested setting out of its range (its dataclass says which)
+        raise SystemExit(f"error: {e}") from None
     if isinstance(cmd, TeacherArgs):
         train_teacher(cmd)
     elif isinstance(cmd, StudentArgs):

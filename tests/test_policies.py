@@ -387,3 +387,42 @@ def test_push_ratios_are_ratios_of_the_means_with_the_seed_pair_range():
     assert lines == ["announced push, ours : instantaneous = 180 N : 120 N = 150 % "
                      "(seed pairs 133-167 %)"]  # fmt: skip
     assert push_ratios({("ours", "0"): 200.0}) == []
+
+
+def test_any_env_ppo_or_distillation_setting_comes_from_the_command_line(tmp_path):
+    """Nested settings (``--env.*``, ``--ppo.*``, ``--distill.*``) reach the run and are
+    recorded in its ``config.json``; an env field a run flag owns, or a setting out of
+    range, is refused with the flag or range to use."""
+    import json
+
+    import tyro
+
+    from lab.learning.run_args import StudentArgs
+    from lab.train import TeacherArgs, train_teacher
+
+    dirs = ["--policies-dir", str(tmp_path / "p"), "--log-dir", str(tmp_path / "l")]
+    common = ["--num-envs", "4", "--steps-per-env", "8", "--iterations", "1", "--terrain",
+              "plane", *dirs]  # fmt: skip
+    nested = ["--env.episode-length-s", "10", "--env.rewards.ang-vel-xy", "-0.3",
+              "--ppo.learning-rate", "3e-4", "--ppo.init-std", "0.4"]  # fmt: skip
+    args = tyro.cli(TeacherArgs, args=[*common, "--run-name", "n", *nested])
+    train_teacher(args)
+    cfg = json.loads((tmp_path / "p" / "n" / "config.json").read_text())
+    assert cfg["env"]["episode_length_s"] == 10.0 and cfg["env"]["num_envs"] == 4
+    assert cfg["env"]["rewards"]["ang_vel_xy"] == -0.3
+    assert cfg["runner"]["algorithm"]["learning_rate"] == 3e-4
+    assert cfg["runner"]["actor"]["distribution_cfg"]["init_std"] == 0.4
+    assert "env" not in cfg["args"]  # recorded once, resolved, under "env"
+    s = tyro.cli(StudentArgs, args=["--distill.gradient-length", "6", "--distill.decoder-coef",
+                                    "0.25"])  # fmt: skip
+    assert (s.distill.gradient_length, s.distill.decoder_coef) == (6, 0.25)
+    owned = tyro.cli(TeacherArgs, args=[*common, "--run-name", "m", "--env.num-envs", "8"])
+    with pytest.raises(SystemExit, match="--num-envs"):
+        train_teacher(owned)
+    both = tyro.cli(TeacherArgs, args=[*common, "--run-name", "m", "--rewards.ang-vel-xy", "-1",
+                                       "--env.rewards.ang-vel-xy", "-2"])  # fmt: skip
+    with pytest.raises(SystemExit, match="not both"):
+        train_teacher(both)
+    assert not (tmp_path / "p" / "m").exists()  # nothing written for a refused run
+    with pytest.raises(SystemExit):  # tyro prints "ppo.learning_rate must be > 0, got -1.0"
+        tyro.cli(TeacherArgs, args=["--ppo.learning-rate", "-1"])

@@ -26,7 +26,9 @@ induced unobserved wrench: an env setting, not a model one).
 from __future__ import annotations
 
 import copy
-from typing import cast
+import dataclasses
+from dataclasses import dataclass
+from typing import Literal, cast
 
 import torch
 from rsl_rl.modules import MLP, EmpiricalNormalization
@@ -283,11 +285,36 @@ class TwoStreamStudent(torch.nn.Module):
         return copy.deepcopy(self)
 
 
+@dataclass
+class DistillConfig:
+    """The distillation's settings (the runner's ``algorithm``): epochs per iteration, the
+    truncated-backpropagation length through the recurrent streams, the optimiser and
+    the weights of the embedding and decoder losses beside the action loss."""
+
+    num_learning_epochs: int = 1
+    gradient_length: int = 12
+    learning_rate: float = 5e-4
+    max_grad_norm: float = 1.0
+    loss_type: Literal["mse", "huber"] = "mse"
+    optimizer: Literal["adam", "adamw", "sgd", "rmsprop"] = "adam"
+    embedding_coef: float = 1.0
+    decoder_coef: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.num_learning_epochs < 1 or self.gradient_length < 1:
+            raise ValueError("distill: num_learning_epochs and gradient_length must be >= 1")
+        if not (self.learning_rate > 0.0 and self.max_grad_norm > 0.0):
+            raise ValueError("distill: learning_rate and max_grad_norm must be > 0")
+        if not (self.embedding_coef >= 0.0 and self.decoder_coef >= 0.0):
+            raise ValueError("distill: embedding_coef and decoder_coef must be >= 0")
+
+
 def student_train_cfg(
     variant: str,
     teacher_runner_cfg: dict,
     num_steps_per_env: int = STEPS_PER_ENV,
     save_interval: int = SAVE_INTERVAL,
+    distill: DistillConfig | None = None,
 ) -> dict:
     """rsl-rl ``DistillationRunner`` config: the student ``variant`` distilled from a PPO
     teacher whose runner config (``config.json``'s ``runner``) is ``teacher_runner_cfg``.
@@ -316,14 +343,7 @@ def student_train_cfg(
         "teacher": actor,
         "algorithm": {
             "class_name": "lab.learning.distillation:StudentDistillation",
-            "num_learning_epochs": 1,
-            "gradient_length": 12,
-            "learning_rate": 5e-4,
-            "max_grad_norm": 1.0,
-            "loss_type": "mse",
-            "optimizer": "adam",
-            "embedding_coef": 1.0,
-            "decoder_coef": 0.5,
+            **dataclasses.asdict(distill or DistillConfig()),
         },
         "check_for_nan": True,
     }

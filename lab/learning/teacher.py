@@ -7,9 +7,44 @@ wrench is applied to the robot in both. The critic always sees every teacher gro
 
 from __future__ import annotations
 
+import dataclasses
+from dataclasses import dataclass
+from typing import Literal
+
 TEACHER_GROUPS = ("proprio", "height_scan", "wrench", "privileged")
 STEPS_PER_ENV = 24  # rollout steps per env and iteration, teacher and student alike
 SAVE_INTERVAL = 25  # iterations between checkpoints, teacher and student alike
+
+
+@dataclass
+class PpoConfig:
+    """rsl-rl's PPO settings of a teacher run (the runner's ``algorithm``) and the action
+    distribution's initial standard deviation ``init_std``."""
+
+    num_learning_epochs: int = 5
+    num_mini_batches: int = 4
+    clip_param: float = 0.2
+    gamma: float = 0.99
+    lam: float = 0.95
+    value_loss_coef: float = 1.0
+    entropy_coef: float = 0.005
+    learning_rate: float = 1e-3
+    max_grad_norm: float = 1.0
+    schedule: Literal["adaptive", "fixed"] = "adaptive"
+    desired_kl: float = 0.01
+    init_std: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.num_learning_epochs < 1 or self.num_mini_batches < 1:
+            raise ValueError("ppo: num_learning_epochs and num_mini_batches must be >= 1")
+        for k in ("clip_param", "learning_rate", "max_grad_norm", "desired_kl", "init_std"):
+            v = getattr(self, k)
+            if not v > 0.0:
+                raise ValueError(f"ppo.{k} must be > 0, got {v}")
+        if not (0.0 < self.gamma <= 1.0 and 0.0 <= self.lam <= 1.0):
+            raise ValueError(
+                f"ppo: gamma must be in (0, 1] and lam in [0, 1]; got {self.gamma}, {self.lam}"
+            )
 
 
 def teacher_train_cfg(
@@ -17,7 +52,10 @@ def teacher_train_cfg(
     num_steps_per_env: int = STEPS_PER_ENV,
     save_interval: int = SAVE_INTERVAL,
     hidden: tuple[int, ...] = (256, 128, 64),
+    ppo: PpoConfig | None = None,
 ) -> dict:
+    ppo = ppo or PpoConfig()
+    algorithm = {k: v for k, v in dataclasses.asdict(ppo).items() if k != "init_std"}
     actor_groups = [g for g in TEACHER_GROUPS if wrench_obs or g != "wrench"]
     encoders = {
         "height_scan": {"hidden": [64], "out": 24},
@@ -36,7 +74,7 @@ def teacher_train_cfg(
             "encoders": encoders,
             "distribution_cfg": {
                 "class_name": "rsl_rl.modules.distribution:GaussianDistribution",
-                "init_std": 0.5,
+                "init_std": ppo.init_std,
                 "std_type": "scalar",
             },
         },
@@ -46,19 +84,6 @@ def teacher_train_cfg(
             "activation": "elu",
             "obs_normalization": True,
         },
-        "algorithm": {
-            "class_name": "rsl_rl.algorithms:PPO",
-            "num_learning_epochs": 5,
-            "num_mini_batches": 4,
-            "clip_param": 0.2,
-            "gamma": 0.99,
-            "lam": 0.95,
-            "value_loss_coef": 1.0,
-            "entropy_coef": 0.005,
-            "learning_rate": 1e-3,
-            "max_grad_norm": 1.0,
-            "schedule": "adaptive",
-            "desired_kl": 0.01,
-        },
+        "algorithm": {"class_name": "rsl_rl.algorithms:PPO", **algorithm},
         "check_for_nan": True,
     }
