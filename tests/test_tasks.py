@@ -245,3 +245,65 @@ def test_a_known_payload_adds_its_weight_at_the_hand_to_the_arm_s_feed_forward()
     np.testing.assert_allclose(ctrl.torque(data, q_arm, zero, zero), before, atol=1e-9)
     with pytest.raises(ValueError, match="a known payload is 0-20 kg"):
         ctrl.set_payload(-1.0)
+
+
+def test_a_known_payload_enters_the_wrench_prediction_and_leaves_with_the_release():
+    """``WrenchPredictor.set_payload``: at rest the predicted wrench changes by the point
+    mass's weight at the end-effector, ``[m g_b, p_ee x m g_b]`` (base frame, about the
+    base origin); in the sim a carried box's mass enters with the grasp when it is known,
+    never a cart's (its wheels carry it), and leaves with the release."""
+    import pinocchio as pin
+
+    from lab.dynamics.wrench_prediction import WrenchPredictor
+    from lab.robot import build_alma
+
+    desc = build_alma("heavy")
+    pred = WrenchPredictor(desc)
+    q = np.array([0.0, 0.6, -1.2, 0.0])[: pred.n]
+    z = np.zeros(pred.n)
+    R = pin.rpy.rpyToMatrix(0.05, -0.1, 0.3)
+    before = pred.wrench(R, q, z, z)
+    pred.set_payload(2.5)
+    after = pred.wrench(R, q, z, z)
+    m = pred.model
+    d = m.createData()
+    qf = pin.neutral(m)
+    qf[pred.layout.arm_q] = q
+    pin.framesForwardKinematics(m, d, qf)
+    p_ee = d.oMf[m.getFrameId("ee")].translation
+    f = 2.5 * (R.T @ np.array([0.0, 0.0, -9.81]))
+    np.testing.assert_allclose(after - before, np.concatenate([f, np.cross(p_ee, f)]), atol=1e-9)
+    pred.set_payload(0.0)
+    np.testing.assert_allclose(pred.wrench(R, q, z, z), before, atol=1e-12)
+    with pytest.raises(ValueError, match="a known payload is 0-20 kg"):
+        pred.set_payload(float("nan"))
+
+    from lab.deploy.sim import AlmaSim
+    from lab.tasks import TaskSpec
+
+    for task, kg in (("carry", 2.5), ("cart", 0.0)):
+        mass = {"box_mass_kg": 2.5} if task == "carry" else {"cart_mass_kg": 30.0}
+        sim = AlmaSim("heavy", "flat")
+        try:
+            sim.payload_known = True
+            sim.interaction_aware = True
+            sim.set_task(TaskSpec(task, **mass))
+            body = "box" if task == "carry" else "cart"
+            _put_grip_at_ee(sim.model, sim.data, f"{body}_grip", body)
+            sim.grasp()
+            # the box and its handle (50 g)
+            assert sim.stack.predictor.payload_kg == pytest.approx(kg, abs=0.06)
+            assert sim.arm_ctrl.payload_kg == sim.stack.predictor.payload_kg
+            sim.step(sim.decimation * 5)
+            sim._policy_tick()
+            aware = sim.wrench_pred_b.copy()
+            sim.interaction_aware = False
+            sim._policy_tick()
+            if task == "carry":  # the model carries the box: the contact is not added again
+                np.testing.assert_allclose(aware, sim.wrench_pred_b, atol=1e-9)
+            else:  # the cart's pull is the contact's alone
+                assert np.abs(aware - sim.wrench_pred_b).max() > 1e-3
+            sim.release()
+            assert sim.stack.predictor.payload_kg == 0.0 and sim.arm_ctrl.payload_kg == 0.0
+        finally:
+            sim.close()

@@ -68,7 +68,8 @@ class TaskPanel:
         )  # fmt: skip
         self.known = gui.add_checkbox(
             "payload known to the arm", False,
-            hint="a grasped box's or cart's mass enters the arm controller's model",
+            hint="a carried box's mass enters the arm controller's model and the wrench "
+            "prediction (taken at the next grasp)",
         )  # fmt: skip
         self.aware.on_update(lambda _: on_option("interaction_aware", bool(self.aware.value)))
         self.known.on_update(lambda _: on_option("payload_known", bool(self.known.value)))

@@ -112,7 +112,7 @@ class AlmaSim(Readouts, Targeting):
         self.reset_time = 0.0  # sim time of the last reset (or respawn)
         self.task_spec = TaskSpec()  # the task whose objects stand in the scene (lab.tasks)
         self.interaction_aware = False  # add a held contact's wrench to the prediction
-        self.payload_known = False  # a grasped free object's mass enters the arm controller
+        self.payload_known = False  # a carried object's mass enters controller and prediction
         self._substep = 0
         self._build(arm, scene, keep_pose=False)
         if policy is not None:
@@ -149,6 +149,7 @@ class AlmaSim(Readouts, Targeting):
         self.hold = ArmHold.of(desc)
         self.arm_ctrl = ArmComputedTorque(desc, model)
         self.stack = self._stack(desc)
+        self.stack.predictor.set_payload(0.0)  # nothing is held in a new scene
         self.stack.mpc.reset()
         self.mpc_runner.mark_reset()
         self.plan = None
@@ -199,12 +200,14 @@ class AlmaSim(Readouts, Targeting):
         ``ValueError`` says why not, and nothing changes)."""
         grip = self.task.grasp.close(self.data)
         self._event("grasp", {"grip": grip})
-        if self.payload_known:
+        if self.payload_known:  # the controller and the prediction carry its weight
             self.arm_ctrl.set_payload(self.task.held_mass_kg())
+            self.stack.predictor.set_payload(self.task.held_mass_kg())
 
     def release(self) -> None:
         self.task.grasp.open(self.data)
         self.arm_ctrl.set_payload(0.0)
+        self.stack.predictor.set_payload(0.0)
         self._event("release", {})
 
     def _event(self, kind: str, detail: dict) -> None:
@@ -392,7 +395,9 @@ class AlmaSim(Readouts, Targeting):
             pred = np.zeros((N_HORIZONS, 6))
         if self.push is not None:
             pred = pred + self.push.predicted_b(self.time, R_wb)
-        if self.interaction_aware:  # the held contact, as the wrist reads it, at every horizon
+        # the held contact, as the wrist reads it, at every horizon (a load the predictor's
+        # model already carries is not added twice)
+        if self.interaction_aware and self.stack.predictor.payload_kg == 0.0:
             pred = pred + self.task.grasp.held_wrench_b(d, self.base_body)
         self.wrench_pred_b = pred
         self.stats.wrench_ms = 1e3 * (time.perf_counter() - t0)

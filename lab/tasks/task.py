@@ -96,10 +96,11 @@ class TaskState:
         return data.qpos[a : a + 2].copy()
 
     def held_mass_kg(self) -> float:
-        """The mass of the free object held (the box, the cart), 0 for a hinged one or
-        none: what a known payload adds to the hand."""
+        """The mass of the object held when the hand carries it (the box), 0 for one the
+        ground or a hinge carries (the cart on its wheels, the door) or none: what a known
+        payload adds to the hand."""
         g = self.grasp.held
-        if g is None or self._free < 0:
+        if g is None or self._free < 0 or self.spec.name != "carry":
             return 0.0
         return float(self.model.body_subtreemass[self.model.jnt_bodyid[self._free]])
 
