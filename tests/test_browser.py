@@ -15,6 +15,7 @@ a missing browser is a failure. With software WebGL on a busy 2-core machine the
 
 from __future__ import annotations
 
+import json
 import os
 import threading
 import time
@@ -190,11 +191,46 @@ def lab(tmp_path_factory) -> Iterator[Lab]:
 
 @pytest.fixture(autouse=True)
 def loop_survives(request) -> Iterator[None]:
+    if "lab" in request.fixturenames:  # every test starts running, on the Control tab,
+        lab: Lab = request.getfixturevalue("lab")  # the heavy arm on the stance PD (a test
+        v = lab.viewer  # that needs a policy picks it), the robot in the default view
+        v.simp.pause.value = False
+        lab.page.get_by_role("tab", name="Control").click()
+        running(lab, v.sim.STAND, "heavy")
+
+        def home() -> bool:
+            near = np.linalg.norm(v.sim.base_frame()[0][:2]) < 0.5
+            return bool(near and np.linalg.norm(v.sim.ee_w - v.sim.target_w) < 0.3)
+
+        if not home():  # pushed or walked away by an earlier test
+            v._enqueue(v._reset)
+            wait_for(home, 60, "the robot back home after a reset")
     yield
     if "lab" in request.fixturenames:
         lab: Lab = request.getfixturevalue("lab")
         assert lab.thread.is_alive(), "the sim loop thread died"
         assert "rejected" not in lab.viewer.message.content, lab.viewer.message.content
+
+
+def scene_canvas(page):
+    """The 3-D view's canvas: the largest on the page (the Plots tab adds its own)."""
+    best, area = page.locator("canvas").first, -1.0
+    for c in page.locator("canvas").all():
+        box = c.bounding_box()
+        if box is not None and box["width"] * box["height"] > area:
+            best, area = c, box["width"] * box["height"]
+    return best
+
+
+def running(lab: Lab, policy: str, arm: str | None = None) -> None:
+    """Put the sim at ``policy`` (and ``arm``), as the dropdowns would, whatever ran before."""
+    v = lab.viewer
+    if arm is not None and v.sim.arm != arm:
+        v._enqueue(lambda: v._set_arm(arm))
+    if v.sim.policy_name != policy:
+        v._enqueue(lambda: (v.policy_panel.set_policy(policy), v.policy_panel.show()))
+    wait_for(lambda: v.sim.policy_name == policy and (arm is None or v.sim.arm == arm), 60,
+             f"{policy} on the {arm} arm")  # fmt: skip
 
 
 def test_page_loads_and_renders_the_robot(lab: Lab):
@@ -204,13 +240,17 @@ def test_page_loads_and_renders_the_robot(lab: Lab):
     # a frame draws the ground and the whole robot, each once (no shadow pass): the median
     # of the last frames (a server-side render request draws the scene once more)
     robot, ground = lab.viewer.robot_triangles, lab.viewer.ground_triangles
-    frames = float(np.median(probe["recent"]))
+    # (frames that drew nothing, which a view moved by an earlier test leaves, are not
+    # frames of the scene)
+    drawn = [n for n in probe["recent"] if n > 0]
+    assert drawn, probe
+    frames = float(np.median(drawn))
     assert robot > 1000 and robot + ground <= frames < 1.2 * (robot + ground) + 2e4, probe
     img = lab.client.get_render(240, 320, timeout=60)
     assert img.shape == (240, 320, 3)
     # not a blank canvas: the robot, the grid and the sky differ
     assert img.std() > 10.0 and len(np.unique(img.reshape(-1, 3), axis=0)) > 50
-    assert lab.page.locator("canvas").last.bounding_box() is not None
+    assert scene_canvas(lab.page).bounding_box() is not None
     for tab in ("Control", "Wrench", "Sim", "Plots", "Record"):
         assert lab.page.get_by_role("tab", name=tab).count() == 1, tab
 
@@ -286,7 +326,7 @@ def test_dragging_the_gizmo_moves_the_mpc_target(lab: Lab):
     camera_at(client, cam_w, gizmo_w)
     client.camera.up_direction = tuple(up_w)
     settled_render(client, "the new view drawn")  # before hit-testing the handle
-    box = page.locator("canvas").last.bounding_box()
+    box = scene_canvas(page).bounding_box()
     assert box is not None
     fov = float(client.camera.fov)
     # grab the x arrow at 0.75 x scale (clear of the rotation ring and plane handles)
@@ -420,6 +460,7 @@ def test_policy_and_arm_switch_from_the_dropdowns(lab: Lab):
     from lab.robot import ARM_CONFIGS
 
     viewer, page = lab.viewer, lab.page
+    running(lab, viewer.sim.STAND, "heavy")
     sim = viewer.sim
     assert sim.policy is None and sim.arm == "heavy"
     page.get_by_text("variant", exact=True).click()  # the variant, then its seed or run
@@ -459,6 +500,7 @@ def test_record_tab_records_a_session_that_reads_back(lab: Lab, tmp_path):
     from lab.recording.signals import ROBOT_TOPICS, read_signals
 
     viewer, page = lab.viewer, lab.page
+    running(lab, TINY)  # a policy that trots, so the legs move in the recording
     rec = tmp_path / "session"
     page.get_by_role("tab", name="Record").click()
     # viser's <label for> does not point at its input: find the input beside the label
@@ -477,8 +519,8 @@ def test_record_tab_records_a_session_that_reads_back(lab: Lab, tmp_path):
     # the scene is drawn from the log in another process; the page says when it is there
     expect(page.get_by_text("replay: ", exact=False)).to_be_visible(timeout=120_000)
     assert (rec / "scene.viser").stat().st_size > 1000
-    meta = (rec / "meta.json").read_text()
-    assert '"light"' in meta and TINY in meta
+    meta = json.loads((rec / "meta.json").read_text())  # what was running, whatever ran before
+    assert (meta["arm"], meta["policy"]) == (viewer.sim.arm, viewer.sim.policy_name)
     by_topic: dict[str, list[dict]] = {}
     for topic, m in read_signals(rec / "signals.mcap"):
         by_topic.setdefault(topic, []).append(m)
