@@ -39,6 +39,7 @@ from lab.paths import BASE_MODEL_PATH
 from lab.robot import build_alma
 from lab.robot import constants as C
 from lab.robot.conventions import JointLayout
+from lab.robot.hand_load import HandLoad
 from lab.robot.pinocchio_model import build_pinocchio
 from lab.robot.spatial import base_pose_from, rpy_to_matrix
 
@@ -424,14 +425,18 @@ def test_walking_command_on_the_exp1_reference():
 def test_casadi_rnea_matches_pinocchio(arm):
     """The MPC's CasADi RNEA (base fixed, gravity from roll and pitch) equals
     ``pinocchio.rnea`` of the full floating-base model at zero base velocity and
-    acceleration, armature included, for a tilted and turned base and any leg posture."""
+    acceleration, armature included, for a tilted and turned base, any leg posture and a
+    load of 0-5 kg in the hand (``HandLoad.apply`` on the Pinocchio model)."""
     desc = build_alma(arm)
     model = build_pinocchio(desc)
     data = model.createData()
     L = JointLayout.of(desc)
     rnea = arm_inverse_dynamics_function(desc, model)
+    hand = HandLoad.of(model)
     rng = np.random.default_rng(11)
-    for _ in range(20):
+    for i in range(20):
+        load = 0.0 if i % 4 == 0 else rng.uniform(0.0, 5.0)
+        hand.apply(model, load)
         rpy = rng.uniform(-0.6, 0.6, 3) * [1.0, 1.0, 5.0]
         q_arm, qd, qdd = rng.uniform(-2.0, 2.0, (3, 4)) * [[1.0], [4.0], [20.0]]
         q = pin.neutral(model)
@@ -442,8 +447,42 @@ def test_casadi_rnea_matches_pinocchio(arm):
         v, a = np.zeros(model.nv), np.zeros(model.nv)
         v[L.arm_v], a[L.arm_v] = qd, qdd
         expected = pin.rnea(model, data, q, v, a)[L.arm_v]
-        got = np.asarray(rnea(rpy[0:2], q_arm, qd, qdd)).ravel()
+        got = np.asarray(rnea(rpy[0:2], q_arm, qd, qdd, load)).ravel()
         np.testing.assert_allclose(got, expected, atol=1e-9)
+    hand.apply(model, 0.0)
+    np.testing.assert_allclose(model.inertias[hand.joint].mass, hand.bare.mass, atol=0.0)
+
+
+def test_known_load_enters_the_torque_bound(heavy):
+    """Heavy arm, stretched forward, 2.5 kg known in the hand: the plan's torques are the
+    loaded arm's (``tau_fn`` equals the CasADi RNEA with the load, which differs from the
+    bare arm's by more than 10 Nm at the shoulder), and its first interval keeps them
+    within the bound; a plan that does not know the load asks the loaded arm for more
+    than the bound. Bad loads get a ``ValueError`` and change nothing."""
+    _, mpc = heavy
+    q, qd = np.array(mpc.desc.arm.rest_q), np.zeros(4)
+    target = LEVEL[0:3] + np.array([0.75, 0.0, 0.3])
+    first: dict[float, np.ndarray] = {}
+    for load in (0.0, 2.5):
+        mpc.reset()
+        mpc.set_payload(load)
+        qk, qdk = q.copy(), qd.copy()
+        for k in range(150):
+            res = mpc.step(LEVEL, qk, qdk, target, t=0.01 * k)
+            qk, qdk, _ = res.joint_reference(0.01 * (k + 1))
+        zero = np.zeros(2)
+        loaded = np.asarray(mpc.arm_rnea(zero, res.q[0], res.qd[0], res.qdd[0], 2.5)).ravel()
+        bare = np.asarray(mpc.arm_rnea(zero, res.q[0], res.qd[0], res.qdd[0], 0.0)).ravel()
+        np.testing.assert_allclose(res.tau[0], loaded if load else bare, atol=1e-9)
+        first[load] = loaded
+        assert np.abs(loaded - bare).max() > 10.0  # the load's weight at the shoulder
+    assert np.abs(first[2.5][mpc.tau_joints]).max() <= mpc.tau_max.max() + 1e-2
+    assert np.abs(first[0.0][mpc.tau_joints]).max() > mpc.tau_max.max() + 1.0
+    for bad in (-1.0, math.nan, 25.0, "heavy"):
+        with pytest.raises(ValueError, match="0-20 kg"):
+            mpc.set_payload(bad)  # type: ignore[arg-type]
+    assert mpc.payload_kg == 2.5
+    mpc.set_payload(0.0)
 
 
 def _jump_run(mpc: ArmMpc, seconds: float = 3.0, hold: float = 0.5):
@@ -460,7 +499,7 @@ def _jump_run(mpc: ArmMpc, seconds: float = 3.0, hold: float = 0.5):
         if k % round(hold / 0.01) == 0:
             while True:
                 q_goal = rng.uniform(mpc.q_lower_mpc, mpc.q_upper_mpc) * [1.0, 0.5, 0.8, 1.0]
-                hold_tau = np.asarray(mpc.arm_rnea(np.zeros(2), q_goal, zero, zero)).ravel()
+                hold_tau = np.asarray(mpc.arm_rnea(np.zeros(2), q_goal, zero, zero, 0.0)).ravel()
                 if np.all(np.abs(hold_tau) <= 0.8 * mpc.tau_max):
                     break
             target = LEVEL[0:3] + np.asarray(mpc.arm_fk(q_goal)[0]).ravel()

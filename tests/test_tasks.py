@@ -295,6 +295,7 @@ def test_a_known_payload_enters_the_wrench_prediction_and_leaves_with_the_releas
             assert sim.stack.predictor.payload_kg == pytest.approx(kg, abs=0.06)
             assert sim.arm_ctrl.payload_kg == sim.stack.predictor.payload_kg
             sim.step(sim.decimation * 5)
+            assert sim.stack.mpc.payload_kg == sim.arm_ctrl.payload_kg  # the torque bound's
             sim._policy_tick()
             aware = sim.wrench_pred_b.copy()
             sim.interaction_aware = False
@@ -305,5 +306,7 @@ def test_a_known_payload_enters_the_wrench_prediction_and_leaves_with_the_releas
                 assert np.abs(aware - sim.wrench_pred_b).max() > 1e-3
             sim.release()
             assert sim.stack.predictor.payload_kg == 0.0 and sim.arm_ctrl.payload_kg == 0.0
+            sim.step(sim.decimation)
+            assert sim.stack.mpc.payload_kg == 0.0
         finally:
             sim.close()

@@ -29,7 +29,6 @@ joint: the base pose is read from the base body and its velocity is zero).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -41,6 +40,7 @@ from lab.robot import constants as C
 from lab.robot import conventions as cv
 from lab.robot.arm import require_arm
 from lab.robot.description import RobotDescription
+from lab.robot.hand_load import HandLoad
 from lab.robot.pinocchio_model import build_pinocchio
 
 
@@ -96,20 +96,13 @@ class ArmComputedTorque:
             self._root_dof = int(root.dofadr[0])
         self._base_body = model.body(desc.root.name).id
         self._a = np.zeros(pm.nv)
-        ee = pm.frames[pm.getFrameId("ee")]
-        self._ee_joint, self._ee_at = ee.parentJoint, ee.placement.translation.copy()
-        self._ee_inertia = pm.inertias[self._ee_joint].copy()
+        self._hand = HandLoad.of(pm)
         self.payload_kg = 0.0
 
     def set_payload(self, kg: float) -> None:
         """A point mass of ``kg`` at the end-effector in the controller's model (a known
         load in the hand: its weight and inertia enter the feed-forward); 0 removes it."""
-        m = float(kg)
-        if not (math.isfinite(m) and 0.0 <= m <= 20.0):
-            raise ValueError(f"a known payload is 0-20 kg; got {kg!r}")
-        point = pin.Inertia(m, self._ee_at, np.zeros((3, 3)))
-        self.pin_model.inertias[self._ee_joint] = self._ee_inertia + point
-        self.payload_kg = m
+        self.payload_kg = self._hand.apply(self.pin_model, kg)
 
     def pinocchio_state(self, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
         """Pinocchio ``(q, v)`` of the current MuJoCo state (``conventions`` conversion)."""

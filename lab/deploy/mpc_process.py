@@ -50,11 +50,14 @@ def solve_tick(
     twist: np.ndarray,
     command: np.ndarray | None,
     gait_phase: float | None = None,
+    load_kg: float = 0.0,
 ) -> tuple[MpcResult, float]:
     """One MPC tick on copied inputs (so it may run beside the loop: in the loop, a thread
-    or the child), the base walking when ``own``; the result and its wall time (ms)."""
+    or the child), the base walking when ``own``, ``load_kg`` known in the hand; the
+    result and its wall time (ms)."""
     t0 = time.perf_counter()
     mpc.mobile_base = own
+    mpc.set_payload(load_kg)
     res = mpc.step(base, q, qd, target, t, base_twist=twist, command=command,
                    gait_phase=gait_phase)  # fmt: skip
     return res, 1e3 * (time.perf_counter() - t0)

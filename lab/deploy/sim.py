@@ -200,7 +200,7 @@ class AlmaSim(Readouts, Targeting):
         ``ValueError`` says why not, and nothing changes)."""
         grip = self.task.grasp.close(self.data)
         self._event("grasp", {"grip": grip})
-        if self.payload_known:  # the controller and the prediction carry its weight
+        if self.payload_known:  # controller, prediction and the MPC (this tick on) carry it
             self.arm_ctrl.set_payload(self.task.held_mass_kg())
             self.stack.predictor.set_payload(self.task.held_mass_kg())
 
@@ -324,7 +324,7 @@ class AlmaSim(Readouts, Targeting):
         state = (self._base_pose6(), d.qpos[L.arm_q].copy(), d.qvel[L.arm_v].copy())
         job = (self.stack.mpc, own, *state, self.target_preview(), self.time,
                self.base_twist_heading(), None if own else self.command.copy(),
-               self.gait_phase())  # fmt: skip
+               self.gait_phase(), self.arm_ctrl.payload_kg)  # fmt: skip
         for plan in self.mpc_runner.tick(job, self.desc.arm_config):
             self._take_plan(*plan)
         self._note_lost_process()

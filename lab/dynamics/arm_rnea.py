@@ -12,15 +12,16 @@ import pinocchio as pin
 from lab.robot.arm import require_arm
 from lab.robot.casadi_kinematics import _axis_of, axis_angle_matrix, rpy_matrix
 from lab.robot.description import RobotDescription
+from lab.robot.hand_load import HandLoad
 from lab.robot.pinocchio_model import build_pinocchio
 
 
-def _body_force(inertia: pin.Inertia, vel: tuple[Any, Any], acc: tuple[Any, Any]) -> tuple:
-    """The force and moment ``(f, n)`` a body of ``inertia`` needs for the spatial velocity
-    ``vel = (v, w)`` and acceleration ``acc = (dv, dw)`` (its joint's frame, about its
-    origin): ``I (dv, dw) + (v, w) x* I (v, w)``."""
-    m, c = float(inertia.mass), ca.DM(inertia.lever)
-    I_o = ca.DM(inertia.inertia) - m * ca.skew(c) @ ca.skew(c)  # about the joint origin
+def _body_force(m: Any, c: Any, I_c: Any, vel: tuple[Any, Any], acc: tuple[Any, Any]) -> tuple:
+    """The force and moment ``(f, n)`` a body of mass ``m``, centre of mass ``c`` and
+    rotational inertia ``I_c`` about it needs for the spatial velocity ``vel = (v, w)``
+    and acceleration ``acc = (dv, dw)`` (its joint's frame, about its origin):
+    ``I (dv, dw) + (v, w) x* I (v, w)``."""
+    I_o = I_c - m * ca.skew(c) @ ca.skew(c)  # about the joint origin
 
     def times_inertia(lin: Any, ang: Any) -> Any:
         return m * (lin - ca.cross(c, ang)), m * ca.cross(c, lin) + I_o @ ang
@@ -31,16 +32,23 @@ def _body_force(inertia: pin.Inertia, vel: tuple[Any, Any], acc: tuple[Any, Any]
     return f_lin + ca.cross(w, h_lin), f_ang + ca.cross(w, h_ang) + ca.cross(v, h_lin)
 
 
+def _link_force(inertia: pin.Inertia, vel: tuple[Any, Any], acc: tuple[Any, Any]) -> tuple:
+    """``_body_force`` of a link's Pinocchio ``inertia``."""
+    return _body_force(float(inertia.mass), ca.DM(inertia.lever), ca.DM(inertia.inertia), vel, acc)
+
+
 def arm_inverse_dynamics_function(
     desc: RobotDescription, model: pin.Model | None = None
 ) -> ca.Function:
-    """``arm_rnea(roll_pitch (2,), q, qd, qdd (n,)) -> tau (n,)``: the arm's joint torques
-    (Nm) by the recursive Newton-Euler algorithm in CasADi, with the base fixed (base
+    """``arm_rnea(roll_pitch (2,), q, qd, qdd (n,), load) -> tau (n,)``: the arm's joint
+    torques (Nm) by the recursive Newton-Euler algorithm in CasADi, with the base fixed (base
     velocity and acceleration ignored, as in the wrench prediction) and gravity rotated into
     the base frame by the base roll and pitch (``R_world_base = Rz Ry Rx``; yaw does not
     change it). Built from the Pinocchio model's joint placements, link inertias and
     armature, so it equals ``pinocchio.rnea`` of the full model at zero base velocity and
-    acceleration (a test checks it to 1e-9).
+    acceleration (a test checks it to 1e-9). ``load`` (kg) is a point mass at the
+    end-effector (``lab.robot.hand_load``): the model's ``ee`` joint body gains
+    ``(load, p_ee, 0)``, as ``HandLoad.apply`` gives the Pinocchio model.
 
     Spatial vectors are ``(linear, angular)`` in each joint's frame, about its origin; a
     joint ``i`` with placement ``(R_i, p_i)`` in its parent's frame and revolute axis
@@ -61,6 +69,9 @@ def arm_inverse_dynamics_function(
     if pm.parents[ids[0]] != 1 or any(pm.parents[j] not in pos for j in ids[1:]):
         raise RuntimeError(f"arm joints {arm.joints} are not a subtree on the base")
     rp, q, qd, qdd = (ca.SX.sym(nm, k) for nm, k in (("rp", 2), ("q", n), ("qd", n), ("qdd", n)))
+    load, hand = ca.SX.sym("load"), HandLoad.of(pm)
+    if hand.joint not in pos:
+        raise RuntimeError(f"the end-effector is not on an arm joint of {arm.joints}")
     g = float(np.linalg.norm(pm.gravity.linear))
     g_b = rpy_matrix(ca.vertcat(rp[0], rp[1], 0.0)).T @ ca.DM([0.0, 0.0, -g])
     zero = ca.DM.zeros(3)
@@ -84,7 +95,10 @@ def arm_inverse_dynamics_function(
         )
         vel[jid] = (v, w)
         R_of[jid], p_of[jid] = R, p
-    force = {jid: _body_force(pm.inertias[jid], vel[jid], acc[jid]) for jid in ids}
+    force = {jid: _link_force(pm.inertias[jid], vel[jid], acc[jid]) for jid in ids}
+    j = hand.joint
+    held = _body_force(load, ca.DM(hand.at), ca.DM.zeros(3, 3), vel[j], acc[j])
+    force[j] = (force[j][0] + held[0], force[j][1] + held[1])
     tau: list[Any] = [None] * n
     for i in reversed(range(n)):
         jid = ids[i]
@@ -98,5 +112,9 @@ def arm_inverse_dynamics_function(
             pl, pa = force[parent]
             force[parent] = (pl + f_p, pa + R @ f_ang + ca.cross(p, f_p))
     return ca.Function(
-        "arm_rnea", [rp, q, qd, qdd], [ca.vertcat(*tau)], ["roll_pitch", "q", "qd", "qdd"], ["tau"]
+        "arm_rnea",
+        [rp, q, qd, qdd, load],
+        [ca.vertcat(*tau)],
+        ["roll_pitch", "q", "qd", "qdd", "load"],
+        ["tau"],
     )

@@ -44,6 +44,7 @@ import pinocchio as pin
 from lab.robot.arm import require_arm
 from lab.robot.conventions import JointLayout
 from lab.robot.description import RobotDescription
+from lab.robot.hand_load import HandLoad
 from lab.robot.mujoco_model import MOUNT_SENSOR_SITE
 from lab.robot.pinocchio_model import build_pinocchio
 from lab.robot.spatial import cross
@@ -91,21 +92,14 @@ class WrenchPredictor:
         self._a = np.zeros(self.model.nv)
         link = arm.base_link_inertial
         self._link_mass, self._link_com = link.mass, np.asarray(link.com, dtype=float)
-        ee = self.model.frames[self.model.getFrameId("ee")]
-        self._ee_joint, self._ee_at = ee.parentJoint, ee.placement.translation.copy()
-        self._ee_inertia = self.model.inertias[self._ee_joint].copy()
+        self._hand = HandLoad.of(self.model)
         self.payload_kg = 0.0
 
     def set_payload(self, kg: float) -> None:
         """A point mass of ``kg`` at the end-effector in the prediction's arm model (a
         known load in the hand: its weight and inertia enter the predicted wrench); 0
         removes it."""
-        m = float(kg)
-        if not (np.isfinite(m) and 0.0 <= m <= 20.0):
-            raise ValueError(f"a known payload is 0-20 kg; got {kg!r}")
-        point = pin.Inertia(m, self._ee_at, np.zeros((3, 3)))
-        self.model.inertias[self._ee_joint] = self._ee_inertia + point
-        self.payload_kg = m
+        self.payload_kg = self._hand.apply(self.model, kg)
 
     def wrench(
         self, R_world_base: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray

@@ -14,8 +14,7 @@ over ``STARTS`` starts:
 - carry: the fraction put on the goal table, the end-effector's mean error and the base's
   mean tilt while the box is held, at 0, 2.5 and 5 kg, its mass unknown to the arm; and
   the fraction put on the goal table at 2.5 and 5 kg with its mass known to the arm
-  controller and the wrench prediction (``AlmaSim.payload_known``; the MPC's torque
-  bound does not take it yet).
+  controller, the MPC's torque bound and the wrench prediction (``AlmaSim.payload_known``).
 
 ``--quick``: ``ours`` alone, one start, the door, the 30 kg cart and the 2.5 kg box.
 """
@@ -56,8 +55,8 @@ def _sim(policy: str, task, aware: bool, start: int):
 def task_job(policy: str, task: str, aware: bool, start: int, mass_kg: float,
              known: bool = False) -> dict:  # fmt: skip
     """One demo of shipped ``policy`` on ``task`` (``mass_kg``: the cart's or the box's;
-    ``known``: the carried box's mass in the arm controller and the wrench prediction,
-    ``AlmaSim.payload_known``)."""
+    ``known``: the carried box's mass in the arm controller, the MPC and the wrench
+    prediction, ``AlmaSim.payload_known``)."""
     from lab.tasks import TaskSpec
     from lab.tasks.demo import run_demo
 

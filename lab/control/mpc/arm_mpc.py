@@ -45,6 +45,7 @@ from lab.dynamics.arm_rnea import arm_inverse_dynamics_function
 from lab.robot.arm import require_arm
 from lab.robot.casadi_kinematics import arm_fk_function, ee_world_function
 from lab.robot.description import RobotDescription
+from lab.robot.hand_load import check_load_kg
 from lab.robot.pinocchio_model import build_pinocchio
 
 STILL_TARGET_M = 1e-3  # m, the target's spread over the horizon below which it stands still
@@ -76,6 +77,7 @@ class ArmMpc:
         self.config = cfg = config or MpcConfig()
         self.base_params = base_params or BaseModelParams.load()
         self.mobile_base = cfg.mobile_base
+        self.payload_kg = 0.0  # the known load in the hand, in the torque bound (set_payload)
         self.n = len(arm.joints)
         self.nx = NXB + 2 * self.n
         self.K = cfg.nodes
@@ -133,6 +135,11 @@ class ArmMpc:
         self._ee_plan, self._tau_plan = plan_functions(self.ee_world, self.arm_rnea, K, n)
 
     # -- state ----------------------------------------------------------------------------
+    def set_payload(self, kg: float) -> None:
+        """A known load of ``kg`` in the hand: its weight and inertia enter the planned
+        torques (the torque bound, ``lab.robot.hand_load``); 0 removes it."""
+        self.payload_kg = check_load_kg(kg)
+
     def reset(self) -> None:
         """Forget the previous plan (the next ``step`` starts from a resting guess)."""
         self._w_prev: np.ndarray | None = None
@@ -315,7 +322,8 @@ class ArmMpc:
 
             self._ik = ArmIk(self.desc)
         q_new = reseed_posture(self._ik, self.arm_rnea, self.tau_max, target_end, X_end[0:NB],
-                               X_end[NXB : NXB + self.n], self.config.reseed_reach_m)  # fmt: skip
+                               X_end[NXB : NXB + self.n], self.config.reseed_reach_m,
+                               self.payload_kg)  # fmt: skip
         if q_new is not None:
             self.warm_start(b, q, q_new, keep_base=True)
             if self.config.reseed_transit:
@@ -360,6 +368,7 @@ class ArmMpc:
         else:
             point, weights, alpha = 0.0, (0.0, 0.0), W.alpha_walking
         pvec[L.anchor], pvec[L.anchor_w], pvec[L.alpha] = point, weights, alpha
+        pvec[L.load] = self.payload_kg
         return pvec
 
     def _aim(self, b: np.ndarray, q: np.ndarray, target: np.ndarray, pvec: np.ndarray,
@@ -430,18 +439,11 @@ class ArmMpc:
 
     def _tau_of_plan(self, res: MpcResult) -> np.ndarray:
         bp = res.base_pose[:-1, 3:5]
-        return np.asarray(self._tau_plan(bp, res.q[:-1], res.qd[:-1], res.qdd))
+        return np.asarray(self._tau_plan(bp, res.q[:-1], res.qd[:-1], res.qdd, self.payload_kg))
 
-    def _result(
-        self,
-        w: np.ndarray,
-        t_now: float,
-        target: np.ndarray,
-        target_err: float,
-        t_start: tuple[float, float],
-        status: MpcStatus,
-        message: str,
-    ) -> MpcResult:
+    def _result(self, w: np.ndarray, t_now: float, target: np.ndarray, target_err: float,
+                t_start: tuple[float, float], status: MpcStatus,
+                message: str) -> MpcResult:  # fmt: skip
         n, cfg = self.n, self.config
         X, U = self.plan_layout.split(w)
         # the linearised disc constraint can overshoot for one tick

@@ -47,7 +47,9 @@ class ParamLayout:
     - ``anchor`` (3,): the station-keeping anchor [x, y, yaw] (world);
     - ``anchor_w`` (2,): its weights [w_xy, w_yaw] (zero: no anchor);
     - ``alpha``: the arm's acceleration weight on a base that may walk (alpha_walking, or
-      alpha_station with an anchor).
+      alpha_station with an anchor);
+    - ``load``: the known load in the hand (kg; ``lab.robot.hand_load``), in the torque
+      bound's inverse dynamics.
 
     The OCP reads ``p`` through these slices and ``ArmMpc`` fills it through them."""
 
@@ -91,8 +93,12 @@ class ParamLayout:
         return self.anchor_w.stop
 
     @property
-    def size(self) -> int:
+    def load(self) -> int:
         return self.alpha + 1
+
+    @property
+    def size(self) -> int:
+        return self.load + 1
 
 
 SOLVERS = ("rti", "ipopt")

@@ -202,6 +202,7 @@ class _Params:
         self.rest = ca.reshape(p[L.rest], N_REST, K + 1)
         self.anchor, self.w_anchor = p[L.anchor], p[L.anchor_w]
         self.w_alpha = p[L.alpha]  # the arm's acceleration weight on a base that may walk
+        self.load = p[L.load]  # the known load in the hand (kg)
 
 
 class _Stages:
@@ -310,10 +311,10 @@ class _Constraints:
 
 
 def _torque_rows(prob: ArmProblem, V: _Stages, C: _Constraints, base_k: Any, k: int,
-                 tau_in: Any, jac_in: Any) -> None:  # fmt: skip
+                 tau_in: Any, jac_in: Any, load: Any) -> None:  # fmt: skip
     """Interval ``k``'s torque bound on the torque-bounded joints: the arm's inverse
-    dynamics on the base's roll and pitch, or the input symbols ``tau_in`` (and their
-    Jacobian ``jac_in``) for the RTI's QP."""
+    dynamics on the base's roll and pitch with ``load`` in the hand, or the input symbols
+    ``tau_in`` (and their Jacobian ``jac_in``) for the RTI's QP."""
     n, nbx, nbu, nxq = prob.n, V.nbx, V.nbu, V.nxq
     jt, nt = prob.tau_joints, len(prob.tau_joints)
     x, u = V.Xq[k], V.Uq[k]
@@ -329,7 +330,7 @@ def _torque_rows(prob: ArmProblem, V: _Stages, C: _Constraints, base_k: Any, k: 
                 C.jac[1].append(col)
                 C.jac[2].append(jac_in[i, k * 3 * n + c])
     else:
-        tau = prob.arm_rnea(base_k[3:5], th, om, al)[jt.tolist()]
+        tau = prob.arm_rnea(base_k[3:5], th, om, al, load)[jt.tolist()]
     C.add([tau], [-np.inf] * nt, list(prob.tau_max[jt]))
     C.bounded_twice(first, prob.tau_max[jt], V.stage(k) + nxq + nbu + n)
 
@@ -372,7 +373,7 @@ def transcribe(prob: ArmProblem, mobile: bool, p: Any, torque_inputs: bool = Fal
     split = torque_inputs and n_s > 0
     tau_in = ca.SX.sym("tau", nt, K) if split else None
     jac_in = ca.SX.sym("tau_jac", nt, 3 * n * K) if split else None
-    tau_args: list[list[Any]] = [[], [], [], []]  # roll/pitch, q, qd, qdd per node
+    tau_args: list[list[Any]] = [[], [], [], [], []]  # roll/pitch, q, qd, qdd, load per node
     ncon = [0] * (K + 1)
     for k in range(K):
         n_before = len(C.lbg)
@@ -386,10 +387,10 @@ def transcribe(prob: ArmProblem, mobile: bool, p: Any, torque_inputs: bool = Fal
             res.append(math.sqrt(W.cmd_rate_wz * dt) * u[2])
         if n_s:  # con_k: tau - s <= tau_max, tau + s >= -tau_max (s_k >= 0)
             i_s = V.stage(k) + V.nxq + V.nbu + n
-            for lst, e in zip(tau_args, (base[k][3:5], x[V.nbx : V.nbx + n], x[V.nbx + n :], al),
-                              strict=True):  # fmt: skip
+            node = (base[k][3:5], x[V.nbx : V.nbx + n], x[V.nbx + n :], al, P.load)
+            for lst, e in zip(tau_args, node, strict=True):
                 lst.append(e)
-            _torque_rows(prob, V, C, base[k], k, tau_in, jac_in)
+            _torque_rows(prob, V, C, base[k], k, tau_in, jac_in, P.load)
             lin[i_s] = cfg.torque_penalty * dt
             res.append(math.sqrt(_SLACK_QUADRATIC * dt) * V.z[i_s])
         if mobile:  # the walking base's weight, or the held base's (station keeping)

@@ -19,15 +19,15 @@ def torque_bounded_joints(arm_rnea: ca.Function, q_lower: np.ndarray, q_upper: n
     """Indices of the joints whose torque bound can matter: those whose largest
     inverse-dynamics torque over sampled extreme states (positions uniform in the
     limits, |omega| in [omega_max / 2, omega_max], |alpha| = alpha_max, roll and pitch
-    within +-0.4 rad) reaches half the bound. For the others (e.g. FA_ROT, under 2 Nm) the
-    bound is left out of the QP."""
+    within +-0.4 rad, nothing in the hand) reaches half the bound. For the others (e.g.
+    FA_ROT, under 2 Nm) the bound is left out of the QP."""
     n, m = len(q_lower), 4000
     rng = np.random.default_rng(0)
     q = rng.uniform(q_lower, q_upper, (m, n))
     qd = rng.choice([-1.0, 1.0], (m, n)) * rng.uniform(0.5, 1.0, (m, n)) * cfg.omega_max
     qdd = rng.choice([-1.0, 1.0], (m, n)) * cfg.alpha_max
     rp = rng.uniform(-0.4, 0.4, (m, 2))
-    tau = np.asarray(arm_rnea.map(m)(rp.T, q.T, qd.T, qdd.T)).T
+    tau = np.asarray(arm_rnea.map(m)(rp.T, q.T, qd.T, qdd.T, np.zeros((1, m)))).T
     return np.flatnonzero(np.abs(tau).max(axis=0) >= 0.5 * tau_max)
 
 
@@ -84,12 +84,13 @@ def build_solver(prob: ArmProblem, p: Any) -> tuple[Any, bool]:
 def plan_functions(ee_world: ca.Function, arm_rnea: ca.Function, K: int,
                    n: int) -> tuple[ca.Function, ca.Function]:  # fmt: skip
     """``ee_plan(base (K+1, 6), q (K+1, n)) -> (K+1, 3)``, the end-effector along a plan, and
-    ``tau_plan(roll/pitch (K, 2), q, qd, qdd (K, n)) -> (K, n)``, its inverse-dynamics
-    torques."""
+    ``tau_plan(roll/pitch (K, 2), q, qd, qdd (K, n), load) -> (K, n)``, its inverse-dynamics
+    torques with ``load`` (kg) in the hand."""
     bp, qs = ca.SX.sym("base", K + 1, NB), ca.SX.sym("q", K + 1, n)
     ee_rows = [ee_world(bp[k, :].T, qs[k, :].T).T for k in range(K + 1)]
     ee_plan = ca.Function("ee_plan", [bp, qs], [ca.vertcat(*ee_rows)])
     rp = ca.SX.sym("rp", K, 2)
     qk, qdk, qddk = (ca.SX.sym(nm, K, n) for nm in ("q", "qd", "qdd"))
-    rows = [arm_rnea(rp[k, :].T, qk[k, :].T, qdk[k, :].T, qddk[k, :].T).T for k in range(K)]
-    return ee_plan, ca.Function("tau_plan", [rp, qk, qdk, qddk], [ca.vertcat(*rows)])
+    load = ca.SX.sym("load")
+    rows = [arm_rnea(rp[k, :].T, qk[k, :].T, qdk[k, :].T, qddk[k, :].T, load).T for k in range(K)]
+    return ee_plan, ca.Function("tau_plan", [rp, qk, qdk, qddk, load], [ca.vertcat(*rows)])

@@ -66,20 +66,21 @@ def reseed_posture(
     base_end: np.ndarray,
     q_end: np.ndarray,
     reach_m: float,
+    load_kg: float = 0.0,
 ) -> np.ndarray | None:
     """Joints that reach ``target_end`` from the plan's final base pose ``base_end``
     within ``reach_m`` (``ik``: ``lab.control.ik.ArmIk``, started from the rest posture),
     in another basin than the plan's final posture ``q_end`` (a joint more than
     ``RESEED_BASIN_RAD`` away; in the same basin the plan is held back by its torque
     bound, not stuck), where the arm holds within ``tau_max`` (``arm_rnea``'s static
-    torques); None when there are none."""
+    torques, ``load_kg`` in the hand); None when there are none."""
     sol = ik.solve(target_end, base_end)
     if not sol.distance_m <= reach_m:
         return None
     if not np.max(np.abs(sol.q - q_end)) > RESEED_BASIN_RAD:
         return None
     z = np.zeros(len(q_end))
-    tau = np.asarray(arm_rnea(base_end[3:5], sol.q, z, z)).ravel()
+    tau = np.asarray(arm_rnea(base_end[3:5], sol.q, z, z, load_kg)).ravel()
     return None if np.any(np.abs(tau) > tau_max) else np.asarray(sol.q, dtype=float)
 
 

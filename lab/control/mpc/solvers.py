@@ -359,20 +359,21 @@ def rti_parts(prob: ArmProblem, ocp: Ocp) -> RtiParts:
 
 
 def tau_jac_map(prob: ArmProblem) -> tuple[ca.Function, bool]:
-    """``(roll/pitch (2, K), q, qd, qdd (n, K)) -> (tau (nt, K), [dtau_k/d(q, qd,
-    qdd)]_k (nt, 3 n K))`` for the bounded joints at every node: the torque rows of
+    """``(roll/pitch (2, K), q, qd, qdd (n, K), load (1, K)) -> (tau (nt, K), [dtau_k/d(q,
+    qd, qdd)]_k (nt, 3 n K))`` for the bounded joints at every node: the torque rows of
     the QP, and whether it is compiled to C (``config.compile_torque`` and a compiler
     found; ``compiled``). ``python -m lab.bench.mpc`` times both."""
     n, jt = prob.n, prob.tau_joints.tolist()
-    rp, q, qd, qdd = (
+    rp, q, qd, qdd, load = (
         ca.SX.sym("rp", 2),
         ca.SX.sym("q", n),
         ca.SX.sym("qd", n),
         ca.SX.sym("qdd", n),
+        ca.SX.sym("load"),
     )
-    tau = prob.arm_rnea(rp, q, qd, qdd)[jt]
+    tau = prob.arm_rnea(rp, q, qd, qdd, load)[jt]
     jac = ca.densify(ca.jacobian(tau, ca.vertcat(q, qd, qdd)))
-    fn = ca.Function("alma_arm_tau_jac", [rp, q, qd, qdd], [tau, jac])
+    fn = ca.Function("alma_arm_tau_jac", [rp, q, qd, qdd, load], [tau, jac])
     built = compiled(fn) if prob.config.compile_torque else None
     return (built or fn).map(prob.K), built is not None
 
