@@ -17,6 +17,7 @@ from __future__ import annotations
 import hashlib
 import os
 import subprocess
+from collections.abc import Callable
 from pathlib import Path
 
 REPO: Path = Path(__file__).resolve().parents[1]
@@ -81,6 +82,28 @@ _NOT_LOOP = (
 )  # fmt: skip
 
 
+# The experiments' modules that only summarise, judge, plot and report finished jobs: a
+# change to them changes no job's result.
+_REPORTING = tuple(
+    f"lab/experiments/{m}.py"
+    for m in ("__main__", "findings", "plotting", "report", "results", "stats")
+)
+
+
+def experiment_code(repo: Path = REPO) -> str:
+    """A 10-hex hash (as ``loop_code``) of what an experiment's job computes with: the
+    deployed loop's sources and the experiments' modules but those that only report
+    (``_REPORTING``), from the working tree at ``repo``. Two jobs with the same hash and
+    arguments ran the same code."""
+
+    def keep(rel: str) -> bool:
+        if rel.startswith("lab/experiments/"):
+            return rel.endswith(".py") and rel not in _REPORTING
+        return _is_loop_file(rel)
+
+    return _digest(_tree_files(LOOP_SOURCES, keep, repo))
+
+
 def _is_loop_file(rel: str) -> bool:
     if rel.startswith("lab/") and not rel.endswith(".py"):
         return False
@@ -102,6 +125,23 @@ def _git_show(commit: str, rel: str) -> bytes:
     ).stdout
 
 
+def _tree_files(sources: tuple[str, ...], keep: Callable[[str], bool],
+                repo: Path = REPO) -> list[tuple[str, bytes]]:  # fmt: skip
+    """``(repository path, bytes)`` of the files of the tree at ``repo`` under ``sources``
+    that ``keep`` selects."""
+    files = []
+    for src in sources:
+        root = repo / src
+        if not root.exists():
+            continue
+        paths = [root] if root.is_file() else sorted(root.rglob("*"))
+        for f in paths:
+            rel = f.relative_to(repo).as_posix()
+            if f.is_file() and "__pycache__" not in rel and keep(rel):
+                files.append((rel, f.read_bytes()))
+    return files
+
+
 def loop_code(commit: str | None = None) -> str:
     """A 10-hex hash of the deployed loop's sources (``LOOP_SOURCES`` less ``_NOT_LOOP``):
     the SHA-1 over each file's repository path and the SHA-1 of its bytes, in path order.
@@ -109,15 +149,7 @@ def loop_code(commit: str | None = None) -> str:
     between them changed. From the working tree, or (``commit``) from that commit's tree
     through git ("unknown" when git cannot read it)."""
     if commit is None:
-        files = []
-        for src in LOOP_SOURCES:
-            root = REPO / src
-            paths = [root] if root.is_file() else sorted(root.rglob("*"))
-            for f in paths:
-                rel = f.relative_to(REPO).as_posix()
-                if f.is_file() and "__pycache__" not in rel and _is_loop_file(rel):
-                    files.append((rel, f.read_bytes()))
-        return _digest(files)
+        return _digest(_tree_files(LOOP_SOURCES, _is_loop_file))
     try:
         names = subprocess.run(
             ["git", "ls-tree", "-r", "--name-only", commit, "--", *LOOP_SOURCES],

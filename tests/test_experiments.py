@@ -161,7 +161,7 @@ def _counted(x: int, scale: float) -> dict:
 
 
 def test_a_stopped_experiment_goes_on_from_its_finished_jobs(tmp_path):
-    from lab.experiments.common import ExperimentContext, run_jobs, spread
+    from lab.experiments.common import ExperimentContext, JobCache, job_key, run_jobs, spread
 
     ctx = ExperimentContext(workers=1, out=tmp_path, progress=False)
     jobs = [(x, 2.0) for x in range(4)]
@@ -182,8 +182,9 @@ def test_a_stopped_experiment_goes_on_from_its_finished_jobs(tmp_path):
     assert again[:4] == first and again[4]["y"] == 3.0
     assert CALLS == [(1, 3.0)]  # other arguments: another job
     # an unreadable job file is recomputed, and --fresh recomputes everything
-    broken = sorted((tmp_path / "exp" / "jobs").glob("*.json"))[0]
-    broken.write_text("{truncated")
+    cache = JobCache(tmp_path / "exp" / "jobs")
+    key = job_key(_counted, jobs[0], cache.digest(jobs[0]), cache.code)[0]
+    (tmp_path / "exp" / "jobs" / f"{key}.json").write_text("{truncated")
     CALLS.clear()
     assert run_jobs(_counted, jobs, ctx, "exp") == first and len(CALLS) == 1
     CALLS.clear()
@@ -213,8 +214,8 @@ def test_a_retrained_policy_invalidates_the_finished_jobs_that_name_it(tmp_path)
     (tmp_path / "ours" / "policy.pt").write_bytes(b"weights-2")
     after = policies_digest(tmp_path)
     assert after != before and policies_digest(tmp_path, ["ours"]) != ours_before
-    assert job_key(_counted, (1, 2.0), before)[0] != job_key(_counted, (1, 2.0), after)[0]
-    assert job_key(_counted, (1, 2.0), after)[0] != job_key(_counted, (2, 2.0), after)[0]
+    assert job_key(_counted, (1, 2.0), before, "c")[0] != job_key(_counted, (1, 2.0), after, "c")[0]
+    assert job_key(_counted, (1, 2.0), after, "c")[0] != job_key(_counted, (2, 2.0), after, "c")[0]
     # through the cache: retraining no_wrench reruns its job only; a manifest change of
     # ours (its description) reruns the jobs that name ours
     ctx = ExperimentContext(workers=1, out=tmp_path / "results", progress=False)
@@ -230,6 +231,30 @@ def test_a_retrained_policy_invalidates_the_finished_jobs_that_name_it(tmp_path)
     (tmp_path / "manifest.json").write_text(json.dumps(manifest))
     cache = JobCache(ctx.out / "exp" / "jobs", tmp_path)
     assert [cache.get(_named, job) is not None for job in jobs] == [False, False, False]
+
+
+def test_a_change_to_the_simulation_code_invalidates_every_finished_job(tmp_path, monkeypatch):
+    """``experiment_code`` follows the loop's and the experiments' modules, not the
+    viewer's or the reporting's; the job cache keys on it."""
+    import lab.experiments.common as common
+    from lab.paths import experiment_code
+
+    files = ["lab/deploy/sim.py", "lab/experiments/push.py", "lab/experiments/report.py",
+             "lab/app/viewer.py", "scenes/flat.toml", "policies/base_model.json"]  # fmt: skip
+    for rel in files:
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / rel).write_text("1")
+    seen = {experiment_code(tmp_path)}
+    for rel, counts in zip(files, (True, True, False, False, True, True), strict=True):
+        (tmp_path / rel).write_text("2")
+        now = experiment_code(tmp_path)
+        assert (now not in seen) == counts, rel
+        seen.add(now)
+    cache = common.JobCache(tmp_path / "jobs", tmp_path)
+    cache.put(_named, ("ours", 1.0), _named("ours", 1.0), 0.1)
+    assert common.JobCache(tmp_path / "jobs", tmp_path).get(_named, ("ours", 1.0))
+    monkeypatch.setattr(common, "experiment_code", lambda: "another")
+    assert common.JobCache(tmp_path / "jobs", tmp_path).get(_named, ("ours", 1.0)) is None
 
 
 def _named(policy: str, x: float) -> dict:
@@ -258,6 +283,8 @@ def test_a_reduced_push_comparison_is_deterministic_and_ours_holds_at_least_no_w
 
 @pytest.mark.slow
 def test_all_experiments_run_quick_and_write_their_results(tmp_path):
+    from lab.paths import experiment_code
+
     out = tmp_path / "results"
     r = subprocess.run(
         [sys.executable, "-m", "lab.experiments", "all", "--quick", "--out", str(out)],
@@ -265,9 +292,12 @@ def test_all_experiments_run_quick_and_write_their_results(tmp_path):
     )  # fmt: skip
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     report = (out / "REPORT.md").read_text()
+    code = experiment_code()
+    assert f"Every experiment's jobs ran job code `{code}`" in report
     for name in EXPERIMENTS:
         doc = json.loads((out / name / "result.json").read_text())
         assert doc["quick"] and doc["experiment"] == name and doc["commit"]
+        assert doc["jobs"]["code"] == code
         assert (out / name / "plot.png").stat().st_size > 5000, name
         assert f"## {name}:" in report, name
     assert "Not run yet" not in report

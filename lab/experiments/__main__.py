@@ -95,8 +95,9 @@ def main() -> None:
         wall_s = time.perf_counter() - t0
         jobs = ctx.reused.get(name)
         if jobs and jobs["reused"]:
+            at = ", ".join(jobs["commits"])
             print(f"  reused {jobs['reused']} of {jobs['reused'] + jobs['computed']} jobs "
-                  f"from {out / name / 'jobs'} (commits {', '.join(jobs['commits'])}; "
+                  f"from {out / name / 'jobs'} (job code {jobs['code']}, commits {at}; "
                   "--fresh recomputes them)", flush=True)  # fmt: skip
         path = write_result(name, ctx, pols, res, wall_s)
         exp.plot(res, path.parent / "plot.png")

@@ -7,12 +7,14 @@ setting each) run in worker processes of one torch thread each, every job seeded
 own arguments, so a result depends only on the seeds and not on how many workers ran it.
 
 Finished jobs are kept: each one's result goes to ``out/NAME/jobs/KEY.json`` the moment it
-ends, keyed by the job function, its arguments and a digest of the files and manifest
-entries of the shipped policies its arguments name (``policies_digest``), with the commit
-it ran at. A later run of the same experiment reuses them, so a long run that was stopped
-goes on where it was, and retraining one policy reruns only the jobs that name it;
-``fresh`` recomputes every job (after a change to the simulation code, whose effect the
-key cannot see).
+ends, keyed by the job function, its arguments, a digest of the files and manifest
+entries of the shipped policies its arguments name (``policies_digest``) and a hash of the
+code a job computes with (``lab.paths.experiment_code``: the deployed loop, the envs, the
+learning code and the experiments' own modules, not the viewer or the reporting), with
+the commit it ran at. A later run of the same experiment reuses them, so a long run that
+was stopped goes on where it was, across commits that change none of that code;
+retraining one policy reruns only the jobs that name it, and a change to the simulation
+code reruns every job. ``fresh`` recomputes every job anyway.
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from lab.paths import POLICIES_DIR, RESULTS_DIR, git_commit
+from lab.paths import POLICIES_DIR, RESULTS_DIR, experiment_code, git_commit
 
 
 @dataclass
@@ -80,9 +82,11 @@ def job_policies(job: tuple) -> tuple[str, ...]:
     return tuple(sorted({a for a in job if isinstance(a, str)}))
 
 
-def job_key(fn: Callable[..., Any], job: tuple, digest: str) -> tuple[str, dict]:
-    """The cache key of ``fn(*job)`` and what it is made of."""
-    what = {"fn": f"{fn.__module__}.{fn.__qualname__}", "job": list(job), "policies": digest}
+def job_key(fn: Callable[..., Any], job: tuple, digest: str, code: str) -> tuple[str, dict]:
+    """The cache key of ``fn(*job)`` and what it is made of (``digest``: the policies',
+    ``code``: ``experiment_code``)."""
+    what = {"fn": f"{fn.__module__}.{fn.__qualname__}", "job": list(job), "policies": digest,
+            "code": code}  # fmt: skip
     text = json.dumps(what, sort_keys=True, default=repr)
     return hashlib.sha256(text.encode()).hexdigest()[:20], what
 
@@ -99,6 +103,7 @@ class JobCache:
 
     def __init__(self, directory: Path, root: Path = POLICIES_DIR) -> None:
         self.dir, self.root = directory, root
+        self.code = experiment_code()
         self._digests: dict[tuple[str, ...], str] = {}
 
     def digest(self, job: tuple) -> str:
@@ -114,7 +119,7 @@ class JobCache:
     def get(self, fn: Callable[..., Any], job: tuple) -> dict | None:
         """The stored record of ``fn(*job)`` ({"result", "commit", ...}), None when there
         is none or it is unreadable (then the job runs again)."""
-        key, what = job_key(fn, job, self.digest(job))
+        key, what = job_key(fn, job, self.digest(job), self.code)
         try:
             doc = json.loads(self._path(key).read_text())
         except (OSError, ValueError):
@@ -124,7 +129,7 @@ class JobCache:
         return doc
 
     def put(self, fn: Callable[..., Any], job: tuple, result: Any, wall_s: float) -> None:
-        key, what = job_key(fn, job, self.digest(job))
+        key, what = job_key(fn, job, self.digest(job), self.code)
         self.dir.mkdir(parents=True, exist_ok=True)
         doc = {"key": what, "commit": git_commit(), "wall_s": round(wall_s, 1),
                "result": result}  # fmt: skip
@@ -163,6 +168,7 @@ def run_jobs(
     info["reused"] += len(jobs) - len(todo)
     info["computed"] += len(todo)
     info["commits"] = sorted(set(info["commits"]) | commits)
+    info["code"] = cache.code  # every job, reused or computed, ran this code
     bar = tqdm(total=len(jobs), desc=desc, unit="job", disable=not ctx.progress, leave=False)
     bar.update(len(jobs) - len(todo))
 

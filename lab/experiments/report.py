@@ -37,10 +37,11 @@ def section(name: str, res: dict, root: Path) -> list[str]:
         total = jobs["reused"] + jobs.get("computed", 0)
         at = ", ".join(f"`{c}`" for c in dict.fromkeys(map(_short, jobs.get("commits", []))))
         reused = f"; {jobs['reused']} of {total} jobs reused from an earlier run at {at}"
+    code = f", job code `{jobs['code']}`" if jobs.get("code") else ""
     lines = [
         f"## {name}: {exp.title}",
         "",
-        f"`{res['command']}` ({mode} run, commit `{commit}`, "
+        f"`{res['command']}` ({mode} run, commit `{commit}`{code}, "
         f"{res.get('wall_s', 0) / 60:.1f} min{reused}); policies: {pols}",
         "",
         "| claim | paper | ours | ours / paper | difference, 95 % interval | verdict |",
@@ -65,6 +66,17 @@ def count_verdicts(found) -> str:
     return "; ".join(f"{sum(f.verdict == v for f in found)} {v}" for v in VERDICTS)
 
 
+def _code_line(codes: dict[str, str]) -> str:
+    """Which job code (``lab.paths.experiment_code``) the experiments' jobs ran."""
+    kinds = set(codes.values())
+    if kinds == {"not recorded"}:
+        return "**Job code.** Not recorded: these results ran before jobs were keyed on it."
+    if len(kinds) == 1:
+        return f"**Job code.** Every experiment's jobs ran job code `{kinds.pop()}`."
+    by = ", ".join(f"{name} `{code}`" for name, code in codes.items())
+    return f"**Job code.** Not one for all: {by}."
+
+
 def write_report(root: Path = RESULTS_DIR) -> Path:
     lines = [
         "# Our numbers beside the paper's",
@@ -73,7 +85,7 @@ def write_report(root: Path = RESULTS_DIR) -> Path:
         "by hand (prose that explains a difference goes in `results/NAME/notes.md`).",
         "",
     ]
-    missing, found, body = [], [], []
+    missing, found, body, codes = [], [], [], {}
     for name in EXPERIMENTS:
         res = read_result(name, root)
         if res is None:
@@ -81,6 +93,7 @@ def write_report(root: Path = RESULTS_DIR) -> Path:
             continue
         found += EXPERIMENTS[name].findings(res["results"])
         body += section(name, res, root)
+        codes[name] = (res.get("jobs") or {}).get("code") or "not recorded"
     lines += [
         f"**Summary.** {len(found)} claims: {count_verdicts(found)}. A claim is *reproduced* "
         "when the 95 % interval over seeds of the difference it is about lies on the paper's "
@@ -90,6 +103,8 @@ def write_report(root: Path = RESULTS_DIR) -> Path:
         "A claim of several comparisons takes the worst of them. A claim shown without an "
         "interval (a single run, or a result saved before the per-seed values were kept) is "
         "judged on its direction alone.",
+        "",
+        _code_line(codes),
         "",
         *body,
     ]

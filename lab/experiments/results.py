@@ -3,7 +3,8 @@
 It holds ``{"experiment", "command", "commit", "quick", "seeds", "policies" (each policy's
 manifest entry and ``shipped`` record), "results", "wall_s", "jobs"}``, where ``"jobs"``
 counts the jobs computed by this run and those reused from an earlier one, with the
-commits these ran at (``lab.experiments.common``); the experiment's plots go beside it.
+commits these ran at and the job code all of them ran (``lab.experiments.common``); the
+experiment's plots go beside it.
 ``lab.experiments.report`` builds ``results/REPORT.md`` from these files alone.
 """
 
@@ -17,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from lab.experiments.common import ExperimentContext
-from lab.paths import RESULTS_DIR, git_commit
+from lab.paths import RESULTS_DIR, experiment_code, git_commit
 
 
 def manifest_entries(names: Sequence[str]) -> dict[str, dict]:
@@ -63,7 +64,8 @@ def write_result(
         "policies": manifest_entries(policies),
         "results": _finite(results),
         "wall_s": round(wall_s, 1),
-        "jobs": ctx.reused.get(name, {"reused": 0, "computed": 0, "commits": []}),
+        "jobs": {"reused": 0, "computed": 0, "commits": [], "code": experiment_code()}
+        | ctx.reused.get(name, {}),
     }
     path = d / "result.json"
     path.write_text(json.dumps(doc, indent=1, default=float, allow_nan=False) + "\n")
