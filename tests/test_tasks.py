@@ -183,12 +183,57 @@ def test_the_task_folder_builds_the_objects_grasps_and_rejects_bad_masses():
         assert v.sim.task_spec.cart_mass_kg == 20.0 and tp.demo is not None
         while not tp.demo.finished:
             v.sim.step(4)
-            tp.tick(v.sim)
+            tp.tick(v.sims())
         assert tp.demo.result(v.sim).done
         from lab.app.task_panel import progress_text
 
         assert "**done**" in progress_text(v.sim, tp.demo)
     finally:
+        v.sim.close()
+        v.server.stop()
+
+
+@pytest.mark.slow
+def test_compare_mode_gives_the_twin_the_task_its_grasp_and_its_own_demo():
+    """Compare mode on with a task set: the twin gets the task (its objects built in its
+    world and drawn with it), the task options, Grasp (refused far from a handle, for
+    both), and a demo of its own that advances on its own ticks; the compare table shows
+    each robot's task figure; switching the task switches both."""
+    from lab.app.compare import compare_table, each
+    from lab.app.viewer import LabViewer, ViewerConfig
+    from lab.recording.reconstruct import free_port
+
+    v = LabViewer(ViewerConfig(host="127.0.0.1", port=free_port(), policy="ours"))
+    tp = v.task_panel
+    try:
+        tp.task.value = "door"
+        tp.aware.value = True
+        v._drain()
+        v._start_twin("no_wrench")
+        twin = v.twin
+        assert twin is not None and twin.task_spec == v.sim.task_spec
+        assert twin.interaction_aware and twin.task_spec.name == "door"
+        assert twin.model.body("door_panel").id in v.twin_view.handles  # drawn with the twin
+        v.commands.put(each(v.sims, "grasp"))
+        v._drain()
+        assert "cm from the nearest handle (door_grip)" in v.message.content
+        v.commands.put(v._start_demo)
+        v._drain()
+        assert len(tp.demos) == 2
+        for _ in range(round(4.0 / (4 * v.sim.model.opt.timestep))):  # 4 s, both robots
+            for sim in v.sims():
+                sim.step(4)
+            tp.tick(v.sims())
+        assert [d.k for d in tp.demos] == [1, 1]  # each is past its first move, on its own
+        a, b = (np.asarray(sim.target_w) for sim in v.sims())
+        assert np.linalg.norm(a - b) < 0.2  # the same handle in each robot's world
+        assert compare_table(v.compare_rows()).count("door open") == 2
+        tp.task.value = "cart"
+        v._drain()
+        assert twin.task_spec.name == "cart" and tp.demos == []
+        assert twin.model.body("cart").id in v.twin_view.handles
+    finally:
+        v._stop_twin()
         v.sim.close()
         v.server.stop()
 

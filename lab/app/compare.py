@@ -9,7 +9,9 @@ robot's own base frame:
 - a target ``p`` (world, asked of the first robot at base pose ``(b_1, R_1)``) becomes
   ``b_2 + R_2 R_1^T (p - b_1)`` for the twin: the same offset from its base;
 - a push of force ``f_b`` (base frame) acts on each as ``R_i f_b``;
-- payload, occlusion, base command, policy resets, arm and terrain switches are the same.
+- payload, occlusion, base command, policy resets, arm and terrain switches are the same;
+- so are the task (its objects are built in each robot's world and drawn shifted with the
+  twin), its options, Grasp and Release, and the Demo, which runs its script on each.
 
 ``CompareRow`` is one robot's line of the panel's side-by-side table; ``TwinView`` draws
 the twin.
@@ -17,12 +19,14 @@ the twin.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 import viser
 
-from lab.app.drawing import Overlay, add_ground, wrench_overlay, wrench_segments
+from lab.app.drawing import Overlay, add_ground, object_meshes, wrench_overlay, wrench_segments
+from lab.app.task_panel import task_figure
 from lab.deploy.sim import AlmaSim
 from lab.robot.meshes import body_meshes
 
@@ -36,6 +40,33 @@ def twin_target(main: AlmaSim, twin: AlmaSim, p_w: np.ndarray) -> np.ndarray:
     return b2 + R2 @ (R1.T @ (np.asarray(p_w, dtype=float) - b1))
 
 
+def follow(main: AlmaSim, twin: AlmaSim) -> None:
+    """Give the twin the first robot's task (objects built anew: it respawns), task
+    options, payload, occlusion and base command."""
+    twin.set_task(main.task_spec)
+    twin.interaction_aware, twin.payload_known = main.interaction_aware, main.payload_known
+    twin.set_payload(main.payload_kg)
+    twin.set_occlusion(main.occlusion)
+    twin.set_manual_command(main.manual_command)
+
+
+def each(sims: Callable[[], list[AlmaSim]], action: str) -> Callable[[], None]:
+    """A command that calls ``sim.<action>()`` on every robot ``sims()`` gives, the first
+    first (a refused grasp raises there)."""
+
+    def run() -> None:
+        for sim in sims():
+            getattr(sim, action)()
+
+    return run
+
+
+def set_all(sims: list[AlmaSim], option: str, on: bool) -> None:
+    """``sim.<option> = on`` on every robot."""
+    for sim in sims:
+        setattr(sim, option, on)
+
+
 @dataclass
 class CompareRow:
     """One robot's figures in the side-by-side table."""
@@ -47,6 +78,7 @@ class CompareRow:
     ee_error_cm: float
     force_pred_n: float  # |F| predicted at t+0
     force_meas_n: float  # |F| measured at the mount
+    task: str = ""  # the task's figure (``task_figure``)
 
     @staticmethod
     def of(label: str, sim: AlmaSim) -> CompareRow:
@@ -58,6 +90,7 @@ class CompareRow:
             ee_error_cm=100.0 * float(sim.ee_error_m),
             force_pred_n=float(np.linalg.norm(sim.wrench_pred_b[0, 0:3])),
             force_meas_n=float(np.linalg.norm(sim.wrench_meas_b[0:3])),
+            task=task_figure(sim),
         )
 
 
@@ -72,6 +105,7 @@ def compare_table(rows: list[CompareRow]) -> str:
         ("EE error", [f"{r.ee_error_cm:.1f} cm" for r in rows]),
         ("force predicted (t+0)", [f"{r.force_pred_n:.0f} N" for r in rows]),
         ("force measured", [f"{r.force_meas_n:.0f} N" for r in rows]),
+        ("task", [r.task for r in rows]),
     ]
     body = ["| " + name + " | " + " | ".join(v) + " |" for name, v in lines]
     return "\n".join([head, sep, *body])
@@ -102,6 +136,9 @@ class TwinView:
             self.handles[twin.model.body(name).id] = sc.add_mesh_trimesh(
                 f"/twin/{name}", mesh, cast_shadow=False, receive_shadow=False
             )
+        for bid, (name, mesh) in object_meshes(twin.model, twin.base_body).items():
+            self.handles[bid] = sc.add_mesh_trimesh(f"/twin/objects/{name}", mesh,
+                                                    cast_shadow=False)  # fmt: skip
         ground, _ = add_ground(sc, "/twin_ground", twin.terrain, OFFSET_W, grid=False)
         if ground is not None:
             self.handles["ground"] = ground

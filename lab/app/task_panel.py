@@ -14,8 +14,8 @@ from lab.tasks.demo import DemoRunner
 from lab.tasks.task import BOX_MASS_RANGE_KG, CART_DONE_M, CART_MASS_RANGE_KG, DOOR_OPEN_DEG
 
 
-def progress_text(sim: AlmaSim, demo: DemoRunner | None) -> str:
-    """The readout: the task's figure against its goal, the grasp, and the demo's state."""
+def task_figure(sim: AlmaSim) -> str:
+    """The task's figure against its goal (markdown)."""
     task, name = sim.task, sim.task_spec.name
     got = task.progress(sim.data)
     if name == "door":
@@ -27,7 +27,12 @@ def progress_text(sim: AlmaSim, demo: DemoRunner | None) -> str:
         fig = "box **on the goal table**" if got["box_on_goal"] else "box not on the goal table"
     else:
         fig = "free reaching: no object"
-    g = task.grasp
+    return fig
+
+
+def progress_text(sim: AlmaSim, demo: DemoRunner | None) -> str:
+    """The readout: the task's figure against its goal, the grasp, and the demo's state."""
+    fig, g, got = task_figure(sim), sim.task.grasp, sim.task.progress(sim.data)
     if g.held is not None:
         hand = f"holding `{g.held}` ({g.force_n:.0f} N of {g.break_n:.0f})"
     elif g.broke_at_n is not None:
@@ -79,14 +84,20 @@ class TaskPanel:
         grasp.on_click(lambda _: on_grasp())
         release.on_click(lambda _: on_release())
         demo.on_click(lambda _: on_demo())
-        self.demo: DemoRunner | None = None
+        self.demos: list[DemoRunner] = []  # a running demo: one per robot (compare mode: two)
+
+    @property
+    def demo(self) -> DemoRunner | None:
+        """The first robot's demo, if one was started."""
+        return self.demos[0] if self.demos else None
 
     def spec(self) -> TaskSpec:
         """The task and masses shown (``ValueError`` for a mass out of its range)."""
         return TaskSpec(str(self.task.value), float(self.cart_mass.value),
                         float(self.box_mass.value))  # fmt: skip
 
-    def tick(self, sim: AlmaSim) -> None:
-        """After the loop's steps: advance a running demo."""
-        if self.demo is not None and not self.demo.finished:
-            self.demo.tick(sim)
+    def tick(self, sims: list[AlmaSim]) -> None:
+        """After the loop's steps: advance each robot's running demo."""
+        for demo, sim in zip(self.demos, sims, strict=False):
+            if not demo.finished:
+                demo.tick(sim)

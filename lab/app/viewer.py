@@ -23,6 +23,7 @@ from typing import Literal
 import numpy as np
 import viser
 
+from lab.app import compare as twins
 from lab.app.compare import OFFSET_W, CompareRow, TwinView, compare_table, twin_target
 from lab.app.drawing import RobotOverlays, add_ground, object_meshes
 from lab.app.number_boxes import NUMBER_BOX_FIX
@@ -173,11 +174,11 @@ class LabViewer:
                                   on_reset=lambda: q(self._reset))  # fmt: skip
         with gui.add_folder("Task"):
             self.task_panel = TaskPanel(gui, on_task=lambda: q(self._set_task),
-                                        on_grasp=lambda: q(self.sim.grasp),
-                                        on_release=lambda: q(self.sim.release),
+                                        on_grasp=lambda: q(twins.each(self.sims, "grasp")),
+                                        on_release=lambda: q(twins.each(self.sims, "release")),
                                         on_demo=lambda: q(self._start_demo),
-                                        on_option=lambda k, on: q(lambda: setattr(
-                                            self.sim, k, on)))  # fmt: skip
+                                        on_option=lambda k, on: q(lambda: twins.set_all(
+                                            self.sims(), k, on)))  # fmt: skip
         with gui.add_folder("Push"):
             self.push = PushPanel(gui, on_edit=lambda: self._enqueue(self._echo_push),
                                   on_push=lambda: self._enqueue(self._push))  # fmt: skip
@@ -220,15 +221,18 @@ class LabViewer:
 
     def _set_task(self) -> None:
         """The Task folder's task and masses, its objects built anew (the robot respawns)."""
-        self.task_panel.demo = None
+        self.task_panel.demos = []
         self.sim.set_task(self.task_panel.spec())
         self._build_robot()
         self.gizmo.position = tuple(self.sim.target_w)
+        if self.twin is not None:
+            self.twin.set_task(self.sim.task_spec)
+            self._build_twin()
 
     def _start_demo(self) -> None:
         if self.task_panel.spec() != self.sim.task_spec or self.sim.task.grasp.held:
             self._set_task()  # the demo starts from the task as set, the hand open
-        self.task_panel.demo = DemoRunner(self.sim)
+        self.task_panel.demos = [DemoRunner(sim) for sim in self.sims()]
 
     def _reset(self) -> None:
         for sim in self.sims():
@@ -292,7 +296,7 @@ class LabViewer:
 
     def _start_twin(self, policy: str) -> None:
         """Compare mode on with ``policy`` on the twin: both robots restart at the spawn
-        point with the same payload, occlusion and base command."""
+        point with the same task, payload, occlusion and base command (``follow``)."""
         names = self.sim.policy_names()
         if policy not in names:
             raise ValueError(f"compare: unknown policy {policy!r}; valid: {names}")
@@ -301,10 +305,8 @@ class LabViewer:
                        mpc_worker=self.cfg.mpc_worker)  # fmt: skip
         twin.set_policy(policy)
         self.sim.reset()
-        twin.set_payload(self.sim.payload_kg)
-        twin.set_occlusion(self.sim.occlusion)
-        twin.set_manual_command(self.sim.manual_command)
-        self.twin = twin
+        self.task_panel.demos, self.twin = [], twin
+        twins.follow(self.sim, twin)
         if self.recorder is not None:
             self.recorder.set_twin(twin, OFFSET_W)
         self.compare.on.value, self.compare.policy.value = True, policy
@@ -431,7 +433,7 @@ class LabViewer:
         while self.running:
             t0 = time.perf_counter()
             self._drain()
-            self.task_panel.tick(self.sim)
+            self.task_panel.tick(self.sims())
             debt += in_range(self.simp.speed) * dt_frame / self.sim.model.opt.timestep
             steps = int(debt)
             debt -= steps

@@ -46,9 +46,8 @@ def arm_inverse_dynamics_function(
     the base frame by the base roll and pitch (``R_world_base = Rz Ry Rx``; yaw does not
     change it). Built from the Pinocchio model's joint placements, link inertias and
     armature, so it equals ``pinocchio.rnea`` of the full model at zero base velocity and
-    acceleration (a test checks it to 1e-9). ``load`` (kg) is a point mass at the
-    end-effector (``lab.robot.hand_load``): the model's ``ee`` joint body gains
-    ``(load, p_ee, 0)``, as ``HandLoad.apply`` gives the Pinocchio model.
+    acceleration (a test checks it to 1e-9). ``load`` (kg): a point mass at the end-effector,
+    ``(load, p_ee, 0)`` on the ``ee`` frame's joint body, as ``HandLoad.apply`` adds it.
 
     Spatial vectors are ``(linear, angular)`` in each joint's frame, about its origin; a
     joint ``i`` with placement ``(R_i, p_i)`` in its parent's frame and revolute axis
