@@ -68,9 +68,13 @@ def cart_script() -> list[Move]:
     ]
 
 
+DOOR_ARC_DEG = 125  # how far along the arc the pull aims at the end (the leaf lags it)
+
+
 def door_script() -> list[Move]:
     """Grasp the lever, turn it down, then pull the handle along the panel's arc about
-    the hinge (``DOOR_AT``: the leaf swings towards the robot, at -x)."""
+    the hinge (``DOOR_AT``: the leaf swings towards the robot, at -x), 5 degrees a second
+    up to ``DOOR_ARC_DEG``; the script ends as soon as the door is open."""
     hinge = DOOR_AT.world(np.array([0.0, 0.45, 0.0]))
     radius = 0.82
 
@@ -83,7 +87,7 @@ def door_script() -> list[Move]:
         Move(_site("door_grip", (-0.1, 0.0, 0.05)), 3.0),
         Move(_site("door_grip"), 2.0, "grasp"),
         Move(_ee((0.0, 0.0, -0.1)), 1.5),  # the lever turned down
-        *[Move(arc(deg), 1.0) for deg in range(5, 100, 5)],
+        *[Move(arc(deg), 1.0) for deg in range(5, DOOR_ARC_DEG + 1, 5)],
     ]
 
 
