@@ -34,8 +34,28 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+import foxglove
 import numpy as np
 import tyro
+from foxglove.channels import FrameTransformsChannel, SceneUpdateChannel
+from foxglove.messages import (
+    ArrowPrimitive,
+    Color,
+    CubePrimitive,
+    FrameTransform,
+    FrameTransforms,
+    LinePrimitive,
+    LinePrimitiveLineType,
+    ModelPrimitive,
+    Point3,
+    Pose,
+    Quaternion,
+    SceneEntity,
+    SceneUpdate,
+    SpherePrimitive,
+    Timestamp,
+    Vector3,
+)
 
 from lab.recording.signals import TWIN_PREFIX, read_stamped, repair_signals, schema_of
 
@@ -52,7 +72,6 @@ def _glb(mesh) -> bytes:
 
 
 def _stamp(ns: int):
-    from foxglove.messages import Timestamp
 
     return Timestamp(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
 
@@ -124,8 +143,6 @@ class _Writer:
     """The channels of the export on a private ``foxglove.Context``."""
 
     def __init__(self, out: Path) -> None:
-        import foxglove
-        from foxglove.channels import FrameTransformsChannel, SceneUpdateChannel
 
         self.ctx = foxglove.Context()
         self.mcap = foxglove.open_mcap(out, allow_overwrite=True, context=self.ctx)
@@ -134,7 +151,6 @@ class _Writer:
         self.json: dict[str, foxglove.Channel] = {}
 
     def signal(self, topic: str, m: dict, ns: int) -> None:
-        import foxglove
 
         if topic not in self.json:
             self.json[topic] = foxglove.Channel(topic, schema=schema_of(topic), context=self.ctx)
@@ -145,14 +161,6 @@ class _Writer:
 
 
 def _robot_update(r: _Robot, ns: int):
-    from foxglove.messages import (
-        ModelPrimitive,
-        Pose,
-        Quaternion,
-        SceneEntity,
-        SceneUpdate,
-        Vector3,
-    )
 
     ident = Pose(position=Vector3(x=0, y=0, z=0), orientation=Quaternion(x=0, y=0, z=0, w=1))
     ents = [
@@ -166,16 +174,6 @@ def _robot_update(r: _Robot, ns: int):
 
 def _terrain_update(r: _Robot, ns: int):
     """The heightfield as a mesh, or flat ground as a 20 m square."""
-    from foxglove.messages import (
-        Color,
-        CubePrimitive,
-        ModelPrimitive,
-        Pose,
-        Quaternion,
-        SceneEntity,
-        SceneUpdate,
-        Vector3,
-    )
 
     from lab.app.drawing import terrain_mesh
 
@@ -198,15 +196,6 @@ def _terrain_update(r: _Robot, ns: int):
 def _arrow_update(r: _Robot, frame: dict, pos: np.ndarray, quat: np.ndarray, ns: int,
                   f_scale: float, t_scale: float):  # fmt: skip
     """Arrows of the predicted and measured wrenches (``drawing.wrench_segments``)."""
-    from foxglove.messages import (
-        ArrowPrimitive,
-        Color,
-        Pose,
-        Quaternion,
-        SceneEntity,
-        SceneUpdate,
-        Vector3,
-    )
 
     from lab.app.drawing import wrench_segments
 
@@ -238,18 +227,6 @@ def _arrow_update(r: _Robot, frame: dict, pos: np.ndarray, quat: np.ndarray, ns:
 
 
 def _target_update(r: _Robot, frame: dict, ns: int):
-    from foxglove.messages import (
-        Color,
-        LinePrimitive,
-        LinePrimitiveLineType,
-        Point3,
-        Pose,
-        Quaternion,
-        SceneEntity,
-        SceneUpdate,
-        SpherePrimitive,
-        Vector3,
-    )
 
     tgt, mpc = frame.get("/target"), frame.get("/mpc")
     spheres, lines = [], []
@@ -284,8 +261,6 @@ def _rot_wxyz(q: np.ndarray) -> np.ndarray:
 
 
 def _tf(r: _Robot, pos: np.ndarray, quat: np.ndarray, ns: int) -> list:
-    from foxglove.messages import FrameTransform, Quaternion, Vector3
-
     return [FrameTransform(timestamp=_stamp(ns), parent_frame_id=WORLD, child_frame_id=r.frame(n),
                            translation=Vector3(x=p[0], y=p[1], z=p[2]),
                            rotation=Quaternion(x=q[1], y=q[2], z=q[3], w=q[0]))
@@ -295,7 +270,6 @@ def _tf(r: _Robot, pos: np.ndarray, quat: np.ndarray, ns: int) -> list:
 def export_foxglove(path: Path, out: Path | None = None) -> FoxgloveExport:
     """Write recording ``path``'s Foxglove file (module doc) to ``out`` (default:
     ``path/foxglove.mcap``) and return what was written."""
-    from foxglove.messages import FrameTransforms
 
     path = Path(path)
     log = path / "signals.mcap"
