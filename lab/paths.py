@@ -90,11 +90,11 @@ _REPORTING = tuple(
 )
 
 
-def experiment_code(repo: Path = REPO) -> str:
+def experiment_code(repo: Path | None = None) -> str:
     """A 10-hex hash (as ``loop_code``) of what an experiment's job computes with: the
     deployed loop's sources and the experiments' modules but those that only report
-    (``_REPORTING``), from the working tree at ``repo``. Two jobs with the same hash and
-    arguments ran the same code."""
+    (``_REPORTING``), from the working tree at ``repo`` (None: ``REPO``). Two jobs with the
+    same hash and arguments ran the same code."""
 
     def keep(rel: str) -> bool:
         if rel.startswith("lab/experiments/"):
@@ -126,9 +126,10 @@ def _git_show(commit: str, rel: str) -> bytes:
 
 
 def _tree_files(sources: tuple[str, ...], keep: Callable[[str], bool],
-                repo: Path = REPO) -> list[tuple[str, bytes]]:  # fmt: skip
-    """``(repository path, bytes)`` of the files of the tree at ``repo`` under ``sources``
-    that ``keep`` selects."""
+                repo: Path | None = None) -> list[tuple[str, bytes]]:  # fmt: skip
+    """``(repository path, bytes)`` of the files of the tree at ``repo`` (None: ``REPO``)
+    under ``sources`` that ``keep`` selects."""
+    repo = REPO if repo is None else repo
     files = []
     for src in sources:
         root = repo / src
