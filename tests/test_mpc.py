@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import subprocess
@@ -474,6 +475,11 @@ def test_known_load_enters_the_torque_bound(heavy):
         loaded = np.asarray(mpc.arm_rnea(zero, res.q[0], res.qd[0], res.qdd[0], 2.5)).ravel()
         bare = np.asarray(mpc.arm_rnea(zero, res.q[0], res.qd[0], res.qdd[0], 0.0)).ravel()
         np.testing.assert_allclose(res.tau[0], loaded if load else bare, atol=1e-9)
+        if load:  # the plan keeps the load it was made with (a child process's plan too)
+            mpc.set_payload(0.0)
+            again = dataclasses.replace(res)
+            np.testing.assert_allclose(again.tau[0], loaded, atol=1e-9)
+            mpc.set_payload(load)
         first[load] = loaded
         assert np.abs(loaded - bare).max() > 10.0  # the load's weight at the shoulder
     assert np.abs(first[2.5][mpc.tau_joints]).max() <= mpc.tau_max.max() + 1e-2

@@ -14,10 +14,11 @@ from lab.tasks.demo import DemoRunner
 from lab.tasks.task import BOX_MASS_RANGE_KG, CART_DONE_M, CART_MASS_RANGE_KG, DOOR_OPEN_DEG
 
 
-def task_figure(sim: AlmaSim) -> str:
-    """The task's figure against its goal (markdown)."""
+def task_figure(sim: AlmaSim, got: dict | None = None) -> str:
+    """The task's figure against its goal (markdown); ``got``: ``sim.task.progress`` if
+    already read."""
     task, name = sim.task, sim.task_spec.name
-    got = task.progress(sim.data)
+    got = task.progress(sim.data) if got is None else got
     if name == "door":
         fig = f"door open **{got['door_deg']:.0f} deg** of {DOOR_OPEN_DEG:.0f}"
         fig += " (latched)" if task.latched else ""
@@ -32,7 +33,8 @@ def task_figure(sim: AlmaSim) -> str:
 
 def progress_text(sim: AlmaSim, demo: DemoRunner | None) -> str:
     """The readout: the task's figure against its goal, the grasp, and the demo's state."""
-    fig, g, got = task_figure(sim), sim.task.grasp, sim.task.progress(sim.data)
+    got, g = sim.task.progress(sim.data), sim.task.grasp
+    fig = task_figure(sim, got)
     if g.held is not None:
         hand = f"holding `{g.held}` ({g.force_n:.0f} N of {g.break_n:.0f})"
     elif g.broke_at_n is not None:

@@ -439,7 +439,7 @@ class ArmMpc:
 
     def _tau_of_plan(self, res: MpcResult) -> np.ndarray:
         bp = res.base_pose[:-1, 3:5]
-        return np.asarray(self._tau_plan(bp, res.q[:-1], res.qd[:-1], res.qdd, self.payload_kg))
+        return np.asarray(self._tau_plan(bp, res.q[:-1], res.qd[:-1], res.qdd, res.load_kg))
 
     def _result(self, w: np.ndarray, t_now: float, target: np.ndarray, target_err: float,
                 t_start: tuple[float, float], status: MpcStatus,
@@ -467,6 +467,7 @@ class ArmMpc:
             message=message,
             anchor=None if self.station.anchor is None else self.station.anchor.copy(),
             standoff=self._standoff,
+            load_kg=self.payload_kg,
             ee_fn=self._ee_of_plan,
             tau_fn=self._tau_of_plan,
         )

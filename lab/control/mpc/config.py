@@ -400,6 +400,7 @@ class MpcResult:
     message: str = ""
     anchor: np.ndarray | None = None  # (3,) the station-keeping anchor [x, y, yaw], if held
     standoff: np.ndarray | None = None  # (3,) where a walking base heads [x, y, yaw], if any
+    load_kg: float = 0.0  # the known load in the hand the plan was made with
     ee_fn: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = field(
         default=None, repr=False, compare=False
     )
@@ -422,9 +423,10 @@ class MpcResult:
     @cached_property
     def tau(self) -> np.ndarray:
         """(K, n) planned joint torques (Nm): the arm's inverse dynamics (base fixed,
-        gravity from the planned roll and pitch) at the start of each interval,
-        ``RNEA(q_k, qd_k, qdd_k)``; computed on first access. With the torque bound on,
-        ``|tau[0]| <= MpcConfig.torque_margin * effort`` for the bounded joints."""
+        gravity from the planned roll and pitch, ``load_kg`` in the hand) at the start of
+        each interval, ``RNEA(q_k, qd_k, qdd_k)``; computed on first access. With the
+        torque bound on, ``|tau[0]| <= MpcConfig.torque_margin * effort`` for the bounded
+        joints."""
         if self.tau_fn is None:
             return np.full(self.qdd.shape, np.nan)
         return self.tau_fn(self)
