@@ -355,3 +355,39 @@ def test_a_known_payload_enters_the_wrench_prediction_and_leaves_with_the_releas
             assert sim.stack.mpc.payload_kg == 0.0
         finally:
             sim.close()
+
+
+def test_the_cart_ladders_climb_together_and_each_stops_at_its_first_failure(monkeypatch):
+    """The tasks experiment's cart figure: every (policy, setting, start) ladder runs one
+    mass at a time, all ladders still climbing in one batch, and keeps the last mass pulled
+    3 m; a ladder that failed runs no heavier mass."""
+    from types import SimpleNamespace
+
+    from lab.experiments import tasks as exp
+    from lab.experiments.common import ExperimentContext
+
+    pols = [SimpleNamespace(name=n, variant=n, seed=0) for n in ("ours", "no_wrench")]
+    limit = {("ours", False): 40.0, ("ours", True): 60.0, ("no_wrench", False): 0.0,
+             ("no_wrench", True): 20.0}  # fmt: skip
+    batches: list[list[tuple]] = []
+
+    def fake_run_jobs(fn, jobs, ctx, desc):
+        jobs = list(jobs)
+        if jobs and jobs[0][1] == "cart":
+            batches.append(jobs)
+        return [{"done": j[1] != "cart" or j[4] <= limit[(j[0], j[2])],
+                 "seconds": 1.0, "falls": 0, "ee_err_m": 0.01, "tilt_deg": 2.0}
+                for j in jobs]  # fmt: skip
+
+    monkeypatch.setattr(exp, "pick", lambda ctx, variants: pols)
+    monkeypatch.setattr(exp, "run_jobs", fake_run_jobs)
+    res = exp.run(ExperimentContext(progress=False))
+    got = {(r["policy"], r["aware"], r["start"]): r["cart_kg"] for r in res["cart_rows"]}
+    assert len(got) == 2 * 2 * exp.STARTS
+    for (p, a, _), kg in got.items():
+        assert kg == limit[(p, a)]
+    assert [len(b) for b in batches] == [12, 9, 9, 6, 6, 3, 3]  # climbing ladders per rung
+    for b in batches:
+        assert len({j[4] for j in b}) == 1  # one mass per batch
+    summary = res["summary"]["cart kg pulled 3 m"]
+    assert summary["aware=True"]["ours"]["mean"] == 60.0

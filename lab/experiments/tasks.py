@@ -91,17 +91,17 @@ def run(ctx: ExperimentContext) -> dict:
     keys = ("policy", "task", "aware", "start", "mass_kg", "known")
     rows = [dict(zip(keys, (*j, False)[:6], strict=True)) | r
             for j, r in zip(jobs, run_jobs(task_job, jobs, ctx, "tasks"), strict=True)]  # fmt: skip
-    cart_rows = []
-    for p in pols:  # the cart's ladder stops at the first mass not pulled 3 m
-        for a in (False, True):
-            for s in starts:
-                best = 0.0
-                for m in carts:
-                    (r,) = run_jobs(task_job, [(p.name, "cart", a, s, m)], ctx, "tasks")
-                    if not r["done"]:
-                        break
-                    best = m
-                cart_rows.append({"policy": p.name, "aware": a, "start": s, "cart_kg": best})
+    cart_rows = [{"policy": p.name, "aware": a, "start": s, "cart_kg": 0.0}
+                 for p in pols for a in (False, True) for s in starts]  # fmt: skip
+    climbing = list(cart_rows)  # each ladder stops at its first mass not pulled 3 m
+    for m in carts:  # one rung of every ladder still climbing at a time, in parallel
+        if not climbing:
+            break
+        ran = run_jobs(task_job, [(r["policy"], "cart", r["aware"], r["start"], m)
+                                  for r in climbing], ctx, "tasks")  # fmt: skip
+        climbing = [r for r, out in zip(climbing, ran, strict=True) if out["done"]]
+        for r in climbing:
+            r["cart_kg"] = m
     of = {p.name: p for p in pols}
     for r in rows + cart_rows:
         r["variant"], r["seed"] = of[r["policy"]].variant, of[r["policy"]].seed
