@@ -42,6 +42,34 @@ def test_a_far_target_draws_the_base_onto_the_line_to_it_with_room_to_reach(mpc)
         assert within_reach(ws, np.array([g[0], g[1], *LEVEL[2:5], g[2]]), p)
 
 
+def test_the_standoff_is_the_best_distance_of_the_one_by_one_search(mpc):
+    """``standoff`` tries every distance at once; it picks what trying each ``D`` in turn
+    with ``comfortable`` (first best kept) picks, bit for bit, or None with it."""
+    ws = mpc.workspace
+    mid = 0.5 * (ws.r_min + ws.r_max)
+    rng = np.random.default_rng(3)
+    nones = 0
+    for i in range(300):
+        b = np.r_[rng.uniform(-2, 2, 2), rng.uniform(0.4, 0.6), rng.uniform(-0.2, 0.2, 2),
+                  rng.uniform(-3, 3)]  # fmt: skip
+        p = np.r_[b[0:2] + rng.uniform(-0.3, 0.3, 2) * (1 if i % 5 else 10), rng.uniform(0.2, 1.3)]
+        u = (p[0:2] - b[0:2]) / math.hypot(*(p[0:2] - b[0:2]))
+        best, gap = None, np.inf
+        for D in np.arange(0.3, 1.0 + 1e-9, 0.01):
+            g = p[0:2] - D * u
+            r = comfortable(ws, _seen_from(np.array([g[0], g[1], b[5]]), b, p))
+            if r is not None and abs(r - mid) < gap:
+                best, gap = g, abs(r - mid)
+        got = standoff(ws, b, p)
+        if best is None:
+            assert got is None
+            nones += 1
+        else:
+            assert got is not None
+            np.testing.assert_array_equal(got, [best[0], best[1], b[5]])
+    assert 0 < nones < 150  # both kinds of case were tried
+
+
 def test_a_target_over_the_trunk_sends_the_base_back(mpc):
     ws = mpc.workspace
     p = np.array([0.22, 0.0, 0.56])  # 6 cm above the base's origin: in the trunk box

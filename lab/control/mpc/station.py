@@ -69,21 +69,28 @@ def comfortable(workspace: Workspace, p_b: np.ndarray) -> float | None:
 
 def standoff(workspace: Workspace, base_pose: np.ndarray, point_w: np.ndarray) -> np.ndarray | None:
     """The standoff ``[x, y, yaw]`` of a walking base for the target ``point_w`` (module
-    docstring); None when no distance in ``STANDOFF_RANGE_M`` puts it comfortably in reach."""
+    docstring); None when no distance in ``STANDOFF_RANGE_M`` puts it comfortably in reach.
+    Every distance ``D`` is tried at once; the first of equally good ones wins."""
     b = np.asarray(base_pose, dtype=float)
     p = np.asarray(point_w, dtype=float)
     d = p[0:2] - b[0:2]
     dist = math.hypot(d[0], d[1])
     u = d / dist if dist > 1e-3 else np.array([math.cos(b[5]), math.sin(b[5])])
     R = rpy_to_matrix(b[3:6])
-    mid = 0.5 * (workspace.r_min + workspace.r_max)
-    best, best_gap = None, math.inf
-    for D in np.arange(STANDOFF_RANGE_M[0], STANDOFF_RANGE_M[1] + 1e-9, 0.01):
-        g = p[0:2] - D * u
-        r = comfortable(workspace, R.T @ (p - np.array([g[0], g[1], b[2]])))
-        if r is not None and abs(r - mid) < best_gap:
-            best, best_gap = g, abs(r - mid)
-    return None if best is None else np.array([best[0], best[1], b[5]])
+    D = np.arange(STANDOFF_RANGE_M[0], STANDOFF_RANGE_M[1] + 1e-9, 0.01)
+    g = p[0:2] - D[:, None] * u  # (N, 2)
+    rel = np.column_stack([p[0] - g[:, 0], p[1] - g[:, 1], np.full(len(D), p[2] - b[2])])
+    p_b = rel @ R  # each row R^T (p - [g, b_z])
+    m = STANDOFF_MARGIN_M
+    r = np.sqrt(np.sum((p_b - workspace.shoulder_b) ** 2, axis=1))
+    in_shell = (workspace.r_min + m <= r) & (r <= workspace.r_max - m)
+    in_box = np.all((p_b > workspace.box_lo - m) & (p_b < workspace.box_hi + m), axis=1)
+    ok = np.flatnonzero(in_shell & ~in_box)
+    if ok.size == 0:
+        return None
+    gap = np.abs(r[ok] - 0.5 * (workspace.r_min + workspace.r_max))
+    best = g[ok[int(np.argmin(gap))]]
+    return np.array([best[0], best[1], b[5]])
 
 
 class StationKeeping:
