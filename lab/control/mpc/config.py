@@ -253,9 +253,8 @@ class MpcConfig:
     path to that posture (``reseed``); at most once per ``reseed_cooldown_s``.
     ``reseed_transit``: the plan then follows that path to its end (``reseed.Transit``).
     Off by default: it frees an arm wound to its limits on a pinned base, but on a walking
-    robot the heavy arm's sweep (about 3 s, the end-effector up to 0.9 m off) shakes the
-    base; an Exp. 1 soak with it had a fall and p90 218 mm (10 min, rough, seed 0,
-    ``teacher_calm``) against 0 falls and 70 mm without.
+    robot the heavy arm's sweep (seconds long, the end-effector far from any target)
+    shakes the base.
 
     ``gait_offset``: while a gait clock runs and the base stands (held at its anchor, or
     pinned), the plan aims at the target less the end-effector error it left at the same

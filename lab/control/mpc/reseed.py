@@ -4,9 +4,7 @@ The real-time iteration takes one Gauss-Newton step per tick from the previous p
 it follows the basin it is in. An arm that arrives at a target folded the wrong way (for
 example the shoulder turned by pi and the elbow at its limit, with the target above the
 shoulder) stays there: every plan stops short of the target, and no small step from it
-gets closer. The measured case (heavy arm, rough ground, Experiment 1): the plan's end
-stayed 0.15-0.17 m short for three 5-s holds while a posture 0.17 m from the shoulder
-reached the target.
+gets closer, for whole holds of Experiment 1, while another posture reaches the target.
 
 The rule, once per tick: when the plan's end has stopped more than ``short_m`` short of
 its target for ``after_s``, the inverse kinematics (``lab.control.ik``, started from the
