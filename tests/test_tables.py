@@ -49,3 +49,22 @@ def test_a_branched_run_does_not_list_the_rows_it_copied(tmp_path, monkeypatch):
          init_from=str(tmp_path / "teacher_a_s0"))  # fmt: skip
     got = [(r["run"], r["iteration"]) for r in tables.evals_rows("soak")]
     assert got == [("teacher_a_s0", "4700"), ("teacher_b_s0", "5000")], got
+
+
+def test_the_tracking_table_rounds_each_figure_and_keeps_inf(tmp_path, monkeypatch):
+    """Logged floats (``1.4000000000000001``) are shown rounded, in cm where the column says
+    so; a step that never settled shows ``inf``, a reference not run ``-``."""
+    monkeypatch.setattr(tables, "RUNS_DIR", tmp_path)
+    row = {"iteration": 600, "kind": "tracking", "track_settle_1cm_s": 1.4000000000000001,
+           "track_final_m": 0.0031, "track_moving_0.2_mean_m": 0.0061,
+           "track_moving_0.5_mean_m": 0.0149, "track_moving_0.8_mean_m": 0.033,
+           "track_split_plan_m": 0.0045, "track_split_base_m": 0.0088,
+           "track_split_execution_m": 0.0219, "track_idle_m_per_min": 0.002,
+           "track_idle_deg_per_min": 0.18, "track_reach_s": "", "track_commit": "abc"}  # fmt: skip
+    _run(tmp_path, "student_x_s0", [row, row | {"iteration": 601, "track_settle_1cm_s": "inf"}])
+    lines = tables.tracking_table().splitlines()
+    assert len(lines) == 3  # the newest row only
+    assert lines[2] == ("| `student_x_s0` | inf | 0.3 | 0.6 / 1.5 / 3.3 | 0.45 / 0.88 / 2.19 "
+                        "| 0.002, 0.18 | - | abc |"), lines[2]  # fmt: skip
+    _run(tmp_path, "student_y_s0", [row])
+    assert "| `student_y_s0` | 1.40 | 0.3 |" in tables.tracking_table()

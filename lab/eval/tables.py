@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import re
 import sys
 from pathlib import Path
@@ -131,25 +132,33 @@ def exp1_table() -> str:
     return "\n".join(lines)
 
 
+def _num(v: str, scale: float = 1.0, digits: int = 1) -> str:
+    """A logged number scaled and rounded for a table ("inf" kept); "-" when not logged."""
+    try:
+        x = scale * float(v)
+    except (TypeError, ValueError):
+        return "-"
+    return f"{x:.{digits}f}" if math.isfinite(x) else str(x)
+
+
 def tracking_table() -> str:
     newest = {r["run"]: r for r in evals_rows("tracking")}
-    lines = ["| run | settle to 1 cm (s) | final (cm) | moving 0.2 / 0.5 / 0.8 m/s mean (cm) "
+    lines = ["| run | settle to 1 cm, worst step (s) | final (cm) "
+             "| moving 0.2 / 0.5 / 0.8 m/s mean (cm) | split: plan / base model / execution (cm) "
              "| idle drift (m/min, deg/min) | reach 1.5 m (s) | commit |",
-             "|---|---|---|---|---|---|---|"]  # fmt: skip
-
-    def cm(v: str) -> str:
-        try:
-            return f"{100 * float(v):.1f}"
-        except (TypeError, ValueError):
-            return "-"
-
+             "|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for run in sorted(newest):
         r = newest[run]
-        moving = " / ".join(cm(r[f"track_moving_{v}_mean_m"]) for v in ("0.2", "0.5", "0.8"))
+        moving = " / ".join(_num(r[f"track_moving_{v}_mean_m"], 100) for v in ("0.2", "0.5", "0.8"))
+        split = " / ".join(
+            _num(r[f"track_split_{k}_m"], 100, 2) for k in ("plan", "base", "execution")
+        )
         lines.append(
-            f"| `{run}` | {r['track_settle_1cm_s']} | {cm(r['track_final_m'])} | {moving} | "
-            f"{r['track_idle_m_per_min']}, {r['track_idle_deg_per_min']} | "
-            f"{r['track_reach_s']} | {r['track_commit']} |"
+            f"| `{run}` | {_num(r['track_settle_1cm_s'], digits=2)} | "
+            f"{_num(r['track_final_m'], 100)} | {moving} | {split} | "
+            f"{_num(r['track_idle_m_per_min'], digits=3)}, "
+            f"{_num(r['track_idle_deg_per_min'], digits=2)} | "
+            f"{_num(r['track_reach_s'], digits=2)} | {r['track_commit']} |"
         )
     return "\n".join(lines)
 
