@@ -87,12 +87,12 @@ def test_the_walking_plan_heads_for_the_standoff_and_a_settled_base_is_held(mpc)
     q, qd = np.array(mpc.desc.arm.rest_q), np.zeros(mpc.n)
     far = np.array([2.0, 0.5, 0.8])
     res = None
-    for k in range(60):  # 0.6 s: the ramp (0.8 m/s^2) has passed 0.4 m/s
+    for k in range(60):  # 0.6 s: past the ramp to the top speed (0.8 m/s^2)
         res = mpc.step(LEVEL, q, qd, far, 0.01 * k, base_twist=np.zeros(3))
     assert res is not None and res.standoff is not None and res.anchor is None
     goal = res.standoff[0:2]
     c = res.base_cmd  # heading frame = world here (yaw 0)
-    assert np.linalg.norm(c[0:2]) > 0.4
+    assert np.linalg.norm(c[0:2]) > 0.9 * mpc.config.v_max
     assert math.cos(math.atan2(c[1], c[0]) - math.atan2(goal[1], goal[0])) > 0.98
     # Within reach, standing still: held at an anchor, no standoff.
     mpc.reset()

@@ -263,11 +263,11 @@ class MpcConfig:
     horizon_s: float = 1.0
     nodes: int = 20
     weights: MpcWeights = field(default_factory=MpcWeights)
-    # The command's range. Speed: the policy's training range (|v_xy| <= 0.5 m/s), the
-    # paper's top speed towards a far target. Yaw rate: 80 % of its range (|w_z| <= 0.5),
-    # because the teacher carrying the heavy arm on rough ground fell where full speed and
-    # full yaw rate came together.
-    v_max: float = 0.5  # m/s, |v_xy|
+    # The command's range: 80 % of the policy's training range (|v_xy|, |w_z| <= 0.5), a
+    # margin for the load of an arm the policy never carried in training. At the full
+    # range, Experiment 1 soaks with the heavy arm on rough ground fall where the base runs
+    # at full speed, and where it runs at full speed and full yaw rate together.
+    v_max: float = 0.4  # m/s, |v_xy|
     w_z_max: float = 0.4  # rad/s
     cmd_acc_max: float = 0.8  # m/s^2, |c_x'|, |c_y'|
     cmd_yaw_acc_max: float = 1.5  # rad/s^2, |c_wz'|
