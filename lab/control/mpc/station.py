@@ -58,13 +58,17 @@ STANDOFF_RANGE_M = (0.3, 1.0)  # m: the distances D tried, in 1 cm steps
 def comfortable(workspace: Workspace, p_b: np.ndarray) -> float | None:
     """|p_b - s| (the distance from the shoulder) of a base-frame point at least
     ``STANDOFF_MARGIN_M`` inside the shell and outside the trunk box; None otherwise."""
+    r = _comfortable_r(workspace, np.asarray(p_b, dtype=float)[None])[0]
+    return None if math.isnan(r) else float(r)
+
+
+def _comfortable_r(workspace: Workspace, p_b: np.ndarray) -> np.ndarray:
+    """``comfortable`` for each row of ``p_b`` (N, 3): the distances (N,), NaN where not."""
     m = STANDOFF_MARGIN_M
-    r = float(np.linalg.norm(p_b - workspace.shoulder_b))
-    if not workspace.r_min + m <= r <= workspace.r_max - m:
-        return None
-    if bool(np.all((p_b > workspace.box_lo - m) & (p_b < workspace.box_hi + m))):
-        return None
-    return r
+    r = np.sqrt(np.sum((p_b - workspace.shoulder_b) ** 2, axis=1))
+    in_shell = (workspace.r_min + m <= r) & (r <= workspace.r_max - m)
+    in_box = np.all((p_b > workspace.box_lo - m) & (p_b < workspace.box_hi + m), axis=1)
+    return np.where(in_shell & ~in_box, r, np.nan)
 
 
 def standoff(workspace: Workspace, base_pose: np.ndarray, point_w: np.ndarray) -> np.ndarray | None:
@@ -81,11 +85,8 @@ def standoff(workspace: Workspace, base_pose: np.ndarray, point_w: np.ndarray) -
     g = p[0:2] - D[:, None] * u  # (N, 2)
     rel = np.column_stack([p[0] - g[:, 0], p[1] - g[:, 1], np.full(len(D), p[2] - b[2])])
     p_b = rel @ R  # each row R^T (p - [g, b_z])
-    m = STANDOFF_MARGIN_M
-    r = np.sqrt(np.sum((p_b - workspace.shoulder_b) ** 2, axis=1))
-    in_shell = (workspace.r_min + m <= r) & (r <= workspace.r_max - m)
-    in_box = np.all((p_b > workspace.box_lo - m) & (p_b < workspace.box_hi + m), axis=1)
-    ok = np.flatnonzero(in_shell & ~in_box)
+    r = _comfortable_r(workspace, p_b)
+    ok = np.flatnonzero(~np.isnan(r))
     if ok.size == 0:
         return None
     gap = np.abs(r[ok] - 0.5 * (workspace.r_min + workspace.r_max))
