@@ -292,6 +292,8 @@ def test_mobile_base_commands_stay_in_the_policy_range(heavy):
     np.testing.assert_allclose(c[0], 0.0, atol=1e-9)  # continuous from rest
     assert np.all(np.hypot(c[:, 0], c[:, 1]) <= cfg.v_max + 1e-9)
     assert np.all(np.abs(c[:, 2]) <= cfg.w_z_max + 1e-9)
+    turn = (cfg.v_max**2 - cfg.v_max_turning**2) * (c[:, 2] / cfg.w_z_max) ** 2
+    assert np.all(c[:, 0] ** 2 + c[:, 1] ** 2 + turn <= cfg.v_max**2 + 1e-6)  # turning: slower
     trained = CommandConfig()  # the policy's training range
     assert cfg.v_max <= trained.max_lin and cfg.w_z_max <= trained.max_yaw
     step = np.abs(np.diff(c, axis=0)).max(axis=0)  # per 10 ms tick
@@ -380,7 +382,8 @@ def test_every_plan_starts_at_the_measured_state_and_the_command_is_continuous()
         np.testing.assert_array_equal(res.base_pose[0], b)
         np.testing.assert_array_equal(res.base_vel[0], twist)
         if prev is not None:
-            reached = clamp_command(prev.base_cmd_at(t), mpc.config.v_max, mpc.config.w_z_max)
+            cfg = mpc.config
+            reached = clamp_command(prev.base_cmd_at(t), cfg.v_max, cfg.w_z_max, cfg.v_max_turning)
             np.testing.assert_allclose(res.base_cmd_plan[0], reached, atol=1e-12)
         prev = res
         q, qd, _ = res.joint_reference(t + 0.01)
@@ -1014,3 +1017,22 @@ def test_reseed_unwinds_an_arm_wound_to_its_limits(heavy):
         out[reseed] = (err, mpc.reseed.count, transit)
     assert out[False][0] > 0.2 and out[False][1:] == (0, 0), out
     assert out[True][0] < 0.01 and out[True][1] == 1 and out[True][2] > 100, out
+
+
+def test_the_command_is_slower_while_turning():
+    """``clamp_command``: straight, ``|c_xy|`` up to ``v_max``; at the full yaw rate up to
+    ``v_turning``; between, on the ellipse; without ``v_turning``, ``v_max`` at any yaw
+    rate. A ``v_max_turning`` above ``v_max`` is refused."""
+    fast = np.array([0.6, 0.8, 0.0])  # 1 m/s
+    np.testing.assert_allclose(np.hypot(*clamp_command(fast, 0.5, 0.4, 0.3)[0:2]), 0.5)
+    turning = clamp_command(np.array([0.6, 0.8, -0.9]), 0.5, 0.4, 0.3)
+    assert turning[2] == -0.4
+    np.testing.assert_allclose(turning[0:2], [0.18, 0.24])  # 0.3 m/s, the same heading
+    half = clamp_command(np.array([0.6, 0.8, 0.2]), 0.5, 0.4, 0.3)
+    np.testing.assert_allclose(np.hypot(*half[0:2]), math.sqrt(0.25 - 0.16 * 0.25))
+    untied = clamp_command(np.array([0.6, 0.8, 0.4]), 0.5, 0.4)
+    np.testing.assert_allclose(np.hypot(*untied[0:2]), 0.5)
+    slow = np.array([0.1, 0.0, 0.4])
+    np.testing.assert_array_equal(clamp_command(slow, 0.5, 0.4, 0.3), slow)  # inside: kept
+    with pytest.raises(ValueError, match="v_max_turning must be in"):
+        MpcConfig(v_max=0.4, v_max_turning=0.45)

@@ -42,8 +42,9 @@ def twin_target(main: AlmaSim, twin: AlmaSim, p_w: np.ndarray) -> np.ndarray:
 
 def follow(main: AlmaSim, twin: AlmaSim) -> None:
     """Give the twin the first robot's task (objects built anew: it respawns), task
-    options, payload, occlusion and base command."""
+    options, payload, occlusion, base command and the arm's base feedback."""
     twin.set_task(main.task_spec)
+    twin.base_feedback = main.base_feedback
     twin.interaction_aware, twin.payload_known = main.interaction_aware, main.payload_known
     twin.set_payload(main.payload_kg)
     twin.set_occlusion(main.occlusion)

@@ -147,6 +147,7 @@ class LabViewer:
 
     def _control_tab(self, gui: viser.GuiApi) -> None:
         """Policy, arm configuration, base command and terrain, push."""
+        q = self._enqueue
         with gui.add_folder("Policy"):
             self.policy_panel = PolicyPanel(gui, lambda: self.sim, self._bind)
 
@@ -163,11 +164,13 @@ class LabViewer:
                 "prediction do not know it, the measured arm wrench does",
             )  # fmt: skip
             self.payload_text = gui.add_markdown(self._payload_text())
-            self.payload.on_update(lambda _: self._enqueue(self._apply_payload))
+            self.payload.on_update(lambda _: q(self._apply_payload))
+            fb = gui.add_checkbox("arm makes up for the base's motion", self.sim.base_feedback,
+                                  hint="joints corrected for the measured base motion")  # fmt: skip
+            fb.on_update(lambda _: q(lambda: twins.set_all(self.sims(), "base_feedback", fb.value)))
             self._bind(self.arm_dd, self._set_arm)
 
         with gui.add_folder("Base"):
-            q = self._enqueue
             self.base = BasePanel(gui, available_scenes(), self.cfg.scene,
                                   on_command=lambda: q(self._apply_command),
                                   on_scene=lambda name: q(lambda: self._set_scene(name)),
@@ -275,12 +278,8 @@ class LabViewer:
         if self.twin is not None:  # the same offset from its base (``lab.app.compare``)
             self.twin.set_target(twin_target(self.sim, self.twin, p))
         d = self.sim.set_target(p)
-        if d > 0.01:
-            self.target_text.content = (
-                f"target out of reach by {d:.2f} m: tracking the closest point"
-            )
-        else:
-            self.target_text.content = "target reachable"
+        far = f"target out of reach by {d:.2f} m: tracking the closest point"
+        self.target_text.content = far if d > 0.01 else "target reachable"
 
     # -- compare mode (``lab.app.compare``) ---------------------------------------------
     def sims(self) -> list[AlmaSim]:

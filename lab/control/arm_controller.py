@@ -36,6 +36,7 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 
+from lab.control.base_feedback import BaseFeedback
 from lab.robot import constants as C
 from lab.robot import conventions as cv
 from lab.robot.arm import require_arm
@@ -98,6 +99,19 @@ class ArmComputedTorque:
         self._a = np.zeros(pm.nv)
         self._hand = HandLoad.of(pm)
         self.payload_kg = 0.0
+        self.base_feedback: BaseFeedback | None = None
+        self.last_correction: tuple[np.ndarray, np.ndarray] | None = None
+
+    def use_base_feedback(self, on: bool) -> None:
+        """Correct the plan's joints for the measured base's deviation from the plan's base
+        (``BaseFeedback``; the free-floating model and a plan with a base pose).
+        ``last_correction`` holds the last ``(dq, dqd)`` applied (None: none)."""
+        self.last_correction = None
+        if not on:
+            self.base_feedback = None
+        elif self.base_feedback is None:
+            L = self.layout
+            self.base_feedback = BaseFeedback(build_pinocchio(self.desc), L.arm_q, L.arm_v)
 
     def set_payload(self, kg: float) -> None:
         """A point mass of ``kg`` at the end-effector in the controller's model (a known
@@ -146,6 +160,17 @@ class ArmComputedTorque:
     def torque_from_plan(self, data: mujoco.MjData, plan: JointPlan, t: float) -> np.ndarray:
         """(n,) torques for the plan interpolated at the absolute time ``t``."""
         q_ref, qd_ref, qdd_ref = plan.joint_reference(float(t))
+        self.last_correction = None
+        fb = self.base_feedback
+        if fb is not None and self._floating and getattr(plan, "base_pose", None) is not None:
+            pose = data.qpos[self._root_qpos : self._root_qpos + 7]
+            vel = data.qvel[self._root_dof : self._root_dof + 6]
+            R = np.empty(9)
+            mujoco.mju_quat2Mat(R, pose[3:7])
+            R = R.reshape(3, 3)  # MuJoCo's free joint: v world frame, w body frame
+            dq, dqd = fb.correction(plan, float(t), q_ref, pose[0:3], R, vel[0:3], R @ vel[3:6])
+            q_ref, qd_ref = q_ref + dq, qd_ref + dqd
+            self.last_correction = (dq, dqd)
         return self.torque(data, q_ref, qd_ref, qdd_ref)
 
     def apply(self, data: mujoco.MjData, plan: JointPlan, t: float) -> np.ndarray:

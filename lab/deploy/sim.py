@@ -9,8 +9,10 @@ Per physics step (200 Hz) of the full ALMA in MuJoCo:
   (the MPC's, or the manual override) feed the locomotion policy
   (``LocomotionController``: the training env's observation terms on this simulation);
   with no policy the legs hold the stance under the joint PD;
-* the arm's computed-torque controller tracks the plan; the arm's reaction reaches the
-  base through the physics; the wrench it exerts is measured at the mount.
+* the arm's computed-torque controller tracks the plan, corrected for the measured base's
+  deviation from the plan's base model (``base_feedback``: ``BaseFeedback``; the next
+  plan is seeded with the arm's state less that correction); the arm's reaction reaches
+  the base through the physics; the wrench it exerts is measured at the mount.
 
 All mutation goes through ``AlmaSim`` methods called from one thread (the viewer's GUI
 callbacks only enqueue them), so the state is never touched concurrently.
@@ -87,6 +89,7 @@ class AlmaSim(Readouts, Targeting):
         mpc_config: MpcConfig | None = None,
         mpc_thread: bool = False,
         mpc_worker: str = "thread",
+        base_feedback: bool = True,
     ):
         self.mpc_config = mpc_config  # None: the MPC's defaults (the app's)
         self.mpc_runner = MpcRunner(mpc_config, mpc_thread, mpc_worker)  # module docstring
@@ -98,6 +101,7 @@ class AlmaSim(Readouts, Targeting):
         self.manual_command: np.ndarray | None = None
         self.mpc_drives_base = True
         self.mpc_every = mpc_every
+        self._base_feedback = base_feedback  # the arm's base-motion feedback (``BaseFeedback``)
         self.occlusion = np.zeros(N_HORIZONS, dtype=bool)
         self.stats = SimStats()
         self._stacks: dict[str, _ArmStack] = {}
@@ -148,6 +152,7 @@ class AlmaSim(Readouts, Targeting):
         self.layout = JointLayout.of(desc)
         self.hold = ArmHold.of(desc)
         self.arm_ctrl = ArmComputedTorque(desc, model)
+        self.arm_ctrl.use_base_feedback(self._base_feedback)
         self.stack = self._stack(desc)
         self.stack.predictor.set_payload(0.0)  # nothing is held in a new scene
         self.stack.mpc.reset()
@@ -171,6 +176,16 @@ class AlmaSim(Readouts, Targeting):
         self.target_w = self.target_asked_w.copy()
         self.target_motion = TargetMotion()  # its velocity and preview
         self._projected_t = self.time  # when the reachable target was last found
+
+    @property
+    def base_feedback(self) -> bool:
+        """Whether the arm makes up for the base's deviation from the plan (``BaseFeedback``)."""
+        return self._base_feedback
+
+    @base_feedback.setter
+    def base_feedback(self, on: bool) -> None:
+        self._base_feedback = bool(on)
+        self.arm_ctrl.use_base_feedback(self._base_feedback)
 
     def set_arm(self, arm: str) -> None:
         """Rebuild model, controllers and MPC for another arm configuration, keeping the
@@ -322,6 +337,9 @@ class AlmaSim(Readouts, Targeting):
         # without the base walking, the plan keeps the base where it is
         own = self.base_can_walk
         state = (self._base_pose6(), d.qpos[L.arm_q].copy(), d.qvel[L.arm_v].copy())
+        if self.arm_ctrl.last_correction is not None:  # seeded less it (``BaseFeedback``)
+            dq, dqd = self.arm_ctrl.last_correction
+            state = (state[0], state[1] - dq, state[2] - dqd)
         job = (self.stack.mpc, own, *state, self.target_preview(), self.time,
                self.base_twist_heading(), None if own else self.command.copy(),
                self.gait_phase(), self.arm_ctrl.payload_kg)  # fmt: skip
@@ -441,6 +459,7 @@ class AlmaSim(Readouts, Targeting):
                 self.arm_ctrl.apply(d, self.plan, self.time)
             else:
                 self.hold.apply(d)
+                self.arm_ctrl.last_correction = None
             d.xfrc_applied[self.base_body] = 0.0
             if self.push is not None:
                 b = self.base_body

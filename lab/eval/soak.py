@@ -197,15 +197,16 @@ def run_soak(
     payload_kg: float = 0.0,
     mpc_config: MpcConfig | None = None,
     push_n: float = 0.0,
+    base_feedback: bool = True,
 ) -> SoakResult:
     """A soak (module docstring): ``payload_kg`` hidden at the end-effector, ``mpc_config``
-    the MPC's (None: the app's), ``push_n`` the unannounced push of each hold (0: none)."""
+    the MPC's (None: the app's), ``push_n`` each hold's push (0: none), ``base_feedback``
+    the arm's (``AlmaSim``)."""
     _check(reference, minutes, hold_s, push_n)
     from tqdm import tqdm
 
     commit = git_commit(short=True)  # before the run: what it runs, not what changed since
-
-    sim = AlmaSim(arm=arm, scene=scene, mpc_config=mpc_config)
+    sim = AlmaSim(arm=arm, scene=scene, mpc_config=mpc_config, base_feedback=base_feedback)
     name = _deploy(sim, policy)
     if payload_kg:
         sim.set_payload(payload_kg)
@@ -225,8 +226,7 @@ def run_soak(
     for k in range(n_steps):
         t = k * policy_dt
         if reference != "exp1":
-            target = _moving_target(sim, reference, t, spawn_xy)
-            sim.set_target(target)
+            sim.set_target(target := _moving_target(sim, reference, t, spawn_xy))
         elif k % hold_steps == 0:
             if target is not None and k > 0:
                 ee_err.append(float(np.linalg.norm(sim.ee_w - target)))

@@ -278,9 +278,11 @@ def run_tracking(
     exp1_seed: int = 0,
     idle_s: float = 60.0,
     name: str | None = None,
+    base_feedback: bool = True,
 ) -> TrackingResult:
     """Run ``references`` (module docstring) with ``policy`` (a Policy panel name, a
-    ``LoadedPolicy`` or None for the stance PD) and return the figures."""
+    ``LoadedPolicy`` or None for the stance PD) and return the figures; ``base_feedback``
+    the arm's (``AlmaSim``), off to measure what it does."""
     from lab.eval.soak import _deploy, run_soak
     from lab.paths import git_commit
 
@@ -289,7 +291,7 @@ def run_tracking(
         raise ValueError(f"unknown references {bad}; valid: {list(REFERENCES)}")
     t_start = time.perf_counter()
     commit = git_commit(short=True)
-    sim = AlmaSim(arm=arm, scene="flat", mpc_config=mpc)
+    sim = AlmaSim(arm=arm, scene="flat", mpc_config=mpc, base_feedback=base_feedback)
     label = _deploy(sim, policy) if policy is not None else AlmaSim.STAND
     res = TrackingResult(policy=name or label, arm=arm, commit=commit)
     split = SplitLog()
@@ -308,7 +310,7 @@ def run_tracking(
     sim.close()
     if "exp1" in references and policy is not None:
         soak = run_soak(policy, arm, "rough", exp1_minutes, "exp1", exp1_seed, progress=False,
-                        mpc_config=mpc)  # fmt: skip
+                        mpc_config=mpc, base_feedback=base_feedback)  # fmt: skip
         res.exp1 = {"minutes": exp1_minutes, "seed": exp1_seed, "median_m": soak.ee_error_median_m,
                     "p90_m": soak.ee_error_p90_m, "falls": soak.falls}  # fmt: skip
         res.falls += soak.falls
@@ -354,6 +356,7 @@ class TrackingArgs:
     mpc: MpcConfig = field(default_factory=MpcConfig)  # the MPC's settings
     out: str | None = None  # also write the figures as JSON here
     log: bool = True  # append the row to the policy's run's evals.csv
+    base_feedback: bool = True  # the arm's base-motion feedback (off: a comparison, not logged)
 
 
 def main() -> None:
@@ -390,14 +393,17 @@ def main() -> None:
         if not (1.0 <= args.idle_s <= 3600.0):
             raise ValueError(f"--idle-s must be in [1, 3600] s, got {args.idle_s}")
         res = run_tracking(pol, args.arm, args.references, args.mpc, args.exp1_minutes,
-                           args.exp1_seed, args.idle_s, name=args.policy)  # fmt: skip
+                           args.exp1_seed, args.idle_s, args.policy,
+                           args.base_feedback)  # fmt: skip
     except ValueError as e:
         raise SystemExit(str(e)) from None
     print(res.table())
     if args.out:
         Path(args.out).write_text(json.dumps(asdict(res), indent=1))
         print(f"wrote {args.out}")
-    if args.log and pol is not None:
+    if args.log and not args.base_feedback:
+        print("not logged: a run without the base feedback is a comparison, not the loop's figures")
+    elif args.log and pol is not None:
         written = log_tracking(summary_row(res), pol)
         print(f"appended to {written}" if written else "not logged: the policy has no training run")
 

@@ -417,7 +417,7 @@ class ArmMpc:
         c0 = finite3(command)
         if c0 is None:
             c0 = c_prev if c_prev is not None else v0
-        return v0, clamp_command(c0, cfg.v_max, cfg.w_z_max)
+        return v0, clamp_command(c0, cfg.v_max, cfg.w_z_max, cfg.v_max_turning)
 
     def _prepare_target(
         self, b: np.ndarray, q: np.ndarray, target_w: Any
@@ -447,7 +447,7 @@ class ArmMpc:
         n, cfg = self.n, self.config
         X, U = self.plan_layout.split(w)
         # the linearised disc constraint can overshoot for one tick
-        cmd = clamp_command(X[0, I_C:NXB], cfg.v_max, cfg.w_z_max)
+        cmd = clamp_command(X[0, I_C:NXB], cfg.v_max, cfg.w_z_max, cfg.v_max_turning)
         return MpcResult(
             t0=t_now,
             t=self.t_grid.copy(),

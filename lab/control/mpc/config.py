@@ -263,11 +263,14 @@ class MpcConfig:
     horizon_s: float = 1.0
     nodes: int = 20
     weights: MpcWeights = field(default_factory=MpcWeights)
-    # The command's range: 80 % of the policy's training range (|v_xy|, |w_z| <= 0.5), a
-    # margin for the load of an arm the policy never carried in training. At the full
-    # range, Experiment 1 soaks with the heavy arm on rough ground fall where the base runs
-    # at full speed, and where it runs at full speed and full yaw rate together.
-    v_max: float = 0.4  # m/s, |v_xy|
+    # The command's range. Straight, the policy's training range (|v_xy| <= 0.5): at 0.4
+    # the farthest Experiment 1 targets (2.3-3.2 m from the base) are still walked to when
+    # a 5-s hold ends. Turning, less: a base walking at full speed and full yaw rate
+    # together falls on rough ground with the heavy arm, so at |w_z| = w_z_max the speed
+    # is bounded by v_max_turning, on the ellipse
+    # |c_xy|^2 + (v_max^2 - v_max_turning^2) (c_wz / w_z_max)^2 <= v_max^2.
+    v_max: float = 0.5  # m/s, |v_xy|
+    v_max_turning: float = 0.4  # m/s, |v_xy| at |w_z| = w_z_max
     w_z_max: float = 0.4  # rad/s
     cmd_acc_max: float = 0.8  # m/s^2, |c_x'|, |c_y'|
     cmd_yaw_acc_max: float = 1.5  # rad/s^2, |c_wz'|
@@ -318,6 +321,10 @@ class MpcConfig:
             raise ValueError(f"base_rest_tau_s must be in (0, 60] s, got {self.base_rest_tau_s}")
         if self.solver not in SOLVERS:
             raise ValueError(f"unknown solver {self.solver!r}; choose one of {list(SOLVERS)}")
+        if not 0.0 < self.v_max_turning <= self.v_max:
+            raise ValueError(
+                f"v_max_turning must be in (0, v_max = {self.v_max}] m/s, got {self.v_max_turning}"
+            )
         bounds = ("v_max", "w_z_max", "cmd_acc_max", "cmd_yaw_acc_max", "omega_max", "alpha_max")
         for name in bounds:
             if not getattr(self, name) > 0.0:

@@ -70,8 +70,9 @@ without it a moving target is tracked ~10x worse)::
 Constraints: ``x_0`` fixed to the measured state (``lbx = ubx``, so no limits on ``x_0``);
 for ``k >= 1`` the joint position limits (shrunk by ``limit_margin``),
 ``|omega| <= omega_max``, ``|c_wz| <= w_z_max``, ``|c_x|, |c_y| <= v_max`` and
-``c_x^2 + c_y^2 <= v_max^2`` (the policy's command range; imposed on
-``c_k+1 = c_k + dt u_c,k`` as a stage constraint); ``|alpha| <= alpha_max``,
+``c_x^2 + c_y^2 + (v_max^2 - v_max_turning^2) (c_wz / w_z_max)^2 <= v_max^2`` (the
+policy's command range, narrower while turning; imposed on ``c_k+1 = c_k + dt u_c,k`` as
+a stage constraint); ``|alpha| <= alpha_max``,
 ``|c_x'|, |c_y'| <= cmd_acc_max``, ``|c_wz'| <= cmd_yaw_acc_max``. The initial velocity is
 the measured twist (``step(base_twist=...)``) or the previous plan's; the initial command
 is the previous plan's at the tick's time, or the caller's (a manual command in force).
@@ -380,9 +381,11 @@ def transcribe(prob: ArmProblem, mobile: bool, p: Any, torque_inputs: bool = Fal
         x, u = V.Xq[k], V.Uq[k]
         al = u[V.nbu : V.nbu + n]
         C.add(_gap(prob, mobile, P, V, k), [0.0] * V.nxq, [0.0] * V.nxq)  # gap_k
-        if mobile:  # con_k: |c_xy,k+1|^2 <= v_max^2 (linear in x_k, u_k)
-            c_next = x[6:8] + dt * u[0:2]
-            C.add([c_next[0] ** 2 + c_next[1] ** 2], [-np.inf], [cfg.v_max**2])
+        if mobile:  # con_k: the command's ellipse at c_k+1 (linear in x_k, u_k)
+            c_next = x[6:9] + dt * u[0:3]
+            turn = (cfg.v_max**2 - cfg.v_max_turning**2) / cfg.w_z_max**2
+            speed2 = c_next[0] ** 2 + c_next[1] ** 2 + turn * c_next[2] ** 2
+            C.add([speed2], [-np.inf], [cfg.v_max**2])
             res.append(math.sqrt(W.cmd_rate_xy * dt) * u[0:2])
             res.append(math.sqrt(W.cmd_rate_wz * dt) * u[2])
         if n_s:  # con_k: tau - s <= tau_max, tau + s >= -tau_max (s_k >= 0)

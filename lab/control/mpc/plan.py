@@ -96,14 +96,20 @@ def finite3(v: object) -> np.ndarray | None:
     return a if np.all(np.isfinite(a)) else None
 
 
-def clamp_command(c: np.ndarray, v_max: float, w_z_max: float) -> np.ndarray:
-    """A copy of the base command ``(c_x, c_y, c_wz)`` with ``|c_xy| <= v_max`` (scaled) and
-    ``|c_wz| <= w_z_max`` (clipped)."""
+def clamp_command(
+    c: np.ndarray, v_max: float, w_z_max: float, v_turning: float | None = None
+) -> np.ndarray:
+    """A copy of the base command ``(c_x, c_y, c_wz)`` with ``|c_wz| <= w_z_max`` (clipped)
+    and ``|c_xy|`` (scaled) within the speed allowed at that yaw rate,
+    ``sqrt(v_max^2 - (v_max^2 - v_turning^2) (c_wz / w_z_max)^2)`` (``v_turning`` the speed
+    at full yaw rate; None: ``v_max`` at every yaw rate)."""
     out = np.array(c, dtype=float)
-    speed = math.hypot(out[0], out[1])
-    if speed > v_max:
-        out[0:2] *= v_max / speed
     out[2] = min(max(out[2], -w_z_max), w_z_max)
+    vt = v_max if v_turning is None else v_turning
+    allowed = math.sqrt(max(v_max**2 - (v_max**2 - vt**2) * (out[2] / w_z_max) ** 2, 0.0))
+    speed = math.hypot(out[0], out[1])
+    if speed > allowed:
+        out[0:2] *= allowed / speed
     return out
 
 

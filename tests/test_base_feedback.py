@@ -1,0 +1,102 @@
+"""The arm's base-motion feedback (``lab.control.base_feedback``): the joint correction puts
+the end-effector where the plan meant it, on the base that was measured."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from lab.control.base_feedback import BaseFeedback
+from lab.robot import build_alma
+from lab.robot import conventions as cv
+from lab.robot.pinocchio_model import build_pinocchio
+from lab.robot.spatial import rpy_to_matrix
+
+Q_ARM = np.array([0.1, 0.8, 1.6, 0.2])  # rad: the hand 0.83 m ahead, 0.22 m up, far from singular
+
+
+@pytest.fixture(scope="module")
+def fb() -> BaseFeedback:
+    desc = build_alma("heavy")
+    L = cv.JointLayout.of(desc)
+    return BaseFeedback(build_pinocchio(desc), L.arm_q, L.arm_v, velocity_gain=1.0)
+
+
+def _plan(b0: np.ndarray, v: np.ndarray | None = None) -> SimpleNamespace:
+    """A plan whose base starts at ``b0`` (6,) at t = 1 s and moves at ``v`` (6,) per s
+    (None: stands)."""
+    t = np.linspace(0.0, 1.0, 21)
+    rate = np.zeros(6) if v is None else v
+    return SimpleNamespace(t0=1.0, t=t, base_pose=b0 + t[:, None] * rate)
+
+
+def _ee(fb: BaseFeedback, p: np.ndarray, R: np.ndarray, q: np.ndarray) -> np.ndarray:
+    return p + R @ fb.ee_base(q)[0]
+
+
+B0 = np.array([0.3, -0.2, 0.52, 0.02, -0.05, 0.7])  # [p, roll, pitch, yaw]
+
+
+def test_no_correction_when_the_base_is_where_the_plan_has_it(fb):
+    R = rpy_to_matrix(B0[3:6])
+    dq, dqd = fb.correction(_plan(B0), 1.0, Q_ARM, B0[0:3], R, np.zeros(3), np.zeros(3))
+    np.testing.assert_allclose(dq, 0.0, atol=1e-12)
+    np.testing.assert_allclose(dqd, 0.0, atol=1e-9)
+
+
+def test_a_displaced_base_is_made_up_for_by_the_arm(fb):
+    """The measured base 1 cm off and tilted by 0.6 degrees: the corrected joints put the
+    end-effector within 0.5 mm of where the plan's joints put it on the plan's base (it was
+    1.5 cm off before)."""
+    meas = B0 + np.array([0.01, -0.004, 0.008, 0.01, -0.005, 0.006])
+    Rm, Rp = rpy_to_matrix(meas[3:6]), rpy_to_matrix(B0[3:6])
+    want = _ee(fb, B0[0:3], Rp, Q_ARM)
+    before = np.linalg.norm(_ee(fb, meas[0:3], Rm, Q_ARM) - want)
+    dq, _ = fb.correction(_plan(B0), 1.0, Q_ARM, meas[0:3], Rm, np.zeros(3), np.zeros(3))
+    after = np.linalg.norm(_ee(fb, meas[0:3], Rm, Q_ARM + dq) - want)
+    assert 0.01 < before < 0.03 and after < 5e-4, (before, after)
+
+
+def test_a_base_moving_otherwise_than_planned_is_made_up_for_in_velocity(fb):
+    """The plan's base moves at 0.1 m/s forward and 0.2 rad/s in pitch, the measured one
+    stands: the joints' velocity correction gives the end-effector (world frame) the
+    velocity the plan means, within 2 %; at gain 0.5 it is half the correction."""
+    v = np.array([0.1, 0.0, 0.0, 0.0, 0.2, 0.0])
+    plan, R = _plan(B0, v), rpy_to_matrix(B0[3:6])
+    _, dqd = fb.correction(plan, 1.0, Q_ARM, B0[0:3], R, np.zeros(3), np.zeros(3))
+    _, J = fb.ee_base(Q_ARM)
+    r = fb.ee_base(Q_ARM)[0]
+    h = 1e-4
+    planned = (_ee(fb, *_pose(B0 + h * v), Q_ARM) - _ee(fb, *_pose(B0), Q_ARM)) / h
+    got = R @ J @ dqd
+    assert np.linalg.norm(got - planned) < 0.02 * np.linalg.norm(planned), (got, planned)
+    assert np.linalg.norm(planned) > 0.1 and np.linalg.norm(r) > 0.3
+    half = BaseFeedback(fb.model, fb.arm_q, fb.arm_v, velocity_gain=0.5)
+    _, dqd2 = half.correction(plan, 1.0, Q_ARM, B0[0:3], R, np.zeros(3), np.zeros(3))
+    np.testing.assert_allclose(dqd2, 0.5 * dqd, rtol=1e-9, atol=1e-12)
+
+
+def _pose(b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return b[0:3], rpy_to_matrix(b[3:6])
+
+
+def test_a_far_off_base_does_not_throw_the_arm(fb):
+    """A base 0.5 m and 1 m/s away from the plan's (a fall, a reset): each joint's
+    correction stays within its clip."""
+    meas = B0 + np.array([0.5, 0.0, -0.3, 0.4, 0.0, 0.0])
+    R = rpy_to_matrix(meas[3:6])
+    dq, dqd = fb.correction(_plan(B0), 1.0, Q_ARM, meas[0:3], R, np.ones(3), np.zeros(3))
+    assert np.all(np.abs(dq) <= fb.max_rad + 1e-12) and np.all(np.abs(dqd) <= fb.max_rad_s)
+    assert np.max(np.abs(dq)) == pytest.approx(fb.max_rad)
+
+
+def test_bad_settings_say_what_is_allowed(fb):
+    for kw, msg in (
+        ({"velocity_gain": 1.5}, "velocity_gain must be in"),
+        ({"damping_m": 0.0}, "damping_m must be > 0"),
+        ({"max_rad": -1.0}, "must be > 0"),
+    ):
+        with pytest.raises(ValueError, match=msg):
+            BaseFeedback(fb.model, fb.arm_q, fb.arm_v, **kw)
