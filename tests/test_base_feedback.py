@@ -3,9 +3,12 @@ the end-effector where the plan meant it, on the base that was measured."""
 
 from __future__ import annotations
 
+import math
 from types import SimpleNamespace
 
+import mujoco
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from lab.control.base_feedback import BaseFeedback
@@ -47,16 +50,19 @@ def test_no_correction_when_the_base_is_where_the_plan_has_it(fb):
 
 
 def test_a_displaced_base_is_made_up_for_by_the_arm(fb):
-    """The measured base 1 cm off and tilted by 0.6 degrees: the corrected joints put the
-    end-effector within 0.5 mm of where the plan's joints put it on the plan's base (it was
-    1.5 cm off before)."""
-    meas = B0 + np.array([0.01, -0.004, 0.008, 0.01, -0.005, 0.006])
+    """The measured base 1 cm off and tilted by 3.7 degrees: the corrected joints put the
+    end-effector within 3 mm of where the plan's joints put it on the plan's base (it was
+    4.6 cm off before; one linearised step leaves 1.9 mm; with the plan's tilt taken for
+    the measured one, over 1 cm is left)."""
+    meas = B0 + np.array([0.01, -0.004, 0.008, 0.05, -0.04, 0.006])
     Rm, Rp = rpy_to_matrix(meas[3:6]), rpy_to_matrix(B0[3:6])
     want = _ee(fb, B0[0:3], Rp, Q_ARM)
     before = np.linalg.norm(_ee(fb, meas[0:3], Rm, Q_ARM) - want)
     dq, _ = fb.correction(_plan(B0), 1.0, Q_ARM, meas[0:3], Rm, np.zeros(3), np.zeros(3))
     after = np.linalg.norm(_ee(fb, meas[0:3], Rm, Q_ARM + dq) - want)
-    assert 0.01 < before < 0.03 and after < 5e-4, (before, after)
+    assert 0.03 < before < 0.06 and after < 3e-3, (before, after)
+    wrong, _ = fb.correction(_plan(B0), 1.0, Q_ARM, meas[0:3], Rp, np.zeros(3), np.zeros(3))
+    assert np.linalg.norm(_ee(fb, meas[0:3], Rm, Q_ARM + wrong) - want) > 0.01
 
 
 def test_a_base_moving_otherwise_than_planned_is_made_up_for_in_velocity(fb):
@@ -100,3 +106,63 @@ def test_bad_settings_say_what_is_allowed(fb):
     ):
         with pytest.raises(ValueError, match=msg):
             BaseFeedback(fb.model, fb.arm_q, fb.arm_v, **kw)
+
+
+def test_a_base_moving_when_the_plan_has_it_still_is_held_off(fb):
+    """The plan's base stands; the measured one moves at v = (0.05, -0.1, 0.08) m/s and
+    w = (0.2, -0.1, 0.3) rad/s (world): the correction's end-effector velocity cancels what
+    that motion gives the hand (a finite difference of the moved base), within 2 %."""
+    v, w = np.array([0.05, -0.1, 0.08]), np.array([0.2, -0.1, 0.3])
+    R = rpy_to_matrix(B0[3:6])
+    _, dqd = fb.correction(_plan(B0), 1.0, Q_ARM, B0[0:3], R, v, w)
+    h = 1e-5
+    R1 = pin.exp3(h * w) @ R
+    carried = (_ee(fb, B0[0:3] + h * v, R1, Q_ARM) - _ee(fb, B0[0:3], R, Q_ARM)) / h
+    got = R @ fb.ee_base(Q_ARM)[1] @ dqd
+    assert np.linalg.norm(carried) > 0.1
+    assert np.linalg.norm(got + carried) < 0.02 * np.linalg.norm(carried), (got, carried)
+
+
+class _StillPlan:
+    """A plan that holds the arm at ``Q_ARM`` on a base standing at ``b0`` (6,)."""
+
+    def __init__(self, b0: np.ndarray) -> None:
+        self.t0, self.t = 0.0, np.linspace(0.0, 1.0, 21)
+        self.base_pose = np.tile(b0, (21, 1))
+
+    def joint_reference(self, t_abs: float | np.ndarray) -> tuple[np.ndarray, ...]:
+        return Q_ARM.copy(), np.zeros(4), np.zeros(4)
+
+
+def test_the_controller_reads_the_free_joint_as_mujoco_keeps_it():
+    """``ArmComputedTorque`` on a MuJoCo model whose base turns about its own x axis at 0.3
+    rad/s (MuJoCo's free joint: angular velocity in the body frame) under a base yawed by
+    90 degrees, the plan's base still: the correction it applies is the one for the world
+    angular velocity ``R w_body``, and none with the feedback off."""
+    from lab.control.arm_controller import ArmComputedTorque
+    from lab.robot.mujoco_model import build_mujoco
+
+    desc = build_alma("heavy")
+    model = build_mujoco(desc)
+    data = mujoco.MjData(model)
+    ctrl = ArmComputedTorque(desc, model)
+    ctrl.use_base_feedback(True)
+    assert ctrl.base_feedback is not None
+    b0 = np.array([0.2, 0.1, 0.5, 0.0, 0.0, math.pi / 2])
+    quat = np.empty(4)
+    mujoco.mju_mat2Quat(quat, rpy_to_matrix(b0[3:6]).ravel())
+    data.qpos[0:3], data.qpos[3:7] = b0[0:3], quat
+    data.qpos[ctrl.arm_qpos] = Q_ARM
+    data.qvel[3:6] = [0.3, 0.0, 0.0]  # about the body's x axis: the world's y axis here
+    plan = _StillPlan(b0)
+    ctrl.torque_from_plan(data, plan, 0.0)
+    assert ctrl.last_correction is not None
+    R = rpy_to_matrix(b0[3:6])
+    expect = ctrl.base_feedback.correction(
+        plan, 0.0, Q_ARM, b0[0:3], R, np.zeros(3), np.array([0.0, 0.3, 0.0])
+    )[1]
+    np.testing.assert_allclose(ctrl.last_correction[1], expect, atol=1e-9)
+    assert np.abs(expect).max() > 0.05
+    ctrl.use_base_feedback(False)
+    ctrl.torque_from_plan(data, plan, 0.0)
+    assert ctrl.last_correction is None
