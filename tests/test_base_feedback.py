@@ -166,3 +166,35 @@ def test_the_controller_reads_the_free_joint_as_mujoco_keeps_it():
     ctrl.use_base_feedback(False)
     ctrl.torque_from_plan(data, plan, 0.0)
     assert ctrl.last_correction is None
+
+
+def test_the_sim_keeps_the_setting_across_arm_switches_and_seeds_the_plan_less_it():
+    """``AlmaSim.base_feedback``: on by default, off and on again from the GUI's checkbox,
+    kept when the arm is switched; while on, the MPC is seeded with the arm's joints less
+    the correction last applied (a step of the plan's own base model, not the base's)."""
+    from lab.deploy.sim import AlmaSim
+
+    sim = AlmaSim(arm="heavy", scene="flat")
+    assert sim.base_feedback and sim.arm_ctrl.base_feedback is not None
+    sim.step(60)  # the next step ticks the MPC (every second one)
+    assert sim.arm_ctrl.last_correction is not None
+    dq, dqd = (v.copy() for v in sim.arm_ctrl.last_correction)
+    assert np.all(np.isfinite(dq)) and np.all(np.isfinite(dqd)) and np.any(dqd != 0.0)
+    jobs, tick = [], sim.mpc_runner.tick
+    sim.mpc_runner.tick = lambda job, cfg: jobs.append(job) or tick(job, cfg)  # type: ignore[method-assign]
+    L, d = sim.layout, sim.data
+    q, qd = d.qpos[L.arm_q].copy(), d.qvel[L.arm_v].copy()
+    sim.step(1)
+    np.testing.assert_array_equal(jobs[0][3], q - dq)
+    np.testing.assert_array_equal(jobs[0][4], qd - dqd)
+    sim.mpc_runner.tick = tick  # type: ignore[method-assign]
+    sim.base_feedback = False
+    assert sim.arm_ctrl.base_feedback is None and sim.arm_ctrl.last_correction is None
+    sim.step(4)
+    assert sim.arm_ctrl.last_correction is None
+    sim.set_arm("light")
+    assert not sim.base_feedback and sim.arm_ctrl.base_feedback is None
+    sim.base_feedback = True
+    sim.step(4)
+    assert sim.arm_ctrl.base_feedback is not None and sim.arm_ctrl.last_correction is not None
+    sim.close()
