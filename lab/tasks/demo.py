@@ -46,13 +46,15 @@ def _ee(offset) -> Callable[[AlmaSim], np.ndarray]:
 
 
 def carry_script() -> list[Move]:
-    goal = TABLES_AT[1]
+    start, goal = TABLES_AT
     top = TABLE_TOP_M + 2 * BOX_HALF_M[2] + BOX_HANDLE_M  # the grip with the box on a table
     return [
         Move(_site("box_grip", (0.0, 0.0, 0.15)), 3.0),
         Move(_site("box_grip"), 2.0, "grasp"),
         Move(_site("box_grip", (0.0, 0.0, 0.25)), 2.5),
-        Move(_fixed((goal.x, goal.y, top + 0.2)), 5.0),
+        # half-way first: the whole 1.2-m jump at once swings the box through the grasp limit
+        Move(_fixed(((start.x + goal.x) / 2, (start.y + goal.y) / 2, top + 0.25)), 2.5),
+        Move(_fixed((goal.x, goal.y, top + 0.2)), 2.5),
         Move(_fixed((goal.x, goal.y, top + 0.05)), 2.5),
         Move(_fixed((goal.x, goal.y, top - 0.01)), 2.0, "release"),
         Move(_fixed((goal.x, goal.y, top + 0.2)), 2.0),
