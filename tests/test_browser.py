@@ -652,6 +652,22 @@ def test_compare_mode_shows_two_robots_under_one_push(lab: Lab):
             wait_for(lambda: viewer.twin is None, 30, "compare mode off")
 
 
+def _record_push_frames(*sims) -> dict[int, np.ndarray]:
+    """Wrap each sim's ``start_push`` to record its base rotation at the call: the
+    robots turn while the push acts, so a later ``base_frame()`` would not be the one
+    the GUI's base-frame force was turned by."""
+    frames: dict[int, np.ndarray] = {}
+    for sim in sims:
+        start = sim.start_push
+
+        def recording(*args, _sim=sim, _start=start, **kwargs):
+            frames[id(_sim)] = _sim.base_frame()[1].copy()
+            return _start(*args, **kwargs)
+
+        sim.start_push = recording
+    return frames
+
+
 def _compare_checks(lab: Lab, twin) -> None:
     from playwright.sync_api import expect
 
@@ -664,15 +680,16 @@ def _compare_checks(lab: Lab, twin) -> None:
     since = [s.time - s.reset_time for s in (viewer.sim, twin)]
     assert abs(since[0] - since[1]) < 0.05, since  # lockstep since both were reset
     viewer.push.force.value, viewer.push.duration.value = 60.0, 1.0
+    frames = _record_push_frames(viewer.sim, twin)
     page.get_by_role("button", name="Push", exact=True).click()
     wait_for(lambda: viewer.sim.push is not None and twin.push is not None, 30, "the pushes")
-    pushes = []
-    for sim in (viewer.sim, twin):
-        _, R = sim.base_frame()
-        f_b = R.T @ sim.push.force_world
-        pushes.append(np.arctan2(f_b[1], f_b[0]))
+    want_b = viewer.push.force_b()
+    for sim in (viewer.sim, twin):  # the same force in each base frame as it was then
+        assert sim.push is not None
+        f_b = frames[id(sim)].T @ sim.push.force_world
+        np.testing.assert_allclose(f_b, want_b, atol=1e-6)
         assert np.linalg.norm(sim.push.force_world) == pytest.approx(60.0, abs=1e-6)
-    assert abs(np.angle(np.exp(1j * (pushes[0] - pushes[1])))) < np.radians(5), pushes
+        del sim.start_push  # the class's method again
     base_id = twin.base_body
     node = viewer.twin_view.handles[base_id]
     want = twin.base_frame()[0] + OFFSET_W
