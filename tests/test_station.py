@@ -3,6 +3,7 @@ MPC's plan."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -100,6 +101,31 @@ def test_the_walking_plan_heads_for_the_standoff_and_a_settled_base_is_held(mpc)
     for k in range(30):
         res = mpc.step(LEVEL, q, qd, near, 0.01 * k, base_twist=np.zeros(3), command=np.zeros(3))
     assert res.anchor is not None and res.standoff is None
+
+
+def test_a_held_base_tracks_with_the_standing_weights(mpc):
+    """The plan's running end-effector and joint-speed weights are the walking base's
+    while it walks to a far target and the standing base's once it is held at an anchor,
+    and a held plan then runs nearer its target."""
+    W, L = mpc.config.weights, mpc.layout
+    assert W.ee_station > W.ee and W.omega_station < W.omega
+    q, qd = np.array(mpc.desc.arm.rest_q), np.zeros(mpc.n)
+    mpc.reset()
+    for k in range(20):
+        res = mpc.step(LEVEL, q, qd, np.array([2.0, 0.5, 0.8]), 0.01 * k, base_twist=np.zeros(3))
+    assert res.anchor is None
+    np.testing.assert_array_equal(mpc._pvec[L.track], [W.ee, W.omega])
+    near = np.asarray(mpc.ee_world(LEVEL, q)).ravel() + np.array([0.1, 0.0, 0.05])
+    ends = {}
+    for weights in (W, dataclasses.replace(W, ee_station=W.ee, omega_station=W.omega)):
+        m = ArmMpc(mpc.desc, dataclasses.replace(mpc.config, weights=weights))
+        for k in range(30):
+            res = m.step(LEVEL, q, qd, near, 0.01 * k, base_twist=np.zeros(3),
+                         command=np.zeros(3))  # fmt: skip
+        assert res.anchor is not None
+        np.testing.assert_array_equal(m._pvec[L.track], [weights.ee_station, weights.omega_station])
+        ends[weights.ee_station] = float(np.linalg.norm(res.ee_w[4] - near))  # 0.2 s ahead
+    assert ends[W.ee_station] < 0.6 * ends[W.ee], ends  # measured 7.7 against 16.0 mm
 
 
 def test_only_the_standoff_walks_the_base_back_from_a_target_over_the_trunk():

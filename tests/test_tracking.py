@@ -59,15 +59,16 @@ def test_tracking_steps_on_the_stance_split_the_error_by_cause():
 @pytest.mark.slow
 def test_the_trotting_student_holds_still_targets_within_a_centimetre():
     """``ours`` after each of the six steps within reach: it ends within 1 cm of every
-    target and, on the median step, is within 1 cm to stay after less than 2 s (the
-    trot's rocking is made up for by the sway in the base model and the learned gait
-    offset)."""
+    target and is within 1 cm to stay after at most 1.5 s on every step (measured
+    0.33-1.15 s; the trot's rocking is made up for by the sway in the base model, the
+    standing base's tracking weights, the base feedback and the learned gait offset; with
+    the walking base's weights the step back and up took 2.56 s)."""
     from lab.learning.manifest import available_policies
 
     res = run_tracking(available_policies()["ours"].load(), "heavy", ("steps",))
     final, settle = res.steps["final_m"], res.steps["settle_1cm_s"]
     assert max(final) < 0.01, final
-    assert float(np.median(settle)) < 2.0, settle
+    assert max(settle) <= 1.5, settle
     assert res.falls == 0
 
 

@@ -368,6 +368,7 @@ class ArmMpc:
         else:
             point, weights, alpha = 0.0, (0.0, 0.0), W.alpha_walking
         pvec[L.anchor], pvec[L.anchor_w], pvec[L.alpha] = point, weights, alpha
+        pvec[L.track] = (W.ee_station, W.omega_station) if anchor is not None else (W.ee, W.omega)
         pvec[L.load] = self.payload_kg
         return pvec
 

@@ -48,6 +48,8 @@ class ParamLayout:
     - ``anchor_w`` (2,): its weights [w_xy, w_yaw] (zero: no anchor);
     - ``alpha``: the arm's acceleration weight on a base that may walk (alpha_walking, or
       alpha_station with an anchor);
+    - ``track`` (2,): the running end-effector and joint-speed weights on a base that may
+      walk ``[ee, omega]``, or ``[ee_station, omega_station]`` with an anchor;
     - ``load``: the known load in the hand (kg; ``lab.robot.hand_load``), in the torque
       bound's inverse dynamics.
 
@@ -93,8 +95,12 @@ class ParamLayout:
         return self.anchor_w.stop
 
     @property
+    def track(self) -> slice:
+        return self._at(self.alpha + 1, 2)
+
+    @property
     def load(self) -> int:
-        return self.alpha + 1
+        return self.track.stop
 
     @property
     def size(self) -> int:
@@ -199,10 +205,18 @@ class BaseModelParams:
 class MpcWeights:
     """Cost weights of the module docstring's ``J`` (running terms per second)."""
 
-    ee: float = 2000.0  # 1/(m^2 s)
+    ee: float = 2000.0  # 1/(m^2 s), a base that walks
     ee_terminal: float = 500.0  # 1/m^2
     q_dev: float = 0.05  # 1/(rad^2 s): deviation from the nominal posture
-    omega: float = 0.5  # 1/((rad/s)^2 s)
+    omega: float = 0.5  # 1/((rad/s)^2 s), a base that walks
+    # A base that stands (held at an anchor, or pinned): its trot rocks the hand by 1-2 cm
+    # at 20-30 cm/s, and holding the hand still takes the shoulder about 0.5 rad/s with
+    # the arm folded. At (ee, omega) a 1-cm error costs as much as that speed, and the plan
+    # lets the hand ride the gait; with these it holds it. (ee_station, omega_station) =
+    # (6000, 0.1) or (8000, 0.3) make plans after a target jump ask the heavy arm for
+    # 114-118 Nm in their first interval.
+    ee_station: float = 6000.0  # 1/(m^2 s)
+    omega_station: float = 0.25  # 1/((rad/s)^2 s)
     omega_terminal: float = 2.0  # 1/(rad/s)^2
     alpha: float = 2e-3  # 1/((rad/s^2)^2 s), the pinned base (welded, or no walking policy)
     # 1/((rad/s^2)^2 s), a base that may walk: while it walks (alpha_walking), the arm's

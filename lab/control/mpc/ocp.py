@@ -59,6 +59,9 @@ without it a moving target is tracked ~10x worse)::
 
     J = sum_{k=1}^{K} dt [ w_ee |p_ee(x_k) - p_ref,k|^2 + w_q |theta_k - theta_nom|^2
                            + w_omega |omega_k|^2 + w_v |c_xy,k|^2 + w_wz c_wz,k^2 ]
+                                  (w_ee, w_omega: MpcWeights.ee, omega while the base may
+                                   walk; ee_station, omega_station while it is held at an
+                                   anchor, or pinned)
       + sum_{k=0}^{K-1} dt [ w_dv |c_xy,k'|^2 + w_dw c_wz,k'^2 + w_alpha |alpha_k|^2 ]
                                   (w_alpha in the mobile variant: MpcWeights.alpha_walking,
                                    or alpha_station while the base is held at an anchor)
@@ -203,6 +206,7 @@ class _Params:
         self.rest = ca.reshape(p[L.rest], N_REST, K + 1)
         self.anchor, self.w_anchor = p[L.anchor], p[L.anchor_w]
         self.w_alpha = p[L.alpha]  # the arm's acceleration weight on a base that may walk
+        self.w_ee, self.w_omega = p[L.track.start], p[L.track.start + 1]  # and its tracking
         self.load = p[L.load]  # the known load in the hand (kg)
 
 
@@ -345,11 +349,14 @@ def _node_costs(prob: ArmProblem, mobile: bool, P: _Params, V: _Stages, base: li
     for k in range(1, K + 1):
         x = V.Xq[k]
         ee = prob.ee_world(base[k], x[nbx : nbx + n])
-        w_ee = W.ee * dt + (W.ee_terminal if k == K else 0.0)
-        w_om = W.omega * dt + (W.omega_terminal if k == K else 0.0)
-        res.append(math.sqrt(w_ee) * (ee - P.target[:, k]))
+        # a base that may walk: the tick's weights (``ParamLayout.track``); a pinned one:
+        # the standing base's
+        run_ee, run_om = (P.w_ee, P.w_omega) if mobile else (W.ee_station, W.omega_station)
+        w_ee = run_ee * dt + (W.ee_terminal if k == K else 0.0)
+        w_om = run_om * dt + (W.omega_terminal if k == K else 0.0)
+        res.append(ca.sqrt(w_ee) * (ee - P.target[:, k]))
         res.append(math.sqrt(W.q_dev * dt) * (x[nbx : nbx + n] - P.q_nom))
-        res.append(math.sqrt(w_om) * x[nbx + n :])
+        res.append(ca.sqrt(w_om) * x[nbx + n :])
         if mobile:  # the command itself: the base moves when the arm alone falls short
             res.append(math.sqrt(W.v_xy * dt) * x[6:8])
             res.append(math.sqrt(W.w_z * dt) * x[8])
