@@ -168,6 +168,39 @@ def test_the_controller_reads_the_free_joint_as_mujoco_keeps_it():
     assert ctrl.last_correction is None
 
 
+def test_the_feedback_acts_only_while_the_base_stands():
+    """``base_stands``: a plan held at an anchor, or whose base command stays within 0.05
+    at every node, stands; one commanding 0.3 m/s sideways without an anchor walks, and
+    the controller then applies no correction, however far the measured base moves."""
+    from lab.control.arm_controller import ArmComputedTorque
+    from lab.control.base_feedback import STILL_COMMAND, base_stands
+    from lab.robot.mujoco_model import build_mujoco
+
+    cmd = np.zeros((21, 3))
+    walk = cmd.copy()
+    walk[:, 1] = 0.3
+    assert base_stands(SimpleNamespace(anchor=None, base_cmd_plan=cmd))
+    assert base_stands(SimpleNamespace(anchor=None, base_cmd_plan=cmd + STILL_COMMAND))
+    assert not base_stands(SimpleNamespace(anchor=None, base_cmd_plan=walk))
+    assert base_stands(SimpleNamespace(anchor=np.zeros(3), base_cmd_plan=walk))
+    assert base_stands(SimpleNamespace())  # a plan without a base command (hold)
+    desc = build_alma("heavy")
+    model = build_mujoco(desc)
+    data = mujoco.MjData(model)
+    ctrl = ArmComputedTorque(desc, model)
+    ctrl.use_base_feedback(True)
+    b0 = np.array([0.2, 0.1, 0.5, 0.0, 0.0, 0.0])
+    data.qpos[0:3], data.qpos[3:7] = b0[0:3], [1.0, 0.0, 0.0, 0.0]
+    data.qpos[ctrl.arm_qpos] = Q_ARM
+    data.qvel[0:3] = [0.0, -0.5, 0.0]  # strafing faster than planned
+    plan = _StillPlan(b0)
+    for anchor, applied in ((None, False), (np.zeros(3), True)):
+        plan.anchor, plan.base_cmd_plan = anchor, walk  # type: ignore[attr-defined]
+        ctrl.torque_from_plan(data, plan, 0.0)
+        assert (ctrl.last_correction is not None) == applied
+    assert ctrl.last_correction is not None and np.abs(ctrl.last_correction[1]).max() > 0.1
+
+
 def test_the_sim_keeps_the_setting_across_arm_switches_and_seeds_the_plan_less_it():
     """``AlmaSim.base_feedback``: on by default, off and on again from the GUI's checkbox,
     kept when the arm is switched; while on, the MPC is seeded with the arm's joints less

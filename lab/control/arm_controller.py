@@ -36,7 +36,7 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 
-from lab.control.base_feedback import BaseFeedback
+from lab.control.base_feedback import BaseFeedback, base_stands
 from lab.robot import constants as C
 from lab.robot import conventions as cv
 from lab.robot.arm import require_arm
@@ -162,7 +162,8 @@ class ArmComputedTorque:
         q_ref, qd_ref, qdd_ref = plan.joint_reference(float(t))
         self.last_correction = None
         fb = self.base_feedback
-        if fb is not None and self._floating and getattr(plan, "base_pose", None) is not None:
+        has_base = getattr(plan, "base_pose", None) is not None
+        if fb is not None and self._floating and has_base and base_stands(plan):
             pose = data.qpos[self._root_qpos : self._root_qpos + 7]
             vel = data.qvel[self._root_dof : self._root_dof + 6]
             R = np.empty(9)

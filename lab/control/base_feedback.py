@@ -24,6 +24,13 @@ forecasts the base's pose but not its measured velocity, and a trotting base's f
 the ground in sharp events the forecast misses. The velocity gain ``g`` < 1 keeps the
 correction off the base's measurement noise (at ``g = 1`` the steps settle slower).
 
+It acts only while the base stands: held at a station-keeping anchor, or with the plan's
+base command within ``STILL_COMMAND`` over the whole horizon (a pinned base plans none).
+On a walking base the plan's base model is the command's first-order lag, and a trot at
+0.4-0.5 m/s sideways leaves it tenths of a m/s off the measured velocity: the
+correction then sits at its clip and throws the heavy arm about while the robot strafes,
+which on rough ground ended in falls.
+
 The next plan is seeded with the arm's state less the last correction (``AlmaSim``): on
 the base model's motion, that state gives the end-effector velocity measured, so the plan
 starts where the arm really is; seeded with the corrected velocity, the plan would work
@@ -38,6 +45,17 @@ import pinocchio as pin
 from lab.robot.spatial import rpy_to_matrix
 
 DT_S = 0.005  # s, the step over which the plan's base twist is differenced
+STILL_COMMAND = 0.05  # m/s and rad/s: a plan whose base command stays within stands
+
+
+def base_stands(plan) -> bool:
+    """Whether ``plan``'s base stands: held at an anchor, or commanded within
+    ``STILL_COMMAND`` at every node (a plan with no command, e.g. the hold controller's:
+    True)."""
+    if getattr(plan, "anchor", None) is not None:
+        return True
+    cmd = getattr(plan, "base_cmd_plan", None)
+    return cmd is None or float(np.abs(cmd).max(initial=0.0)) <= STILL_COMMAND
 
 
 def _plan_base(plan, t_abs: float) -> np.ndarray:

@@ -447,7 +447,7 @@ class ArmMpc:
                 message: str) -> MpcResult:  # fmt: skip
         n, cfg = self.n, self.config
         X, U = self.plan_layout.split(w)
-        # the linearised disc constraint can overshoot for one tick
+        # the linearised ellipse constraint can overshoot for one tick
         cmd = clamp_command(X[0, I_C:NXB], cfg.v_max, cfg.w_z_max, cfg.v_max_turning)
         return MpcResult(
             t0=t_now,

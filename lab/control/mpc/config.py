@@ -257,7 +257,8 @@ class MpcConfig:
 
     ``station_keeping``: while the target is within the arm's reach, a base that may walk
     is held at an anchor (``station``; ``settle_command``, ``anchor_short_m``), with the
-    arm's acceleration weight ``MpcWeights.alpha_station``. ``standoff``: while none is held,
+    arm's acceleration weight ``MpcWeights.alpha_station`` and the tracking weights
+    ``ee_station``, ``omega_station``. ``standoff``: while none is held,
     the walking base heads for a standoff from the target (``station``), weighted by
     ``MpcWeights.standoff_xy``.
 

@@ -388,7 +388,7 @@ def transcribe(prob: ArmProblem, mobile: bool, p: Any, torque_inputs: bool = Fal
         x, u = V.Xq[k], V.Uq[k]
         al = u[V.nbu : V.nbu + n]
         C.add(_gap(prob, mobile, P, V, k), [0.0] * V.nxq, [0.0] * V.nxq)  # gap_k
-        if mobile:  # con_k: the command's ellipse at c_k+1 (linear in x_k, u_k)
+        if mobile:  # con_k: the command's ellipse at c_k+1 = c_k + dt c_k' (quadratic)
             c_next = x[6:9] + dt * u[0:3]
             turn = (cfg.v_max**2 - cfg.v_max_turning**2) / cfg.w_z_max**2
             speed2 = c_next[0] ** 2 + c_next[1] ** 2 + turn * c_next[2] ** 2
