@@ -369,3 +369,16 @@ def test_the_experiments_compare_students_of_the_shipped_teacher_one_per_seed(tm
     pairs = [(p.variant, p.seed) for p in got]
     assert len(pairs) == len(set(pairs)), pairs
     assert {p.teacher for p in got} == {"teacher"}
+
+
+def test_the_shoulder_rotation_drops_the_end_effector_cost_on_a_standing_base_too():
+    """Experiment ``decoded`` commands the shoulder, not the hand: its MPC has no
+    end-effector weight whether the base may walk or stands (held, or pinned), and the
+    joints' speed is weighted alike in both."""
+    from lab.control.mpc import MpcWeights
+    from lab.experiments.decoded import Q_DEV, shoulder_mpc_config
+
+    W = shoulder_mpc_config().weights
+    assert W.ee == W.ee_station == W.ee_terminal == 0.0
+    assert W.omega_station == W.omega == MpcWeights().omega
+    assert W.q_dev == Q_DEV

@@ -3,8 +3,9 @@ against the student's own decoded wrench.
 
 On flat ground with the heavy arm (3 kg end-effector), the MPC drops its end-effector cost
 and instead tracks a commanded shoulder rotation theta_SH_ROT = pi/2 sin(omega t), the
-other joints held at their rest posture (``MpcWeights.ee = 0``, the posture weight
-``Q_DEV``; the commanded angle is the nominal posture ``ArmMpc.q_nominal`` at each tick).
+other joints held at their rest posture (``MpcWeights.ee = 0`` and ``ee_station = 0``,
+the joints' speed weighted as on a walking base, the posture weight ``Q_DEV``; the
+commanded angle is the nominal posture ``ArmMpc.q_nominal`` at each tick).
 The base has nothing to track, so the MPC commands it to stand still. Each seed of
 ``ours`` runs deployed as trained (``prediction``: the MPC's wrench prediction) and as
 ``decoded`` (its own decoded current external wrench at all five horizons), for omega in
@@ -32,18 +33,27 @@ MODES = ("prediction", "decoded")
 Q_DEV = 200.0  # 1/(rad^2 s): the posture weight that makes the joints follow the command
 
 
+def shoulder_mpc_config():
+    """The MPC's settings for the shoulder rotation: no end-effector cost, whether the base
+    walks or stands, the joints' speed weighted alike in both, the posture at ``Q_DEV``."""
+    import dataclasses
+
+    from lab.control.mpc import MpcConfig, MpcWeights
+
+    free = MpcWeights(ee=0.0, ee_terminal=0.0, ee_station=0.0, q_dev=Q_DEV)
+    return MpcConfig(weights=dataclasses.replace(free, omega_station=free.omega))
+
+
 def shoulder_job(policy: str, mode: str, omega: float, seconds: float) -> dict:
     """Shipped ``policy`` deployed with wrench input ``mode`` under the shoulder rotation
     of frequency ``omega`` for ``seconds`` (module docstring)."""
     import dataclasses
 
-    from lab.control.mpc import MpcConfig, MpcWeights
     from lab.deploy.sim import AlmaSim
     from lab.eval.soak import base_angular_velocity_b
     from lab.learning.manifest import available_policies
 
-    cfg = MpcConfig(weights=MpcWeights(ee=0.0, ee_terminal=0.0, q_dev=Q_DEV))
-    sim = AlmaSim("heavy", "flat", mpc_config=cfg)
+    sim = AlmaSim("heavy", "flat", mpc_config=shoulder_mpc_config())
     entry = dataclasses.replace(available_policies()[policy], wrench_input=mode)
     sim.use_policy(entry.load(), f"{policy} ({mode})")
     rest = sim.stack.mpc.q_nominal.copy()
