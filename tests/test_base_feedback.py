@@ -170,8 +170,9 @@ def test_the_controller_reads_the_free_joint_as_mujoco_keeps_it():
 
 def test_the_feedback_acts_only_while_the_base_stands():
     """``base_stands``: a plan held at an anchor, or whose base command stays within 0.05
-    at every node, stands; one commanding 0.3 m/s sideways without an anchor walks, and
-    the controller then applies no correction, however far the measured base moves."""
+    at every node, stands; one commanding 0.3 m/s sideways without an anchor walks, as
+    does any plan under a manual command the policy walks on, and the controller then
+    applies no correction, however far the measured base moves."""
     from lab.control.arm_controller import ArmComputedTorque
     from lab.control.base_feedback import STILL_COMMAND, base_stands
     from lab.robot.mujoco_model import build_mujoco
@@ -183,7 +184,10 @@ def test_the_feedback_acts_only_while_the_base_stands():
     assert base_stands(SimpleNamespace(anchor=None, base_cmd_plan=cmd + STILL_COMMAND))
     assert not base_stands(SimpleNamespace(anchor=None, base_cmd_plan=walk))
     assert base_stands(SimpleNamespace(anchor=np.zeros(3), base_cmd_plan=walk))
-    assert base_stands(SimpleNamespace())  # a plan without a base command (hold)
+    assert base_stands(SimpleNamespace())  # a plan without a base command
+    # a pinned plan's base stands still, but a manual command walks the robot
+    assert not base_stands(SimpleNamespace(anchor=None, base_cmd_plan=cmd), np.array([0.3, 0, 0]))
+    assert base_stands(SimpleNamespace(anchor=None, base_cmd_plan=cmd), np.zeros(3))
     desc = build_alma("heavy")
     model = build_mujoco(desc)
     data = mujoco.MjData(model)
@@ -199,12 +203,16 @@ def test_the_feedback_acts_only_while_the_base_stands():
         ctrl.torque_from_plan(data, plan, 0.0)
         assert (ctrl.last_correction is not None) == applied
     assert ctrl.last_correction is not None and np.abs(ctrl.last_correction[1]).max() > 0.1
+    ctrl.base_command = np.array([0.0, -0.5, 0.0])  # the policy walks on a manual command
+    ctrl.torque_from_plan(data, plan, 0.0)
+    assert ctrl.last_correction is None
 
 
 def test_the_sim_keeps_the_setting_across_arm_switches_and_seeds_the_plan_less_it():
     """``AlmaSim.base_feedback``: on by default, off and on again from the GUI's checkbox,
     kept when the arm is switched; while on, the MPC is seeded with the arm's joints less
-    the correction last applied (a step of the plan's own base model, not the base's)."""
+    the correction last applied (a step of the plan's own base model, not the base's);
+    under a manual walking command none is applied."""
     from lab.deploy.sim import AlmaSim
 
     sim = AlmaSim(arm="heavy", scene="flat")
@@ -230,4 +238,10 @@ def test_the_sim_keeps_the_setting_across_arm_switches_and_seeds_the_plan_less_i
     sim.base_feedback = True
     sim.step(4)
     assert sim.arm_ctrl.base_feedback is not None and sim.arm_ctrl.last_correction is not None
+    sim.set_manual_command(np.array([0.3, 0.0, 0.0]))  # a manual walk: held off
+    sim.step(12)
+    assert sim.arm_ctrl.last_correction is None
+    sim.set_manual_command(None)
+    sim.step(12)
+    assert sim.arm_ctrl.last_correction is not None
     sim.close()

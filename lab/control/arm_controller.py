@@ -101,10 +101,12 @@ class ArmComputedTorque:
         self.payload_kg = 0.0
         self.base_feedback: BaseFeedback | None = None
         self.last_correction: tuple[np.ndarray, np.ndarray] | None = None
+        self.base_command: np.ndarray | None = None  # the policy's, when not the plan's
 
     def use_base_feedback(self, on: bool) -> None:
         """Correct the plan's joints for the measured base's deviation from the plan's base
-        (``BaseFeedback``; the free-floating model and a plan with a base pose).
+        (``BaseFeedback``; the free-floating model, a plan with a base pose, and a base
+        that stands: ``base_stands`` with ``base_command``).
         ``last_correction`` holds the last ``(dq, dqd)`` applied (None: none)."""
         self.last_correction = None
         if not on:
@@ -163,7 +165,7 @@ class ArmComputedTorque:
         self.last_correction = None
         fb = self.base_feedback
         has_base = getattr(plan, "base_pose", None) is not None
-        if fb is not None and self._floating and has_base and base_stands(plan):
+        if fb is not None and self._floating and has_base and base_stands(plan, self.base_command):
             pose = data.qpos[self._root_qpos : self._root_qpos + 7]
             vel = data.qvel[self._root_dof : self._root_dof + 6]
             R = np.empty(9)

@@ -24,10 +24,11 @@ forecasts the base's pose but not its measured velocity, and a trotting base's f
 the ground in sharp events the forecast misses. The velocity gain ``g`` < 1 keeps the
 correction off the base's measurement noise (at ``g = 1`` the steps settle slower).
 
-It acts only while the base stands: held at a station-keeping anchor, or with the plan's
-base command within ``STILL_COMMAND`` over the whole horizon (a pinned base plans none).
-On a walking base the plan's base model is the command's first-order lag, and a trot at
-0.4-0.5 m/s sideways leaves it tenths of a m/s off the measured velocity: the
+It acts only while the base stands (``base_stands``): held at a station-keeping anchor,
+or with the plan's base command, and the command the policy is given when that is not
+the plan's (a manual one), within ``STILL_COMMAND``. On a walking base the plan's base
+model is the command's first-order lag (a pinned plan's base does not move at all), and
+a trot at 0.4-0.5 m/s sideways leaves it tenths of a m/s off the measured velocity: the
 correction then sits at its clip and throws the heavy arm about while the robot strafes,
 which on rough ground ended in falls.
 
@@ -48,10 +49,13 @@ DT_S = 0.005  # s, the step over which the plan's base twist is differenced
 STILL_COMMAND = 0.05  # m/s and rad/s: a plan whose base command stays within stands
 
 
-def base_stands(plan) -> bool:
-    """Whether ``plan``'s base stands: held at an anchor, or commanded within
-    ``STILL_COMMAND`` at every node (a plan with no command, e.g. the hold controller's:
-    True)."""
+def base_stands(plan, command: np.ndarray | None = None) -> bool:
+    """Whether the base stands under ``plan``: the policy's ``command`` (3,) (given when it
+    is not the plan's, e.g. a manual one; None: the plan's) within ``STILL_COMMAND``, and
+    the plan's base held at an anchor or commanded within ``STILL_COMMAND`` at every node
+    (a plan without a base command: True)."""
+    if command is not None and float(np.abs(command).max()) > STILL_COMMAND:
+        return False
     if getattr(plan, "anchor", None) is not None:
         return True
     cmd = getattr(plan, "base_cmd_plan", None)

@@ -9,9 +9,9 @@ Per physics step (200 Hz) of the full ALMA in MuJoCo:
   (the MPC's, or the manual override) feed the locomotion policy
   (``LocomotionController``: the training env's observation terms on this simulation);
   with no policy the legs hold the stance under the joint PD;
-* the arm's computed-torque controller tracks the plan, corrected for the measured base's
-  deviation from the plan's base model (``base_feedback``: ``BaseFeedback``; the next
-  plan is seeded with the arm's state less that correction); the arm's reaction reaches
+* the arm's computed-torque controller tracks the plan, corrected while the base stands
+  for the measured base's deviation from the plan's base model (``BaseFeedback``; the
+  next plan is seeded with the arm's state less that correction); the arm's reaction reaches
   the base through the physics; the wrench it exerts is measured at the mount.
 
 All mutation goes through ``AlmaSim`` methods called from one thread (the viewer's GUI
@@ -336,6 +336,7 @@ class AlmaSim(Readouts, Targeting):
         # MPC's (a manual command, or a standing robot), so handing back is continuous;
         # without the base walking, the plan keeps the base where it is
         own = self.base_can_walk
+        self.arm_ctrl.base_command = None if own else self.command.copy()
         state = (self._base_pose6(), d.qpos[L.arm_q].copy(), d.qvel[L.arm_v].copy())
         if self.arm_ctrl.last_correction is not None:  # seeded less it (``BaseFeedback``)
             dq, dqd = self.arm_ctrl.last_correction
