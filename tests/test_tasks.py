@@ -9,6 +9,7 @@ import pytest
 
 from lab.deploy.world import build_world
 from lab.tasks import TASKS, TaskSpec, TaskState
+from lab.tasks.objects import BOX_HALF_M, TABLE_TOP_M
 
 
 def _world(name: str, **kw):
@@ -101,6 +102,36 @@ def test_the_grasp_holds_the_box_at_the_hand_and_breaks_above_its_limit():
     assert broke and task.grasp.held is None and f is not None and f > 10.0
 
 
+def test_the_box_starts_at_its_spot_and_counts_on_the_goal_table_while_over_it():
+    """The box rests on the start table ``BOX_INSET_M`` in from its near edge; it counts as
+    on the goal table with its centre over the top up to a quarter of its side overhanging,
+    at the table's height, and only once let go."""
+    from lab.tasks.objects import BOX_INSET_M, TABLE_HALF_M, box_spot
+    from lab.tasks.task import TABLES_AT
+
+    m, d, task = _world("carry")
+    mujoco.mj_forward(m, d)
+    start, goal = TABLES_AT
+    box = d.xpos[m.body("box").id]
+    np.testing.assert_allclose(box, [start.x - TABLE_HALF_M + BOX_INSET_M, start.y,
+                                     TABLE_TOP_M + BOX_HALF_M[2]], atol=1e-9)  # fmt: skip
+    assert not task.progress(d)["box_on_goal"]
+    a = m.jnt_qposadr[m.joint("box_free").id]
+    spot = box_spot(goal)
+    for dx, dz, on in ((0.0, 0.0, True), (-0.06, 0.0, True), (-0.08, 0.0, False),
+                       (0.0, 0.05, False)):  # fmt: skip
+        d.qpos[a : a + 3] = spot + np.array([dx, 0.0, BOX_HALF_M[2] + dz])
+        assert task.progress(d)["box_on_goal"] is on, (dx, dz)
+    mujoco.mj_forward(m, d)
+    _put_grip_at_ee(m, d, "box_grip", "box")
+    task.grasp.close(d)
+    d.qpos[a : a + 3] = spot + np.array([0.0, 0.0, BOX_HALF_M[2]])
+    got = task.progress(d)
+    assert got["box_on_goal"] and not got["done"]  # on the table, but still held
+    task.grasp.open(d)
+    assert task.progress(d)["done"]
+
+
 def test_the_door_opens_only_with_the_lever_turned():
     """A 40 N pull on the panel towards the robot leaves a latched door shut; with the
     lever held down it swings open, and the progress reads its angle."""
@@ -125,19 +156,28 @@ def test_the_door_opens_only_with_the_lever_turned():
 @pytest.mark.parametrize("name", ["door", "cart", "carry"])
 def test_each_task_s_demo_succeeds_headless_with_ours_without_a_fall(name):
     """The scripted demo (``lab.tasks.demo``) in the deployed loop, heavy arm: the door
-    opens 60 degrees, the 30-kg cart rolls 3 m, the 2-kg box ends on the other table."""
+    opens 60 degrees, the 30-kg cart rolls 3 m, the 2-kg box is lifted (not dragged: its
+    bottom at least 20 cm over the table top while held) and ends on the other table."""
     from lab.deploy.sim import AlmaSim
     from lab.tasks.demo import run_demo
 
     sim = AlmaSim("heavy", "flat", policy="ours")
+    lift = [0.0]
+
+    def watch(s: AlmaSim) -> None:
+        if name == "carry" and s.task.grasp.held is not None:
+            z = s.data.xpos[s.model.body("box").id][2] - BOX_HALF_M[2] - TABLE_TOP_M
+            lift[0] = max(lift[0], float(z))
+
     try:
         sim.set_task(TaskSpec(name))
         sim.step(400)
-        res = run_demo(sim)
-        print(name, res)
+        res = run_demo(sim, watch)
+        print(name, res, f"lift {lift[0]:.3f} m")
         assert res.done and res.falls == 0, res
         kinds = [kind for _, kind, _ in sim.stats.events]
         assert "grasp" in kinds and "grasp broke" not in kinds
+        assert name != "carry" or lift[0] >= 0.2, lift
     finally:
         sim.close()
 

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from lab.deploy.sim import AlmaSim
-from lab.tasks.objects import BOX_HALF_M, BOX_HANDLE_M, TABLE_TOP_M
+from lab.tasks.objects import BOX_HALF_M, BOX_HANDLE_M, box_spot
 from lab.tasks.task import CART_DONE_M, DOOR_AT, TABLES_AT
 
 RETRY_S = 0.5
@@ -46,18 +46,18 @@ def _ee(offset) -> Callable[[AlmaSim], np.ndarray]:
 
 
 def carry_script() -> list[Move]:
-    start, goal = TABLES_AT
-    top = TABLE_TOP_M + 2 * BOX_HALF_M[2] + BOX_HANDLE_M  # the grip with the box on a table
+    start, goal = (box_spot(table) for table in TABLES_AT)
+    top = start[2] + 2 * BOX_HALF_M[2] + BOX_HANDLE_M  # the grip with the box on a table
     return [
         Move(_site("box_grip", (0.0, 0.0, 0.15)), 3.0),
         Move(_site("box_grip"), 2.0, "grasp"),
         Move(_site("box_grip", (0.0, 0.0, 0.25)), 2.5),
         # half-way first: the whole 1.2-m jump at once swings the box through the grasp limit
-        Move(_fixed(((start.x + goal.x) / 2, (start.y + goal.y) / 2, top + 0.25)), 2.5),
-        Move(_fixed((goal.x, goal.y, top + 0.2)), 2.5),
-        Move(_fixed((goal.x, goal.y, top + 0.05)), 2.5),
-        Move(_fixed((goal.x, goal.y, top - 0.01)), 2.0, "release"),
-        Move(_fixed((goal.x, goal.y, top + 0.2)), 2.0),
+        Move(_fixed(((start[0] + goal[0]) / 2, (start[1] + goal[1]) / 2, top + 0.25)), 2.5),
+        Move(_fixed((goal[0], goal[1], top + 0.2)), 2.5),
+        Move(_fixed((goal[0], goal[1], top + 0.05)), 2.5),
+        Move(_fixed((goal[0], goal[1], top - 0.01)), 2.0, "release"),
+        Move(_fixed((goal[0], goal[1], top + 0.2)), 2.0),
     ]
 
 

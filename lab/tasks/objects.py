@@ -23,8 +23,12 @@ robot (``contype = conaffinity = 1``; the robot's geoms have ``contype`` 1).
   resistance: the force to roll it is about that times its weight. Its handle is a bar
   across its near end, 0.9 m up.
 - **Carry** (``add_carry``): two tables (solid blocks, top 0.6 m up), the box (0.24 x 0.24
-  x 0.16 m, of a given mass, on a free joint, a handle bar 4 cm over its top) resting on
-  the first; the task is to put it on the second.
+  x 0.16 m, of a given mass, on a free joint, a handle bar 7 cm over its top) resting on
+  the first at its **spot** (``box_spot``): ``BOX_INSET_M`` in from the edge that faces
+  the robot. The task is to put it on the second. A table is a solid block, so the
+  robot's trunk and front legs stop about 0.4 m short of its edge; the spot keeps the
+  heavy arm from lifting the box at full stretch, where its holding torque alone is
+  close to the plan's bound.
 """
 
 from __future__ import annotations
@@ -46,6 +50,7 @@ TABLE_TOP_M = 0.6
 TABLE_HALF_M = 0.25  # half the table top's side
 BOX_HALF_M = (0.12, 0.12, 0.08)
 BOX_HANDLE_M = 0.07  # the box's handle bar above its top
+BOX_INSET_M = 0.13  # the box's spot: its centre this far in from the table's near edge
 OBJECT_RGBA = (0.62, 0.45, 0.3, 1.0)
 
 
@@ -132,16 +137,22 @@ def add_cart(spec: mujoco.MjSpec, at: At, mass_kg: float) -> None:
     body.add_site(name="cart_grip", pos=[0.45, 0.0, 0.8], size=[0.015] * 3)
 
 
+def box_spot(table: At) -> np.ndarray:
+    """The box's spot on ``table`` (world ``[x, y, z]``, z the table top): its centre
+    ``BOX_INSET_M`` in from the edge that faces the robot (local +x)."""
+    return table.world(np.array([TABLE_HALF_M - BOX_INSET_M, 0.0, TABLE_TOP_M]))
+
+
 def add_carry(spec: mujoco.MjSpec, start: At, goal: At, mass_kg: float) -> None:
-    """The two tables and the box of the module docstring."""
+    """The two tables and the box (on ``start``'s spot) of the module docstring."""
     _inertia_from_geoms(spec)
     box = mujoco.mjtGeom.mjGEOM_BOX
     h, t = TABLE_TOP_M / 2, TABLE_HALF_M
     for name, at in (("table_start", start), ("table_goal", goal)):
         tb = spec.worldbody.add_body(name=name, pos=[at.x, at.y, 0.0], quat=at.quat())
         _geom(tb, f"{name}_block", box, (t, t, h), (0.0, 0.0, h), rgba=(0.5, 0.5, 0.55, 1.0))
-    b = spec.worldbody.add_body(name="box", pos=[start.x, start.y, TABLE_TOP_M + BOX_HALF_M[2]],
-                                quat=start.quat())  # fmt: skip
+    at = box_spot(start) + np.array([0.0, 0.0, BOX_HALF_M[2]])
+    b = spec.worldbody.add_body(name="box", pos=at.tolist(), quat=start.quat())
     b.add_freejoint(name="box_free")
     _geom(b, "box_shell", box, BOX_HALF_M, mass=max(mass_kg, 0.05))
     top = BOX_HALF_M[2] + BOX_HANDLE_M

@@ -8,8 +8,10 @@ The robot spawns at the origin facing +x. The objects stand ahead of it:
   towards the robot's right of the robot; done when the panel is open ``DOOR_OPEN_DEG``;
 - ``cart``: the cart 1.2 m ahead, its handle bar 0.9 m up towards the robot; done when it
   has rolled ``CART_DONE_M`` from where it stood;
-- ``carry``: two tables 0.9 m ahead, 0.6 m to the left and to the right, the box on the
-  left one; done when it rests on the right one and is let go.
+- ``carry``: two tables 1.0 m ahead (their near edges 0.75 m), 0.6 m to the left and to
+  the right, the box on the left one's spot (``objects.box_spot``); done when it rests on
+  the right one and is let go: its centre over the top at least ``BOX_HALF_M[0] / 2`` in
+  from every edge (it overhangs by at most a quarter of its side), at the table's height.
 """
 
 from __future__ import annotations
@@ -130,7 +132,7 @@ class TaskState:
             a = self.model.jnt_qposadr[self._free]
             p = data.qpos[a : a + 3]
             goal = TABLES_AT[1]
-            margin = TABLE_HALF_M - BOX_HALF_M[0]
+            margin = TABLE_HALF_M - BOX_HALF_M[0] / 2
             on = (abs(p[0] - goal.x) < margin and abs(p[1] - goal.y) < margin
                   and abs(p[2] - (TABLE_TOP_M + BOX_HALF_M[2])) < 0.03)  # fmt: skip
             return {"box_on_goal": bool(on), "done": bool(on) and self.grasp.held is None}
